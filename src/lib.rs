@@ -1,0 +1,21 @@
+//! # chs: cooperative hybrid multi-agent pathfinding on shared exploration maps
+//!
+//! The engine of the CHS planning service. Dependencies point one way:
+//! `hybrid -> planners / policy -> knowledge -> grid`.
+//!
+//! - [`grid`]: the 4-connected grid, cells and POGEMA's actions.
+//! - [`maps`]: MovingAI and ASCII formats, generators, instances.
+//! - [`sim`]: the POGEMA-compatible simulator and its metrics.
+//! - [`planners`]: A*, incremental D* Lite, PIBT.
+//! - [`knowledge`]: the shared exploration map (versioned deltas) and per-agent grid memory.
+//! - [`policies`]: fleet policies behind one trait (`dstar`, `astar-replan`, `pibt`).
+//! - [`bench`]: the paper's experimental grid, as run by `chs bench`.
+
+pub mod bench;
+pub mod grid;
+pub mod knowledge;
+pub mod maps;
+pub mod planners;
+pub mod plot;
+pub mod policies;
+pub mod sim;

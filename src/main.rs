@@ -1,0 +1,220 @@
+//! The `chs` command line: `chs bench` (the paper's experimental grid) and
+//! `chs bench-replan` (D* Lite repair against A* from scratch).
+
+use chs::bench::{self, BenchSpec, MapSource};
+use chs::knowledge::{KnowledgeMode, ShareConfig};
+use chs::policies::PolicyKind;
+use chs::sim::{CollisionSystem, OnTarget};
+use clap::{Args, Parser, Subcommand};
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "chs", version, about = "Cooperative hybrid multi-agent pathfinding on shared exploration maps")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the paper's experimental grid (instances x policies) and summarise it.
+    Bench(BenchArgs),
+    /// Count D* Lite repair expansions against A* from scratch after k changed cells.
+    BenchReplan(ReplanArgs),
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    /// Map sides of random maps (comma-separated).
+    #[arg(long, value_delimiter = ',', default_value = "40")]
+    size: Vec<u32>,
+    /// Obstacle densities of random maps, each in [0, 1).
+    #[arg(long, value_delimiter = ',', default_value = "0.3")]
+    density: Vec<f64>,
+    /// Agent counts (instances are nested: the first k agents of the largest).
+    #[arg(long, value_delimiter = ',', default_value = "8,16,32,64,128")]
+    agents: Vec<usize>,
+    /// Instances per cell (seeds first-seed .. first-seed + N).
+    #[arg(long, default_value_t = 100)]
+    seeds: u64,
+    #[arg(long, default_value_t = 0)]
+    first_seed: u64,
+    /// Step limit (default by size: 20 -> 256, 40 -> 320, 80 -> 480).
+    #[arg(long)]
+    max_steps: Option<u32>,
+    /// Policies (comma-separated).
+    #[arg(long, value_delimiter = ',', default_value = "dstar")]
+    policy: Vec<PolicyKind>,
+    /// Where planning knowledge comes from.
+    #[arg(long, value_enum, default_value_t = KnowledgeMode::Shared)]
+    knowledge: KnowledgeMode,
+    /// Share deltas every N steps.
+    #[arg(long, default_value_t = 1)]
+    share_period: u32,
+    /// Agents hear only teammates within this Chebyshev distance (default: everyone).
+    #[arg(long)]
+    comm_range: Option<u32>,
+    #[arg(long, value_enum, default_value_t = CollisionSystem::Priority)]
+    collision: CollisionSystem,
+    #[arg(long, default_value_t = 4)]
+    obs_radius: u32,
+    #[arg(long, value_enum, default_value_t = OnTarget::Finish)]
+    on_target: OnTarget,
+    /// Dynamic obstacles: cells toggled per step at random (not starts or goals).
+    #[arg(long, default_value_t = 0)]
+    dynamic: u32,
+    /// A MovingAI .map file (or ASCII map) instead of random maps.
+    #[arg(long)]
+    map: Option<PathBuf>,
+    /// A MovingAI .scen file for --map: agents in file order.
+    #[arg(long, requires = "map")]
+    scen: Option<PathBuf>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Write every episode and every summary row as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Put the paper's CHS, SCRIMP and DHC numbers beside each 40x40 cell.
+    #[arg(long)]
+    compare_paper: bool,
+    /// Write SVG charts of SR and EL against agent count into this folder.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct ReplanArgs {
+    #[arg(long, value_delimiter = ',', default_value = "40,128,512")]
+    size: Vec<u32>,
+    #[arg(long, default_value_t = 0.2)]
+    density: f64,
+    /// Cells of the current path blocked per trial.
+    #[arg(long, value_delimiter = ',', default_value = "1,4,16")]
+    changes: Vec<usize>,
+    #[arg(long, default_value_t = 50)]
+    trials: usize,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Changed cells are cells of the current path that become blocked (default: cells
+    /// within 2 of the path, toggled).
+    #[arg(long)]
+    on_path: bool,
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let r = match cli.command {
+        Command::Bench(a) => run_bench(a),
+        Command::BenchReplan(a) => run_replan(a),
+    };
+    match r {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn read(path: &PathBuf, what: &str) -> Result<String, String> {
+    std::fs::read_to_string(path).map_err(|e| format!("cannot read {what} {}: {e}", path.display()))
+}
+
+fn run_bench(a: BenchArgs) -> Result<(), String> {
+    let source = match &a.map {
+        Some(path) => {
+            let grid = chs::maps::parse_any(&read(path, "map")?).map_err(|e| format!("{}: {e}", path.display()))?;
+            let scen = match &a.scen {
+                Some(p) => Some(chs::maps::parse_scen(&read(p, "scenario")?, Some(&grid)).map_err(|e| format!("{}: {e}", p.display()))?),
+                None => None,
+            };
+            let name = path.file_stem().map_or("map".into(), |s| s.to_string_lossy().into_owned());
+            MapSource::File { name, grid, scen }
+        }
+        None => MapSource::Random { sizes: a.size.clone(), densities: a.density.clone() },
+    };
+    let threads = a.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let spec = BenchSpec {
+        source,
+        agents: a.agents.clone(),
+        seeds: a.seeds,
+        first_seed: a.first_seed,
+        max_steps: a.max_steps,
+        policies: a.policy.clone(),
+        share: ShareConfig { mode: a.knowledge, period: a.share_period, range: a.comm_range },
+        collision: a.collision,
+        obs_radius: a.obs_radius,
+        on_target: a.on_target,
+        threads,
+        dynamic_per_step: a.dynamic,
+    };
+    if a.share_period == 0 {
+        return Err("--share-period must be at least 1".into());
+    }
+    bench::validate(&spec)?;
+    let bar = std::io::stderr().is_terminal().then(|| {
+        let b = indicatif::ProgressBar::new(0);
+        b.set_style(
+            indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} episodes, {elapsed} elapsed, eta {eta}")
+                .expect("valid template"),
+        );
+        b
+    });
+    let started = std::time::Instant::now();
+    let (episodes, rows) = bench::run(&spec, &|done, total| {
+        if let Some(b) = &bar {
+            b.set_length(total as u64);
+            b.set_position(done as u64);
+        }
+    })?;
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    print!("{}", bench::format_table(&rows, a.compare_paper));
+    eprintln!("{} episodes in {:.1} s on {threads} threads", episodes.len(), started.elapsed().as_secs_f64());
+    if let Some(path) = &a.json {
+        let doc = serde_json::json!({
+            "command": std::env::args().collect::<Vec<_>>().join(" "),
+            "episodes": episodes,
+            "summary": rows,
+        });
+        std::fs::write(path, serde_json::to_string_pretty(&doc).map_err(|e| e.to_string())?)
+            .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    }
+    if let Some(dir) = &a.plot {
+        std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+        for (name, svg) in chs::plot::bench_charts(&rows) {
+            let p = dir.join(name);
+            std::fs::write(&p, svg).map_err(|e| format!("cannot write {}: {e}", p.display()))?;
+        }
+    }
+    Ok(())
+}
+
+fn run_replan(a: ReplanArgs) -> Result<(), String> {
+    if !(0.0..1.0).contains(&a.density) {
+        return Err(format!("--density must be in [0, 1), got {}", a.density));
+    }
+    let mut results = Vec::new();
+    println!("{:>6} {:>5} {:>7} {:>6} {:>7} {:>12} {:>12} {:>12} {:>8}", "size", "dens", "changes", "trials", "path", "dstar_init", "dstar_rep", "astar", "ratio");
+    for &size in &a.size {
+        for &k in &a.changes {
+            let r = bench::replan_experiment(size, a.density, k, a.trials, a.seed, a.on_path)?;
+            println!(
+                "{:>6} {:>5.2} {:>7} {:>6} {:>7} {:>12} {:>12.1} {:>12.1} {:>8.1}",
+                r.size, r.density, r.changes, r.trials, r.path_length, r.dstar_initial_expansions, r.dstar_mean_expansions, r.astar_mean_expansions, r.ratio
+            );
+            results.push(r);
+        }
+    }
+    if let Some(p) = &a.json {
+        std::fs::write(p, serde_json::to_string_pretty(&results).map_err(|e| e.to_string())?)
+            .map_err(|e| format!("cannot write {}: {e}", p.display()))?;
+    }
+    Ok(())
+}

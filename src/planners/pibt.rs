@@ -1,0 +1,349 @@
+//! PIBT: Priority Inheritance with Backtracking (Okumura et al., 2022).
+//!
+//! Full-information and centralised: one collision-free joint step for the whole fleet,
+//! computed from true distance tables. It is the quality reference of `chs bench` and the
+//! expert that the learned policy imitates. Following and rotations are part of its
+//! output; swaps and vertex conflicts never are.
+
+use crate::grid::{Grid, Passability, UNREACHABLE};
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+const NONE: u32 = u32::MAX;
+/// Marks a cell kept free for one step (an agent pushed its occupant away to move in later).
+const PHANTOM: u32 = u32::MAX - 1;
+
+/// Which moves into a currently occupied cell the executor can carry out, so that PIBT
+/// proposes only joint moves that the collision system will not refuse.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum FollowRule {
+    /// Following and rotations (the `soft` collision system; a real fleet's controller).
+    #[default]
+    Any,
+    /// Only behind a lower index (the `priority` collision system moves agents in index
+    /// order, so a higher index has not moved yet when a lower one wants its cell).
+    LowerIndexOnly,
+    /// Never into an occupied cell (`block_both`).
+    Never,
+}
+
+impl FollowRule {
+    /// The rule that matches a collision system.
+    pub fn for_collision(c: crate::sim::CollisionSystem) -> Self {
+        match c {
+            crate::sim::CollisionSystem::Soft => FollowRule::Any,
+            crate::sim::CollisionSystem::Priority => FollowRule::LowerIndexOnly,
+            crate::sim::CollisionSystem::BlockBoth => FollowRule::Never,
+        }
+    }
+
+    #[inline]
+    fn allows(self, mover: usize, occupant: usize) -> bool {
+        match self {
+            FollowRule::Any => true,
+            FollowRule::LowerIndexOnly => occupant < mover,
+            FollowRule::Never => false,
+        }
+    }
+}
+
+/// PIBT state for one fleet: distance tables to each goal and the agents' priorities.
+pub struct Pibt {
+    width: u32,
+    goals: Vec<u32>,
+    dist: Vec<Vec<u32>>,
+    priority: Vec<f64>,
+    occ_now: Vec<u32>,
+    occ_next: Vec<u32>,
+    next: Vec<u32>,
+    rng: ChaCha8Rng,
+    rule: FollowRule,
+    swap: bool,
+    phantoms: Vec<u32>,
+}
+
+impl Pibt {
+    /// Builds distance tables (one BFS per goal on the true map).
+    pub fn new(grid: &Grid, goals: &[u32], seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7ab7);
+        let priority = (0..goals.len()).map(|_| rng.random::<f64>()).collect();
+        Pibt {
+            width: grid.dims().width,
+            goals: goals.to_vec(),
+            dist: goals.iter().map(|&g| grid.bfs_distances(g)).collect(),
+            priority,
+            occ_now: vec![NONE; grid.len()],
+            occ_next: vec![NONE; grid.len()],
+            next: vec![NONE; goals.len()],
+            rng,
+            rule: FollowRule::Any,
+            swap: true,
+            phantoms: Vec::new(),
+        }
+    }
+
+    /// Turns the swap technique on or off (on by default).
+    pub fn with_swap(mut self, swap: bool) -> Self {
+        self.swap = swap;
+        self
+    }
+
+    /// Restricts following to what the executor can carry out.
+    pub fn with_rule(mut self, rule: FollowRule) -> Self {
+        self.rule = rule;
+        self
+    }
+
+    /// Agent `i`'s goal (`None` for an agent this PIBT does not know yet).
+    pub fn goal(&self, i: usize) -> Option<u32> {
+        self.goals.get(i).copied()
+    }
+
+    /// Gives agent `i` a new goal (agents beyond the current fleet are added).
+    pub fn set_goal(&mut self, grid: &Grid, i: usize, goal: u32) {
+        while self.goals.len() <= i {
+            self.goals.push(goal);
+            self.dist.push(Vec::new());
+            let eps = self.rng.random::<f64>();
+            self.priority.push(eps);
+            self.next.push(NONE);
+        }
+        self.goals[i] = goal;
+        self.dist[i] = grid.bfs_distances(goal);
+    }
+
+    /// Recomputes every distance table after the true map changed.
+    pub fn refresh_distances(&mut self, grid: &Grid) {
+        for (d, &g) in self.dist.iter_mut().zip(&self.goals) {
+            *d = grid.bfs_distances(g);
+        }
+    }
+
+    /// True distance from `cell` to agent `i`'s goal.
+    pub fn distance(&self, i: usize, cell: u32) -> u32 {
+        self.dist[i][cell as usize]
+    }
+
+    /// One joint step: `next[i]` for every active agent (inactive agents keep `pos[i]`).
+    pub fn step(&mut self, grid: &Grid, pos: &[u32], active: &[bool]) -> Vec<u32> {
+        let n = pos.len();
+        let mut order: Vec<usize> = (0..n).filter(|&i| active[i]).collect();
+        for &i in &order {
+            if pos[i] == self.goals[i] {
+                self.priority[i] -= self.priority[i].floor();
+            } else {
+                self.priority[i] += 1.0;
+            }
+            self.occ_now[pos[i] as usize] = i as u32;
+            self.next[i] = NONE;
+        }
+        order.sort_by(|&a, &b| self.priority[b].total_cmp(&self.priority[a]));
+        for &i in &order {
+            if self.next[i] == NONE {
+                self.plan(grid, pos, i);
+            }
+        }
+        let out: Vec<u32> = (0..n)
+            .map(|i| if active[i] { self.next[i] } else { pos[i] })
+            .collect();
+        for &i in &order {
+            self.occ_now[pos[i] as usize] = NONE;
+            self.occ_next[self.next[i] as usize] = NONE;
+        }
+        for c in self.phantoms.drain(..) {
+            self.occ_next[c as usize] = NONE;
+        }
+        out
+    }
+
+    fn plan(&mut self, grid: &Grid, pos: &[u32], i: usize) -> bool {
+        let here = pos[i];
+        let dims = grid.dims();
+        let mut cands: Vec<u32> = Vec::with_capacity(5);
+        cands.push(here);
+        for v in dims.neighbors(here) {
+            if !grid.is_blocked(v) {
+                cands.push(v);
+            }
+        }
+        cands.shuffle(&mut self.rng);
+        let dist = &self.dist[i];
+        let occ_now = &self.occ_now;
+        // Closer to the goal first; among equals, prefer cells nobody stands on.
+        cands.sort_by_key(|&c| (dist[c as usize], occ_now[c as usize] != NONE && c != here));
+        // The swap technique (Okumura, LaCAM3): when the agent in the way must come through
+        // here and cannot step aside, move away instead and pull it along.
+        let swap_with = if self.swap { self.swap_partner(grid, pos, i, cands[0]) } else { None };
+        if swap_with.is_some() {
+            cands.reverse();
+        }
+        for (k, &c) in cands.iter().enumerate() {
+            if self.occ_next[c as usize] != NONE {
+                continue;
+            }
+            let j = self.occ_now[c as usize];
+            if j != NONE && j as usize != i {
+                if self.next[j as usize] == here {
+                    continue; // a swap conflict
+                }
+                if !self.rule.allows(i, j as usize) {
+                    // The executor would refuse to let i follow j this step. If nobody needs
+                    // i's cell, i waits and pushes j away now, keeping c free so that i can
+                    // move in at the next step.
+                    if self.occ_next[here as usize] == NONE && self.next[j as usize] == NONE {
+                        self.occ_next[here as usize] = i as u32;
+                        self.next[i] = here;
+                        self.occ_next[c as usize] = PHANTOM;
+                        self.phantoms.push(c);
+                        self.plan(grid, pos, j as usize);
+                        return true;
+                    }
+                    continue;
+                }
+            }
+            self.occ_next[c as usize] = i as u32;
+            self.next[i] = c;
+            if j != NONE && c != here && self.next[j as usize] == NONE && !self.plan(grid, pos, j as usize) {
+                continue;
+            }
+            if let Some(j) = swap_with {
+                if k == 0 && self.next[j] == NONE && self.occ_next[here as usize] == NONE {
+                    self.occ_next[here as usize] = j as u32;
+                    self.next[j] = here;
+                }
+            }
+            return true;
+        }
+        self.occ_next[here as usize] = i as u32;
+        self.next[i] = here;
+        false
+    }
+
+    fn degree(grid: &Grid, v: u32) -> usize {
+        grid.dims().neighbors(v).into_iter().filter(|&u| !grid.is_blocked(u)).count()
+    }
+
+    /// Walks a corridor from `puller` away from `pusher` while it has no branch. Returns
+    /// `Some(true)` when a branch (two or more ways on) is found, `Some(false)` at a dead
+    /// end, and `None` when `keep_going(pusher, puller)` stops the walk first.
+    fn corridor_walk(
+        &self,
+        grid: &Grid,
+        mut pusher: u32,
+        mut puller: u32,
+        mut keep_going: impl FnMut(u32, u32) -> bool,
+    ) -> Option<bool> {
+        let dims = grid.dims();
+        let mut guard = 0;
+        while keep_going(pusher, puller) {
+            guard += 1;
+            if guard > dims.len() {
+                return None;
+            }
+            let mut n = 0;
+            let mut tmp = puller;
+            for u in dims.neighbors(puller) {
+                if grid.is_blocked(u) || u == pusher {
+                    continue;
+                }
+                let k = self.occ_now[u as usize];
+                if Self::degree(grid, u) == 1 && k != NONE && self.goals[k as usize] == u {
+                    continue;
+                }
+                n += 1;
+                tmp = u;
+            }
+            if n >= 2 {
+                return Some(true);
+            }
+            if n == 0 {
+                return Some(false);
+            }
+            pusher = puller;
+            puller = tmp;
+        }
+        None
+    }
+
+    fn swap_partner(&self, grid: &Grid, pos: &[u32], i: usize, best: u32) -> Option<usize> {
+        let j = self.occ_now[best as usize];
+        if j == NONE || j as usize == i || self.next[j as usize] != NONE {
+            return None;
+        }
+        let j = j as usize;
+        let (di, dj) = (&self.dist[i], &self.dist[j]);
+        // Required: along the corridor ahead, j cannot get out of i's way.
+        let required = {
+            let (mut vp, mut vq) = (pos[i], pos[j]);
+            let mut last = (vp, vq);
+            let r = self.corridor_walk(grid, vp, vq, |a, b| {
+                last = (a, b);
+                di[b as usize] < di[a as usize]
+            });
+            if r == Some(true) {
+                false
+            } else {
+                (vp, vq) = last;
+                dj[vp as usize] < dj[vq as usize] && (di[vp as usize] == 0 || di[vq as usize] < di[vp as usize])
+            }
+        };
+        if !required {
+            return None;
+        }
+        // Possible: behind i there is a branch where the pair can pass.
+        let origin = pos[i];
+        let possible = self.corridor_walk(grid, pos[j], origin, |_, b| b != pos[j]) == Some(true);
+        possible.then_some(j)
+    }
+
+    /// Whether any agent's goal is unreachable on the true map (diagnostics).
+    pub fn has_unreachable_goal(&self, pos: &[u32], active: &[bool]) -> bool {
+        (0..pos.len()).any(|i| active[i] && self.dist[i][pos[i] as usize] == UNREACHABLE)
+    }
+
+    pub fn width(&self) -> u32 {
+        self.width
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::maps::Instance;
+    use std::collections::HashSet;
+
+    #[test]
+    fn steps_are_collision_free_and_reach_goals() {
+        for seed in 0..10 {
+            let inst = Instance::random(20, 0.2, 32, seed).unwrap();
+            let g = &inst.grid;
+            let mut pos: Vec<u32> = inst.starts.iter().map(|c| g.idx(*c)).collect();
+            let goals: Vec<u32> = inst.goals.iter().map(|c| g.idx(*c)).collect();
+            let mut active = vec![true; pos.len()];
+            let mut p = Pibt::new(g, &goals, seed);
+            for _ in 0..256 {
+                let next = p.step(g, &pos, &active);
+                let live: Vec<usize> = (0..pos.len()).filter(|&i| active[i]).collect();
+                let cells: HashSet<u32> = live.iter().map(|&i| next[i]).collect();
+                assert_eq!(cells.len(), live.len(), "vertex conflict");
+                for &a in &live {
+                    assert!(g.dims().manhattan(pos[a], next[a]) <= 1);
+                    for &b in &live {
+                        assert!(a == b || !(next[a] == pos[b] && next[b] == pos[a]), "swap");
+                    }
+                }
+                pos = next;
+                for i in 0..pos.len() {
+                    if pos[i] == goals[i] {
+                        active[i] = false;
+                    }
+                }
+                if active.iter().all(|a| !a) {
+                    break;
+                }
+            }
+            assert!(active.iter().all(|a| !a), "seed {seed}: PIBT left agents behind");
+        }
+    }
+}

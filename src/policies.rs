@@ -1,0 +1,348 @@
+//! Fleet policies behind one trait: what the hybrid controller, `chs bench` and the
+//! service call once per step to turn the fleet's observations into a joint action.
+//!
+//! - `dstar`: incremental D* Lite per agent on its knowledge; waits when the next cell
+//!   holds a visible agent.
+//! - `astar-replan`: A* from scratch per agent per step, which is what the CHS authors'
+//!   Python code does in effect (their D* Lite is reset before every call).
+//! - `pibt`: full-information centralised PIBT, collision-free by construction: the
+//!   quality reference and the expert the learned policy imitates.
+
+use crate::grid::{Action, Cell, Dims, Grid};
+use crate::knowledge::{Delta, FleetKnowledge, ShareConfig, Traffic};
+use crate::planners::{AStar, DStarLite, FollowRule, Pibt};
+use crate::sim::FleetObs;
+use serde::{Deserialize, Serialize};
+
+/// The policies `chs bench --policy` accepts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum PolicyKind {
+    Dstar,
+    AstarReplan,
+    Pibt,
+}
+
+impl PolicyKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            PolicyKind::Dstar => "dstar",
+            PolicyKind::AstarReplan => "astar-replan",
+            PolicyKind::Pibt => "pibt",
+        }
+    }
+}
+
+/// Counters a policy reports after (or during) an episode.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PolicyStats {
+    /// Search nodes expanded by the planners.
+    pub expansions: u64,
+    /// Shared-map traffic.
+    pub traffic: Traffic,
+    /// Bytes of planner and knowledge state at the time of the call.
+    pub memory_bytes: u64,
+}
+
+/// A policy for a whole fleet.
+pub trait FleetPolicy: Send {
+    fn name(&self) -> &'static str;
+    /// Fills `actions` (one per agent of `obs`; inactive agents get `Wait`).
+    fn act(&mut self, obs: &FleetObs, actions: &mut Vec<Action>);
+    /// The true map changed (dynamic obstacles). Only full-information policies and the
+    /// `full` knowledge mode use this; the others discover changes by observing.
+    fn map_changed(&mut self, _changes: &[(Cell, bool)]) {}
+    fn stats(&self) -> PolicyStats;
+}
+
+/// What a policy is built from.
+pub struct PolicySetup<'a> {
+    pub dims: Dims,
+    /// The executor's collision system: full-information planners propose only moves it
+    /// carries out.
+    pub collision: crate::sim::CollisionSystem,
+    pub agents: usize,
+    pub share: ShareConfig,
+    /// The map known up front: required by `full` knowledge and by `pibt`.
+    pub known: Option<&'a Grid>,
+    pub seed: u64,
+}
+
+/// Builds the policy `kind`.
+pub fn make(kind: PolicyKind, setup: &PolicySetup) -> Result<Box<dyn FleetPolicy>, String> {
+    Ok(match kind {
+        PolicyKind::Dstar => Box::new(DStarPolicy::new(setup)?),
+        PolicyKind::AstarReplan => Box::new(AStarReplanPolicy::new(setup)?),
+        PolicyKind::Pibt => Box::new(PibtPolicy::new(setup)?),
+    })
+}
+
+/// Per-agent D* Lite over the fleet's knowledge. Also the D* Lite half of the hybrid.
+pub struct DStarFleet {
+    dims: Dims,
+    pub knowledge: FleetKnowledge,
+    planners: Vec<Option<DStarLite>>,
+    retired_expansions: u64,
+}
+
+impl DStarFleet {
+    pub fn new(setup: &PolicySetup) -> Result<Self, String> {
+        Ok(DStarFleet {
+            dims: setup.dims,
+            knowledge: FleetKnowledge::new(setup.share, setup.dims, setup.agents, setup.known)?,
+            planners: (0..setup.agents).map(|_| None).collect(),
+            retired_expansions: 0,
+        })
+    }
+
+    /// Fuses this step's observations (own sensing, then the share round).
+    pub fn observe(&mut self, obs: &FleetObs) {
+        while self.knowledge.agents() < obs.len() {
+            self.knowledge.add_agent();
+            self.planners.push(None);
+        }
+        self.knowledge.observe(obs);
+        self.knowledge.share(obs.step, &obs.positions, &obs.active);
+    }
+
+    /// Brings agent `i`'s plan up to date and returns its next cell, or `None` when its
+    /// goal is unreachable on its knowledge.
+    pub fn plan(&mut self, i: usize, pos: Cell, goal: Cell) -> Option<Cell> {
+        let (p, g) = (self.dims.idx(pos), self.dims.idx(goal));
+        let planner = self.planners[i].get_or_insert_with(|| DStarLite::new(self.dims, p, g));
+        if planner.goal() != g {
+            planner.set_goal(g);
+        }
+        planner.move_to(p);
+        let changes = self.knowledge.take_changes(i);
+        let view = self.knowledge.view(i);
+        planner.notify_changed(view, &changes);
+        let next = planner.compute(view).and_then(|_| planner.next_step(view));
+        self.knowledge.return_buffer(i, changes);
+        next.map(|n| self.dims.cell(n))
+    }
+
+    /// The current planned path of agent `i` (for display), at most `max_len` cells.
+    pub fn path(&self, i: usize, max_len: usize) -> Vec<Cell> {
+        match &self.planners[i] {
+            Some(p) => p
+                .path(self.knowledge.view(i), max_len)
+                .into_iter()
+                .map(|c| self.dims.cell(c))
+                .collect(),
+            None => Vec::new(),
+        }
+    }
+
+    /// Frees agent `i`'s planner (it arrived or left).
+    pub fn retire(&mut self, i: usize) {
+        if let Some(p) = self.planners[i].take() {
+            self.retired_expansions += p.expansions();
+        }
+    }
+
+    pub fn stats(&self) -> PolicyStats {
+        let live = self.planners.iter().flatten();
+        PolicyStats {
+            expansions: self.retired_expansions + live.clone().map(|p| p.expansions()).sum::<u64>(),
+            traffic: self.knowledge.traffic(),
+            memory_bytes: (self.knowledge.bytes() + live.map(|p| p.memory_bytes()).sum::<usize>()) as u64,
+        }
+    }
+
+    fn map_changed(&mut self, step: u32, changes: &[(Cell, bool)]) {
+        if self.knowledge.config().mode == crate::knowledge::KnowledgeMode::Full {
+            let deltas: Vec<Delta> = changes
+                .iter()
+                .map(|&(c, b)| Delta { cell: self.dims.idx(c), blocked: b })
+                .collect();
+            self.knowledge.report(step, &deltas);
+        }
+    }
+}
+
+/// Turns a planned next cell into an action, waiting when a visible agent stands there.
+fn action_towards(obs: &FleetObs, i: usize, next: Option<Cell>) -> Action {
+    match next {
+        Some(n) if n != obs.positions[i] && !obs.sees_agent_at(i, n) => {
+            Action::between(obs.positions[i], n).unwrap_or(Action::Wait)
+        }
+        _ => Action::Wait,
+    }
+}
+
+/// `dstar`: every agent follows its own incremental D* Lite plan.
+pub struct DStarPolicy {
+    fleet: DStarFleet,
+    step: u32,
+}
+
+impl DStarPolicy {
+    pub fn new(setup: &PolicySetup) -> Result<Self, String> {
+        Ok(DStarPolicy {
+            fleet: DStarFleet::new(setup)?,
+            step: 0,
+        })
+    }
+}
+
+impl FleetPolicy for DStarPolicy {
+    fn name(&self) -> &'static str {
+        "dstar"
+    }
+    fn act(&mut self, obs: &FleetObs, actions: &mut Vec<Action>) {
+        self.step = obs.step;
+        self.fleet.observe(obs);
+        actions.clear();
+        for i in 0..obs.len() {
+            if !obs.active[i] {
+                self.fleet.retire(i);
+                actions.push(Action::Wait);
+                continue;
+            }
+            let next = self.fleet.plan(i, obs.positions[i], obs.goals[i]);
+            actions.push(action_towards(obs, i, next));
+        }
+    }
+    fn map_changed(&mut self, changes: &[(Cell, bool)]) {
+        self.fleet.map_changed(self.step, changes);
+    }
+    fn stats(&self) -> PolicyStats {
+        self.fleet.stats()
+    }
+}
+
+/// `astar-replan`: A* from scratch for every agent at every step.
+pub struct AStarReplanPolicy {
+    dims: Dims,
+    knowledge: FleetKnowledge,
+    astar: AStar,
+    step: u32,
+}
+
+impl AStarReplanPolicy {
+    pub fn new(setup: &PolicySetup) -> Result<Self, String> {
+        Ok(AStarReplanPolicy {
+            dims: setup.dims,
+            knowledge: FleetKnowledge::new(setup.share, setup.dims, setup.agents, setup.known)?,
+            astar: AStar::default(),
+            step: 0,
+        })
+    }
+}
+
+impl FleetPolicy for AStarReplanPolicy {
+    fn name(&self) -> &'static str {
+        "astar-replan"
+    }
+    fn act(&mut self, obs: &FleetObs, actions: &mut Vec<Action>) {
+        self.step = obs.step;
+        while self.knowledge.agents() < obs.len() {
+            self.knowledge.add_agent();
+        }
+        self.knowledge.observe(obs);
+        self.knowledge.share(obs.step, &obs.positions, &obs.active);
+        actions.clear();
+        for i in 0..obs.len() {
+            let _ = self.knowledge.take_changes(i);
+            if !obs.active[i] {
+                actions.push(Action::Wait);
+                continue;
+            }
+            let (p, g) = (self.dims.idx(obs.positions[i]), self.dims.idx(obs.goals[i]));
+            let next = self
+                .astar
+                .cost_only(self.knowledge.view(i), p, g)
+                .map(|_| self.dims.cell(self.astar.first_step(p, g)));
+            actions.push(action_towards(obs, i, next));
+        }
+    }
+    fn map_changed(&mut self, changes: &[(Cell, bool)]) {
+        if self.knowledge.config().mode == crate::knowledge::KnowledgeMode::Full {
+            let deltas: Vec<Delta> = changes
+                .iter()
+                .map(|&(c, b)| Delta { cell: self.dims.idx(c), blocked: b })
+                .collect();
+            self.knowledge.report(self.step, &deltas);
+        }
+    }
+    fn stats(&self) -> PolicyStats {
+        PolicyStats {
+            expansions: self.astar.expansions,
+            traffic: self.knowledge.traffic(),
+            memory_bytes: self.knowledge.bytes() as u64,
+        }
+    }
+}
+
+/// `pibt`: full-information PIBT on the true map.
+pub struct PibtPolicy {
+    grid: Grid,
+    rule: FollowRule,
+    pibt: Option<Pibt>,
+    seed: u64,
+    pos: Vec<u32>,
+}
+
+impl PibtPolicy {
+    pub fn new(setup: &PolicySetup) -> Result<Self, String> {
+        let grid = setup
+            .known
+            .ok_or("pibt is a full-information policy: it needs the true map")?
+            .clone();
+        Ok(PibtPolicy {
+            grid,
+            rule: FollowRule::Any,
+            pibt: None,
+            seed: setup.seed,
+            pos: Vec::new(),
+        })
+    }
+
+    /// Next cells for every agent (the expert's labels for the learned policy).
+    pub fn next_cells(&mut self, obs: &FleetObs) -> Vec<Cell> {
+        let d = self.grid.dims();
+        let goals: Vec<u32> = obs.goals.iter().map(|c| d.idx(*c)).collect();
+        let pibt = self
+            .pibt
+            .get_or_insert_with(|| Pibt::new(&self.grid, &goals, self.seed).with_rule(self.rule));
+        for (i, &g) in goals.iter().enumerate() {
+            if pibt.goal(i) != Some(g) {
+                pibt.set_goal(&self.grid, i, g);
+            }
+        }
+        self.pos.clear();
+        self.pos.extend(obs.positions.iter().map(|c| d.idx(*c)));
+        pibt.step(&self.grid, &self.pos, &obs.active)
+            .into_iter()
+            .map(|c| d.cell(c))
+            .collect()
+    }
+}
+
+impl FleetPolicy for PibtPolicy {
+    fn name(&self) -> &'static str {
+        "pibt"
+    }
+    fn act(&mut self, obs: &FleetObs, actions: &mut Vec<Action>) {
+        let next = self.next_cells(obs);
+        actions.clear();
+        actions.extend(
+            next.iter()
+                .zip(&obs.positions)
+                .map(|(&n, &p)| Action::between(p, n).unwrap_or(Action::Wait)),
+        );
+    }
+    fn map_changed(&mut self, changes: &[(Cell, bool)]) {
+        for &(c, b) in changes {
+            let i = self.grid.idx(c);
+            self.grid.set_blocked(i, b);
+        }
+        if let Some(p) = self.pibt.as_mut() {
+            p.refresh_distances(&self.grid);
+        }
+    }
+    fn stats(&self) -> PolicyStats {
+        PolicyStats::default()
+    }
+}

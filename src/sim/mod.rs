@@ -1,0 +1,596 @@
+//! A simulator with POGEMA's dynamics: partial observation, `on_target` modes, the three
+//! collision systems, a step limit, and dynamic obstacles scripted between steps.
+//!
+//! The simulator is the "world"; it knows the true map. Policies see only [`FleetObs`]
+//! (unless they are full-information references such as PIBT, which are handed the truth
+//! explicitly).
+
+mod collision;
+mod obs;
+
+pub use collision::{CollisionSystem, Resolver};
+pub use obs::{agent_windows, goal_in_window, obstacle_windows, window_offset, FleetObs};
+
+use crate::grid::{Action, Cell, Dims, Grid};
+use crate::maps::Instance;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+/// What happens when an agent reaches its goal.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum OnTarget {
+    /// The agent leaves the map and never blocks anyone again (the paper's setting).
+    #[default]
+    Finish,
+    /// The agent stays and may move on; success means all agents on their goals at once.
+    Nothing,
+    /// Lifelong: a new goal is drawn in the same connected component.
+    Restart,
+}
+
+/// Simulator settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SimConfig {
+    pub obs_radius: u32,
+    pub on_target: OnTarget,
+    pub collision: CollisionSystem,
+    pub max_steps: u32,
+    /// Seeds the goals drawn in `restart` mode.
+    pub seed: u64,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            obs_radius: 4,
+            on_target: OnTarget::Finish,
+            collision: CollisionSystem::Priority,
+            max_steps: 320,
+            seed: 0,
+        }
+    }
+}
+
+/// The paper's step limit for a map side: 20 -> 256, 40 -> 320, 80 -> 480; other sizes take
+/// the limit of the next listed size, and 6 steps per cell of side beyond 80.
+pub fn default_max_steps(side: u32) -> u32 {
+    match side {
+        0..=20 => 256,
+        21..=40 => 320,
+        41..=80 => 480,
+        s => s.saturating_mul(6),
+    }
+}
+
+/// A scripted change of the true map, applied just before step `step` is planned.
+///
+/// Blocking a cell that an agent stands on is deferred until the cell is free, so that an
+/// obstacle never appears under a robot.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DynamicEvent {
+    pub step: u32,
+    pub cell: Cell,
+    pub blocked: bool,
+}
+
+/// Per-episode results. Field names match the JSON that `chs bench` writes.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeMetrics {
+    pub agents: usize,
+    /// 1 when every agent reached its goal (all at once for `nothing`).
+    pub csr: f64,
+    /// Fraction of agents that reached their goal.
+    pub isr: f64,
+    /// Steps until every agent arrived, or the step limit when not all did (the paper's EL).
+    pub el: u32,
+    /// Mean per-agent arrival step, non-arrived agents counted at the episode's end
+    /// (POGEMA's `ep_length` in `finish` mode).
+    pub mean_arrival: f64,
+    /// Latest arrival step among the agents that arrived.
+    pub makespan: u32,
+    /// Sum of arrival steps (non-arrived agents counted at the episode's end).
+    pub sum_of_costs: u64,
+    /// Vertex conflicts in the joint actions asked for (pairs of agents), before resolution.
+    pub vertex_conflicts: u64,
+    /// Swap conflicts in the joint actions asked for (pairs of agents), before resolution.
+    pub swap_conflicts: u64,
+    /// `vertex_conflicts + swap_conflicts`.
+    pub conflicts: u64,
+    /// Moves refused by the collision system.
+    pub blocked_moves: u64,
+    /// Moves into an obstacle or off the map (turned into waits).
+    pub obstacle_bumps: u64,
+    /// The longest true shortest start-goal distance, agents ignored.
+    pub lower_bound: u32,
+    /// Goals reached (more than `agents` in `restart` mode).
+    pub goals_reached: u64,
+    /// `goals_reached / el` (the lifelong metric).
+    pub throughput: f64,
+}
+
+/// What one step did.
+#[derive(Clone, Debug, Default)]
+pub struct StepOutcome {
+    /// Agents that reached their goal in this step.
+    pub arrived: Vec<usize>,
+    /// Agents that got a new goal (`restart`).
+    pub new_goals: Vec<usize>,
+    /// Dynamic changes applied to the true map after this step: `(cell, blocked)`.
+    pub map_changes: Vec<(Cell, bool)>,
+}
+
+/// The world: true map, agents, clock and counters.
+pub struct Env {
+    cfg: SimConfig,
+    grid: Grid,
+    pos: Vec<u32>,
+    goals: Vec<u32>,
+    active: Vec<bool>,
+    arrival: Vec<Option<u32>>,
+    occ: Vec<u32>,
+    step: u32,
+    events: Vec<DynamicEvent>,
+    next_event: usize,
+    deferred: Vec<DynamicEvent>,
+    resolver: Resolver,
+    want: Vec<u32>,
+    out: Vec<u32>,
+    active_ids: Vec<u32>,
+    labels: Vec<u32>,
+    labels_stale: bool,
+    rng: ChaCha8Rng,
+    m: EpisodeMetrics,
+    claims: Vec<u32>,
+}
+
+const NONE: u32 = u32::MAX;
+
+impl Env {
+    /// Starts an episode. The instance must be valid (see [`Instance::validate`]).
+    pub fn new(inst: &Instance, cfg: SimConfig) -> Result<Env, String> {
+        inst.validate()?;
+        let grid = inst.grid.clone();
+        let n = inst.agents();
+        let pos: Vec<u32> = inst.starts.iter().map(|c| grid.idx(*c)).collect();
+        let goals: Vec<u32> = inst.goals.iter().map(|c| grid.idx(*c)).collect();
+        let lower_bound = pos
+            .iter()
+            .zip(&goals)
+            .map(|(&s, &g)| grid.bfs_distances(g)[s as usize])
+            .max()
+            .unwrap_or(0);
+        let mut occ = vec![NONE; grid.len()];
+        for (i, &p) in pos.iter().enumerate() {
+            occ[p as usize] = i as u32;
+        }
+        let cells = grid.len();
+        let mut env = Env {
+            rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5eed_0f_90a1),
+            cfg,
+            grid,
+            pos,
+            goals,
+            active: vec![true; n],
+            arrival: vec![None; n],
+            occ,
+            step: 0,
+            events: Vec::new(),
+            next_event: 0,
+            deferred: Vec::new(),
+            resolver: Resolver::new(cells),
+            want: vec![0; n],
+            out: vec![0; n],
+            active_ids: Vec::with_capacity(n),
+            labels: Vec::new(),
+            labels_stale: true,
+            m: EpisodeMetrics {
+                agents: n,
+                lower_bound,
+                ..Default::default()
+            },
+            claims: vec![0; cells],
+        };
+        // An agent that starts on its goal has arrived (impossible with valid instances).
+        env.settle_arrivals(&mut StepOutcome::default());
+        Ok(env)
+    }
+
+    /// Scripts dynamic obstacles. Events for steps already past are applied at the next step.
+    pub fn schedule(&mut self, mut events: Vec<DynamicEvent>) -> Result<(), String> {
+        for e in &events {
+            if !self.grid.contains(e.cell) {
+                return Err(format!("dynamic event at step {}: cell {} is outside the map", e.step, e.cell));
+            }
+        }
+        events.sort_by_key(|e| e.step);
+        self.events = events;
+        self.next_event = 0;
+        Ok(())
+    }
+
+    pub fn config(&self) -> &SimConfig {
+        &self.cfg
+    }
+    pub fn grid(&self) -> &Grid {
+        &self.grid
+    }
+    pub fn dims(&self) -> Dims {
+        self.grid.dims()
+    }
+    pub fn step_count(&self) -> u32 {
+        self.step
+    }
+    pub fn agents(&self) -> usize {
+        self.pos.len()
+    }
+    pub fn position(&self, i: usize) -> Cell {
+        self.grid.cell(self.pos[i])
+    }
+    pub fn goal(&self, i: usize) -> Cell {
+        self.grid.cell(self.goals[i])
+    }
+    pub fn is_active(&self, i: usize) -> bool {
+        self.active[i]
+    }
+    pub fn positions(&self) -> Vec<Cell> {
+        self.pos.iter().map(|&p| self.grid.cell(p)).collect()
+    }
+    pub fn goals(&self) -> Vec<Cell> {
+        self.goals.iter().map(|&p| self.grid.cell(p)).collect()
+    }
+
+    /// True when the episode is over: all arrived (`finish`), all on goal (`nothing`), or
+    /// the step limit reached.
+    pub fn is_done(&self) -> bool {
+        self.step >= self.cfg.max_steps || self.all_arrived()
+    }
+
+    fn all_arrived(&self) -> bool {
+        match self.cfg.on_target {
+            OnTarget::Finish => self.active.iter().all(|a| !a),
+            OnTarget::Nothing => self.arrival.iter().all(|a| a.is_some()),
+            OnTarget::Restart => false,
+        }
+    }
+
+    /// Fills `obs` with every agent's current observation.
+    pub fn observe(&self, obs: &mut FleetObs) {
+        obs.radius = self.cfg.obs_radius;
+        obs.step = self.step;
+        obs.dims = Some(self.grid.dims());
+        obs.positions.clear();
+        obs.positions.extend(self.pos.iter().map(|&p| self.grid.cell(p)));
+        obs.goals.clear();
+        obs.goals.extend(self.goals.iter().map(|&p| self.grid.cell(p)));
+        obs.active.clear();
+        obs.active.extend_from_slice(&self.active);
+        obstacle_windows(&self.grid, &obs.positions, obs.radius, &mut obs.obstacles);
+        agent_windows(self.grid.dims(), &self.occ, &obs.positions, obs.radius, &mut obs.agents);
+    }
+
+    /// Executes one joint action (`actions[i]` for agent `i`; inactive agents are ignored).
+    pub fn step(&mut self, actions: &[Action]) -> StepOutcome {
+        assert_eq!(actions.len(), self.pos.len(), "one action per agent");
+        let mut outcome = StepOutcome::default();
+        if self.is_done() {
+            return outcome;
+        }
+        let dims = self.grid.dims();
+        self.active_ids.clear();
+        for i in 0..self.pos.len() {
+            if !self.active[i] {
+                continue;
+            }
+            self.active_ids.push(i as u32);
+            let p = self.pos[i];
+            let t = match dims.step(p, actions[i]) {
+                Some(t) if !self.grid.is_blocked_idx(t) => t,
+                _ => {
+                    self.m.obstacle_bumps += 1;
+                    p
+                }
+            };
+            self.want[i] = t;
+        }
+        self.count_conflicts();
+        self.resolver.resolve(
+            self.cfg.collision,
+            &self.active_ids,
+            &self.pos,
+            &self.want,
+            &mut self.out,
+        );
+        for &a in &self.active_ids {
+            let a = a as usize;
+            if self.want[a] != self.pos[a] && self.out[a] == self.pos[a] {
+                self.m.blocked_moves += 1;
+            }
+            self.occ[self.pos[a] as usize] = NONE;
+        }
+        for &a in &self.active_ids {
+            let a = a as usize;
+            self.pos[a] = self.out[a];
+            debug_assert_eq!(self.occ[self.pos[a] as usize], NONE, "collision system let two agents share a cell");
+            self.occ[self.pos[a] as usize] = a as u32;
+        }
+        self.step += 1;
+        self.settle_arrivals(&mut outcome);
+        self.apply_events(&mut outcome);
+        outcome
+    }
+
+    fn count_conflicts(&mut self) {
+        let mut vertex = 0;
+        let mut swap = 0;
+        for &a in &self.active_ids {
+            let t = self.want[a as usize] as usize;
+            vertex += self.claims[t] as u64;
+            self.claims[t] += 1;
+        }
+        for &a in &self.active_ids {
+            let a = a as usize;
+            self.claims[self.want[a] as usize] = 0;
+            let (p, t) = (self.pos[a], self.want[a]);
+            if t != p {
+                let b = self.occ[t as usize];
+                if b != NONE && (b as usize) > a && self.want[b as usize] == p {
+                    swap += 1;
+                }
+            }
+        }
+        self.m.vertex_conflicts += vertex;
+        self.m.swap_conflicts += swap;
+        self.m.conflicts += vertex + swap;
+    }
+
+    fn settle_arrivals(&mut self, outcome: &mut StepOutcome) {
+        for i in 0..self.pos.len() {
+            if !self.active[i] {
+                continue;
+            }
+            let on_goal = self.pos[i] == self.goals[i];
+            match self.cfg.on_target {
+                OnTarget::Finish if on_goal => {
+                    self.active[i] = false;
+                    self.arrival[i] = Some(self.step);
+                    self.occ[self.pos[i] as usize] = NONE;
+                    self.m.goals_reached += 1;
+                    outcome.arrived.push(i);
+                }
+                OnTarget::Nothing => {
+                    if on_goal && self.arrival[i].is_none() {
+                        self.arrival[i] = Some(self.step);
+                        self.m.goals_reached += 1;
+                        outcome.arrived.push(i);
+                    } else if !on_goal {
+                        self.arrival[i] = None;
+                    }
+                }
+                OnTarget::Restart if on_goal => {
+                    self.m.goals_reached += 1;
+                    if self.arrival[i].is_none() {
+                        self.arrival[i] = Some(self.step);
+                    }
+                    outcome.arrived.push(i);
+                    self.goals[i] = self.draw_goal(i);
+                    outcome.new_goals.push(i);
+                }
+                _ => {}
+            }
+        }
+    }
+
+    /// A new goal for agent `i` in its component: free, not its cell, not another's goal.
+    fn draw_goal(&mut self, i: usize) -> u32 {
+        if self.labels_stale {
+            self.labels = self.grid.components();
+            self.labels_stale = false;
+        }
+        let comp = self.labels[self.pos[i] as usize];
+        let members: Vec<u32> = (0..self.grid.len() as u32)
+            .filter(|&c| self.labels[c as usize] == comp && c != self.pos[i] && !self.goals.contains(&c))
+            .collect();
+        if members.is_empty() {
+            return self.pos[i];
+        }
+        members[self.rng.random_range(0..members.len())]
+    }
+
+    fn apply_events(&mut self, outcome: &mut StepOutcome) {
+        let mut due: Vec<DynamicEvent> = std::mem::take(&mut self.deferred);
+        while self.next_event < self.events.len() && self.events[self.next_event].step <= self.step {
+            due.push(self.events[self.next_event]);
+            self.next_event += 1;
+        }
+        for e in due {
+            let idx = self.grid.idx(e.cell);
+            if e.blocked && self.occ[idx as usize] != NONE {
+                self.deferred.push(e);
+                continue;
+            }
+            if self.grid.is_blocked_idx(idx) != e.blocked {
+                self.grid.set_blocked(idx, e.blocked);
+                self.labels_stale = true;
+                outcome.map_changes.push((e.cell, e.blocked));
+            }
+        }
+    }
+
+    /// The episode's metrics so far (final once [`Env::is_done`]).
+    pub fn metrics(&self) -> EpisodeMetrics {
+        let mut m = self.m.clone();
+        let n = self.pos.len();
+        let arrived = self.arrival.iter().filter(|a| a.is_some()).count();
+        m.isr = if n == 0 { 1.0 } else { arrived as f64 / n as f64 };
+        m.csr = if self.all_arrived() { 1.0 } else { 0.0 };
+        m.el = if self.all_arrived() {
+            self.arrival.iter().flatten().copied().max().unwrap_or(0)
+        } else {
+            self.step
+        };
+        if self.cfg.on_target == OnTarget::Restart {
+            m.csr = 0.0;
+            m.el = self.step;
+        }
+        m.makespan = self.arrival.iter().flatten().copied().max().unwrap_or(0);
+        m.sum_of_costs = self
+            .arrival
+            .iter()
+            .map(|a| a.unwrap_or(self.step) as u64)
+            .sum();
+        m.mean_arrival = if n == 0 { 0.0 } else { m.sum_of_costs as f64 / n as f64 };
+        m.throughput = if self.step == 0 { 0.0 } else { m.goals_reached as f64 / self.step as f64 };
+        m
+    }
+
+    /// True shortest distance from each agent's position to its goal (diagnostics, PIBT).
+    pub fn true_distance(&self, i: usize) -> u32 {
+        let d = self.grid.bfs_distances(self.goals[i]);
+        d[self.pos[i] as usize]
+    }
+}
+
+impl Grid {
+    #[inline]
+    fn is_blocked_idx(&self, idx: u32) -> bool {
+        crate::grid::Passability::is_blocked(self, idx)
+    }
+}
+
+/// Checks that no two active agents share a cell (used by tests and debug builds).
+pub fn no_shared_cells(env: &Env) -> bool {
+    let mut seen = std::collections::HashSet::new();
+    (0..env.agents()).filter(|&i| env.is_active(i)).all(|i| seen.insert(env.position(i)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::maps::parse_ascii;
+
+    fn inst(map: &str, starts: &[(u32, u32)], goals: &[(u32, u32)]) -> Instance {
+        Instance {
+            grid: parse_ascii(map).unwrap(),
+            starts: starts.iter().map(|&(r, c)| Cell::new(r, c)).collect(),
+            goals: goals.iter().map(|&(r, c)| Cell::new(r, c)).collect(),
+        }
+    }
+
+    fn cfg(on_target: OnTarget, collision: CollisionSystem) -> SimConfig {
+        SimConfig {
+            obs_radius: 1,
+            on_target,
+            collision,
+            max_steps: 10,
+            seed: 1,
+        }
+    }
+
+    #[test]
+    fn finish_removes_arrived_agents() {
+        let i = inst(".....\n", &[(0, 0), (0, 2)], &[(0, 1), (0, 4)]);
+        let mut env = Env::new(&i, cfg(OnTarget::Finish, CollisionSystem::Priority)).unwrap();
+        env.step(&[Action::Right, Action::Right]);
+        assert!(!env.is_active(0), "agent 0 arrived and left");
+        // Agent 1 now at 3; agent 0's goal cell is free for anyone.
+        let out = env.step(&[Action::Wait, Action::Right]);
+        assert_eq!(out.arrived, vec![1]);
+        assert!(env.is_done());
+        let m = env.metrics();
+        assert_eq!((m.csr, m.isr, m.el, m.makespan, m.sum_of_costs), (1.0, 1.0, 2, 2, 3));
+        assert_eq!(m.mean_arrival, 1.5);
+        assert_eq!(m.lower_bound, 2);
+    }
+
+    #[test]
+    fn nothing_keeps_agents_and_needs_all_on_goal() {
+        let i = inst("....\n", &[(0, 0), (0, 3)], &[(0, 1), (0, 2)]);
+        let mut env = Env::new(&i, cfg(OnTarget::Nothing, CollisionSystem::Priority)).unwrap();
+        env.step(&[Action::Right, Action::Wait]);
+        assert!(env.is_active(0));
+        assert!(!env.is_done());
+        env.step(&[Action::Right, Action::Left]);
+        // Agent 0 moved off its goal into 2 first (lower index); agent 1 is blocked.
+        assert_eq!(env.position(0), Cell::new(0, 2));
+        assert_eq!(env.metrics().blocked_moves, 1);
+        assert_eq!(env.metrics().isr, 0.0);
+        env.step(&[Action::Left, Action::Wait]);
+        env.step(&[Action::Wait, Action::Left]);
+        assert!(env.is_done());
+        assert_eq!(env.metrics().csr, 1.0);
+    }
+
+    #[test]
+    fn restart_draws_new_goals_in_the_component() {
+        let i = inst("...@.\n", &[(0, 0)], &[(0, 1)]);
+        let mut env = Env::new(&i, cfg(OnTarget::Restart, CollisionSystem::Priority)).unwrap();
+        let out = env.step(&[Action::Right]);
+        assert_eq!(out.new_goals, vec![0]);
+        let g = env.goal(0);
+        assert!(g == Cell::new(0, 0) || g == Cell::new(0, 2), "{g}");
+        assert!(env.is_active(0));
+        assert_eq!(env.metrics().goals_reached, 1);
+    }
+
+    #[test]
+    fn conflicts_are_counted_before_resolution() {
+        // 0 and 1 swap; 2 and 3 both want cell (1,2).
+        let i = inst(
+            "....\n....\n",
+            &[(0, 0), (0, 1), (1, 1), (1, 3)],
+            &[(0, 3), (1, 0), (0, 2), (0, 0)],
+        );
+        let mut env = Env::new(&i, cfg(OnTarget::Finish, CollisionSystem::Soft)).unwrap();
+        env.step(&[Action::Right, Action::Left, Action::Right, Action::Left]);
+        let m = env.metrics();
+        assert_eq!(m.swap_conflicts, 1);
+        assert_eq!(m.vertex_conflicts, 1);
+        assert_eq!(m.blocked_moves, 4);
+        assert!(no_shared_cells(&env));
+    }
+
+    #[test]
+    fn obstacle_bumps_become_waits() {
+        let i = inst(".@\n..\n", &[(0, 0)], &[(1, 1)]);
+        let mut env = Env::new(&i, cfg(OnTarget::Finish, CollisionSystem::Priority)).unwrap();
+        env.step(&[Action::Right]);
+        env.step(&[Action::Up]);
+        assert_eq!(env.position(0), Cell::new(0, 0));
+        assert_eq!(env.metrics().obstacle_bumps, 2);
+    }
+
+    #[test]
+    fn observation_windows_at_the_border() {
+        let i = inst("..@\n...\n", &[(0, 0), (1, 1)], &[(1, 2), (0, 0)]);
+        let env = Env::new(&i, cfg(OnTarget::Finish, CollisionSystem::Priority)).unwrap();
+        let mut o = FleetObs::default();
+        env.observe(&mut o);
+        assert_eq!(o.side(), 3);
+        // Agent 0 at the top-left corner: the top row and left column are outside.
+        assert_eq!(o.obstacle_window(0), &[1, 1, 1, 1, 0, 0, 1, 0, 0]);
+        assert_eq!(o.agent_window(0), &[0, 0, 0, 0, 1, 0, 0, 0, 1]);
+        assert_eq!(o.obstacle_window(1), &[0, 0, 1, 0, 0, 0, 1, 1, 1]);
+        assert_eq!(o.goal_in_window(0), (2, 2));
+        assert!(o.sees_agent_at(0, Cell::new(1, 1)));
+    }
+
+    #[test]
+    fn dynamic_obstacles_wait_for_the_cell_to_clear() {
+        let i = inst("...\n", &[(0, 0)], &[(0, 2)]);
+        let mut env = Env::new(&i, cfg(OnTarget::Finish, CollisionSystem::Priority)).unwrap();
+        env.schedule(vec![
+            DynamicEvent { step: 1, cell: Cell::new(0, 1), blocked: true },
+            DynamicEvent { step: 1, cell: Cell::new(0, 0), blocked: true },
+        ])
+        .unwrap();
+        // The agent moves to (0,1): that block is deferred, (0,0) is blocked behind it.
+        let out = env.step(&[Action::Right]);
+        assert_eq!(out.map_changes, vec![(Cell::new(0, 0), true)]);
+        let out = env.step(&[Action::Right]);
+        assert_eq!(out.map_changes, vec![(Cell::new(0, 1), true)]);
+        assert!(env.grid().blocked_at(Cell::new(0, 1)));
+        assert!(env.is_done());
+    }
+}
