@@ -31,7 +31,7 @@ struct BenchArgs {
     #[arg(long, value_delimiter = ',', default_value = "40")]
     size: Vec<u32>,
     /// Obstacle densities of random maps, each in [0, 1).
-    #[arg(long, value_delimiter = ',', default_value = "0.3")]
+    #[arg(long, value_delimiter = ',', default_value = "0.3", allow_negative_numbers = true)]
     density: Vec<f64>,
     /// Agent counts (instances are nested: the first k agents of the largest).
     #[arg(long, value_delimiter = ',', default_value = "8,16,32,64,128")]
@@ -89,7 +89,7 @@ struct BenchArgs {
 struct ReplanArgs {
     #[arg(long, value_delimiter = ',', default_value = "40,128,512")]
     size: Vec<u32>,
-    #[arg(long, default_value_t = 0.2)]
+    #[arg(long, default_value_t = 0.2, allow_negative_numbers = true)]
     density: f64,
     /// Cells of the current path blocked per trial.
     #[arg(long, value_delimiter = ',', default_value = "1,4,16")]

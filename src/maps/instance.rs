@@ -74,9 +74,14 @@ impl Instance {
     }
 }
 
-/// Places `n` agents on `grid` as POGEMA does: starts distinct free cells, goals distinct
-/// free cells, each goal different from its own start and in the same 4-connected component,
-/// so every instance is solvable when agents are ignored.
+/// Places `n` agents on `grid`: starts distinct free cells, goals distinct free cells, each
+/// goal different from its own start, and all of them inside one 4-connected component (the
+/// largest; ties go to the one whose first cell comes first in row-major order).
+///
+/// POGEMA draws each agent's pair inside *its own* component, so two agents can share a
+/// dead-end pocket where they must pass each other: such an instance cannot be solved by
+/// anyone, and SR measures luck. One component for the whole fleet removes those traps
+/// (a corridor of the big component still needs agents to give way, which is the point).
 ///
 /// Agents are drawn one after another from one random stream, so instances are nested:
 /// the first `k` agents of an `n`-agent placement are the `k`-agent placement.
@@ -90,66 +95,53 @@ impl Instance {
 /// ```
 pub fn place_agents(grid: &Grid, n: usize, seed: u64) -> Result<(Vec<Cell>, Vec<Cell>), String> {
     let labels = grid.components();
-    let ncomp = labels
-        .iter()
-        .filter(|l| **l != UNREACHABLE)
-        .max()
-        .map_or(0, |m| *m as usize + 1);
-    let mut members: Vec<Vec<u32>> = vec![Vec::new(); ncomp];
-    for (i, l) in labels.iter().enumerate() {
-        if *l != UNREACHABLE {
-            members[*l as usize].push(i as u32);
+    let mut sizes: Vec<usize> = Vec::new();
+    for l in labels.iter().filter(|l| **l != UNREACHABLE) {
+        let l = *l as usize;
+        if sizes.len() <= l {
+            sizes.resize(l + 1, 0);
         }
+        sizes[l] += 1;
     }
-    // Cells where a start can go: free and in a component with at least two cells.
-    let candidates: Vec<u32> = (0..grid.len() as u32)
-        .filter(|&i| labels[i as usize] != UNREACHABLE && members[labels[i as usize] as usize].len() >= 2)
-        .collect();
+    // The largest component; `max_by_key` keeps the last maximum, so scan in reverse.
+    let Some(big) = (0..sizes.len()).rev().max_by_key(|&l| sizes[l]) else {
+        return Err("cannot place agents: the map has no free cell".into());
+    };
+    let cells: Vec<u32> = (0..grid.len() as u32).filter(|&i| labels[i as usize] == big as u32).collect();
+    if n > 0 && (cells.len() < 2 || n > cells.len()) {
+        return Err(format!(
+            "cannot place {n} agents: the largest connected area has {} free cells, and each agent needs a distinct start and a distinct goal",
+            cells.len()
+        ));
+    }
     let mut used_start = vec![false; grid.len()];
     let mut used_goal = vec![false; grid.len()];
-    // Free goal slots left per component, to detect impossibility without endless retries.
-    let mut goal_room: Vec<usize> = members.iter().map(|m| m.len()).collect();
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x9e37_79b9_7f4a_7c15);
     let mut starts = Vec::with_capacity(n);
     let mut goals = Vec::with_capacity(n);
-    let mut starts_left = candidates.len();
     for agent in 0..n {
-        let mut placed = false;
-        for _attempt in 0..10_000 {
-            if starts_left == 0 {
-                break;
+        let s = loop {
+            let s = cells[rng.random_range(0..cells.len())];
+            if !used_start[s as usize] {
+                break s;
             }
-            let s = candidates[rng.random_range(0..candidates.len())];
-            if used_start[s as usize] {
-                continue;
-            }
-            let comp = labels[s as usize] as usize;
-            // Room for a goal other than s itself.
-            let room = goal_room[comp] - usize::from(!used_goal[s as usize]);
-            if room == 0 {
-                continue;
-            }
-            let cells = &members[comp];
-            let g = loop {
-                let g = cells[rng.random_range(0..cells.len())];
-                if g != s && !used_goal[g as usize] {
-                    break g;
-                }
-            };
-            used_start[s as usize] = true;
-            used_goal[g as usize] = true;
-            starts_left -= 1;
-            goal_room[comp] -= 1;
-            starts.push(grid.cell(s));
-            goals.push(grid.cell(g));
-            placed = true;
-            break;
+        };
+        // With every start distinct and n <= |cells|, a goal != s that no one took exists
+        // unless all other cells are goals already.
+        let free_goals = cells.len() - agent - usize::from(!used_goal[s as usize]);
+        if free_goals == 0 {
+            return Err(format!("cannot place agent {agent}: no free goal cell left in the connected area"));
         }
-        if !placed {
-            return Err(format!(
-                "cannot place agent {agent}: the map has room for only {agent} agents with distinct starts and goals"
-            ));
-        }
+        let g = loop {
+            let g = cells[rng.random_range(0..cells.len())];
+            if g != s && !used_goal[g as usize] {
+                break g;
+            }
+        };
+        used_start[s as usize] = true;
+        used_goal[g as usize] = true;
+        starts.push(grid.cell(s));
+        goals.push(grid.cell(g));
     }
     Ok((starts, goals))
 }
@@ -171,10 +163,21 @@ mod tests {
     }
 
     #[test]
+    fn one_component_for_the_whole_fleet() {
+        for seed in 0..20 {
+            let inst = Instance::random(40, 0.3, 128, seed).unwrap();
+            let labels = inst.grid.components();
+            let l = labels[inst.grid.idx(inst.starts[0]) as usize];
+            assert!(inst.starts.iter().chain(&inst.goals).all(|c| labels[inst.grid.idx(*c) as usize] == l));
+        }
+    }
+
+    #[test]
     fn overfull_maps_are_refused() {
         let g = crate::maps::parse_ascii("..@\n@@@\n").unwrap();
         assert!(place_agents(&g, 1, 0).is_ok());
         let e = place_agents(&g, 3, 0).unwrap_err();
-        assert!(e.contains("room for only"), "{e}");
+        assert!(e.contains("has 2 free cells"), "{e}");
+        assert!(place_agents(&crate::maps::parse_ascii("@@\n").unwrap(), 1, 0).is_err());
     }
 }

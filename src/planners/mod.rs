@@ -5,6 +5,7 @@
 
 mod astar;
 mod dstar;
+pub mod lacam;
 mod pibt;
 
 pub use astar::{AStar, AStarResult};

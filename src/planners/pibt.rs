@@ -60,7 +60,46 @@ pub struct Pibt {
     rng: ChaCha8Rng,
     rule: FollowRule,
     swap: bool,
+    rotations: bool,
     phantoms: Vec<u32>,
+}
+
+/// Turns every rotation in the joint move `pos -> next` (a cycle of agents, each moving
+/// into the cell that the next one leaves) into waits. That stays conflict-free: a cell of
+/// the cycle was wanted only by its predecessor in the cycle. Returns whether any was found.
+fn break_rotations(next: &mut [u32], pos: &[u32], live: &[bool]) -> bool {
+    let n = pos.len();
+    let at: std::collections::HashMap<u32, usize> = (0..n).filter(|&i| live[i]).map(|i| (pos[i], i)).collect();
+    // 0 unvisited, 1 on the current walk, 2 done.
+    let mut state = vec![0u8; n];
+    let mut found = false;
+    for s in (0..n).filter(|&i| live[i]) {
+        let mut walk = Vec::new();
+        let mut i = s;
+        loop {
+            if state[i] == 2 {
+                break;
+            }
+            if state[i] == 1 {
+                let from = walk.iter().position(|&k| k == i).expect("on the walk");
+                for &k in &walk[from..] {
+                    next[k] = pos[k];
+                }
+                found = true;
+                break;
+            }
+            state[i] = 1;
+            walk.push(i);
+            match at.get(&next[i]) {
+                Some(&j) if j != i && next[i] != pos[i] => i = j,
+                _ => break,
+            }
+        }
+        for k in walk {
+            state[k] = 2;
+        }
+    }
+    found
 }
 
 impl Pibt {
@@ -79,6 +118,7 @@ impl Pibt {
             rng,
             rule: FollowRule::Any,
             swap: true,
+            rotations: true,
             phantoms: Vec::new(),
         }
     }
@@ -155,6 +195,87 @@ impl Pibt {
             self.occ_next[c as usize] = NONE;
         }
         out
+    }
+
+    /// LaCAM's configuration generator: one joint step from `pos` for the `live` agents in
+    /// priority `order`, with `constraints` (agent, cell) fixed first. `None` when the
+    /// constraints cannot be met without a conflict.
+    pub fn generate(
+        &mut self,
+        grid: &Grid,
+        pos: &[u32],
+        live: &[bool],
+        order: &[usize],
+        constraints: &[(usize, u32)],
+    ) -> Option<Vec<u32>> {
+        let n = pos.len();
+        for i in (0..n).filter(|&i| live[i]) {
+            self.occ_now[pos[i] as usize] = i as u32;
+            self.next[i] = NONE;
+        }
+        let mut ok = true;
+        for &(i, v) in constraints {
+            let j = self.occ_now[v as usize];
+            let adjacent = v == pos[i] || grid.dims().manhattan(v, pos[i]) == 1;
+            if !adjacent
+                || grid.is_blocked(v)
+                || self.occ_next[v as usize] != NONE
+                || (j != NONE && j as usize != i && (self.next[j as usize] == pos[i] || !self.rule.allows(i, j as usize)))
+            {
+                ok = false;
+                break;
+            }
+            self.occ_next[v as usize] = i as u32;
+            self.next[i] = v;
+        }
+        if ok {
+            for &i in order {
+                if self.next[i] == NONE && !self.plan(grid, pos, i) {
+                    ok = false;
+                    break;
+                }
+            }
+        }
+        let out: Vec<u32> = (0..n).map(|i| if live[i] { self.next[i] } else { pos[i] }).collect();
+        for i in (0..n).filter(|&i| live[i]) {
+            self.occ_now[pos[i] as usize] = NONE;
+            if self.next[i] != NONE {
+                self.occ_next[self.next[i] as usize] = NONE;
+            }
+        }
+        for c in self.phantoms.drain(..) {
+            self.occ_next[c as usize] = NONE;
+        }
+        if !ok || out.iter().zip(live).any(|(&c, &l)| l && c == NONE) {
+            return None;
+        }
+        // Constrained agents may leave an unplanned agent nowhere to go: check the result.
+        let mut seen = std::collections::HashMap::with_capacity(n);
+        for i in (0..n).filter(|&i| live[i]) {
+            if seen.insert(out[i], i).is_some() {
+                return None;
+            }
+        }
+        for i in (0..n).filter(|&i| live[i]) {
+            if let Some(&j) = seen.get(&pos[i]) {
+                if j != i && out[i] == pos[j] {
+                    return None;
+                }
+            }
+        }
+        let mut out = out;
+        if !self.rotations {
+            break_rotations(&mut out, pos, live);
+        }
+        Some(out)
+    }
+
+    /// Allows or forbids rotations (cycles of agents each moving into the next one's cell)
+    /// in [`Pibt::generate`]: executors that move agents one at a time (`priority`,
+    /// `block_both`) can never carry one out.
+    pub fn with_rotations(mut self, allowed: bool) -> Self {
+        self.rotations = allowed;
+        self
     }
 
     fn plan(&mut self, grid: &Grid, pos: &[u32], i: usize) -> bool {

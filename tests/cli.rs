@@ -1,0 +1,71 @@
+//! The `chs` binary on bad and good input: bad input exits non-zero with a message that
+//! names the problem, never a panic.
+
+use std::process::Command;
+
+fn chs(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_chs")).args(args).output().expect("runs");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn assert_clean_failure(args: &[&str], needle: &str) {
+    let (code, _, err) = chs(args);
+    assert_ne!(code, 0, "{args:?} should fail");
+    assert!(err.contains(needle), "{args:?}: stderr {err:?} should mention {needle:?}");
+    assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
+}
+
+#[test]
+fn bad_input_is_refused_clearly() {
+    assert_clean_failure(&["bench", "--policy", "magic"], "magic");
+    assert_clean_failure(&["bench", "--density", "1.5", "--seeds", "1"], "density");
+    assert_clean_failure(&["bench", "--density", "-0.1", "--seeds", "1"], "density");
+    assert_clean_failure(&["bench", "--map", "/nonexistent/x.map"], "cannot read map");
+    assert_clean_failure(&["bench", "--seeds", "0"], "--seeds");
+    assert_clean_failure(&["bench", "--agents", "0"], "--agents");
+    assert_clean_failure(&["bench", "--share-period", "0", "--seeds", "1"], "share");
+    assert_clean_failure(&["bench-replan", "--density", "2"], "density");
+}
+
+#[test]
+fn malformed_map_names_the_line() {
+    let dir = std::env::temp_dir().join(format!("chs-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let map = dir.join("bad.map");
+    std::fs::write(&map, "type octile\nheight 2\nwidth 3\nmap\n...\n.x.\n").unwrap();
+    assert_clean_failure(&["bench", "--map", map.to_str().unwrap()], "line 6");
+    let good = dir.join("good.map");
+    std::fs::write(&good, "type octile\nheight 2\nwidth 3\nmap\n...\n...\n").unwrap();
+    let scen = dir.join("bad.scen");
+    std::fs::write(&scen, "version 1\n0\tgood.map\t3\t2\t9\t0\t1\t1\t1\n").unwrap();
+    assert_clean_failure(&["bench", "--map", good.to_str().unwrap(), "--scen", scen.to_str().unwrap()], "line 2");
+}
+
+#[test]
+fn a_small_bench_runs_and_writes_json_and_charts() {
+    let dir = std::env::temp_dir().join(format!("chs-cli-ok-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let json = dir.join("out.json");
+    let plots = dir.join("plots");
+    let (code, out, err) = chs(&[
+        "bench", "--size", "16", "--density", "0.2", "--agents", "4,8", "--seeds", "3", "--policy", "dstar,pibt",
+        "--json", json.to_str().unwrap(), "--plot", plots.to_str().unwrap(), "--compare-paper",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("dstar") && out.contains("pibt"), "{out}");
+    let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(doc["episodes"].as_array().unwrap().len(), 12);
+    let row = &doc["summary"][0];
+    for key in [
+        "size", "density", "agents", "policy", "knowledge", "collision", "episodes", "sr", "sr_ci95", "isr", "el",
+        "mean_arrival", "lower_bound", "conflicts", "traffic_cells", "plan_ms_per_step",
+    ] {
+        assert!(!row[key].is_null(), "summary row lacks {key}: {row}");
+    }
+    let charts: Vec<_> = std::fs::read_dir(&plots).unwrap().collect();
+    assert_eq!(charts.len(), 2, "SR and EL charts");
+}
