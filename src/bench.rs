@@ -5,7 +5,10 @@ use crate::grid::{Action, Grid};
 use crate::knowledge::{ShareConfig, Traffic};
 use crate::maps::{place_agents, Instance, ScenEntry};
 use crate::policies::{self, PolicyKind, PolicySetup};
-use crate::sim::{default_max_steps, CollisionSystem, DynamicEvent, EpisodeMetrics, Env, FleetObs, OnTarget, SimConfig};
+use crate::sim::{
+    default_max_steps, CollisionSystem, DynamicEvent, Env, EpisodeMetrics, FleetObs, OnTarget,
+    SimConfig,
+};
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
@@ -15,7 +18,10 @@ use std::time::Instant;
 #[derive(Clone, Debug)]
 pub enum MapSource {
     /// POGEMA-style random maps of every listed side and density.
-    Random { sizes: Vec<u32>, densities: Vec<f64> },
+    Random {
+        sizes: Vec<u32>,
+        densities: Vec<f64>,
+    },
     /// One map file; agents from a scenario (in file order) or placed by seed.
     File {
         name: String,
@@ -158,7 +164,13 @@ pub fn run_episode(
     let steps = env.step_count();
     let mut stats = pol.stats();
     stats.memory_bytes = stats.memory_bytes.max(mem);
-    Ok((env.metrics(), steps, total / steps.max(1) as f64, worst, stats))
+    Ok((
+        env.metrics(),
+        steps,
+        total / steps.max(1) as f64,
+        worst,
+        stats,
+    ))
 }
 
 /// Random dynamic obstacles for one episode: `per_step` free cells (not starts or goals)
@@ -171,7 +183,9 @@ pub fn random_events(inst: &Instance, per_step: u32, steps: u32, seed: u64) -> V
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xd1ce);
     let d = inst.grid.dims();
     let reserved: std::collections::HashSet<_> = inst.starts.iter().chain(&inst.goals).collect();
-    let mut blocked: Vec<bool> = (0..d.len() as u32).map(|i| crate::grid::Passability::is_blocked(&inst.grid, i)).collect();
+    let mut blocked: Vec<bool> = (0..d.len() as u32)
+        .map(|i| crate::grid::Passability::is_blocked(&inst.grid, i))
+        .collect();
     let mut events = Vec::new();
     for step in 1..steps {
         for _ in 0..per_step {
@@ -181,7 +195,11 @@ pub fn random_events(inst: &Instance, per_step: u32, steps: u32, seed: u64) -> V
             }
             let i = d.idx(c) as usize;
             blocked[i] = !blocked[i];
-            events.push(DynamicEvent { step, cell: c, blocked: blocked[i] });
+            events.push(DynamicEvent {
+                step,
+                cell: c,
+                blocked: blocked[i],
+            });
         }
     }
     events
@@ -242,11 +260,18 @@ fn instance(spec: &BenchSpec, job: &Job) -> Result<Instance, String> {
                             job.agents
                         ));
                     }
-                    entries[..job.agents].iter().map(|e| (e.start, e.goal)).unzip()
+                    entries[..job.agents]
+                        .iter()
+                        .map(|e| (e.start, e.goal))
+                        .unzip()
                 }
                 None => place_agents(grid, job.agents, job.seed)?,
             };
-            Ok(Instance { grid: grid.clone(), starts, goals })
+            Ok(Instance {
+                grid: grid.clone(),
+                starts,
+                goals,
+            })
         }
     }
 }
@@ -286,7 +311,8 @@ pub fn run(
     let jobs = jobs(spec);
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<Result<EpisodeRecord, String>>>> = Mutex::new(vec![None; jobs.len()]);
+    let results: Mutex<Vec<Option<Result<EpisodeRecord, String>>>> =
+        Mutex::new(vec![None; jobs.len()]);
     std::thread::scope(|scope| {
         for _ in 0..spec.threads.max(1) {
             scope.spawn(|| loop {
@@ -303,7 +329,12 @@ pub fn run(
         }
     });
     let mut records = Vec::with_capacity(jobs.len());
-    for r in results.into_inner().expect("threads joined").into_iter().flatten() {
+    for r in results
+        .into_inner()
+        .expect("threads joined")
+        .into_iter()
+        .flatten()
+    {
         records.push(r?);
     }
     let summary = summarise(&records);
@@ -312,7 +343,9 @@ pub fn run(
 
 fn run_job(spec: &BenchSpec, job: &Job) -> Result<EpisodeRecord, String> {
     let inst = instance(spec, job)?;
-    let max_steps = spec.max_steps.unwrap_or_else(|| default_max_steps(job.size));
+    let max_steps = spec
+        .max_steps
+        .unwrap_or_else(|| default_max_steps(job.size));
     let sim = SimConfig {
         obs_radius: spec.obs_radius,
         on_target: spec.on_target,
@@ -321,7 +354,8 @@ fn run_job(spec: &BenchSpec, job: &Job) -> Result<EpisodeRecord, String> {
         seed: job.seed,
     };
     let events = random_events(&inst, spec.dynamic_per_step, max_steps, job.seed);
-    let (metrics, steps, plan_ms, worst, stats) = run_episode(&inst, sim, job.policy, spec.share, events)?;
+    let (metrics, steps, plan_ms, worst, stats) =
+        run_episode(&inst, sim, job.policy, spec.share, events)?;
     Ok(EpisodeRecord {
         map: job.map.clone(),
         size: job.size,
@@ -360,8 +394,16 @@ pub fn summarise(records: &[EpisodeRecord]) -> Vec<SummaryRow> {
     let mut rows: Vec<SummaryRow> = Vec::new();
     let mut groups: Vec<(String, u64, usize, String, Vec<&EpisodeRecord>)> = Vec::new();
     for r in records {
-        let key = (r.map.clone(), r.density.to_bits(), r.agents, r.policy.clone());
-        match groups.iter_mut().find(|g| (g.0.clone(), g.1, g.2, g.3.clone()) == key) {
+        let key = (
+            r.map.clone(),
+            r.density.to_bits(),
+            r.agents,
+            r.policy.clone(),
+        );
+        match groups
+            .iter_mut()
+            .find(|g| (g.0.clone(), g.1, g.2, g.3.clone()) == key)
+        {
             Some(g) => g.4.push(r),
             None => groups.push((key.0, key.1, key.2, key.3, vec![r])),
         }
@@ -394,10 +436,19 @@ pub fn summarise(records: &[EpisodeRecord]) -> Vec<SummaryRow> {
             traffic_cells: mean(&|r| r.traffic.cells_sent as f64),
             traffic_bytes: mean(&|r| r.traffic.bytes_sent as f64),
             full_sync_bytes: mean(&|r| r.traffic.full_sync_bytes as f64),
-            expansions_per_step: g.iter().map(|r| r.expansions as f64).sum::<f64>() / total_steps.max(1.0),
-            plan_ms_per_step: g.iter().map(|r| r.plan_ms_per_step * r.steps as f64).sum::<f64>() / total_steps.max(1.0),
+            expansions_per_step: g.iter().map(|r| r.expansions as f64).sum::<f64>()
+                / total_steps.max(1.0),
+            plan_ms_per_step: g
+                .iter()
+                .map(|r| r.plan_ms_per_step * r.steps as f64)
+                .sum::<f64>()
+                / total_steps.max(1.0),
             plan_ms_max_step: g.iter().map(|r| r.plan_ms_max_step).fold(0.0, f64::max),
-            paper: if first.map.starts_with("random-") { paper_cell(first.size, first.density, first.agents) } else { None },
+            paper: if first.map.starts_with("random-") {
+                paper_cell(first.size, first.density, first.agents)
+            } else {
+                None
+            },
         });
     }
     rows
@@ -409,23 +460,79 @@ pub fn paper_cell(size: u32, density: f64, agents: usize) -> Option<PaperCell> {
         return None;
     }
     let col = [8, 16, 32, 64, 128].iter().position(|&a| a == agents)?;
-    let d = [0.0, 0.15, 0.30].iter().position(|&x| (x - density).abs() < 1e-9)?;
+    let d = [0.0, 0.15, 0.30]
+        .iter()
+        .position(|&x| (x - density).abs() < 1e-9)?;
     // [density][algorithm: CHS, SCRIMP, DHC][agents] = (SR, EL)
     const T: [[[(f64, f64); 5]; 3]; 3] = [
         [
-            [(1.0, 45.50), (1.0, 52.73), (1.0, 58.09), (1.0, 64.07), (1.0, 69.13)],
-            [(1.0, 45.44), (1.0, 50.71), (1.0, 55.83), (1.0, 60.79), (1.0, 67.82)],
-            [(1.0, 47.76), (1.0, 56.14), (1.0, 59.62), (1.0, 64.36), (1.0, 68.87)],
+            [
+                (1.0, 45.50),
+                (1.0, 52.73),
+                (1.0, 58.09),
+                (1.0, 64.07),
+                (1.0, 69.13),
+            ],
+            [
+                (1.0, 45.44),
+                (1.0, 50.71),
+                (1.0, 55.83),
+                (1.0, 60.79),
+                (1.0, 67.82),
+            ],
+            [
+                (1.0, 47.76),
+                (1.0, 56.14),
+                (1.0, 59.62),
+                (1.0, 64.36),
+                (1.0, 68.87),
+            ],
         ],
         [
-            [(1.0, 50.34), (1.0, 55.21), (1.0, 61.74), (1.0, 68.40), (0.98, 85.85)],
-            [(1.0, 47.74), (1.0, 52.70), (1.0, 58.33), (1.0, 64.00), (1.0, 74.11)],
-            [(0.99, 59.36), (1.0, 61.92), (0.99, 70.17), (1.0, 72.67), (0.99, 85.24)],
+            [
+                (1.0, 50.34),
+                (1.0, 55.21),
+                (1.0, 61.74),
+                (1.0, 68.40),
+                (0.98, 85.85),
+            ],
+            [
+                (1.0, 47.74),
+                (1.0, 52.70),
+                (1.0, 58.33),
+                (1.0, 64.00),
+                (1.0, 74.11),
+            ],
+            [
+                (0.99, 59.36),
+                (1.0, 61.92),
+                (0.99, 70.17),
+                (1.0, 72.67),
+                (0.99, 85.24),
+            ],
         ],
         [
-            [(1.0, 85.04), (0.99, 95.86), (0.97, 105.19), (0.99, 131.70), (0.94, 207.51)],
-            [(1.0, 55.57), (1.0, 62.08), (1.0, 71.95), (0.94, 112.83), (0.51, 235.94)],
-            [(0.99, 64.37), (0.99, 73.11), (1.0, 83.80), (0.96, 127.63), (0.76, 221.88)],
+            [
+                (1.0, 85.04),
+                (0.99, 95.86),
+                (0.97, 105.19),
+                (0.99, 131.70),
+                (0.94, 207.51),
+            ],
+            [
+                (1.0, 55.57),
+                (1.0, 62.08),
+                (1.0, 71.95),
+                (0.94, 112.83),
+                (0.51, 235.94),
+            ],
+            [
+                (0.99, 64.37),
+                (0.99, 73.11),
+                (1.0, 83.80),
+                (0.96, 127.63),
+                (0.76, 221.88),
+            ],
         ],
     ];
     let t = &T[d];
@@ -443,10 +550,26 @@ pub fn paper_cell(size: u32, density: f64, agents: usize) -> Option<PaperCell> {
 pub fn format_table(rows: &[SummaryRow], compare_paper: bool) -> String {
     let mut s = format!(
         "{:<16} {:>5} {:>6} {:<12} {:>4} {:>5} {:>13} {:>6} {:>7} {:>7} {:>6} {:>9} {:>10} {:>9}",
-        "map", "dens", "agents", "policy", "eps", "SR", "SR 95% CI", "ISR", "el", "mean_ar", "LB", "conflicts", "traffic", "ms/step"
+        "map",
+        "dens",
+        "agents",
+        "policy",
+        "eps",
+        "SR",
+        "SR 95% CI",
+        "ISR",
+        "el",
+        "mean_ar",
+        "LB",
+        "conflicts",
+        "traffic",
+        "ms/step"
     );
     if compare_paper {
-        s.push_str(&format!(" {:>13} {:>13} {:>13}", "paper CHS", "SCRIMP", "DHC"));
+        s.push_str(&format!(
+            " {:>13} {:>13} {:>13}",
+            "paper CHS", "SCRIMP", "DHC"
+        ));
     }
     s.push('\n');
     for r in rows {
@@ -507,7 +630,10 @@ mod tests {
     #[test]
     fn small_run_produces_rows() {
         let spec = BenchSpec {
-            source: MapSource::Random { sizes: vec![12], densities: vec![0.1] },
+            source: MapSource::Random {
+                sizes: vec![12],
+                densities: vec![0.1],
+            },
             agents: vec![2, 4],
             seeds: 3,
             first_seed: 0,
@@ -553,7 +679,14 @@ pub struct ReplanResult {
 ///
 /// With `on_path`, every changed cell is a cell of the current path that becomes blocked
 /// (the hardest case for the repair: the plan is always invalidated).
-pub fn replan_experiment(size: u32, density: f64, changes: usize, trials: usize, seed: u64, on_path: bool) -> Result<ReplanResult, String> {
+pub fn replan_experiment(
+    size: u32,
+    density: f64,
+    changes: usize,
+    trials: usize,
+    seed: u64,
+    on_path: bool,
+) -> Result<ReplanResult, String> {
     use crate::grid::{Passability, UNREACHABLE};
     use crate::planners::{AStar, DStarLite};
     use rand::{Rng, SeedableRng};
@@ -566,7 +699,11 @@ pub fn replan_experiment(size: u32, density: f64, changes: usize, trials: usize,
     for l in labels.iter().filter(|l| **l != UNREACHABLE) {
         *counts.entry(*l).or_insert(0usize) += 1;
     }
-    let big = counts.into_iter().max_by_key(|&(l, n)| (n, std::cmp::Reverse(l))).ok_or("the map has no free cell")?.0;
+    let big = counts
+        .into_iter()
+        .max_by_key(|&(l, n)| (n, std::cmp::Reverse(l)))
+        .ok_or("the map has no free cell")?
+        .0;
     let start = (0..d.len() as u32)
         .filter(|&i| labels[i as usize] == big)
         .min_by_key(|&i| d.cell(i).row + d.cell(i).col)
@@ -594,8 +731,10 @@ pub fn replan_experiment(size: u32, density: f64, changes: usize, trials: usize,
         while changed.len() < changes {
             let p = d.cell(path[rng.random_range(1..path.len())]);
             let spread = if on_path { 0 } else { 2 };
-            let r = (p.row as i64 + rng.random_range(-spread..=spread)).clamp(0, d.height as i64 - 1) as u32;
-            let c = (p.col as i64 + rng.random_range(-spread..=spread)).clamp(0, d.width as i64 - 1) as u32;
+            let r = (p.row as i64 + rng.random_range(-spread..=spread))
+                .clamp(0, d.height as i64 - 1) as u32;
+            let c = (p.col as i64 + rng.random_range(-spread..=spread)).clamp(0, d.width as i64 - 1)
+                as u32;
             let cell = d.idx(crate::grid::Cell::new(r, c));
             if cell != pos && cell != goal && !changed.contains(&cell) {
                 changed.push(cell);

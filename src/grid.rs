@@ -29,7 +29,9 @@ impl Cell {
 
     /// Chebyshev distance, which decides whether a cell is inside an observation window.
     pub fn chebyshev(self, other: Cell) -> u32 {
-        self.row.abs_diff(other.row).max(self.col.abs_diff(other.col))
+        self.row
+            .abs_diff(other.row)
+            .max(self.col.abs_diff(other.col))
     }
 }
 

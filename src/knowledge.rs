@@ -267,7 +267,12 @@ pub struct FleetKnowledge {
 impl FleetKnowledge {
     /// Knowledge for `agents` agents on a `dims` map. `known` is the map given up front:
     /// required for `full` mode, ignored otherwise.
-    pub fn new(cfg: ShareConfig, dims: Dims, agents: usize, known: Option<&Grid>) -> Result<Self, String> {
+    pub fn new(
+        cfg: ShareConfig,
+        dims: Dims,
+        agents: usize,
+        known: Option<&Grid>,
+    ) -> Result<Self, String> {
         if cfg.period == 0 {
             return Err("share period must be at least 1".into());
         }
@@ -437,6 +442,8 @@ impl FleetKnowledge {
 
     /// At share rounds (every `period` steps) agents broadcast their outboxes to the shared
     /// map and then consume every batch since their cursor that they can hear.
+    // Agent indices address several parallel arrays here; iterators would obscure that.
+    #[allow(clippy::needless_range_loop)]
     pub fn share(&mut self, step: u32, positions: &[Cell], active: &[bool]) {
         if self.cfg.mode != KnowledgeMode::Shared || step % self.cfg.period != 0 {
             return;
@@ -487,7 +494,11 @@ impl FleetKnowledge {
 
     /// Bytes held by all agents' knowledge.
     pub fn bytes(&self) -> usize {
-        self.memories.iter().chain(&self.views).map(|k| k.bytes()).sum::<usize>()
+        self.memories
+            .iter()
+            .chain(&self.views)
+            .map(|k| k.bytes())
+            .sum::<usize>()
             + self.shared.log.capacity() * std::mem::size_of::<Delta>()
     }
 }
@@ -500,7 +511,10 @@ mod tests {
 
     #[test]
     fn learn_reports_flips_only_for_passability() {
-        let mut k = Knowledge::unknown(Dims { width: 4, height: 1 });
+        let mut k = Knowledge::unknown(Dims {
+            width: 4,
+            height: 1,
+        });
         assert_eq!(k.learn(1, false), Learned::Confirmed);
         assert_eq!(k.learn(1, false), Learned::Nothing);
         assert_eq!(k.learn(2, true), Learned::Flipped);
@@ -516,8 +530,19 @@ mod tests {
             starts: vec![Cell::new(0, 2), Cell::new(0, 17)],
             goals: vec![Cell::new(0, 3), Cell::new(0, 16)],
         };
-        let env = Env::new(&inst, SimConfig { obs_radius: 2, ..Default::default() }).unwrap();
-        let cfg = ShareConfig { mode, period: 1, range };
+        let env = Env::new(
+            &inst,
+            SimConfig {
+                obs_radius: 2,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let cfg = ShareConfig {
+            mode,
+            period: 1,
+            range,
+        };
         let fk = FleetKnowledge::new(cfg, inst.grid.dims(), 2, Some(&inst.grid)).unwrap();
         (env, fk)
     }
@@ -534,7 +559,11 @@ mod tests {
         fk.share(0, &obs.positions, &obs.active);
         assert_eq!(fk.view(0).state(19), CellState::Blocked);
         assert_eq!(fk.take_changes(0), vec![19]);
-        assert_eq!(fk.memory(0).state(19), CellState::Unknown, "memory holds own sightings only");
+        assert_eq!(
+            fk.memory(0).state(19),
+            CellState::Unknown,
+            "memory holds own sightings only"
+        );
         let t = fk.traffic();
         // Each agent sees 5 cells (window of radius 2, one row, all inside the map).
         assert_eq!(t.cells_sent, 10);
@@ -567,7 +596,13 @@ mod tests {
         assert_eq!(fk.traffic(), Traffic::default());
         let (_, mut full) = fleet(KnowledgeMode::Full, None);
         assert_eq!(full.view(1).state(0), CellState::Blocked);
-        full.report(3, &[Delta { cell: 5, blocked: true }]);
+        full.report(
+            3,
+            &[Delta {
+                cell: 5,
+                blocked: true,
+            }],
+        );
         assert_eq!(full.take_changes(0), vec![5]);
         assert_eq!(full.take_changes(1), vec![5]);
     }

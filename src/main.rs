@@ -11,7 +11,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "chs", version, about = "Cooperative hybrid multi-agent pathfinding on shared exploration maps")]
+#[command(
+    name = "chs",
+    version,
+    about = "Cooperative hybrid multi-agent pathfinding on shared exploration maps"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -31,7 +35,12 @@ struct BenchArgs {
     #[arg(long, value_delimiter = ',', default_value = "40")]
     size: Vec<u32>,
     /// Obstacle densities of random maps, each in [0, 1).
-    #[arg(long, value_delimiter = ',', default_value = "0.3", allow_negative_numbers = true)]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "0.3",
+        allow_negative_numbers = true
+    )]
     density: Vec<f64>,
     /// Agent counts (instances are nested: the first k agents of the largest).
     #[arg(long, value_delimiter = ',', default_value = "8,16,32,64,128")]
@@ -128,17 +137,28 @@ fn read(path: &PathBuf, what: &str) -> Result<String, String> {
 fn run_bench(a: BenchArgs) -> Result<(), String> {
     let source = match &a.map {
         Some(path) => {
-            let grid = chs::maps::parse_any(&read(path, "map")?).map_err(|e| format!("{}: {e}", path.display()))?;
+            let grid = chs::maps::parse_any(&read(path, "map")?)
+                .map_err(|e| format!("{}: {e}", path.display()))?;
             let scen = match &a.scen {
-                Some(p) => Some(chs::maps::parse_scen(&read(p, "scenario")?, Some(&grid)).map_err(|e| format!("{}: {e}", p.display()))?),
+                Some(p) => Some(
+                    chs::maps::parse_scen(&read(p, "scenario")?, Some(&grid))
+                        .map_err(|e| format!("{}: {e}", p.display()))?,
+                ),
                 None => None,
             };
-            let name = path.file_stem().map_or("map".into(), |s| s.to_string_lossy().into_owned());
+            let name = path
+                .file_stem()
+                .map_or("map".into(), |s| s.to_string_lossy().into_owned());
             MapSource::File { name, grid, scen }
         }
-        None => MapSource::Random { sizes: a.size.clone(), densities: a.density.clone() },
+        None => MapSource::Random {
+            sizes: a.size.clone(),
+            densities: a.density.clone(),
+        },
     };
-    let threads = a.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let threads = a
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let spec = BenchSpec {
         source,
         agents: a.agents.clone(),
@@ -146,7 +166,11 @@ fn run_bench(a: BenchArgs) -> Result<(), String> {
         first_seed: a.first_seed,
         max_steps: a.max_steps,
         policies: a.policy.clone(),
-        share: ShareConfig { mode: a.knowledge, period: a.share_period, range: a.comm_range },
+        share: ShareConfig {
+            mode: a.knowledge,
+            period: a.share_period,
+            range: a.comm_range,
+        },
         collision: a.collision,
         obs_radius: a.obs_radius,
         on_target: a.on_target,
@@ -160,8 +184,10 @@ fn run_bench(a: BenchArgs) -> Result<(), String> {
     let bar = std::io::stderr().is_terminal().then(|| {
         let b = indicatif::ProgressBar::new(0);
         b.set_style(
-            indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} episodes, {elapsed} elapsed, eta {eta}")
-                .expect("valid template"),
+            indicatif::ProgressStyle::with_template(
+                "{bar:40} {pos}/{len} episodes, {elapsed} elapsed, eta {eta}",
+            )
+            .expect("valid template"),
         );
         b
     });
@@ -176,18 +202,26 @@ fn run_bench(a: BenchArgs) -> Result<(), String> {
         b.finish_and_clear();
     }
     print!("{}", bench::format_table(&rows, a.compare_paper));
-    eprintln!("{} episodes in {:.1} s on {threads} threads", episodes.len(), started.elapsed().as_secs_f64());
+    eprintln!(
+        "{} episodes in {:.1} s on {threads} threads",
+        episodes.len(),
+        started.elapsed().as_secs_f64()
+    );
     if let Some(path) = &a.json {
         let doc = serde_json::json!({
             "command": std::env::args().collect::<Vec<_>>().join(" "),
             "episodes": episodes,
             "summary": rows,
         });
-        std::fs::write(path, serde_json::to_string_pretty(&doc).map_err(|e| e.to_string())?)
-            .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        std::fs::write(
+            path,
+            serde_json::to_string_pretty(&doc).map_err(|e| e.to_string())?,
+        )
+        .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
     }
     if let Some(dir) = &a.plot {
-        std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+        std::fs::create_dir_all(dir)
+            .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
         for (name, svg) in chs::plot::bench_charts(&rows) {
             let p = dir.join(name);
             std::fs::write(&p, svg).map_err(|e| format!("cannot write {}: {e}", p.display()))?;
@@ -201,20 +235,34 @@ fn run_replan(a: ReplanArgs) -> Result<(), String> {
         return Err(format!("--density must be in [0, 1), got {}", a.density));
     }
     let mut results = Vec::new();
-    println!("{:>6} {:>5} {:>7} {:>6} {:>7} {:>12} {:>12} {:>12} {:>8}", "size", "dens", "changes", "trials", "path", "dstar_init", "dstar_rep", "astar", "ratio");
+    println!(
+        "{:>6} {:>5} {:>7} {:>6} {:>7} {:>12} {:>12} {:>12} {:>8}",
+        "size", "dens", "changes", "trials", "path", "dstar_init", "dstar_rep", "astar", "ratio"
+    );
     for &size in &a.size {
         for &k in &a.changes {
             let r = bench::replan_experiment(size, a.density, k, a.trials, a.seed, a.on_path)?;
             println!(
                 "{:>6} {:>5.2} {:>7} {:>6} {:>7} {:>12} {:>12.1} {:>12.1} {:>8.1}",
-                r.size, r.density, r.changes, r.trials, r.path_length, r.dstar_initial_expansions, r.dstar_mean_expansions, r.astar_mean_expansions, r.ratio
+                r.size,
+                r.density,
+                r.changes,
+                r.trials,
+                r.path_length,
+                r.dstar_initial_expansions,
+                r.dstar_mean_expansions,
+                r.astar_mean_expansions,
+                r.ratio
             );
             results.push(r);
         }
     }
     if let Some(p) = &a.json {
-        std::fs::write(p, serde_json::to_string_pretty(&results).map_err(|e| e.to_string())?)
-            .map_err(|e| format!("cannot write {}: {e}", p.display()))?;
+        std::fs::write(
+            p,
+            serde_json::to_string_pretty(&results).map_err(|e| e.to_string())?,
+        )
+        .map_err(|e| format!("cannot write {}: {e}", p.display()))?;
     }
     Ok(())
 }

@@ -11,16 +11,34 @@ pub struct Series {
     pub dashed: bool,
 }
 
-const COLORS: [&str; 8] = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf"];
+const COLORS: [&str; 8] = [
+    "#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf",
+];
 
 /// A line chart with a log2 x axis (agent counts) and a linear y axis.
-pub fn line_chart(title: &str, x_label: &str, y_label: &str, series: &[Series], y_range: Option<(f64, f64)>) -> String {
+pub fn line_chart(
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+    y_range: Option<(f64, f64)>,
+) -> String {
     let (w, h, ml, mr, mt, mb) = (640.0, 400.0, 60.0, 160.0, 40.0, 50.0);
-    let xs: Vec<f64> = series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).collect();
-    let ys: Vec<f64> = series.iter().flat_map(|s| s.points.iter().map(|p| p.1)).collect();
-    let (xmin, xmax) = xs.iter().fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
+    let xs: Vec<f64> = series
+        .iter()
+        .flat_map(|s| s.points.iter().map(|p| p.0))
+        .collect();
+    let ys: Vec<f64> = series
+        .iter()
+        .flat_map(|s| s.points.iter().map(|p| p.1))
+        .collect();
+    let (xmin, xmax) = xs
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
     let (ymin, ymax) = y_range.unwrap_or_else(|| {
-        let (a, b) = ys.iter().fold((f64::MAX, f64::MIN), |(a, b), &y| (a.min(y), b.max(y)));
+        let (a, b) = ys
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(a, b), &y| (a.min(y), b.max(y)));
         (0.0f64.min(a), if b > 0.0 { b * 1.1 } else { 1.0 })
     });
     let lx = |x: f64| x.max(1.0).log2();
@@ -28,38 +46,106 @@ pub fn line_chart(title: &str, x_label: &str, y_label: &str, series: &[Series], 
     let px = |x: f64| ml + (lx(x) - lxmin) / (lxmax - lxmin) * (w - ml - mr);
     let py = |y: f64| h - mb - (y - ymin) / (ymax - ymin).max(1e-9) * (h - mt - mb);
     let mut s = String::new();
-    let _ = write!(s, r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12"><rect width="100%" height="100%" fill="white"/>"#);
-    let _ = write!(s, r#"<text x="{}" y="22" font-size="15" text-anchor="middle">{}</text>"#, (w - mr + ml) / 2.0, esc(title));
-    let _ = write!(s, r#"<line x1="{ml}" y1="{}" x2="{}" y2="{}" stroke="black"/><line x1="{ml}" y1="{mt}" x2="{ml}" y2="{}" stroke="black"/>"#, h - mb, w - mr, h - mb, h - mb);
+    let _ = write!(
+        s,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12"><rect width="100%" height="100%" fill="white"/>"#
+    );
+    let _ = write!(
+        s,
+        r#"<text x="{}" y="22" font-size="15" text-anchor="middle">{}</text>"#,
+        (w - mr + ml) / 2.0,
+        esc(title)
+    );
+    let _ = write!(
+        s,
+        r#"<line x1="{ml}" y1="{}" x2="{}" y2="{}" stroke="black"/><line x1="{ml}" y1="{mt}" x2="{ml}" y2="{}" stroke="black"/>"#,
+        h - mb,
+        w - mr,
+        h - mb,
+        h - mb
+    );
     for i in 0..=4 {
         let y = ymin + (ymax - ymin) * i as f64 / 4.0;
-        let _ = write!(s, r##"<line x1="{ml}" y1="{0}" x2="{1}" y2="{0}" stroke="#ddd"/><text x="{2}" y="{3}" text-anchor="end">{4:.2}</text>"##, py(y), w - mr, ml - 6.0, py(y) + 4.0, y);
+        let _ = write!(
+            s,
+            r##"<line x1="{ml}" y1="{0}" x2="{1}" y2="{0}" stroke="#ddd"/><text x="{2}" y="{3}" text-anchor="end">{4:.2}</text>"##,
+            py(y),
+            w - mr,
+            ml - 6.0,
+            py(y) + 4.0,
+            y
+        );
     }
     let mut ticks: Vec<f64> = xs.clone();
     ticks.sort_by(f64::total_cmp);
     ticks.dedup();
     for x in ticks {
-        let _ = write!(s, r#"<text x="{}" y="{}" text-anchor="middle">{}</text>"#, px(x), h - mb + 18.0, x);
+        let _ = write!(
+            s,
+            r#"<text x="{}" y="{}" text-anchor="middle">{}</text>"#,
+            px(x),
+            h - mb + 18.0,
+            x
+        );
     }
-    let _ = write!(s, r#"<text x="{}" y="{}" text-anchor="middle">{}</text>"#, (w - mr + ml) / 2.0, h - 10.0, esc(x_label));
-    let _ = write!(s, r#"<text x="16" y="{}" text-anchor="middle" transform="rotate(-90 16 {})">{}</text>"#, h / 2.0, h / 2.0, esc(y_label));
+    let _ = write!(
+        s,
+        r#"<text x="{}" y="{}" text-anchor="middle">{}</text>"#,
+        (w - mr + ml) / 2.0,
+        h - 10.0,
+        esc(x_label)
+    );
+    let _ = write!(
+        s,
+        r#"<text x="16" y="{}" text-anchor="middle" transform="rotate(-90 16 {})">{}</text>"#,
+        h / 2.0,
+        h / 2.0,
+        esc(y_label)
+    );
     for (k, ser) in series.iter().enumerate() {
         let c = COLORS[k % COLORS.len()];
-        let pts: Vec<String> = ser.points.iter().map(|&(x, y)| format!("{:.1},{:.1}", px(x), py(y))).collect();
-        let dash = if ser.dashed { r#" stroke-dasharray="6 4""# } else { "" };
-        let _ = write!(s, r#"<polyline fill="none" stroke="{c}" stroke-width="2"{dash} points="{}"/>"#, pts.join(" "));
+        let pts: Vec<String> = ser
+            .points
+            .iter()
+            .map(|&(x, y)| format!("{:.1},{:.1}", px(x), py(y)))
+            .collect();
+        let dash = if ser.dashed {
+            r#" stroke-dasharray="6 4""#
+        } else {
+            ""
+        };
+        let _ = write!(
+            s,
+            r#"<polyline fill="none" stroke="{c}" stroke-width="2"{dash} points="{}"/>"#,
+            pts.join(" ")
+        );
         for &(x, y) in &ser.points {
-            let _ = write!(s, r#"<circle cx="{:.1}" cy="{:.1}" r="3" fill="{c}"/>"#, px(x), py(y));
+            let _ = write!(
+                s,
+                r#"<circle cx="{:.1}" cy="{:.1}" r="3" fill="{c}"/>"#,
+                px(x),
+                py(y)
+            );
         }
         let ly = mt + 18.0 * k as f64;
-        let _ = write!(s, r#"<line x1="{}" y1="{ly}" x2="{}" y2="{ly}" stroke="{c}" stroke-width="2"{dash}/><text x="{}" y="{}">{}</text>"#, w - mr + 10.0, w - mr + 30.0, w - mr + 35.0, ly + 4.0, esc(&ser.label));
+        let _ = write!(
+            s,
+            r#"<line x1="{}" y1="{ly}" x2="{}" y2="{ly}" stroke="{c}" stroke-width="2"{dash}/><text x="{}" y="{}">{}</text>"#,
+            w - mr + 10.0,
+            w - mr + 30.0,
+            w - mr + 35.0,
+            ly + 4.0,
+            esc(&ser.label)
+        );
     }
     s.push_str("</svg>\n");
     s
 }
 
 fn esc(t: &str) -> String {
-    t.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+    t.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
 }
 
 /// SR and EL charts per (map, density) of a bench run, with the paper's CHS where known.
@@ -73,8 +159,14 @@ pub fn bench_charts(rows: &[SummaryRow]) -> Vec<(String, String)> {
     }
     let mut out = Vec::new();
     for (map, density) in groups {
-        let sel: Vec<&SummaryRow> = rows.iter().filter(|r| r.map == map && r.density == density).collect();
-        let mut policies: Vec<String> = sel.iter().map(|r| format!("{} ({})", r.policy, r.knowledge)).collect();
+        let sel: Vec<&SummaryRow> = rows
+            .iter()
+            .filter(|r| r.map == map && r.density == density)
+            .collect();
+        let mut policies: Vec<String> = sel
+            .iter()
+            .map(|r| format!("{} ({})", r.policy, r.knowledge))
+            .collect();
         policies.dedup();
         policies.sort();
         policies.dedup();
@@ -94,15 +186,29 @@ pub fn bench_charts(rows: &[SummaryRow]) -> Vec<(String, String)> {
             let paper: Vec<(f64, f64)> = sel
                 .iter()
                 .filter(|r| r.policy == sel[0].policy && r.knowledge == sel[0].knowledge)
-                .filter_map(|r| r.paper.map(|p| (r.agents as f64, if metric == "sr" { p.chs_sr } else { p.chs_el })))
+                .filter_map(|r| {
+                    r.paper.map(|p| {
+                        (
+                            r.agents as f64,
+                            if metric == "sr" { p.chs_sr } else { p.chs_el },
+                        )
+                    })
+                })
                 .collect();
             if !paper.is_empty() {
-                series.push(Series { label: "paper CHS".into(), points: paper, dashed: true });
+                series.push(Series {
+                    label: "paper CHS".into(),
+                    points: paper,
+                    dashed: true,
+                });
             }
             let title = format!("{map}, density {density:.2}: {label}");
             let range = (metric == "sr").then_some((0.0, 1.0));
             let svg = line_chart(&title, "agents", label, &series, range);
-            out.push((format!("{map}-d{:02}-{metric}.svg", (density * 100.0).round()), svg));
+            out.push((
+                format!("{map}-d{:02}-{metric}.svg", (density * 100.0).round()),
+                svg,
+            ));
         }
     }
     out
@@ -119,8 +225,16 @@ mod tests {
             "x",
             "y",
             &[
-                Series { label: "a<b".into(), points: vec![(8.0, 0.5), (16.0, 1.0)], dashed: false },
-                Series { label: "paper".into(), points: vec![(8.0, 0.4)], dashed: true },
+                Series {
+                    label: "a<b".into(),
+                    points: vec![(8.0, 0.5), (16.0, 1.0)],
+                    dashed: false,
+                },
+                Series {
+                    label: "paper".into(),
+                    points: vec![(8.0, 0.4)],
+                    dashed: true,
+                },
             ],
             Some((0.0, 1.0)),
         );

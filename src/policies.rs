@@ -81,6 +81,7 @@ pub fn make(kind: PolicyKind, setup: &PolicySetup) -> Result<Box<dyn FleetPolicy
 }
 
 /// Per-agent D* Lite over the fleet's knowledge. Also the D* Lite half of the hybrid.
+#[derive(Clone)]
 pub struct DStarFleet {
     dims: Dims,
     pub knowledge: FleetKnowledge,
@@ -149,7 +150,8 @@ impl DStarFleet {
         PolicyStats {
             expansions: self.retired_expansions + live.clone().map(|p| p.expansions()).sum::<u64>(),
             traffic: self.knowledge.traffic(),
-            memory_bytes: (self.knowledge.bytes() + live.map(|p| p.memory_bytes()).sum::<usize>()) as u64,
+            memory_bytes: (self.knowledge.bytes() + live.map(|p| p.memory_bytes()).sum::<usize>())
+                as u64,
         }
     }
 
@@ -157,7 +159,10 @@ impl DStarFleet {
         if self.knowledge.config().mode == crate::knowledge::KnowledgeMode::Full {
             let deltas: Vec<Delta> = changes
                 .iter()
-                .map(|&(c, b)| Delta { cell: self.dims.idx(c), blocked: b })
+                .map(|&(c, b)| Delta {
+                    cell: self.dims.idx(c),
+                    blocked: b,
+                })
                 .collect();
             self.knowledge.report(step, &deltas);
         }
@@ -175,6 +180,7 @@ fn action_towards(obs: &FleetObs, i: usize, next: Option<Cell>) -> Action {
 }
 
 /// `dstar`: every agent follows its own incremental D* Lite plan.
+#[derive(Clone)]
 pub struct DStarPolicy {
     fleet: DStarFleet,
     step: u32,
@@ -264,7 +270,10 @@ impl FleetPolicy for AStarReplanPolicy {
         if self.knowledge.config().mode == crate::knowledge::KnowledgeMode::Full {
             let deltas: Vec<Delta> = changes
                 .iter()
-                .map(|&(c, b)| Delta { cell: self.dims.idx(c), blocked: b })
+                .map(|&(c, b)| Delta {
+                    cell: self.dims.idx(c),
+                    blocked: b,
+                })
                 .collect();
             self.knowledge.report(self.step, &deltas);
         }
@@ -416,9 +425,11 @@ impl LacamPolicy {
         let mut replan = goals != self.goals;
         {
             let (rotations, rule) = (self.rotations, self.rule);
-            let pibt = self
-                .pibt
-                .get_or_insert_with(|| Pibt::new(&self.grid, &goals, self.seed).with_rotations(rotations).with_rule(rule));
+            let pibt = self.pibt.get_or_insert_with(|| {
+                Pibt::new(&self.grid, &goals, self.seed)
+                    .with_rotations(rotations)
+                    .with_rule(rule)
+            });
             for (i, &g) in goals.iter().enumerate() {
                 if pibt.goal(i) != Some(g) {
                     pibt.set_goal(&self.grid, i, g);
@@ -441,9 +452,18 @@ impl LacamPolicy {
         }
         let pibt = self.pibt.as_mut().expect("created above");
         if self.plan.is_empty() && obs.step >= self.retry_at {
-            let starts: Vec<u32> = (0..pos.len()).map(|i| if obs.active[i] { pos[i] } else { lacam::GONE }).collect();
+            let starts: Vec<u32> = (0..pos.len())
+                .map(|i| if obs.active[i] { pos[i] } else { lacam::GONE })
+                .collect();
             self.plans += 1;
-            match lacam::solve(&self.grid, &starts, &self.goals, pibt, lacam::LacamLimits { max_nodes: 20_000 }, self.seed + obs.step as u64) {
+            match lacam::solve(
+                &self.grid,
+                &starts,
+                &self.goals,
+                pibt,
+                lacam::LacamLimits { max_nodes: 20_000 },
+                self.seed + obs.step as u64,
+            ) {
                 Some(p) => {
                     self.plan = p;
                     self.at = 0;
@@ -453,13 +473,21 @@ impl LacamPolicy {
             }
         }
         if self.plan.is_empty() {
-            return pibt.step(&self.grid, &pos, &obs.active).into_iter().map(|c| d.cell(c)).collect();
+            return pibt
+                .step(&self.grid, &pos, &obs.active)
+                .into_iter()
+                .map(|c| d.cell(c))
+                .collect();
         }
         // Advance past configurations the fleet has fully reached.
         while self.at + 1 < self.plan.len()
             && (0..pos.len()).all(|i| {
                 let t = self.plan[self.at + 1][i];
-                if t == lacam::GONE { !obs.active[i] || pos[i] == self.goals[i] } else { pos[i] == t }
+                if t == lacam::GONE {
+                    !obs.active[i] || pos[i] == self.goals[i]
+                } else {
+                    pos[i] == t
+                }
             })
         {
             self.at += 1;
@@ -469,7 +497,11 @@ impl LacamPolicy {
             .map(|i| {
                 let t = nxt[i];
                 let t = if t == lacam::GONE { self.goals[i] } else { t };
-                if obs.active[i] && d.manhattan(pos[i], t) <= 1 { d.cell(t) } else { obs.positions[i] }
+                if obs.active[i] && d.manhattan(pos[i], t) <= 1 {
+                    d.cell(t)
+                } else {
+                    obs.positions[i]
+                }
             })
             .collect()
     }
@@ -482,7 +514,11 @@ impl FleetPolicy for LacamPolicy {
     fn act(&mut self, obs: &FleetObs, actions: &mut Vec<Action>) {
         let next = self.next_cells(obs);
         actions.clear();
-        actions.extend(next.iter().zip(&obs.positions).map(|(&n, &p)| Action::between(p, n).unwrap_or(Action::Wait)));
+        actions.extend(
+            next.iter()
+                .zip(&obs.positions)
+                .map(|(&n, &p)| Action::between(p, n).unwrap_or(Action::Wait)),
+        );
     }
     fn map_changed(&mut self, changes: &[(Cell, bool)]) {
         for &(c, b) in changes {

@@ -4,7 +4,10 @@
 use std::process::Command;
 
 fn chs(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_chs")).args(args).output().expect("runs");
+    let out = Command::new(env!("CARGO_BIN_EXE_chs"))
+        .args(args)
+        .output()
+        .expect("runs");
     (
         out.status.code().unwrap_or(-1),
         String::from_utf8_lossy(&out.stdout).into_owned(),
@@ -15,7 +18,10 @@ fn chs(args: &[&str]) -> (i32, String, String) {
 fn assert_clean_failure(args: &[&str], needle: &str) {
     let (code, _, err) = chs(args);
     assert_ne!(code, 0, "{args:?} should fail");
-    assert!(err.contains(needle), "{args:?}: stderr {err:?} should mention {needle:?}");
+    assert!(
+        err.contains(needle),
+        "{args:?}: stderr {err:?} should mention {needle:?}"
+    );
     assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
 }
 
@@ -42,7 +48,16 @@ fn malformed_map_names_the_line() {
     std::fs::write(&good, "type octile\nheight 2\nwidth 3\nmap\n...\n...\n").unwrap();
     let scen = dir.join("bad.scen");
     std::fs::write(&scen, "version 1\n0\tgood.map\t3\t2\t9\t0\t1\t1\t1\n").unwrap();
-    assert_clean_failure(&["bench", "--map", good.to_str().unwrap(), "--scen", scen.to_str().unwrap()], "line 2");
+    assert_clean_failure(
+        &[
+            "bench",
+            "--map",
+            good.to_str().unwrap(),
+            "--scen",
+            scen.to_str().unwrap(),
+        ],
+        "line 2",
+    );
 }
 
 #[test]
@@ -52,17 +67,46 @@ fn a_small_bench_runs_and_writes_json_and_charts() {
     let json = dir.join("out.json");
     let plots = dir.join("plots");
     let (code, out, err) = chs(&[
-        "bench", "--size", "16", "--density", "0.2", "--agents", "4,8", "--seeds", "3", "--policy", "dstar,pibt",
-        "--json", json.to_str().unwrap(), "--plot", plots.to_str().unwrap(), "--compare-paper",
+        "bench",
+        "--size",
+        "16",
+        "--density",
+        "0.2",
+        "--agents",
+        "4,8",
+        "--seeds",
+        "3",
+        "--policy",
+        "dstar,pibt",
+        "--json",
+        json.to_str().unwrap(),
+        "--plot",
+        plots.to_str().unwrap(),
+        "--compare-paper",
     ]);
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("dstar") && out.contains("pibt"), "{out}");
-    let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(doc["episodes"].as_array().unwrap().len(), 12);
     let row = &doc["summary"][0];
     for key in [
-        "size", "density", "agents", "policy", "knowledge", "collision", "episodes", "sr", "sr_ci95", "isr", "el",
-        "mean_arrival", "lower_bound", "conflicts", "traffic_cells", "plan_ms_per_step",
+        "size",
+        "density",
+        "agents",
+        "policy",
+        "knowledge",
+        "collision",
+        "episodes",
+        "sr",
+        "sr_ci95",
+        "isr",
+        "el",
+        "mean_arrival",
+        "lower_bound",
+        "conflicts",
+        "traffic_cells",
+        "plan_ms_per_step",
     ] {
         assert!(!row[key].is_null(), "summary row lacks {key}: {row}");
     }

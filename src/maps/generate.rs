@@ -132,9 +132,11 @@ impl Default for WarehouseSpec {
 impl WarehouseSpec {
     /// `(height, width)` of the floor this spec produces.
     pub fn dims(&self) -> (u32, u32) {
-        let h = 2 * self.margin + self.block_rows * self.shelf_height
+        let h = 2 * self.margin
+            + self.block_rows * self.shelf_height
             + self.block_rows.saturating_sub(1) * self.aisle;
-        let w = 2 * self.margin + self.block_cols * self.shelf_width
+        let w = 2 * self.margin
+            + self.block_cols * self.shelf_width
             + self.block_cols.saturating_sub(1) * self.aisle;
         (h, w)
     }
@@ -142,7 +144,10 @@ impl WarehouseSpec {
 
 /// Builds the warehouse floor described by `spec`.
 pub fn warehouse(spec: &WarehouseSpec) -> Result<Grid, String> {
-    if spec.block_rows == 0 || spec.block_cols == 0 || spec.shelf_width == 0 || spec.shelf_height == 0
+    if spec.block_rows == 0
+        || spec.block_cols == 0
+        || spec.shelf_width == 0
+        || spec.shelf_height == 0
     {
         return Err("warehouse needs at least one shelf block of at least one cell".into());
     }

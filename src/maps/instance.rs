@@ -67,7 +67,9 @@ impl Instance {
                 return Err(format!("agent {i}: goal {g} is another agent's goal"));
             }
             if labels[self.grid.idx(s) as usize] != labels[self.grid.idx(g) as usize] {
-                return Err(format!("agent {i}: goal {g} cannot be reached from start {s}"));
+                return Err(format!(
+                    "agent {i}: goal {g} cannot be reached from start {s}"
+                ));
             }
         }
         Ok(())
@@ -107,7 +109,9 @@ pub fn place_agents(grid: &Grid, n: usize, seed: u64) -> Result<(Vec<Cell>, Vec<
     let Some(big) = (0..sizes.len()).rev().max_by_key(|&l| sizes[l]) else {
         return Err("cannot place agents: the map has no free cell".into());
     };
-    let cells: Vec<u32> = (0..grid.len() as u32).filter(|&i| labels[i as usize] == big as u32).collect();
+    let cells: Vec<u32> = (0..grid.len() as u32)
+        .filter(|&i| labels[i as usize] == big as u32)
+        .collect();
     if n > 0 && (cells.len() < 2 || n > cells.len()) {
         return Err(format!(
             "cannot place {n} agents: the largest connected area has {} free cells, and each agent needs a distinct start and a distinct goal",
@@ -130,7 +134,9 @@ pub fn place_agents(grid: &Grid, n: usize, seed: u64) -> Result<(Vec<Cell>, Vec<
         // unless all other cells are goals already.
         let free_goals = cells.len() - agent - usize::from(!used_goal[s as usize]);
         if free_goals == 0 {
-            return Err(format!("cannot place agent {agent}: no free goal cell left in the connected area"));
+            return Err(format!(
+                "cannot place agent {agent}: no free goal cell left in the connected area"
+            ));
         }
         let g = loop {
             let g = cells[rng.random_range(0..cells.len())];
@@ -168,7 +174,11 @@ mod tests {
             let inst = Instance::random(40, 0.3, 128, seed).unwrap();
             let labels = inst.grid.components();
             let l = labels[inst.grid.idx(inst.starts[0]) as usize];
-            assert!(inst.starts.iter().chain(&inst.goals).all(|c| labels[inst.grid.idx(*c) as usize] == l));
+            assert!(inst
+                .starts
+                .iter()
+                .chain(&inst.goals)
+                .all(|c| labels[inst.grid.idx(*c) as usize] == l));
         }
     }
 

@@ -91,7 +91,10 @@ pub fn parse_map(text: &str) -> Result<Grid, MapError> {
     if rows.len() != height as usize {
         return Err(MapError::new(
             last_line,
-            format!("found {} rows, the header declares height {height}", rows.len()),
+            format!(
+                "found {} rows, the header declares height {height}",
+                rows.len()
+            ),
         ));
     }
     Grid::from_bool_rows(&rows).map_err(|m| MapError::new(0, m))
@@ -156,7 +159,10 @@ pub fn parse_scen(text: &str, grid: Option<&Grid>) -> Result<Vec<ScenEntry>, Map
             fields[k].parse::<u32>().map_err(|_| {
                 MapError::new(
                     no,
-                    format!("{name} must be a non-negative integer, found {:?}", fields[k]),
+                    format!(
+                        "{name} must be a non-negative integer, found {:?}",
+                        fields[k]
+                    ),
                 )
             })
         };
@@ -168,14 +174,20 @@ pub fn parse_scen(text: &str, grid: Option<&Grid>) -> Result<Vec<ScenEntry>, Map
             start: Cell::new(num(5, "start y")?, num(4, "start x")?),
             goal: Cell::new(num(7, "goal y")?, num(6, "goal x")?),
             optimal: fields[8].parse::<f64>().map_err(|_| {
-                MapError::new(no, format!("optimal length must be a number, found {:?}", fields[8]))
+                MapError::new(
+                    no,
+                    format!("optimal length must be a number, found {:?}", fields[8]),
+                )
             })?,
         };
         for (what, c) in [("start", e.start), ("goal", e.goal)] {
             if c.col >= e.width || c.row >= e.height {
                 return Err(MapError::new(
                     no,
-                    format!("{what} x={} y={} lies outside the declared {}x{} map", c.col, c.row, e.width, e.height),
+                    format!(
+                        "{what} x={} y={} lies outside the declared {}x{} map",
+                        c.col, c.row, e.width, e.height
+                    ),
                 ));
             }
         }
@@ -184,7 +196,10 @@ pub fn parse_scen(text: &str, grid: Option<&Grid>) -> Result<Vec<ScenEntry>, Map
             if d.width != e.width || d.height != e.height {
                 return Err(MapError::new(
                     no,
-                    format!("declares a {}x{} map but the map is {}x{}", e.width, e.height, d.width, d.height),
+                    format!(
+                        "declares a {}x{} map but the map is {}x{}",
+                        e.width, e.height, d.width, d.height
+                    ),
                 ));
             }
             for (what, c) in [("start", e.start), ("goal", e.goal)] {

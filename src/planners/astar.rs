@@ -148,8 +148,8 @@ impl AStar {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::grid::{bfs_distances, Grid, UNREACHABLE};
     use crate::grid::Passability;
+    use crate::grid::{bfs_distances, Grid, UNREACHABLE};
     use crate::maps::random_grid;
 
     #[test]

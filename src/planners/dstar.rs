@@ -339,8 +339,7 @@ impl DStarLite {
     }
 
     fn compute_shortest_path<P: Passability + ?Sized>(&mut self, map: &P) {
-        loop {
-            let Some((k_old, u)) = self.top() else { break };
+        while let Some((k_old, u)) = self.top() {
             let s = self.store.get(self.start);
             if k_old >= self.key(self.start, s) && s.rhs <= s.g {
                 break;
@@ -425,7 +424,9 @@ mod tests {
         let density = rng.random_range(0.0..0.35);
         let mut map = random_grid(side, side, density, seed).unwrap();
         let d = map.dims();
-        let free: Vec<u32> = (0..d.len() as u32).filter(|&i| !map.is_blocked(i)).collect();
+        let free: Vec<u32> = (0..d.len() as u32)
+            .filter(|&i| !map.is_blocked(i))
+            .collect();
         if free.len() < 2 {
             return;
         }
@@ -478,7 +479,10 @@ mod tests {
         let d = map.dims();
         // The first and last cell of the component of the first free cell of the middle row.
         let labels = map.components();
-        let centre = *labels[d.len() / 2..].iter().find(|l| **l != crate::grid::UNREACHABLE).unwrap();
+        let centre = *labels[d.len() / 2..]
+            .iter()
+            .find(|l| **l != crate::grid::UNREACHABLE)
+            .unwrap();
         let s = labels.iter().position(|l| *l == centre).unwrap() as u32;
         let g = labels.iter().rposition(|l| *l == centre).unwrap() as u32;
         let mut p = DStarLite::new(d, s, g);

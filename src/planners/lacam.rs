@@ -43,7 +43,14 @@ impl Default for LacamLimits {
 /// Solves the instance from `starts` to `goals` on `grid`. Returns the configurations from
 /// the start to the all-gone one (each a cell per agent, or [`GONE`]), or `None` when the
 /// limits were reached first.
-pub fn solve(grid: &Grid, starts: &[u32], goals: &[u32], pibt: &mut Pibt, limits: LacamLimits, seed: u64) -> Option<Vec<Vec<u32>>> {
+pub fn solve(
+    grid: &Grid,
+    starts: &[u32],
+    goals: &[u32],
+    pibt: &mut Pibt,
+    limits: LacamLimits,
+    seed: u64,
+) -> Option<Vec<Vec<u32>>> {
     let n = starts.len();
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x1aca);
     let normalise = |c: &mut Vec<u32>| {
@@ -57,26 +64,35 @@ pub fn solve(grid: &Grid, starts: &[u32], goals: &[u32], pibt: &mut Pibt, limits
     normalise(&mut start);
     let mut nodes: Vec<HighNode> = Vec::new();
     let mut explored: HashMap<Vec<u32>, usize> = HashMap::new();
-    let make = |config: Vec<u32>, parent: Option<usize>, prev: Option<&[f64]>, pibt: &Pibt| -> HighNode {
-        let priority: Vec<f64> = (0..n)
-            .map(|i| {
-                if config[i] == GONE {
-                    0.0
-                } else {
-                    match prev {
-                        // Agents that keep waiting for their goal climb in priority.
-                        Some(p) => p[i] + 1.0,
-                        None => pibt.distance(i, config[i]) as f64 / (grid.len() as f64),
+    let make =
+        |config: Vec<u32>, parent: Option<usize>, prev: Option<&[f64]>, pibt: &Pibt| -> HighNode {
+            let priority: Vec<f64> = (0..n)
+                .map(|i| {
+                    if config[i] == GONE {
+                        0.0
+                    } else {
+                        match prev {
+                            // Agents that keep waiting for their goal climb in priority.
+                            Some(p) => p[i] + 1.0,
+                            None => pibt.distance(i, config[i]) as f64 / (grid.len() as f64),
+                        }
                     }
-                }
-            })
-            .collect();
-        let mut order: Vec<usize> = (0..n).filter(|&i| config[i] != GONE).collect();
-        order.sort_by(|&a, &b| priority[b].total_cmp(&priority[a]));
-        let mut tree = VecDeque::new();
-        tree.push_back(LowNode { constraints: Vec::new() });
-        HighNode { config, parent, priority, order, tree }
-    };
+                })
+                .collect();
+            let mut order: Vec<usize> = (0..n).filter(|&i| config[i] != GONE).collect();
+            order.sort_by(|&a, &b| priority[b].total_cmp(&priority[a]));
+            let mut tree = VecDeque::new();
+            tree.push_back(LowNode {
+                constraints: Vec::new(),
+            });
+            HighNode {
+                config,
+                parent,
+                priority,
+                order,
+                tree,
+            }
+        };
     nodes.push(make(start.clone(), None, None, pibt));
     explored.insert(start, 0);
     let mut open = vec![0usize];
@@ -106,7 +122,12 @@ pub fn solve(grid: &Grid, starts: &[u32], goals: &[u32], pibt: &mut Pibt, limits
             let i = nodes[top].order[depth];
             let here = nodes[top].config[i];
             let mut cands: Vec<u32> = std::iter::once(here)
-                .chain(grid.dims().neighbors(here).into_iter().filter(|&v| !grid.is_blocked(v)))
+                .chain(
+                    grid.dims()
+                        .neighbors(here)
+                        .into_iter()
+                        .filter(|&v| !grid.is_blocked(v)),
+                )
                 .collect();
             cands.shuffle(&mut rng);
             for v in cands {
@@ -148,7 +169,10 @@ mod tests {
     use crate::maps::{parse_ascii, Instance};
 
     fn check_solution(grid: &Grid, starts: &[u32], goals: &[u32], path: &[Vec<u32>]) {
-        assert_eq!(path[0].iter().zip(starts).filter(|(a, b)| a != b).count(), 0);
+        assert_eq!(
+            path[0].iter().zip(starts).filter(|(a, b)| a != b).count(),
+            0
+        );
         assert!(path.last().unwrap().iter().all(|&c| c == GONE));
         for w in path.windows(2) {
             let (a, b) = (&w[0], &w[1]);
@@ -179,10 +203,17 @@ mod tests {
         // Two agents must pass each other; the only passing place is the side pocket.
         let grid = parse_ascii(".@@@@\n.....\n").unwrap();
         let d = grid.dims();
-        let starts = vec![d.idx(crate::grid::Cell::new(1, 1)), d.idx(crate::grid::Cell::new(1, 4))];
-        let goals = vec![d.idx(crate::grid::Cell::new(1, 4)), d.idx(crate::grid::Cell::new(1, 1))];
+        let starts = vec![
+            d.idx(crate::grid::Cell::new(1, 1)),
+            d.idx(crate::grid::Cell::new(1, 4)),
+        ];
+        let goals = vec![
+            d.idx(crate::grid::Cell::new(1, 4)),
+            d.idx(crate::grid::Cell::new(1, 1)),
+        ];
         let mut pibt = Pibt::new(&grid, &goals, 0);
-        let path = solve(&grid, &starts, &goals, &mut pibt, LacamLimits::default(), 0).expect("solvable");
+        let path =
+            solve(&grid, &starts, &goals, &mut pibt, LacamLimits::default(), 0).expect("solvable");
         check_solution(&grid, &starts, &goals, &path);
     }
 
@@ -194,7 +225,8 @@ mod tests {
             let starts: Vec<u32> = inst.starts.iter().map(|c| g.idx(*c)).collect();
             let goals: Vec<u32> = inst.goals.iter().map(|c| g.idx(*c)).collect();
             let mut pibt = Pibt::new(g, &goals, seed);
-            let path = solve(g, &starts, &goals, &mut pibt, LacamLimits::default(), seed).expect("solvable");
+            let path = solve(g, &starts, &goals, &mut pibt, LacamLimits::default(), seed)
+                .expect("solvable");
             check_solution(g, &starts, &goals, &path);
         }
     }

@@ -69,7 +69,8 @@ pub struct Pibt {
 /// the cycle was wanted only by its predecessor in the cycle. Returns whether any was found.
 fn break_rotations(next: &mut [u32], pos: &[u32], live: &[bool]) -> bool {
     let n = pos.len();
-    let at: std::collections::HashMap<u32, usize> = (0..n).filter(|&i| live[i]).map(|i| (pos[i], i)).collect();
+    let at: std::collections::HashMap<u32, usize> =
+        (0..n).filter(|&i| live[i]).map(|i| (pos[i], i)).collect();
     // 0 unvisited, 1 on the current walk, 2 done.
     let mut state = vec![0u8; n];
     let mut found = false;
@@ -220,7 +221,9 @@ impl Pibt {
             if !adjacent
                 || grid.is_blocked(v)
                 || self.occ_next[v as usize] != NONE
-                || (j != NONE && j as usize != i && (self.next[j as usize] == pos[i] || !self.rule.allows(i, j as usize)))
+                || (j != NONE
+                    && j as usize != i
+                    && (self.next[j as usize] == pos[i] || !self.rule.allows(i, j as usize)))
             {
                 ok = false;
                 break;
@@ -236,7 +239,9 @@ impl Pibt {
                 }
             }
         }
-        let out: Vec<u32> = (0..n).map(|i| if live[i] { self.next[i] } else { pos[i] }).collect();
+        let out: Vec<u32> = (0..n)
+            .map(|i| if live[i] { self.next[i] } else { pos[i] })
+            .collect();
         for i in (0..n).filter(|&i| live[i]) {
             self.occ_now[pos[i] as usize] = NONE;
             if self.next[i] != NONE {
@@ -295,7 +300,11 @@ impl Pibt {
         cands.sort_by_key(|&c| (dist[c as usize], occ_now[c as usize] != NONE && c != here));
         // The swap technique (Okumura, LaCAM3): when the agent in the way must come through
         // here and cannot step aside, move away instead and pull it along.
-        let swap_with = if self.swap { self.swap_partner(grid, pos, i, cands[0]) } else { None };
+        let swap_with = if self.swap {
+            self.swap_partner(grid, pos, i, cands[0])
+        } else {
+            None
+        };
         if swap_with.is_some() {
             cands.reverse();
         }
@@ -325,7 +334,11 @@ impl Pibt {
             }
             self.occ_next[c as usize] = i as u32;
             self.next[i] = c;
-            if j != NONE && c != here && self.next[j as usize] == NONE && !self.plan(grid, pos, j as usize) {
+            if j != NONE
+                && c != here
+                && self.next[j as usize] == NONE
+                && !self.plan(grid, pos, j as usize)
+            {
                 continue;
             }
             if let Some(j) = swap_with {
@@ -342,7 +355,11 @@ impl Pibt {
     }
 
     fn degree(grid: &Grid, v: u32) -> usize {
-        grid.dims().neighbors(v).into_iter().filter(|&u| !grid.is_blocked(u)).count()
+        grid.dims()
+            .neighbors(v)
+            .into_iter()
+            .filter(|&u| !grid.is_blocked(u))
+            .count()
     }
 
     /// Walks a corridor from `puller` away from `pusher` while it has no branch. Returns
@@ -406,7 +423,8 @@ impl Pibt {
                 false
             } else {
                 (vp, vq) = last;
-                dj[vp as usize] < dj[vq as usize] && (di[vp as usize] == 0 || di[vq as usize] < di[vp as usize])
+                dj[vp as usize] < dj[vq as usize]
+                    && (di[vp as usize] == 0 || di[vq as usize] < di[vp as usize])
             }
         };
         if !required {
@@ -464,7 +482,10 @@ mod tests {
                     break;
                 }
             }
-            assert!(active.iter().all(|a| !a), "seed {seed}: PIBT left agents behind");
+            assert!(
+                active.iter().all(|a| !a),
+                "seed {seed}: PIBT left agents behind"
+            );
         }
     }
 }

@@ -25,7 +25,7 @@ pub enum CollisionSystem {
 const NONE: u32 = u32::MAX;
 
 /// Scratch space reused across steps so that resolving allocates nothing.
-#[derive(Debug, Default)]
+#[derive(Clone, Debug, Default)]
 pub struct Resolver {
     occ: Vec<u32>,
     claims: Vec<u32>,
@@ -164,7 +164,11 @@ mod tests {
     #[test]
     fn vertex_conflict() {
         // Agents 0 and 1 both want cell 2.
-        assert_eq!(run(Priority, &[1, 3], &[2, 2]), vec![2, 3], "lower index wins");
+        assert_eq!(
+            run(Priority, &[1, 3], &[2, 2]),
+            vec![2, 3],
+            "lower index wins"
+        );
         assert_eq!(run(BlockBoth, &[1, 3], &[2, 2]), vec![1, 3]);
         assert_eq!(run(Soft, &[1, 3], &[2, 2]), vec![1, 3]);
     }
@@ -179,11 +183,23 @@ mod tests {
     #[test]
     fn following_depends_on_index_order() {
         // Agent 0 at 2 moves right to 3; agent 1 at 1 follows into 2.
-        assert_eq!(run(Priority, &[2, 1], &[3, 2]), vec![3, 2], "behind a lower index: ok");
+        assert_eq!(
+            run(Priority, &[2, 1], &[3, 2]),
+            vec![3, 2],
+            "behind a lower index: ok"
+        );
         // Agent 1 leads, agent 0 follows: under priority agent 0 moves first and is blocked.
         assert_eq!(run(Priority, &[1, 2], &[2, 3]), vec![1, 3]);
-        assert_eq!(run(BlockBoth, &[1, 2], &[2, 3]), vec![1, 3], "occupied cell refused");
-        assert_eq!(run(Soft, &[1, 2], &[2, 3]), vec![2, 3], "soft allows following");
+        assert_eq!(
+            run(BlockBoth, &[1, 2], &[2, 3]),
+            vec![1, 3],
+            "occupied cell refused"
+        );
+        assert_eq!(
+            run(Soft, &[1, 2], &[2, 3]),
+            vec![2, 3],
+            "soft allows following"
+        );
     }
 
     #[test]
@@ -202,7 +218,11 @@ mod tests {
         let out = run(Soft, &[0, 1, 6, 5], &[1, 6, 5, 0]);
         assert_eq!(out, vec![1, 6, 5, 0]);
         let out = run(Priority, &[0, 1, 6, 5], &[1, 6, 5, 0]);
-        assert_eq!(out, vec![0, 1, 6, 5], "priority: every target occupied when its turn comes");
+        assert_eq!(
+            out,
+            vec![0, 1, 6, 5],
+            "priority: every target occupied when its turn comes"
+        );
     }
 
     #[test]

@@ -122,6 +122,7 @@ pub struct StepOutcome {
 }
 
 /// The world: true map, agents, clock and counters.
+#[derive(Clone)]
 pub struct Env {
     cfg: SimConfig,
     grid: Grid,
@@ -167,7 +168,7 @@ impl Env {
         }
         let cells = grid.len();
         let mut env = Env {
-            rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5eed_0f_90a1),
+            rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x005e_ed0f_90a1),
             cfg,
             grid,
             pos,
@@ -201,7 +202,10 @@ impl Env {
     pub fn schedule(&mut self, mut events: Vec<DynamicEvent>) -> Result<(), String> {
         for e in &events {
             if !self.grid.contains(e.cell) {
-                return Err(format!("dynamic event at step {}: cell {} is outside the map", e.step, e.cell));
+                return Err(format!(
+                    "dynamic event at step {}: cell {} is outside the map",
+                    e.step, e.cell
+                ));
             }
         }
         events.sort_by_key(|e| e.step);
@@ -261,16 +265,26 @@ impl Env {
         obs.step = self.step;
         obs.dims = Some(self.grid.dims());
         obs.positions.clear();
-        obs.positions.extend(self.pos.iter().map(|&p| self.grid.cell(p)));
+        obs.positions
+            .extend(self.pos.iter().map(|&p| self.grid.cell(p)));
         obs.goals.clear();
-        obs.goals.extend(self.goals.iter().map(|&p| self.grid.cell(p)));
+        obs.goals
+            .extend(self.goals.iter().map(|&p| self.grid.cell(p)));
         obs.active.clear();
         obs.active.extend_from_slice(&self.active);
         obstacle_windows(&self.grid, &obs.positions, obs.radius, &mut obs.obstacles);
-        agent_windows(self.grid.dims(), &self.occ, &obs.positions, obs.radius, &mut obs.agents);
+        agent_windows(
+            self.grid.dims(),
+            &self.occ,
+            &obs.positions,
+            obs.radius,
+            &mut obs.agents,
+        );
     }
 
     /// Executes one joint action (`actions[i]` for agent `i`; inactive agents are ignored).
+    // Agent indices address several parallel arrays here; iterators would obscure that.
+    #[allow(clippy::needless_range_loop)]
     pub fn step(&mut self, actions: &[Action]) -> StepOutcome {
         assert_eq!(actions.len(), self.pos.len(), "one action per agent");
         let mut outcome = StepOutcome::default();
@@ -312,7 +326,10 @@ impl Env {
         for &a in &self.active_ids {
             let a = a as usize;
             self.pos[a] = self.out[a];
-            debug_assert_eq!(self.occ[self.pos[a] as usize], NONE, "collision system let two agents share a cell");
+            debug_assert_eq!(
+                self.occ[self.pos[a] as usize], NONE,
+                "collision system let two agents share a cell"
+            );
             self.occ[self.pos[a] as usize] = a as u32;
         }
         self.step += 1;
@@ -390,7 +407,9 @@ impl Env {
         }
         let comp = self.labels[self.pos[i] as usize];
         let members: Vec<u32> = (0..self.grid.len() as u32)
-            .filter(|&c| self.labels[c as usize] == comp && c != self.pos[i] && !self.goals.contains(&c))
+            .filter(|&c| {
+                self.labels[c as usize] == comp && c != self.pos[i] && !self.goals.contains(&c)
+            })
             .collect();
         if members.is_empty() {
             return self.pos[i];
@@ -400,7 +419,8 @@ impl Env {
 
     fn apply_events(&mut self, outcome: &mut StepOutcome) {
         let mut due: Vec<DynamicEvent> = std::mem::take(&mut self.deferred);
-        while self.next_event < self.events.len() && self.events[self.next_event].step <= self.step {
+        while self.next_event < self.events.len() && self.events[self.next_event].step <= self.step
+        {
             due.push(self.events[self.next_event]);
             self.next_event += 1;
         }
@@ -423,7 +443,11 @@ impl Env {
         let mut m = self.m.clone();
         let n = self.pos.len();
         let arrived = self.arrival.iter().filter(|a| a.is_some()).count();
-        m.isr = if n == 0 { 1.0 } else { arrived as f64 / n as f64 };
+        m.isr = if n == 0 {
+            1.0
+        } else {
+            arrived as f64 / n as f64
+        };
         m.csr = if self.all_arrived() { 1.0 } else { 0.0 };
         m.el = if self.all_arrived() {
             self.arrival.iter().flatten().copied().max().unwrap_or(0)
@@ -440,8 +464,16 @@ impl Env {
             .iter()
             .map(|a| a.unwrap_or(self.step) as u64)
             .sum();
-        m.mean_arrival = if n == 0 { 0.0 } else { m.sum_of_costs as f64 / n as f64 };
-        m.throughput = if self.step == 0 { 0.0 } else { m.goals_reached as f64 / self.step as f64 };
+        m.mean_arrival = if n == 0 {
+            0.0
+        } else {
+            m.sum_of_costs as f64 / n as f64
+        };
+        m.throughput = if self.step == 0 {
+            0.0
+        } else {
+            m.goals_reached as f64 / self.step as f64
+        };
         m
     }
 
@@ -462,7 +494,9 @@ impl Grid {
 /// Checks that no two active agents share a cell (used by tests and debug builds).
 pub fn no_shared_cells(env: &Env) -> bool {
     let mut seen = std::collections::HashSet::new();
-    (0..env.agents()).filter(|&i| env.is_active(i)).all(|i| seen.insert(env.position(i)))
+    (0..env.agents())
+        .filter(|&i| env.is_active(i))
+        .all(|i| seen.insert(env.position(i)))
 }
 
 #[cfg(test)]
@@ -499,7 +533,10 @@ mod tests {
         assert_eq!(out.arrived, vec![1]);
         assert!(env.is_done());
         let m = env.metrics();
-        assert_eq!((m.csr, m.isr, m.el, m.makespan, m.sum_of_costs), (1.0, 1.0, 2, 2, 3));
+        assert_eq!(
+            (m.csr, m.isr, m.el, m.makespan, m.sum_of_costs),
+            (1.0, 1.0, 2, 2, 3)
+        );
         assert_eq!(m.mean_arrival, 1.5);
         assert_eq!(m.lower_bound, 2);
     }
@@ -581,8 +618,16 @@ mod tests {
         let i = inst("...\n", &[(0, 0)], &[(0, 2)]);
         let mut env = Env::new(&i, cfg(OnTarget::Finish, CollisionSystem::Priority)).unwrap();
         env.schedule(vec![
-            DynamicEvent { step: 1, cell: Cell::new(0, 1), blocked: true },
-            DynamicEvent { step: 1, cell: Cell::new(0, 0), blocked: true },
+            DynamicEvent {
+                step: 1,
+                cell: Cell::new(0, 1),
+                blocked: true,
+            },
+            DynamicEvent {
+                step: 1,
+                cell: Cell::new(0, 0),
+                blocked: true,
+            },
         ])
         .unwrap();
         // The agent moves to (0,1): that block is deferred, (0,0) is blocked behind it.

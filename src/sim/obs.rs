@@ -102,8 +102,8 @@ pub fn agent_windows(dims: Dims, occ: &[u32], positions: &[Cell], radius: u32, o
                 let (row, col) = (p.row as i64 + dr, p.col as i64 + dc);
                 let inside =
                     row >= 0 && col >= 0 && row < dims.height as i64 && col < dims.width as i64;
-                let agent = inside
-                    && occ[dims.idx(Cell::new(row as u32, col as u32)) as usize] != u32::MAX;
+                let agent =
+                    inside && occ[dims.idx(Cell::new(row as u32, col as u32)) as usize] != u32::MAX;
                 out.push(agent as u8);
             }
         }
