@@ -26,6 +26,8 @@ fn warmed(size: u32, density: f64, agents: usize) -> (Env, DStarPolicy, FleetObs
         share: ShareConfig::default(),
         known: Some(&inst.grid),
         seed: 3,
+        model: None,
+        hybrid: Default::default(),
     };
     let mut pol = DStarPolicy::new(&setup).unwrap();
     let mut obs = FleetObs::default();

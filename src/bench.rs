@@ -46,6 +46,9 @@ pub struct BenchSpec {
     pub threads: usize,
     /// Random dynamic obstacles: this many cells toggled per step (0 = static maps).
     pub dynamic_per_step: u32,
+    /// The learned policy, loaded once and shared by every episode (`epom`, `chs`).
+    pub model: Option<std::sync::Arc<crate::policy::onnx::PolicyModel>>,
+    pub hybrid: crate::hybrid::HybridConfig,
 }
 
 /// One episode's record in `--json` output.
@@ -129,6 +132,8 @@ pub fn run_episode(
     policy: PolicyKind,
     share: ShareConfig,
     events: Vec<DynamicEvent>,
+    model: Option<std::sync::Arc<crate::policy::onnx::PolicyModel>>,
+    hybrid: crate::hybrid::HybridConfig,
 ) -> Result<(EpisodeMetrics, u32, f64, f64, policies::PolicyStats), String> {
     let mut env = Env::new(inst, sim.clone())?;
     env.schedule(events)?;
@@ -139,6 +144,8 @@ pub fn run_episode(
         share,
         known: Some(&inst.grid),
         seed: sim.seed,
+        model,
+        hybrid,
     };
     let mut pol = policies::make(policy, &setup)?;
     let mut obs = FleetObs::default();
@@ -287,6 +294,9 @@ pub fn validate(spec: &BenchSpec) -> Result<(), String> {
     if spec.policies.is_empty() {
         return Err("--policy needs at least one policy".into());
     }
+    if spec.policies.iter().any(|p| p.needs_model()) && spec.model.is_none() {
+        return Err("policies epom and chs need the learned model (--model)".into());
+    }
     if spec.obs_radius == 0 || spec.obs_radius > 32 {
         return Err("--obs-radius must be in 1..=32".into());
     }
@@ -354,8 +364,15 @@ fn run_job(spec: &BenchSpec, job: &Job) -> Result<EpisodeRecord, String> {
         seed: job.seed,
     };
     let events = random_events(&inst, spec.dynamic_per_step, max_steps, job.seed);
-    let (metrics, steps, plan_ms, worst, stats) =
-        run_episode(&inst, sim, job.policy, spec.share, events)?;
+    let (metrics, steps, plan_ms, worst, stats) = run_episode(
+        &inst,
+        sim,
+        job.policy,
+        spec.share,
+        events,
+        spec.model.clone(),
+        spec.hybrid,
+    )?;
     Ok(EpisodeRecord {
         map: job.map.clone(),
         size: job.size,
@@ -645,6 +662,8 @@ mod tests {
             on_target: OnTarget::Finish,
             threads: 2,
             dynamic_per_step: 0,
+            model: None,
+            hybrid: Default::default(),
         };
         let (eps, rows) = run(&spec, &|_, _| {}).unwrap();
         assert_eq!(eps.len(), 12);

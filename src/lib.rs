@@ -12,10 +12,13 @@
 //! - [`bench`]: the paper's experimental grid, as run by `chs bench`.
 
 pub mod bench;
+pub mod dataset;
 pub mod grid;
+pub mod hybrid;
 pub mod knowledge;
 pub mod maps;
 pub mod planners;
 pub mod plot;
 pub mod policies;
+pub mod policy;
 pub mod sim;

@@ -2,8 +2,11 @@
 //! `chs bench-replan` (D* Lite repair against A* from scratch).
 
 use chs::bench::{self, BenchSpec, MapSource};
+use chs::hybrid::{HiddenUpkeep, HybridConfig};
 use chs::knowledge::{KnowledgeMode, ShareConfig};
 use chs::policies::PolicyKind;
+use chs::policy::brain::Sampling;
+use chs::policy::encode::ObstacleSource;
 use chs::sim::{CollisionSystem, OnTarget};
 use clap::{Args, Parser, Subcommand};
 use std::io::IsTerminal;
@@ -27,6 +30,53 @@ enum Command {
     Bench(BenchArgs),
     /// Count D* Lite repair expansions against A* from scratch after k changed cells.
     BenchReplan(ReplanArgs),
+    /// Write expert demonstrations (LaCAM) for training the learned policy.
+    Dataset(DatasetArgs),
+}
+
+#[derive(Args)]
+struct DatasetArgs {
+    /// Output folder (shards shard-NNNN.npz and manifest.json).
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value_t = 64)]
+    episodes: usize,
+    #[arg(long, default_value_t = 0)]
+    first_seed: u64,
+    /// Map side.
+    #[arg(long, default_value_t = 64)]
+    size: u32,
+    /// Obstacle density range of random maps, drawn uniformly per episode.
+    #[arg(long, default_value_t = 0.15)]
+    density_min: f64,
+    #[arg(long, default_value_t = 0.45)]
+    density_max: f64,
+    #[arg(long, default_value_t = 64)]
+    agents: usize,
+    #[arg(long, default_value_t = 512)]
+    max_steps: u32,
+    /// Sequence length: each agent's first T steps of an episode.
+    #[arg(long, default_value_t = 128)]
+    seq_len: usize,
+    /// Window side W of the policy's input (odd).
+    #[arg(long, default_value_t = 15)]
+    window: usize,
+    /// What the obstacle channel reads.
+    #[arg(long, value_enum, default_value_t = ObstacleSource::Memory)]
+    obstacles: ObstacleSource,
+    #[arg(long, default_value_t = 4)]
+    obs_radius: u32,
+    #[arg(long, default_value_t = 15)]
+    maze_percent: u32,
+    #[arg(long, default_value_t = 15)]
+    warehouse_percent: u32,
+    /// Loss weight of crowded steps (more than 4 other agents in view).
+    #[arg(long, default_value_t = 3.0)]
+    crowd_weight: f32,
+    #[arg(long, default_value_t = 16)]
+    episodes_per_shard: usize,
+    #[arg(long)]
+    threads: Option<usize>,
 }
 
 #[derive(Args)]
@@ -92,6 +142,56 @@ struct BenchArgs {
     /// Write SVG charts of SR and EL against agent count into this folder.
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// The learned policy (ONNX) for `epom` and `chs`.
+    #[arg(long, default_value = "models/epom.onnx")]
+    model: PathBuf,
+    /// ONNX Runtime intra-op threads.
+    #[arg(long, default_value_t = 1)]
+    ort_threads: usize,
+    #[command(flatten)]
+    hybrid: HybridArgs,
+}
+
+/// The hybrid controller's switches (the ablations of `--policy chs`).
+#[derive(Args)]
+struct HybridArgs {
+    /// Chebyshev range in which other agents count as a crowd.
+    #[arg(long, default_value_t = 4)]
+    crowd_range: u32,
+    /// Switch to the policy when more than this many other agents are in range.
+    #[arg(long, default_value_t = 4)]
+    crowd_threshold: usize,
+    /// Turn off loop detection (x_t == x_{t-lag} -> policy).
+    #[arg(long)]
+    no_loop_detection: bool,
+    #[arg(long, default_value_t = 2)]
+    loop_lag: usize,
+    /// Whose GRU state advances each step.
+    #[arg(long, value_enum, default_value_t = HiddenUpkeep::OnDemand)]
+    upkeep: HiddenUpkeep,
+    /// Turn off the collision shield.
+    #[arg(long)]
+    no_shield: bool,
+    #[arg(long, value_enum, default_value_t = Sampling::Argmax)]
+    sampling: Sampling,
+    /// What the policy's obstacle channel reads.
+    #[arg(long, value_enum, default_value_t = ObstacleSource::Memory)]
+    policy_obstacles: ObstacleSource,
+}
+
+impl HybridArgs {
+    fn config(&self) -> HybridConfig {
+        HybridConfig {
+            crowd_range: self.crowd_range,
+            crowd_threshold: self.crowd_threshold,
+            loop_detection: !self.no_loop_detection,
+            loop_lag: self.loop_lag,
+            upkeep: self.upkeep,
+            shield: !self.no_shield,
+            sampling: self.sampling,
+            obstacles: self.policy_obstacles,
+        }
+    }
 }
 
 #[derive(Args)]
@@ -120,6 +220,7 @@ fn main() -> ExitCode {
     let r = match cli.command {
         Command::Bench(a) => run_bench(a),
         Command::BenchReplan(a) => run_replan(a),
+        Command::Dataset(a) => run_dataset(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,
@@ -156,6 +257,16 @@ fn run_bench(a: BenchArgs) -> Result<(), String> {
             densities: a.density.clone(),
         },
     };
+    let model = if a.policy.iter().any(|p| p.needs_model()) {
+        let opts = chs::policy::onnx::LoadOptions {
+            intra_threads: a.ort_threads,
+            ort_library: ort_library(),
+        };
+        let m = chs::policy::onnx::PolicyModel::load(&a.model, &opts).map_err(|e| e.to_string())?;
+        Some(std::sync::Arc::new(m))
+    } else {
+        None
+    };
     let threads = a
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
@@ -176,6 +287,8 @@ fn run_bench(a: BenchArgs) -> Result<(), String> {
         on_target: a.on_target,
         threads,
         dynamic_per_step: a.dynamic,
+        model,
+        hybrid: a.hybrid.config(),
     };
     if a.share_period == 0 {
         return Err("--share-period must be at least 1".into());
@@ -265,4 +378,57 @@ fn run_replan(a: ReplanArgs) -> Result<(), String> {
         .map_err(|e| format!("cannot write {}: {e}", p.display()))?;
     }
     Ok(())
+}
+
+fn run_dataset(a: DatasetArgs) -> Result<(), String> {
+    let spec = chs::dataset::DatasetSpec {
+        out: a.out,
+        episodes: a.episodes,
+        first_seed: a.first_seed,
+        size: a.size,
+        density_min: a.density_min,
+        density_max: a.density_max,
+        agents: a.agents,
+        max_steps: a.max_steps,
+        seq_len: a.seq_len,
+        encode: chs::policy::encode::EncodeConfig {
+            window: a.window,
+            obstacles: a.obstacles,
+        },
+        obs_radius: a.obs_radius,
+        maze_percent: a.maze_percent,
+        warehouse_percent: a.warehouse_percent,
+        crowd_weight: a.crowd_weight,
+        episodes_per_shard: a.episodes_per_shard,
+        threads: a
+            .threads
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
+    };
+    let started = std::time::Instant::now();
+    let stats = chs::dataset::generate(&spec, &|_, _| {})?;
+    eprintln!(
+        "{} episodes ({} random, {} maze, {} warehouse), {} sequences, {} steps ({} crowded), expert arrived {}/{}, {} shards in {:.1} s",
+        stats.episodes,
+        stats.kinds[0],
+        stats.kinds[1],
+        stats.kinds[2],
+        stats.sequences,
+        stats.valid_steps,
+        stats.crowded_steps,
+        stats.expert_arrivals,
+        stats.expert_agents,
+        stats.shards,
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+/// The ONNX Runtime library: `ORT_DYLIB_PATH` when set, else the copy that
+/// `scripts/setup.sh` put in `.ort/lib/` of the current directory, if any.
+fn ort_library() -> Option<PathBuf> {
+    if std::env::var_os("ORT_DYLIB_PATH").is_some() {
+        return None;
+    }
+    let local = PathBuf::from(".ort/lib/libonnxruntime.so.1.32.0");
+    local.exists().then_some(local)
 }

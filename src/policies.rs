@@ -9,10 +9,14 @@
 //!   quality reference and the expert the learned policy imitates.
 
 use crate::grid::{Action, Cell, Dims, Grid};
+use crate::hybrid::{Hybrid, HybridConfig};
 use crate::knowledge::{Delta, FleetKnowledge, ShareConfig, Traffic};
 use crate::planners::{lacam, AStar, DStarLite, FollowRule, Pibt};
+use crate::policy::onnx::PolicyModel;
+use crate::policy::EpomPolicy;
 use crate::sim::FleetObs;
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 
 /// The policies `chs bench --policy` accepts.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
@@ -22,6 +26,10 @@ pub enum PolicyKind {
     AstarReplan,
     Pibt,
     Lacam,
+    /// The learned policy alone.
+    Epom,
+    /// The CHS hybrid: D* Lite, the learned policy when crowded / looping / no path, shield.
+    Chs,
 }
 
 impl PolicyKind {
@@ -31,7 +39,14 @@ impl PolicyKind {
             PolicyKind::AstarReplan => "astar-replan",
             PolicyKind::Pibt => "pibt",
             PolicyKind::Lacam => "lacam",
+            PolicyKind::Epom => "epom",
+            PolicyKind::Chs => "chs",
         }
+    }
+
+    /// Whether the policy needs the learned model.
+    pub fn needs_model(self) -> bool {
+        matches!(self, PolicyKind::Epom | PolicyKind::Chs)
     }
 }
 
@@ -68,6 +83,10 @@ pub struct PolicySetup<'a> {
     /// The map known up front: required by `full` knowledge and by `pibt`.
     pub known: Option<&'a Grid>,
     pub seed: u64,
+    /// The learned policy (required by `epom` and `chs`).
+    pub model: Option<Arc<PolicyModel>>,
+    /// The hybrid controller's switches (for `chs`; `epom` reads sampling and obstacles).
+    pub hybrid: HybridConfig,
 }
 
 /// Builds the policy `kind`.
@@ -77,6 +96,22 @@ pub fn make(kind: PolicyKind, setup: &PolicySetup) -> Result<Box<dyn FleetPolicy
         PolicyKind::AstarReplan => Box::new(AStarReplanPolicy::new(setup)?),
         PolicyKind::Pibt => Box::new(PibtPolicy::new(setup)?),
         PolicyKind::Lacam => Box::new(LacamPolicy::new(setup)?),
+        PolicyKind::Epom | PolicyKind::Chs => {
+            let model = setup
+                .model
+                .clone()
+                .ok_or("this policy needs the learned model (--model)")?;
+            if kind == PolicyKind::Epom {
+                Box::new(EpomPolicy::new(
+                    setup,
+                    model,
+                    setup.hybrid.obstacles,
+                    setup.hybrid.sampling,
+                )?)
+            } else {
+                Box::new(Hybrid::new(setup, model, setup.hybrid)?)
+            }
+        }
     })
 }
 

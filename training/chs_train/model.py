@@ -101,28 +101,47 @@ class EpomPolicy(nn.Module):
         resets: torch.Tensor,
         hidden: torch.Tensor,
         channels_last: bool = False,
+        mask: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Training pass over obs [B,T,3,W,W], scalars [B,T,4], resets [B,T] from hidden [B,H].
 
         The convolutional encoder runs on all B*T steps at once (that is where the compute
-        is); the GRU then steps through time so that the hidden state can be zeroed exactly
-        where `resets` is 1, matching what the Rust side does at inference. The recurrence
-        runs in float32 even under bf16 autocast so that rounding does not accumulate in the
-        carried state. Returns logits [B,T,5], values [B,T,1] and the final hidden [B,H].
+        is); with `mask` [B,T] it runs only on the steps where mask is 1 and the features
+        of the other (padded) steps are zero, which saves the encoder's work on padding
+        without changing any valid step's output as long as padding only follows the valid
+        steps of a sequence (the data contract). `obs` may be uint8; it is converted to
+        float after the padded steps are dropped. The GRU then runs through time with the
+        hidden state zeroed exactly where `resets` is 1, matching what the Rust side does at
+        inference: the chunk is cut at every step where some row resets and each piece is
+        one nn.GRU call. The recurrence runs in float32 even under bf16 autocast so that
+        rounding does not accumulate in the carried state. Returns logits [B,T,5], values
+        [B,T,1] and the final hidden [B,H].
         """
         b, t = obs.shape[:2]
         flat_obs = obs.flatten(0, 1)
+        flat_scalars = scalars.flatten(0, 1)
+        if mask is not None:
+            index = mask.flatten().nonzero().squeeze(1)
+            flat_obs, flat_scalars = flat_obs[index], flat_scalars[index]
+        flat_obs = flat_obs.float()
         if channels_last:
             flat_obs = flat_obs.contiguous(memory_format=torch.channels_last)
-        features = self.encode(flat_obs, scalars.flatten(0, 1)).view(b, t, -1)
+        encoded = self.encode(flat_obs, flat_scalars)
+        if mask is not None:
+            features = encoded.new_zeros(b * t, encoded.shape[1]).index_copy(0, index, encoded)
+        else:
+            features = encoded
+        features = features.view(b, t, -1)
         keep = 1.0 - resets.to(torch.float32)
+        # Segment starts: 0 and every later step where any row resets.
+        cuts = [0] + [s for s in (resets[:, 1:].sum(0).nonzero().flatten() + 1).tolist()] + [t]
         with torch.autocast(device_type=obs.device.type, enabled=False):
             features = features.float()
             h = hidden.float().unsqueeze(0)
             cores = []
-            for step in range(t):
-                h = h * keep[:, step].view(1, b, 1)
-                core, h = self.gru(features[:, step : step + 1], h)
+            for start, end in zip(cuts[:-1], cuts[1:]):
+                h = h * keep[:, start].view(1, b, 1)
+                core, h = self.gru(features[:, start:end], h)
                 cores.append(core)
             core = torch.cat(cores, dim=1)
         return self.policy_head(core), self.value_head(core), h.squeeze(0)

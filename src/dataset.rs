@@ -1,0 +1,342 @@
+//! `chs dataset`: expert demonstrations for the learned policy.
+//!
+//! Episodes on the paper's training distribution (64x64 random maps, 15-45 % obstacles, 64
+//! agents, 512 steps) plus mazes and warehouse floors. The expert is full-information and
+//! collision-free (LaCAM, executed atomically); each agent's steps are encoded with
+//! [`crate::policy::encode`] exactly as the served policy will see them and written as
+//! sequences to `.npz` shards with a `manifest.json` (format in `training/README.md`).
+//! Steps where the agent sees more than 4 other agents, where CHS hands control to the
+//! policy, are marked in `crowded` and up-weighted in `weights`.
+
+use crate::grid::Action;
+use crate::knowledge::{FleetKnowledge, KnowledgeMode, ShareConfig};
+use crate::maps::{maze, place_agents, random_grid, warehouse, Instance, WarehouseSpec};
+use crate::policies::{LacamPolicy, PolicySetup};
+use crate::policy::encode::{encode, AgentView, EncodeConfig, ObstacleSource, SCALARS};
+use crate::sim::{CollisionSystem, Env, FleetObs, OnTarget, SimConfig};
+use ndarray::{Array2, Array3, Array5};
+use rand::{Rng, SeedableRng};
+use serde::Serialize;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+/// What `chs dataset` generates.
+#[derive(Clone, Debug, Serialize)]
+pub struct DatasetSpec {
+    pub out: PathBuf,
+    pub episodes: usize,
+    pub first_seed: u64,
+    pub size: u32,
+    pub density_min: f64,
+    pub density_max: f64,
+    pub agents: usize,
+    pub max_steps: u32,
+    /// Sequence length T: an agent's first T steps of an episode.
+    pub seq_len: usize,
+    pub encode: EncodeConfig,
+    pub obs_radius: u32,
+    /// Percent of episodes on mazes and on warehouse floors (the rest: random maps).
+    pub maze_percent: u32,
+    pub warehouse_percent: u32,
+    /// Loss weight of a crowded step (more than 4 other agents in view); 1 elsewhere.
+    pub crowd_weight: f32,
+    pub episodes_per_shard: usize,
+    pub threads: usize,
+}
+
+/// Totals written to the manifest.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct DatasetStats {
+    pub episodes: usize,
+    pub skipped_instances: usize,
+    pub sequences: usize,
+    pub valid_steps: usize,
+    pub crowded_steps: usize,
+    pub expert_arrivals: usize,
+    pub expert_agents: usize,
+    pub shards: usize,
+    pub kinds: [usize; 3],
+}
+
+/// One agent's sequence.
+#[derive(Default)]
+struct Seq {
+    obs: Vec<u8>,
+    scalars: Vec<f32>,
+    actions: Vec<u8>,
+    crowded: Vec<u8>,
+}
+
+struct EpisodeData {
+    seqs: Vec<Seq>,
+    arrivals: usize,
+    kind: usize,
+}
+
+/// The map of episode `seed`: a random map, a maze or a warehouse floor.
+fn episode_instance(spec: &DatasetSpec, seed: u64) -> Result<(Instance, usize), String> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xda7a);
+    let pick = rng.random_range(0..100);
+    let (grid, kind) = if pick < spec.maze_percent {
+        (
+            maze(spec.size, spec.size, rng.random_range(1..=3), 1, seed)?,
+            1,
+        )
+    } else if pick < spec.maze_percent + spec.warehouse_percent {
+        let ws = WarehouseSpec {
+            block_rows: (spec.size.saturating_sub(6) + 2) / 4,
+            block_cols: (spec.size.saturating_sub(6) + 2) / 10,
+            shelf_width: 8,
+            shelf_height: 2,
+            aisle: 2,
+            margin: 3,
+        };
+        (warehouse(&ws)?, 2)
+    } else {
+        let d = spec.density_min + rng.random::<f64>() * (spec.density_max - spec.density_min);
+        (random_grid(spec.size, spec.size, d, seed)?, 0)
+    };
+    let (starts, goals) = place_agents(&grid, spec.agents, seed)?;
+    Ok((
+        Instance {
+            grid,
+            starts,
+            goals,
+        },
+        kind,
+    ))
+}
+
+fn run_episode(spec: &DatasetSpec, seed: u64) -> Result<EpisodeData, String> {
+    let (inst, kind) = episode_instance(spec, seed)?;
+    let dims = inst.grid.dims();
+    let sim = SimConfig {
+        obs_radius: spec.obs_radius,
+        on_target: OnTarget::Finish,
+        collision: CollisionSystem::Soft,
+        max_steps: spec.max_steps,
+        seed,
+    };
+    let mut env = Env::new(&inst, sim)?;
+    let setup = PolicySetup {
+        dims,
+        collision: CollisionSystem::Soft,
+        agents: inst.agents(),
+        share: ShareConfig {
+            mode: KnowledgeMode::Shared,
+            period: 1,
+            range: None,
+        },
+        known: Some(&inst.grid),
+        seed,
+        model: None,
+        hybrid: Default::default(),
+    };
+    let mut expert = LacamPolicy::new(&setup)?;
+    let mut knowledge = FleetKnowledge::new(setup.share, dims, inst.agents(), None)?;
+    let mut obs = FleetObs::default();
+    let n = inst.agents();
+    let mut seqs: Vec<Seq> = (0..n).map(|_| Seq::default()).collect();
+    let olen = spec.encode.obs_len();
+    let mut buf = vec![0u8; olen];
+    let mut sc = [0f32; SCALARS];
+    let r = spec.obs_radius as i64;
+    while !env.is_done() {
+        env.observe(&mut obs);
+        knowledge.observe(&obs);
+        knowledge.share(obs.step, &obs.positions, &obs.active);
+        let next = expert.next_cells(&obs);
+        for i in 0..n {
+            if !obs.active[i] || seqs[i].actions.len() >= spec.seq_len {
+                continue;
+            }
+            let k = match spec.encode.obstacles {
+                ObstacleSource::Memory => knowledge.memory(i),
+                ObstacleSource::View => knowledge.view(i),
+            };
+            let view = AgentView {
+                knowledge: k,
+                pos: obs.positions[i],
+                start: inst.starts[i],
+                goal: obs.goals[i],
+                agents_window: obs.agent_window(i),
+                sensor_radius: spec.obs_radius,
+            };
+            encode(&spec.encode, dims, &view, &mut buf, &mut sc);
+            let others = obs.agent_window(i).iter().map(|&b| b as i64).sum::<i64>() - 1;
+            debug_assert!(others >= 0 && others <= (2 * r + 1) * (2 * r + 1));
+            let s = &mut seqs[i];
+            s.obs.extend_from_slice(&buf);
+            s.scalars.extend_from_slice(&sc);
+            s.actions.push(
+                Action::between(obs.positions[i], next[i])
+                    .unwrap_or(Action::Wait)
+                    .index(),
+            );
+            s.crowded.push(u8::from(others > 4));
+        }
+        let actions: Vec<Action> = (0..n)
+            .map(|i| Action::between(obs.positions[i], next[i]).unwrap_or(Action::Wait))
+            .collect();
+        env.step(&actions);
+    }
+    let arrivals = (env.metrics().isr * n as f64).round() as usize;
+    Ok(EpisodeData {
+        seqs,
+        arrivals,
+        kind,
+    })
+}
+
+fn write_shard(spec: &DatasetSpec, index: usize, eps: &[EpisodeData]) -> Result<(), String> {
+    let seqs: Vec<&Seq> = eps
+        .iter()
+        .flat_map(|e| e.seqs.iter())
+        .filter(|s| !s.actions.is_empty())
+        .collect();
+    let (n, t, w) = (seqs.len(), spec.seq_len, spec.encode.window);
+    let olen = spec.encode.obs_len();
+    let mut obs = Array5::<u8>::zeros((n, t, 3, w, w));
+    let mut scalars = Array3::<f32>::zeros((n, t, SCALARS));
+    let mut actions = Array2::<u8>::zeros((n, t));
+    let mut mask = Array2::<u8>::zeros((n, t));
+    let mut resets = Array2::<u8>::zeros((n, t));
+    let mut crowded = Array2::<u8>::zeros((n, t));
+    let mut weights = Array2::<f32>::zeros((n, t));
+    {
+        let o = obs.as_slice_mut().expect("standard layout");
+        let sc = scalars.as_slice_mut().expect("standard layout");
+        for (k, s) in seqs.iter().enumerate() {
+            let len = s.actions.len();
+            o[k * t * olen..k * t * olen + len * olen].copy_from_slice(&s.obs);
+            sc[k * t * SCALARS..k * t * SCALARS + len * SCALARS].copy_from_slice(&s.scalars);
+            for j in 0..len {
+                actions[[k, j]] = s.actions[j];
+                mask[[k, j]] = 1;
+                crowded[[k, j]] = s.crowded[j];
+                weights[[k, j]] = if s.crowded[j] != 0 {
+                    spec.crowd_weight
+                } else {
+                    1.0
+                };
+            }
+            resets[[k, 0]] = 1;
+        }
+    }
+    let path = spec.out.join(format!("shard-{index:04}.npz"));
+    let file = std::fs::File::create(&path)
+        .map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+    let mut npz = ndarray_npy::NpzWriter::new_compressed(file);
+    let err = |e: ndarray_npy::WriteNpzError| format!("cannot write {}: {e}", path.display());
+    npz.add_array("obs", &obs).map_err(err)?;
+    npz.add_array("scalars", &scalars).map_err(err)?;
+    npz.add_array("actions", &actions).map_err(err)?;
+    npz.add_array("mask", &mask).map_err(err)?;
+    npz.add_array("resets", &resets).map_err(err)?;
+    npz.add_array("crowded", &crowded).map_err(err)?;
+    npz.add_array("weights", &weights).map_err(err)?;
+    npz.finish().map_err(err)?;
+    Ok(())
+}
+
+/// Generates the data set; `progress(done, total)` after each episode.
+pub fn generate(
+    spec: &DatasetSpec,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<DatasetStats, String> {
+    spec.encode.validate()?;
+    if !(0.0..1.0).contains(&spec.density_min)
+        || !(spec.density_min..1.0).contains(&spec.density_max)
+    {
+        return Err(format!(
+            "densities must satisfy 0 <= min <= max < 1, got {}..{}",
+            spec.density_min, spec.density_max
+        ));
+    }
+    if spec.episodes == 0 || spec.agents == 0 || spec.seq_len == 0 || spec.episodes_per_shard == 0 {
+        return Err(
+            "episodes, agents, sequence length and episodes per shard must be positive".into(),
+        );
+    }
+    if spec.maze_percent + spec.warehouse_percent > 100 {
+        return Err("maze and warehouse percentages add up to more than 100".into());
+    }
+    std::fs::create_dir_all(&spec.out)
+        .map_err(|e| format!("cannot create {}: {e}", spec.out.display()))?;
+    let mut stats = DatasetStats::default();
+    let done = AtomicUsize::new(0);
+    let mut seed = spec.first_seed;
+    let mut shard = 0;
+    while stats.episodes < spec.episodes {
+        let want = spec.episodes_per_shard.min(spec.episodes - stats.episodes);
+        // Draw seeds for this shard; instances that cannot hold the fleet are skipped.
+        let seeds: Vec<u64> = (seed..seed + want as u64 * 2).collect();
+        seed += want as u64 * 2;
+        let results: Mutex<Vec<Option<Result<EpisodeData, String>>>> =
+            Mutex::new((0..seeds.len()).map(|_| None).collect());
+        let next = AtomicUsize::new(0);
+        std::thread::scope(|scope| {
+            for _ in 0..spec.threads.max(1) {
+                scope.spawn(|| loop {
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&s) = seeds.get(k) else { break };
+                    let r = run_episode(spec, s);
+                    results.lock().expect("no panics while holding the lock")[k] = Some(r);
+                    progress(done.fetch_add(1, Ordering::Relaxed) + 1, spec.episodes * 2);
+                });
+            }
+        });
+        let mut eps = Vec::new();
+        for r in results.into_inner().expect("joined").into_iter().flatten() {
+            match r {
+                Ok(e) if eps.len() < want => eps.push(e),
+                Ok(_) => {}
+                Err(_) => stats.skipped_instances += 1,
+            }
+        }
+        if eps.is_empty() {
+            return Err("no instance could hold the fleet: lower --agents or the densities".into());
+        }
+        for e in &eps {
+            stats.episodes += 1;
+            stats.kinds[e.kind] += 1;
+            stats.expert_arrivals += e.arrivals;
+            stats.expert_agents += e.seqs.len();
+            for s in &e.seqs {
+                if !s.actions.is_empty() {
+                    stats.sequences += 1;
+                }
+                stats.valid_steps += s.actions.len();
+                stats.crowded_steps += s.crowded.iter().filter(|c| **c != 0).count();
+            }
+        }
+        write_shard(spec, shard, &eps)?;
+        shard += 1;
+        stats.shards = shard;
+    }
+    let manifest = serde_json::json!({
+        "format": "chs-expert-sequences",
+        "version": 1,
+        "command": std::env::args().collect::<Vec<_>>().join(" "),
+        "expert": "lacam (full information, executed atomically, soft collisions)",
+        "spec": spec,
+        "window": spec.encode.window,
+        "channels": ["obstacles", "agents", "goal"],
+        "scalars": ["x", "y", "tx", "ty"],
+        "stats": stats,
+        "kinds": ["random", "maze", "warehouse"],
+        "arrays": {
+            "obs": "uint8 [N, T, 3, W, W]", "scalars": "float32 [N, T, 4]", "actions": "uint8 [N, T]",
+            "mask": "uint8 [N, T]", "resets": "uint8 [N, T]", "crowded": "uint8 [N, T] (more than 4 other agents in view)",
+            "weights": "float32 [N, T] (crowd_weight where crowded, else 1)"
+        },
+    });
+    let mpath = spec.out.join("manifest.json");
+    std::fs::write(
+        &mpath,
+        serde_json::to_string_pretty(&manifest).map_err(|e| e.to_string())?,
+    )
+    .map_err(|e| format!("cannot write {}: {e}", mpath.display()))?;
+    Ok(stats)
+}

@@ -1,0 +1,298 @@
+//! The CHS hybrid controller (the paper's Algorithms 1 and 2) with a collision shield.
+//!
+//! Per agent and step: more than `crowd_threshold` other active agents within Chebyshev
+//! `crowd_range` -> the learned policy (`policy:crowded`); otherwise incremental D* Lite on
+//! the agent's knowledge; no path -> policy (`policy:no_path`); a loop (`x_t == x_{t-2}`,
+//! which also fires after waiting twice) -> policy (`policy:loop`). Every action carries
+//! its mode and reason so a user can see why an agent did what it did. The shield then
+//! makes the joint action conflict-free.
+
+mod shield;
+
+pub use shield::Shield;
+
+use crate::grid::{Action, Cell, Dims, Passability};
+use crate::policies::{DStarFleet, FleetPolicy, PolicySetup, PolicyStats};
+use crate::policy::brain::{Brain, Sampling};
+use crate::policy::encode::ObstacleSource;
+use crate::policy::onnx::PolicyModel;
+use crate::sim::FleetObs;
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+/// Why an agent's action was chosen.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Reason {
+    #[serde(rename = "dstar")]
+    Dstar,
+    #[serde(rename = "policy:crowded")]
+    Crowded,
+    #[serde(rename = "policy:loop")]
+    Loop,
+    #[serde(rename = "policy:no_path")]
+    NoPath,
+}
+
+impl Reason {
+    pub fn name(self) -> &'static str {
+        match self {
+            Reason::Dstar => "dstar",
+            Reason::Crowded => "policy:crowded",
+            Reason::Loop => "policy:loop",
+            Reason::NoPath => "policy:no_path",
+        }
+    }
+    pub fn is_policy(self) -> bool {
+        self != Reason::Dstar
+    }
+}
+
+/// Whose GRU state is advanced each step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum HiddenUpkeep {
+    /// Only the agents that use the policy this step (the state of the others goes stale).
+    #[default]
+    OnDemand,
+    /// Every active agent every step, as EPOM did (costs a full batch each step).
+    All,
+}
+
+/// The controller's switches (each an ablation flag of `chs bench --policy chs`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HybridConfig {
+    pub crowd_range: u32,
+    /// Policy when more than this many other agents are within range.
+    pub crowd_threshold: usize,
+    pub loop_detection: bool,
+    /// Loop when `x_t == x_{t-lag}` (the paper: 2).
+    pub loop_lag: usize,
+    pub upkeep: HiddenUpkeep,
+    pub shield: bool,
+    pub sampling: Sampling,
+    pub obstacles: ObstacleSource,
+}
+
+impl Default for HybridConfig {
+    fn default() -> Self {
+        HybridConfig {
+            crowd_range: 4,
+            crowd_threshold: 4,
+            loop_detection: true,
+            loop_lag: 2,
+            upkeep: HiddenUpkeep::OnDemand,
+            shield: true,
+            sampling: Sampling::Argmax,
+            obstacles: ObstacleSource::Memory,
+        }
+    }
+}
+
+/// One agent's decision in one step.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Decision {
+    pub action: Action,
+    pub reason: Reason,
+    /// The shield changed the proposed action.
+    pub shielded: bool,
+}
+
+/// Counters for metrics and the ablations.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct HybridStats {
+    pub dstar: u64,
+    pub crowded: u64,
+    pub looped: u64,
+    pub no_path: u64,
+    pub shield_interventions: u64,
+    pub policy_inferences: u64,
+}
+
+/// The hybrid controller for one fleet.
+pub struct Hybrid {
+    cfg: HybridConfig,
+    dims: Dims,
+    fleet: DStarFleet,
+    brain: Brain,
+    shield: Shield,
+    history: Vec<VecDeque<Cell>>,
+    decisions: Vec<Decision>,
+    stats: HybridStats,
+    occ: Vec<u32>,
+}
+
+impl Hybrid {
+    pub fn new(
+        setup: &PolicySetup,
+        model: Arc<PolicyModel>,
+        cfg: HybridConfig,
+    ) -> Result<Self, String> {
+        if cfg.loop_lag == 0 {
+            return Err("loop history length must be at least 1".into());
+        }
+        Ok(Hybrid {
+            cfg,
+            dims: setup.dims,
+            fleet: DStarFleet::new(setup)?,
+            brain: Brain::new(model, cfg.obstacles, cfg.sampling, setup.seed, setup.agents),
+            shield: Shield::default(),
+            history: vec![VecDeque::new(); setup.agents],
+            decisions: Vec::new(),
+            stats: HybridStats::default(),
+            occ: vec![u32::MAX; setup.dims.len()],
+        })
+    }
+
+    /// The decisions of the last step (one per agent of its observation).
+    pub fn decisions(&self) -> &[Decision] {
+        &self.decisions
+    }
+    pub fn hybrid_stats(&self) -> HybridStats {
+        self.stats
+    }
+    pub fn brain_ms(&self) -> f64 {
+        self.brain.infer_ms
+    }
+    /// The D* Lite half (knowledge, plans).
+    pub fn fleet(&self) -> &DStarFleet {
+        &self.fleet
+    }
+
+    /// Other active agents within the crowd range of agent `i`.
+    fn crowd(&self, obs: &FleetObs, i: usize) -> usize {
+        let r = self.cfg.crowd_range as i64;
+        let p = obs.positions[i];
+        let mut n = 0;
+        for dr in -r..=r {
+            for dc in -r..=r {
+                let (row, col) = (p.row as i64 + dr, p.col as i64 + dc);
+                if (dr, dc) == (0, 0)
+                    || row < 0
+                    || col < 0
+                    || row >= self.dims.height as i64
+                    || col >= self.dims.width as i64
+                {
+                    continue;
+                }
+                if self.occ[self.dims.idx(Cell::new(row as u32, col as u32)) as usize] != u32::MAX {
+                    n += 1;
+                }
+            }
+        }
+        n
+    }
+
+    /// One step: decisions for every agent, the shield applied.
+    pub fn step(&mut self, obs: &FleetObs, actions: &mut Vec<Action>) -> Result<(), String> {
+        let n = obs.len();
+        self.fleet.observe(obs);
+        while self.history.len() < n {
+            self.history.push(VecDeque::new());
+        }
+        for i in 0..n {
+            if obs.active[i] {
+                self.occ[self.dims.idx(obs.positions[i]) as usize] = i as u32;
+            }
+        }
+        actions.clear();
+        actions.resize(n, Action::Wait);
+        let mut reasons = vec![Reason::Dstar; n];
+        let mut policy_agents = Vec::new();
+        for i in 0..n {
+            if !obs.active[i] {
+                self.fleet.retire(i);
+                self.brain.reset(i);
+                self.history[i].clear();
+                continue;
+            }
+            let h = &mut self.history[i];
+            h.push_front(obs.positions[i]);
+            h.truncate(self.cfg.loop_lag + 1);
+            let looped = self.cfg.loop_detection
+                && h.len() > self.cfg.loop_lag
+                && h[0] == h[self.cfg.loop_lag];
+            let reason = if self.crowd(obs, i) > self.cfg.crowd_threshold {
+                Reason::Crowded
+            } else {
+                match self.fleet.plan(i, obs.positions[i], obs.goals[i]) {
+                    None => Reason::NoPath,
+                    Some(_) if looped => Reason::Loop,
+                    Some(next) => {
+                        actions[i] = if next != obs.positions[i] && !obs.sees_agent_at(i, next) {
+                            Action::between(obs.positions[i], next).unwrap_or(Action::Wait)
+                        } else {
+                            Action::Wait
+                        };
+                        Reason::Dstar
+                    }
+                }
+            };
+            reasons[i] = reason;
+            match reason {
+                Reason::Dstar => self.stats.dstar += 1,
+                Reason::Crowded => self.stats.crowded += 1,
+                Reason::Loop => self.stats.looped += 1,
+                Reason::NoPath => self.stats.no_path += 1,
+            }
+            if reason.is_policy() || self.cfg.upkeep == HiddenUpkeep::All {
+                policy_agents.push(i);
+            }
+        }
+        if !policy_agents.is_empty() {
+            let out = self
+                .brain
+                .decide(self.dims, &self.fleet.knowledge, obs, &policy_agents)
+                .map_err(|e| e.to_string())?;
+            for (k, &i) in policy_agents.iter().enumerate() {
+                if reasons[i].is_policy() {
+                    actions[i] = out[k].0;
+                }
+            }
+            self.stats.policy_inferences += policy_agents.len() as u64;
+        }
+        for i in 0..n {
+            if obs.active[i] {
+                self.occ[self.dims.idx(obs.positions[i]) as usize] = u32::MAX;
+            }
+        }
+        let shielded = if self.cfg.shield {
+            let fleet = &self.fleet;
+            let before = self.shield.interventions;
+            let ch = self
+                .shield
+                .apply(self.dims, &obs.positions, &obs.active, actions, |i, c| {
+                    fleet.knowledge.view(i).is_blocked(c)
+                });
+            self.stats.shield_interventions += self.shield.interventions - before;
+            ch
+        } else {
+            vec![false; n]
+        };
+        self.decisions = (0..n)
+            .map(|i| Decision {
+                action: actions[i],
+                reason: reasons[i],
+                shielded: shielded[i],
+            })
+            .collect();
+        Ok(())
+    }
+}
+
+impl FleetPolicy for Hybrid {
+    fn name(&self) -> &'static str {
+        "chs"
+    }
+    fn act(&mut self, obs: &FleetObs, actions: &mut Vec<Action>) {
+        if let Err(e) = self.step(obs, actions) {
+            // Inference failed (it does not with a model that loaded): hold everyone.
+            eprintln!("chs: policy inference failed, all agents wait: {e}");
+            actions.clear();
+            actions.resize(obs.len(), Action::Wait);
+        }
+    }
+    fn stats(&self) -> PolicyStats {
+        self.fleet.stats()
+    }
+}
