@@ -43,6 +43,14 @@ pub struct DatasetSpec {
     pub crowd_weight: f32,
     pub episodes_per_shard: usize,
     pub threads: usize,
+    /// DAgger: when set, the student (this learned policy) drives and the expert labels
+    /// what it should have done from wherever the student took the fleet.
+    #[serde(skip)]
+    pub student: Option<std::sync::Arc<crate::policy::onnx::PolicyModel>>,
+    /// Path of the student model, for the manifest.
+    pub student_path: Option<PathBuf>,
+    /// DAgger's beta: the probability, per step, that the expert drives instead.
+    pub beta: f64,
 }
 
 /// Totals written to the manifest.
@@ -137,6 +145,16 @@ fn run_episode(spec: &DatasetSpec, seed: u64) -> Result<EpisodeData, String> {
     let mut knowledge = FleetKnowledge::new(setup.share, dims, inst.agents(), None)?;
     let mut obs = FleetObs::default();
     let n = inst.agents();
+    let mut student = spec.student.as_ref().map(|m| {
+        crate::policy::brain::Brain::new(
+            m.clone(),
+            spec.encode.obstacles,
+            crate::policy::brain::Sampling::Argmax,
+            seed,
+            n,
+        )
+    });
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xda66e5);
     let mut seqs: Vec<Seq> = (0..n).map(|_| Seq::default()).collect();
     let olen = spec.encode.obs_len();
     let mut buf = vec![0u8; olen];
@@ -176,9 +194,22 @@ fn run_episode(spec: &DatasetSpec, seed: u64) -> Result<EpisodeData, String> {
             );
             s.crowded.push(u8::from(others > 4));
         }
-        let actions: Vec<Action> = (0..n)
+        let expert_drives = student.is_none() || rng.random_bool(spec.beta);
+        let mut actions: Vec<Action> = (0..n)
             .map(|i| Action::between(obs.positions[i], next[i]).unwrap_or(Action::Wait))
             .collect();
+        if let Some(brain) = student.as_mut() {
+            // The student's GRU state must follow every step, whoever drives.
+            let live: Vec<usize> = (0..n).filter(|&i| obs.active[i]).collect();
+            let out = brain
+                .decide(dims, &knowledge, &obs, &live)
+                .map_err(|e| e.to_string())?;
+            if !expert_drives {
+                for (k, &i) in live.iter().enumerate() {
+                    actions[i] = out[k].0;
+                }
+            }
+        }
         env.step(&actions);
     }
     let arrivals = (env.metrics().isr * n as f64).round() as usize;
@@ -320,6 +351,7 @@ pub fn generate(
         "version": 1,
         "command": std::env::args().collect::<Vec<_>>().join(" "),
         "expert": "lacam (full information, executed atomically, soft collisions)",
+        "dagger": spec.student_path.as_ref().map(|p| serde_json::json!({"student": p, "beta": spec.beta})),
         "spec": spec,
         "window": spec.encode.window,
         "channels": ["obstacles", "agents", "goal"],

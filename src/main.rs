@@ -77,6 +77,12 @@ struct DatasetArgs {
     episodes_per_shard: usize,
     #[arg(long)]
     threads: Option<usize>,
+    /// DAgger: the learned policy that drives (the expert labels its states).
+    #[arg(long)]
+    student: Option<PathBuf>,
+    /// DAgger: probability per step that the expert drives instead of the student.
+    #[arg(long, default_value_t = 0.3)]
+    beta: f64,
 }
 
 #[derive(Args)]
@@ -381,6 +387,27 @@ fn run_replan(a: ReplanArgs) -> Result<(), String> {
 }
 
 fn run_dataset(a: DatasetArgs) -> Result<(), String> {
+    if !(0.0..=1.0).contains(&a.beta) {
+        return Err(format!("--beta must be in [0, 1], got {}", a.beta));
+    }
+    let student = match &a.student {
+        Some(p) => {
+            let opts = chs::policy::onnx::LoadOptions {
+                intra_threads: 1,
+                ort_library: ort_library(),
+            };
+            let m = chs::policy::onnx::PolicyModel::load(p, &opts).map_err(|e| e.to_string())?;
+            if m.window() != a.window {
+                return Err(format!(
+                    "the student reads a {0}x{0} window but --window is {1}",
+                    m.window(),
+                    a.window
+                ));
+            }
+            Some(std::sync::Arc::new(m))
+        }
+        None => None,
+    };
     let spec = chs::dataset::DatasetSpec {
         out: a.out,
         episodes: a.episodes,
@@ -400,6 +427,9 @@ fn run_dataset(a: DatasetArgs) -> Result<(), String> {
         warehouse_percent: a.warehouse_percent,
         crowd_weight: a.crowd_weight,
         episodes_per_shard: a.episodes_per_shard,
+        student,
+        student_path: a.student.clone(),
+        beta: a.beta,
         threads: a
             .threads
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),

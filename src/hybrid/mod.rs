@@ -99,7 +99,7 @@ pub struct Decision {
 }
 
 /// Counters for metrics and the ablations.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct HybridStats {
     pub dstar: u64,
     pub crowded: u64,
@@ -107,6 +107,13 @@ pub struct HybridStats {
     pub no_path: u64,
     pub shield_interventions: u64,
     pub policy_inferences: u64,
+    /// Wall time by part, summed over steps (milliseconds): observation fusion and sharing,
+    /// switching and D* Lite, policy inference (encoding included), shield.
+    pub fuse_ms: f64,
+    pub plan_ms: f64,
+    pub policy_ms: f64,
+    pub shield_ms: f64,
+    pub steps: u64,
 }
 
 /// The hybrid controller for one fleet.
@@ -186,7 +193,9 @@ impl Hybrid {
     /// One step: decisions for every agent, the shield applied.
     pub fn step(&mut self, obs: &FleetObs, actions: &mut Vec<Action>) -> Result<(), String> {
         let n = obs.len();
+        let t0 = std::time::Instant::now();
         self.fleet.observe(obs);
+        let t1 = std::time::Instant::now();
         while self.history.len() < n {
             self.history.push(VecDeque::new());
         }
@@ -239,6 +248,7 @@ impl Hybrid {
                 policy_agents.push(i);
             }
         }
+        let t2 = std::time::Instant::now();
         if !policy_agents.is_empty() {
             let out = self
                 .brain
@@ -256,6 +266,7 @@ impl Hybrid {
                 self.occ[self.dims.idx(obs.positions[i]) as usize] = u32::MAX;
             }
         }
+        let t3 = std::time::Instant::now();
         let shielded = if self.cfg.shield {
             let fleet = &self.fleet;
             let before = self.shield.interventions;
@@ -269,6 +280,13 @@ impl Hybrid {
         } else {
             vec![false; n]
         };
+        let t4 = std::time::Instant::now();
+        let ms = |a: std::time::Instant, b: std::time::Instant| (b - a).as_secs_f64() * 1e3;
+        self.stats.fuse_ms += ms(t0, t1);
+        self.stats.plan_ms += ms(t1, t2);
+        self.stats.policy_ms += ms(t2, t3);
+        self.stats.shield_ms += ms(t3, t4);
+        self.stats.steps += 1;
         self.decisions = (0..n)
             .map(|i| Decision {
                 action: actions[i],

@@ -77,15 +77,11 @@ impl Shield {
                 let j = cur as usize;
                 let i_stays = want[i] == pos[i];
                 let j_stays = want[j] == pos[j];
-                let loser = if j_stays {
-                    i
-                } else if i_stays {
-                    j
-                } else if rank(i, &self.held, self.round) > rank(j, &self.held, self.round) {
-                    j
-                } else {
-                    i
-                };
+                // An agent that stays keeps its cell; between two movers the higher rank wins.
+                let i_wins = !j_stays
+                    && (i_stays
+                        || rank(i, &self.held, self.round) > rank(j, &self.held, self.round));
+                let loser = if i_wins { j } else { i };
                 want[loser] = pos[loser];
                 changed[loser] = true;
                 if loser == j {

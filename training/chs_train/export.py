@@ -114,6 +114,11 @@ def float64_error(model: EpomPolicy, inputs: dict[str, np.ndarray]) -> float:
     return max(float(np.max(np.abs(want[n] - e.numpy()))) for n, e in zip(OUTPUT_NAMES, exact))
 
 
+def finite_or_none(x):
+    """A float for the JSON metadata, None for missing or NaN (NaN is not valid JSON)."""
+    return None if x is None or not np.isfinite(x) else float(x)
+
+
 def max_abs_diff(a: np.ndarray, b: np.ndarray) -> float:
     """Max abs difference, with NaN counted as infinitely far so that it always fails."""
     return float(np.nan_to_num(np.max(np.abs(a - b)), nan=np.inf))
@@ -258,7 +263,11 @@ def main(argv=None) -> None:
         "opset": OPSET,
         "epoch": ckpt["epoch"],
         # NaN (no validation split) is not valid JSON for the Rust side: write null.
-        "val_acc": None if np.isnan(ckpt["val_acc"]) else ckpt["val_acc"],
+        "val_acc": finite_or_none(ckpt["val_acc"]),
+        # Accuracy on crowded validation steps (where CHS hands over to the policy); null
+        # when the data has no `crowded` array or the checkpoint predates it.
+        "val_acc_crowded": finite_or_none(ckpt.get("val_acc_crowded")),
+        "val_shards": ckpt.get("val_shards"),
         "train_command": ckpt["command"],
         "torch_version": torch.__version__,
     }

@@ -7,6 +7,10 @@ which the goal marker is farther away, else along the other one, else wait. Beca
 is a function of one frame, a working learner must reach high validation accuracy on it,
 which makes the data set a check of the learner and not only of the plumbing.
 
+With `--extras` it also writes the optional arrays: `crowded` (1 where the agent sees more
+than --crowd-threshold other agents, as the Rust writer does with threshold 4) and `weights`
+(--crowd-weight on crowded steps, 1 on the other valid steps, 0 on padding).
+
 Conventions used here (the Rust side defines its own; the learner does not depend on them):
 x is the row and y the column, as in POGEMA; action 1 (up) is row - 1, 3 (left) is col - 1.
 """
@@ -72,8 +76,10 @@ def _new_episode(rng, map_size, density, num_agents):
     return grid, picks[0].tolist(), picks[1].tolist(), [p.tolist() for p in picks[2:]]
 
 
-def generate(sequences, steps, window, seed, map_size=32, density=0.2, agents=8, max_episode=24):
-    """Arrays obs/scalars/actions/mask/resets for `sequences` right-padded sequences of `steps`."""
+def generate(sequences, steps, window, seed, map_size=32, density=0.2, agents=8, max_episode=24,
+             extras=False, crowd_threshold=4, crowd_weight=3.0):
+    """Arrays obs/scalars/actions/mask/resets (+ crowded/weights with extras) for
+    `sequences` right-padded sequences of `steps`."""
     rng = np.random.default_rng(seed)
     out = {
         "obs": np.zeros((sequences, steps, 3, window, window), np.uint8),
@@ -102,6 +108,10 @@ def generate(sequences, steps, window, seed, map_size=32, density=0.2, agents=8,
             pos = [pos[0] + ACTION_DELTAS[action][0], pos[1] + ACTION_DELTAS[action][1]]
             # The world is static, so an expert that waits once is stuck for good: end there.
             episode_step = max_episode if pos == goal or action == 0 else episode_step + 1
+    if extras:
+        others_seen = out["obs"][:, :, 1].reshape(sequences, steps, -1).sum(-1).astype(np.int64) - 1
+        out["crowded"] = ((others_seen > crowd_threshold) & (out["mask"] == 1)).astype(np.uint8)
+        out["weights"] = np.where(out["crowded"] == 1, crowd_weight, 1.0).astype(np.float32) * out["mask"]
     return out
 
 
@@ -125,6 +135,7 @@ def write(out_dir, sequences, steps, window, seed, shards=2, **kwargs):
         "sequences": sequences,
         "valid_steps": int(arrays["mask"].sum()),
         "shards": names,
+        "arrays": sorted(arrays),
     }
     (out_dir / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
     print(f"synthetic: wrote {sequences} sequences ({manifest['valid_steps']} steps) to {out_dir}")
@@ -141,11 +152,15 @@ def main() -> None:
     p.add_argument("--map-size", type=int, default=32)
     p.add_argument("--density", type=float, default=0.2, help="obstacle probability per cell")
     p.add_argument("--agents", type=int, default=8, help="static other agents per episode")
+    p.add_argument("--extras", action="store_true", help="also write the optional crowded and weights arrays")
+    p.add_argument("--crowd-threshold", type=int, default=4, help="crowded: more than this many other agents seen")
+    p.add_argument("--crowd-weight", type=float, default=3.0, help="weights on crowded steps")
     a = p.parse_args()
     if a.window % 2 != 1:
         p.error("--window must be odd")
     write(a.out, a.sequences, a.steps, a.window, a.seed, a.shards,
-          map_size=a.map_size, density=a.density, agents=a.agents)
+          map_size=a.map_size, density=a.density, agents=a.agents,
+          extras=a.extras, crowd_threshold=a.crowd_threshold, crowd_weight=a.crowd_weight)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,100 @@
+//! One full `chs` step for 128 agents on 40x40 at 30 % (observation fusion, D* Lite
+//! updates, policy inference for the agents that need it, shield), with both hidden-state
+//! upkeep options. Uses `models/epom.onnx` (the tiny test model when it is missing).
+//! Run: `cargo bench --bench hybrid`.
+
+use chs::grid::Action;
+use chs::hybrid::{HiddenUpkeep, Hybrid, HybridConfig};
+use chs::knowledge::ShareConfig;
+use chs::maps::Instance;
+use chs::policies::PolicySetup;
+use chs::policy::onnx::{LoadOptions, PolicyModel};
+use chs::sim::{CollisionSystem, Env, FleetObs, SimConfig};
+use criterion::{criterion_group, criterion_main, Criterion};
+use std::sync::Arc;
+use std::time::Duration;
+
+fn model() -> Arc<PolicyModel> {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let shipped = format!("{root}/models/epom.onnx");
+    let path = if std::path::Path::new(&shipped).exists() {
+        shipped
+    } else {
+        format!("{root}/tests/fixtures/tiny_policy.onnx")
+    };
+    eprintln!("model: {path}");
+    Arc::new(PolicyModel::load(path.as_ref(), &LoadOptions::default()).expect("model loads"))
+}
+
+fn step(c: &mut Criterion) {
+    let m = model();
+    let mut group = c.benchmark_group("chs_step");
+    group
+        .sample_size(30)
+        .measurement_time(Duration::from_secs(4))
+        .warm_up_time(Duration::from_millis(500));
+    for upkeep in [HiddenUpkeep::OnDemand, HiddenUpkeep::All] {
+        let inst = Instance::random(40, 0.3, 128, 5).unwrap();
+        let cfg = HybridConfig {
+            upkeep,
+            ..Default::default()
+        };
+        let setup = PolicySetup {
+            dims: inst.grid.dims(),
+            collision: CollisionSystem::Priority,
+            agents: 128,
+            share: ShareConfig::default(),
+            known: Some(&inst.grid),
+            seed: 5,
+            model: Some(m.clone()),
+            hybrid: cfg,
+        };
+        let mut env = Env::new(
+            &inst,
+            SimConfig {
+                max_steps: 100_000,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let mut h = Hybrid::new(&setup, m.clone(), cfg).unwrap();
+        let mut obs = FleetObs::default();
+        let mut actions: Vec<Action> = Vec::new();
+        // The episode goes on inside the benchmark: every iteration is one real step (with
+        // the episode restarted when everyone has arrived).
+        let name = format!("{upkeep:?}").to_lowercase();
+        let before = h.hybrid_stats();
+        group.bench_function(format!("128_agents_40x40_30pct/{name}"), |b| {
+            b.iter(|| {
+                if env.is_done() {
+                    env = Env::new(
+                        &inst,
+                        SimConfig {
+                            max_steps: 100_000,
+                            ..Default::default()
+                        },
+                    )
+                    .unwrap();
+                    h = Hybrid::new(&setup, m.clone(), cfg).unwrap();
+                }
+                env.observe(&mut obs);
+                h.step(&obs, &mut actions).unwrap();
+                env.step(&actions);
+            })
+        });
+        let s = h.hybrid_stats();
+        let steps = (s.steps - before.steps).max(1) as f64;
+        eprintln!(
+            "split per step ({name}, last episode): fuse {:.3} ms, switching + D* Lite {:.3} ms, policy {:.3} ms, shield {:.3} ms; policy agents per step {:.1}",
+            s.fuse_ms / steps,
+            s.plan_ms / steps,
+            s.policy_ms / steps,
+            s.shield_ms / steps,
+            s.policy_inferences as f64 / steps
+        );
+    }
+    group.finish();
+}
+
+criterion_group!(benches, step);
+criterion_main!(benches);

@@ -1,0 +1,220 @@
+//! The hybrid controller and the learned policy's run-time state, with the real ONNX
+//! Runtime and the tiny test model of `tests/fixtures/`.
+
+use chs::grid::{Action, Cell, Grid};
+use chs::hybrid::{Hybrid, HybridConfig, Reason};
+use chs::knowledge::{FleetKnowledge, KnowledgeMode, ShareConfig};
+use chs::maps::{parse_ascii, Instance};
+use chs::policies::{PolicyKind, PolicySetup};
+use chs::policy::brain::{Brain, Sampling};
+use chs::policy::encode::ObstacleSource;
+use chs::policy::onnx::{LoadOptions, PolicyModel};
+use chs::sim::{agent_windows, obstacle_windows, CollisionSystem, FleetObs, OnTarget, SimConfig};
+use std::sync::Arc;
+
+fn model() -> Arc<PolicyModel> {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/tiny_policy.onnx"
+    );
+    Arc::new(PolicyModel::load(path.as_ref(), &LoadOptions::default()).expect("tiny model loads"))
+}
+
+/// Observations of agents at `pos` heading to `goals` on `grid`, radius 4.
+fn observe(grid: &Grid, pos: &[Cell], goals: &[Cell], step: u32) -> FleetObs {
+    let d = grid.dims();
+    let mut occ = vec![u32::MAX; d.len()];
+    for (i, p) in pos.iter().enumerate() {
+        occ[d.idx(*p) as usize] = i as u32;
+    }
+    let mut o = FleetObs {
+        radius: 4,
+        step,
+        dims: Some(d),
+        positions: pos.to_vec(),
+        goals: goals.to_vec(),
+        active: vec![true; pos.len()],
+        ..Default::default()
+    };
+    obstacle_windows(grid, pos, 4, &mut o.obstacles);
+    agent_windows(d, &occ, pos, 4, &mut o.agents);
+    o
+}
+
+fn setup(grid: &Grid, agents: usize) -> PolicySetup<'_> {
+    PolicySetup {
+        dims: grid.dims(),
+        collision: CollisionSystem::Priority,
+        agents,
+        share: ShareConfig {
+            mode: KnowledgeMode::Full,
+            period: 1,
+            range: None,
+        },
+        known: Some(grid),
+        seed: 1,
+        model: Some(model()),
+        hybrid: HybridConfig::default(),
+    }
+}
+
+#[test]
+fn switching_reasons_follow_the_paper() {
+    let grid = parse_ascii(&"..........\n".repeat(10)).unwrap();
+    // Agent 0 at (5,5) with five others around it: crowded. Agent 6 far away: D* Lite.
+    let mut pos = vec![
+        Cell::new(5, 5),
+        Cell::new(4, 4),
+        Cell::new(4, 6),
+        Cell::new(6, 4),
+        Cell::new(6, 6),
+        Cell::new(5, 3),
+    ];
+    pos.push(Cell::new(0, 9));
+    let goals: Vec<Cell> = (0..7).map(|i| Cell::new(9, i)).collect();
+    let mut h = Hybrid::new(&setup(&grid, 7), model(), HybridConfig::default()).unwrap();
+    let mut actions = Vec::new();
+    h.step(&observe(&grid, &pos, &goals, 0), &mut actions)
+        .unwrap();
+    assert_eq!(h.decisions()[0].reason, Reason::Crowded);
+    assert_eq!(h.decisions()[6].reason, Reason::Dstar);
+    assert_eq!(
+        h.decisions()[6].action,
+        Action::Down,
+        "D* Lite heads for (9, 6)"
+    );
+    // With a higher threshold, nobody is crowded.
+    let cfg = HybridConfig {
+        crowd_threshold: 5,
+        ..Default::default()
+    };
+    let mut h = Hybrid::new(&setup(&grid, 7), model(), cfg).unwrap();
+    h.step(&observe(&grid, &pos, &goals, 0), &mut actions)
+        .unwrap();
+    assert_eq!(h.decisions()[0].reason, Reason::Dstar);
+}
+
+#[test]
+fn a_loop_and_a_missing_path_hand_over_to_the_policy() {
+    // Agent 0 walled in at (0,0) with its goal outside: no path. Agent 1 stays at the same
+    // cell: x_t == x_{t-2} at the third step is a loop.
+    let grid = parse_ascii(".@....\n@@....\n......\n").unwrap();
+    let pos = vec![Cell::new(0, 0), Cell::new(2, 5)];
+    let goals = vec![Cell::new(2, 0), Cell::new(2, 2)];
+    let mut h = Hybrid::new(&setup(&grid, 2), model(), HybridConfig::default()).unwrap();
+    let mut actions = Vec::new();
+    let reasons: Vec<Reason> = (0..3)
+        .map(|t| {
+            h.step(&observe(&grid, &pos, &goals, t), &mut actions)
+                .unwrap();
+            assert_eq!(h.decisions()[0].reason, Reason::NoPath);
+            h.decisions()[1].reason
+        })
+        .collect();
+    assert_eq!(reasons, vec![Reason::Dstar, Reason::Dstar, Reason::Loop]);
+    // Without loop detection the agent stays with D* Lite.
+    let cfg = HybridConfig {
+        loop_detection: false,
+        ..Default::default()
+    };
+    let mut h = Hybrid::new(&setup(&grid, 2), model(), cfg).unwrap();
+    for t in 0..3 {
+        h.step(&observe(&grid, &pos, &goals, t), &mut actions)
+            .unwrap();
+    }
+    assert_eq!(h.decisions()[1].reason, Reason::Dstar);
+    let s = h.hybrid_stats();
+    assert_eq!((s.no_path, s.looped), (3, 0));
+}
+
+#[test]
+fn the_shield_leaves_no_conflicts_in_any_episode() {
+    let m = model();
+    for seed in 0..6 {
+        let inst = Instance::random(16, 0.2, 24, seed).unwrap();
+        let sim = SimConfig {
+            obs_radius: 4,
+            on_target: OnTarget::Finish,
+            collision: CollisionSystem::Priority,
+            max_steps: 64,
+            seed,
+        };
+        let (metrics, ..) = chs::bench::run_episode(
+            &inst,
+            sim,
+            PolicyKind::Chs,
+            ShareConfig::default(),
+            Vec::new(),
+            Some(m.clone()),
+            HybridConfig::default(),
+        )
+        .unwrap();
+        assert_eq!(metrics.conflicts, 0, "seed {seed}");
+        assert_eq!(
+            metrics.obstacle_bumps, 0,
+            "seed {seed}: the shield never drives into a known wall"
+        );
+    }
+    // Without the shield the same untrained policy does produce conflicts.
+    let mut total = 0;
+    for seed in 0..6 {
+        let inst = Instance::random(16, 0.2, 24, seed).unwrap();
+        let sim = SimConfig {
+            obs_radius: 4,
+            on_target: OnTarget::Finish,
+            collision: CollisionSystem::Priority,
+            max_steps: 64,
+            seed,
+        };
+        let cfg = HybridConfig {
+            shield: false,
+            ..Default::default()
+        };
+        let (metrics, ..) = chs::bench::run_episode(
+            &inst,
+            sim,
+            PolicyKind::Chs,
+            ShareConfig::default(),
+            Vec::new(),
+            Some(m.clone()),
+            cfg,
+        )
+        .unwrap();
+        total += metrics.conflicts;
+    }
+    assert!(total > 0, "the ablation must show what the shield removes");
+}
+
+#[test]
+fn recurrent_state_is_kept_and_reset() {
+    let grid = parse_ascii(&"........\n".repeat(8)).unwrap();
+    let d = grid.dims();
+    let share = ShareConfig {
+        mode: KnowledgeMode::Local,
+        period: 1,
+        range: None,
+    };
+    let mut k = FleetKnowledge::new(share, d, 1, None).unwrap();
+    let pos = [Cell::new(3, 3)];
+    let goals = [Cell::new(7, 7)];
+    let o = observe(&grid, &pos, &goals, 0);
+    k.observe(&o);
+    let mut b = Brain::new(model(), ObstacleSource::Memory, Sampling::Argmax, 0, 1);
+    let first = b.decide(d, &k, &o, &[0]).unwrap()[0].1;
+    let second = b.decide(d, &k, &o, &[0]).unwrap()[0].1;
+    assert_ne!(
+        first, second,
+        "the same input with a carried GRU state gives other outputs"
+    );
+    b.reset(0);
+    let again = b.decide(d, &k, &o, &[0]).unwrap()[0].1;
+    assert_eq!(first, again, "after a reset the state starts from zero");
+    // A new goal also starts a new recurrent episode.
+    let _ = b.decide(d, &k, &o, &[0]).unwrap();
+    let o2 = observe(&grid, &pos, &[Cell::new(0, 0)], 1);
+    let fresh = {
+        let mut b2 = Brain::new(model(), ObstacleSource::Memory, Sampling::Argmax, 0, 1);
+        b2.decide(d, &k, &o2, &[0]).unwrap()[0].1
+    };
+    assert_eq!(b.decide(d, &k, &o2, &[0]).unwrap()[0].1, fresh);
+}
