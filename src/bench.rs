@@ -49,6 +49,8 @@ pub struct BenchSpec {
     /// The learned policy, loaded once and shared by every episode (`epom`, `chs`).
     pub model: Option<std::sync::Arc<crate::policy::onnx::PolicyModel>>,
     pub hybrid: crate::hybrid::HybridConfig,
+    /// A name for this run's variant (an ablation), kept in every row.
+    pub label: Option<String>,
 }
 
 /// One episode's record in `--json` output.
@@ -60,6 +62,8 @@ pub struct EpisodeRecord {
     pub agents: usize,
     pub seed: u64,
     pub policy: String,
+    /// The run's variant label (`--label`), or the policy name.
+    pub label: String,
     pub knowledge: String,
     pub collision: String,
     pub max_steps: u32,
@@ -92,6 +96,7 @@ pub struct SummaryRow {
     pub density: f64,
     pub agents: usize,
     pub policy: String,
+    pub label: String,
     pub knowledge: String,
     pub collision: String,
     pub episodes: usize,
@@ -380,6 +385,10 @@ fn run_job(spec: &BenchSpec, job: &Job) -> Result<EpisodeRecord, String> {
         agents: job.agents,
         seed: job.seed,
         policy: job.policy.name().into(),
+        label: spec
+            .label
+            .clone()
+            .unwrap_or_else(|| job.policy.name().into()),
         knowledge: format!("{:?}", spec.share.mode).to_lowercase(),
         collision: format!("{:?}", spec.collision).to_lowercase(),
         max_steps,
@@ -437,6 +446,7 @@ pub fn summarise(records: &[EpisodeRecord]) -> Vec<SummaryRow> {
             density: first.density,
             agents: first.agents,
             policy: first.policy.clone(),
+            label: first.label.clone(),
             knowledge: first.knowledge.clone(),
             collision: first.collision.clone(),
             episodes: g.len(),
@@ -664,6 +674,7 @@ mod tests {
             dynamic_per_step: 0,
             model: None,
             hybrid: Default::default(),
+            label: None,
         };
         let (eps, rows) = run(&spec, &|_, _| {}).unwrap();
         assert_eq!(eps.len(), 12);
@@ -804,5 +815,63 @@ pub fn replan_experiment(
         dstar_mean_expansions: dm,
         astar_mean_expansions: am,
         ratio: am / dm.max(1e-9),
+    })
+}
+
+/// Latency of one batched policy inference (random 0/1 observations with one goal cell and
+/// a carried hidden state), in milliseconds.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct InferenceLatency {
+    pub batch: usize,
+    pub iterations: usize,
+    pub p50_ms: f64,
+    pub p99_ms: f64,
+    pub mean_ms: f64,
+    /// p50 divided by the batch: the cost of one agent's decision.
+    pub p50_us_per_agent: f64,
+}
+
+/// Times `iterations` inferences at `batch` after 10 warm-up calls.
+pub fn inference_latency(
+    model: &crate::policy::onnx::PolicyModel,
+    batch: usize,
+    iterations: usize,
+) -> Result<InferenceLatency, String> {
+    use rand::{Rng, SeedableRng};
+    let (w, h) = (model.window(), model.hidden());
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(batch as u64);
+    let mut obs = vec![0f32; batch * 3 * w * w];
+    for b in 0..batch {
+        for k in 0..2 * w * w {
+            obs[b * 3 * w * w + k] = f32::from(rng.random_bool(0.15));
+        }
+        obs[b * 3 * w * w + 2 * w * w + rng.random_range(0..w * w)] = 1.0;
+    }
+    let scalars: Vec<f32> = (0..batch * 4)
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
+    let mut hidden = vec![0f32; batch * h];
+    let mut out = crate::policy::onnx::Inference::default();
+    let mut times = Vec::with_capacity(iterations);
+    for k in 0..iterations + 10 {
+        let t = Instant::now();
+        model
+            .infer(batch, &obs, &scalars, &hidden, &mut out)
+            .map_err(|e| e.to_string())?;
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        hidden.copy_from_slice(&out.hidden);
+        if k >= 10 {
+            times.push(ms);
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    let q = |p: f64| times[((times.len() as f64 - 1.0) * p).round() as usize];
+    Ok(InferenceLatency {
+        batch,
+        iterations,
+        p50_ms: q(0.5),
+        p99_ms: q(0.99),
+        mean_ms: times.iter().sum::<f64>() / times.len() as f64,
+        p50_us_per_agent: q(0.5) * 1e3 / batch as f64,
     })
 }

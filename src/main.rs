@@ -32,6 +32,23 @@ enum Command {
     BenchReplan(ReplanArgs),
     /// Write expert demonstrations (LaCAM) for training the learned policy.
     Dataset(DatasetArgs),
+    /// Time batched policy inference (p50 / p99) through ONNX Runtime.
+    BenchInference(InferenceArgs),
+}
+
+#[derive(Args)]
+struct InferenceArgs {
+    #[arg(long, default_value = "models/epom.onnx")]
+    model: PathBuf,
+    #[arg(long, value_delimiter = ',', default_value = "1,8,32,128,512")]
+    batch: Vec<usize>,
+    #[arg(long, default_value_t = 300)]
+    iterations: usize,
+    /// ONNX Runtime intra-op threads.
+    #[arg(long, default_value_t = 1)]
+    ort_threads: usize,
+    #[arg(long)]
+    json: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -156,6 +173,9 @@ struct BenchArgs {
     ort_threads: usize,
     #[command(flatten)]
     hybrid: HybridArgs,
+    /// A name for this run's variant, kept in every JSON row (for ablations).
+    #[arg(long)]
+    label: Option<String>,
 }
 
 /// The hybrid controller's switches (the ablations of `--policy chs`).
@@ -227,6 +247,7 @@ fn main() -> ExitCode {
         Command::Bench(a) => run_bench(a),
         Command::BenchReplan(a) => run_replan(a),
         Command::Dataset(a) => run_dataset(a),
+        Command::BenchInference(a) => run_inference(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,
@@ -295,6 +316,7 @@ fn run_bench(a: BenchArgs) -> Result<(), String> {
         dynamic_per_step: a.dynamic,
         model,
         hybrid: a.hybrid.config(),
+        label: a.label.clone(),
     };
     if a.share_period == 0 {
         return Err("--share-period must be at least 1".into());
@@ -461,4 +483,43 @@ fn ort_library() -> Option<PathBuf> {
     }
     let local = PathBuf::from(".ort/lib/libonnxruntime.so.1.32.0");
     local.exists().then_some(local)
+}
+
+fn run_inference(a: InferenceArgs) -> Result<(), String> {
+    if a.iterations == 0 || a.batch.contains(&0) {
+        return Err("--iterations and every --batch must be positive".into());
+    }
+    let opts = chs::policy::onnx::LoadOptions {
+        intra_threads: a.ort_threads,
+        ort_library: ort_library(),
+    };
+    let model = chs::policy::onnx::PolicyModel::load(&a.model, &opts).map_err(|e| e.to_string())?;
+    println!(
+        "model {} (window {}, hidden {}), {} intra-op thread(s)",
+        a.model.display(),
+        model.window(),
+        model.hidden(),
+        a.ort_threads
+    );
+    println!(
+        "{:>6} {:>10} {:>10} {:>10} {:>14}",
+        "batch", "p50 ms", "p99 ms", "mean ms", "p50 us/agent"
+    );
+    let mut rows = Vec::new();
+    for &b in &a.batch {
+        let r = bench::inference_latency(&model, b, a.iterations)?;
+        println!(
+            "{:>6} {:>10.3} {:>10.3} {:>10.3} {:>14.2}",
+            r.batch, r.p50_ms, r.p99_ms, r.mean_ms, r.p50_us_per_agent
+        );
+        rows.push(r);
+    }
+    if let Some(p) = &a.json {
+        std::fs::write(
+            p,
+            serde_json::to_string_pretty(&rows).map_err(|e| e.to_string())?,
+        )
+        .map_err(|e| format!("cannot write {}: {e}", p.display()))?;
+    }
+    Ok(())
 }

@@ -36,9 +36,20 @@ fn load_tiny() -> PolicyModel {
         .unwrap_or_else(|e| panic!("loading the tiny policy: {e}"))
 }
 
-/// A unique path in the temp dir for this test and process.
-fn temp_path(name: &str) -> PathBuf {
-    std::env::temp_dir().join(format!("chs-onnx-test-{}-{name}", std::process::id()))
+/// A unique path in the temp dir for this test and process, removed when dropped (also when
+/// the test fails).
+struct TempPath(PathBuf);
+
+impl TempPath {
+    fn new(name: &str) -> Self {
+        TempPath(std::env::temp_dir().join(format!("chs-onnx-test-{}-{name}", std::process::id())))
+    }
+}
+
+impl Drop for TempPath {
+    fn drop(&mut self) {
+        std::fs::remove_file(&self.0).ok();
+    }
 }
 
 /// One tensor of the fixture: shape and row-major data (exact float32 decimals).
@@ -444,7 +455,8 @@ fn directory_as_model_is_unreadable() {
 
 #[test]
 fn corrupt_model_file_names_the_file() {
-    let path = temp_path("corrupt.onnx");
+    let temp = TempPath::new("corrupt.onnx");
+    let path = &temp.0;
     // A few arbitrary bytes, then a truncated copy of the real model: neither is an ONNX model.
     let real = std::fs::read(tiny_model_path()).unwrap();
     for (i, bytes) in [
@@ -454,9 +466,8 @@ fn corrupt_model_file_names_the_file() {
     .into_iter()
     .enumerate()
     {
-        std::fs::write(&path, &bytes).unwrap();
-        let result = PolicyModel::load(&path, &LoadOptions::default());
-        std::fs::remove_file(&path).ok();
+        std::fs::write(path, &bytes).unwrap();
+        let result = PolicyModel::load(path, &LoadOptions::default());
         let err = result.expect_err("a corrupt file must not load");
         assert!(
             matches!(err, PolicyError::InvalidModel { .. }),
@@ -617,10 +628,11 @@ fn child_fresh_process_library_errors() {
 
     // 2. A file that exists but is not a shared library: an error from ort::init_from, not a
     //    panic, naming the file.
-    let fake = temp_path("libonnxruntime.so");
-    std::fs::write(&fake, b"not an ELF file").unwrap();
-    let fake_canonical = std::fs::canonicalize(&fake).unwrap().display().to_string();
-    let result = PolicyModel::load(&model, &with(Some(&fake)));
+    let temp = TempPath::new("libonnxruntime.so");
+    let fake = &temp.0;
+    std::fs::write(fake, b"not an ELF file").unwrap();
+    let fake_canonical = std::fs::canonicalize(fake).unwrap().display().to_string();
+    let result = PolicyModel::load(&model, &with(Some(fake)));
     let err = result.expect_err("a fake library must not load");
     assert!(
         matches!(err, PolicyError::LibraryUnloadable { .. }),
@@ -638,8 +650,7 @@ fn child_fresh_process_library_errors() {
     PolicyModel::load(&model, &with(None)).unwrap();
 
     // 4. Another library after that is a conflict naming both.
-    let err = PolicyModel::load(&model, &with(Some(&fake))).unwrap_err();
-    std::fs::remove_file(&fake).ok();
+    let err = PolicyModel::load(&model, &with(Some(fake))).unwrap_err();
     assert!(
         matches!(err, PolicyError::LibraryConflict { .. }),
         "{err:?}"

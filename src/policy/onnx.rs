@@ -288,6 +288,9 @@ impl Inference {
 }
 
 /// The process-wide ONNX Runtime: the library it was loaded from and its one environment.
+///
+/// Exists because ONNX Runtime allows one library and one environment per process: every
+/// model shares them, and a later load is checked against the library recorded here.
 #[derive(Debug)]
 struct Runtime {
     library: PathBuf,
@@ -369,6 +372,9 @@ fn runtime(requested: Option<&Path>) -> Result<&'static Runtime, PolicyError> {
 }
 
 /// One dimension of a model tensor as ONNX Runtime reports it.
+///
+/// Exists to tell the dynamic batch (any symbol) from fixed sizes without `ort`'s `-1`
+/// convention leaking into the checks and messages.
 #[derive(Clone, Debug, PartialEq, Eq)]
 enum Dim {
     Fixed(i64),
@@ -449,7 +455,10 @@ impl TensorDesc {
     }
 }
 
-/// One expected dimension.
+/// One expected dimension of the policy's interface.
+///
+/// Exists because W and H are not constants: they are read from the model and must then be
+/// the same everywhere they appear (`obs` twice, `hidden` and `hidden_out`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Want {
     /// The batch: must be dynamic (a model exported with a fixed batch cannot serve a fleet).
@@ -481,7 +490,8 @@ const OUTPUTS: [(&str, &[Want]); 3] = [
     ("hidden_out", &[Want::Batch, Want::Hidden]),
 ];
 
-/// Window and hidden size of a model whose interface checked out.
+/// Window and hidden size of a model whose interface checked out: what the rest of the load
+/// (metadata cross-check) and [`PolicyModel`] need from the check.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 struct Interface {
     window: usize,
