@@ -1,15 +1,45 @@
 #!/usr/bin/env bash
-# Regenerates docs/results.md (and the charts in docs/charts/) from scratch: the paper's
-# 40x40 grid for every engine policy, under POGEMA's `priority` and `soft` collisions.
-# About 3 minutes on 2 cores.
+# Regenerates docs/results.md and docs/charts/ from scratch with the shipped model.
+# QUICK=1 runs 10 seeds per cell instead of 100 (a smoke run, not for the document).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+SEEDS=${SEEDS:-100}
+MODEL=${MODEL:-models/epom.onnx}
+[ "${QUICK:-0}" = 1 ] && SEEDS=10
 cargo build --release --quiet
+chs=./target/release/chs
 out=$(mktemp -d)
-for c in priority soft; do
-  ./target/release/chs bench --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --seeds 100 \
-    --policy dstar,astar-replan,pibt,lacam --collision "$c" --json "$out/grid40-$c.json" \
-    --plot docs/charts/$c >/dev/null
+trap 'rm -rf "$out"' EXIT
+rm -rf docs/charts && mkdir -p docs/charts
+run() { # name, then chs bench arguments
+  local name=$1; shift
+  echo "== $name" >&2
+  $chs bench --model "$MODEL" --seeds "$SEEDS" --json "$out/$name.json" --plot "docs/charts/$name" "$@" >/dev/null
+}
+# The paper's 40x40 table: the hybrid, the policy alone and D* Lite alone, POGEMA's
+# default collision system; then the full-information references.
+run chs40 --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs,epom,dstar --compare-paper
+run ref40 --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy pibt,lacam,astar-replan --compare-paper
+run ref40soft --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy pibt,lacam --collision soft --compare-paper
+# The paper's 20x20 figure.
+run chs20 --size 20 --density 0,0.15,0.3 --agents 4,8,16,32,64 --policy chs,epom,dstar
+# Shared-map ablation on 80x80 at 30 %.
+for k in full shared local; do
+  run "map80-$k" --size 80 --density 0.3 --agents 8,32,128 --policy chs --knowledge "$k" --label "chs knowledge=$k"
 done
-python3 scripts/results.py docs/results.md "$out/grid40-priority.json" "$out/grid40-soft.json"
-echo "wrote docs/results.md"
+# Loop-detection ablation, hidden-state upkeep and shield on 40x40 at 30 %.
+run loop40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-loop-detection --label "chs no loop detection"
+run upkeep40-all --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --upkeep all --label "chs upkeep=all"
+run shield40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-shield --label "chs no shield"
+python3 scripts/results.py docs/results.md \
+  "CHS on 40x40 (the paper's table)=$out/chs40.json,docs/charts/chs40" \
+  "Full-information references on 40x40=$out/ref40.json" \
+  "Full-information references on 40x40, soft collisions=$out/ref40soft.json" \
+  "20x20 (the paper's figure)=$out/chs20.json,docs/charts/chs20" \
+  "Shared-map ablation, 80x80, 30 %: full=$out/map80-full.json" \
+  "Shared-map ablation, 80x80, 30 %: shared=$out/map80-shared.json" \
+  "Shared-map ablation, 80x80, 30 %: local=$out/map80-local.json" \
+  "Loop detection off, 40x40, 30 %=$out/loop40-off.json" \
+  "Hidden-state upkeep for every agent, 40x40, 30 %=$out/upkeep40-all.json" \
+  "Shield off, 40x40, 30 %=$out/shield40-off.json"
+echo "wrote docs/results.md (seeds per cell: $SEEDS)" >&2
