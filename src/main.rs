@@ -2,7 +2,7 @@
 //! `chs bench-replan` (D* Lite repair against A* from scratch).
 
 use chs::bench::{self, BenchSpec, MapSource};
-use chs::hybrid::{HiddenUpkeep, HybridConfig};
+use chs::hybrid::{CrowdPolicy, HiddenUpkeep, HybridConfig};
 use chs::knowledge::{KnowledgeMode, ShareConfig};
 use chs::policies::PolicyKind;
 use chs::policy::brain::Sampling;
@@ -198,6 +198,12 @@ struct HybridArgs {
     /// Turn off the collision shield.
     #[arg(long)]
     no_shield: bool,
+    /// Resolve joint actions by priority inheritance among neighbours instead of waits.
+    #[arg(long)]
+    inherit: bool,
+    /// What drives an agent in policy mode: the learned policy or D* Lite (no network).
+    #[arg(long, value_enum, default_value_t = CrowdPolicy::Learned)]
+    crowd_policy: CrowdPolicy,
     #[arg(long, value_enum, default_value_t = Sampling::Argmax)]
     sampling: Sampling,
     /// What the policy's obstacle channel reads.
@@ -214,6 +220,8 @@ impl HybridArgs {
             loop_lag: self.loop_lag,
             upkeep: self.upkeep,
             shield: !self.no_shield,
+            inherit: self.inherit,
+            crowd_policy: self.crowd_policy,
             sampling: self.sampling,
             obstacles: self.policy_obstacles,
         }

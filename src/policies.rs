@@ -161,6 +161,14 @@ impl DStarFleet {
         next.map(|n| self.dims.cell(n))
     }
 
+    /// Agent `i`'s D* Lite estimate of the cost from `cell` to its goal (`None` before
+    /// its first plan or when unknown).
+    pub fn cost_to_goal(&self, i: usize, cell: Cell) -> Option<u32> {
+        let p = self.planners.get(i)?.as_ref()?;
+        let c = p.cost_to_goal(self.dims.idx(cell));
+        (c < crate::planners::INF).then_some(c)
+    }
+
     /// The current planned path of agent `i` (for display), at most `max_len` cells.
     pub fn path(&self, i: usize, max_len: usize) -> Vec<Cell> {
         match &self.planners[i] {

@@ -7,8 +7,10 @@
 //! its mode and reason so a user can see why an agent did what it did. The shield then
 //! makes the joint action conflict-free.
 
+mod inherit;
 mod shield;
 
+pub use inherit::Inheritance;
 pub use shield::Shield;
 
 use crate::grid::{Action, Cell, Dims, Passability};
@@ -70,8 +72,25 @@ pub struct HybridConfig {
     pub loop_lag: usize,
     pub upkeep: HiddenUpkeep,
     pub shield: bool,
+    /// Resolve the joint action by priority inheritance among neighbours (each agent's
+    /// options ranked by its planner or policy) instead of turning conflicts into waits.
+    /// Implies a conflict-free result, like the shield.
+    pub inherit: bool,
+    /// What drives an agent in policy mode.
+    pub crowd_policy: CrowdPolicy,
     pub sampling: Sampling,
     pub obstacles: ObstacleSource,
+}
+
+/// What drives an agent that the switching rules hand to "the policy".
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum CrowdPolicy {
+    /// The learned recurrent policy (the paper's EPOM).
+    #[default]
+    Learned,
+    /// No network: D* Lite's move, with the conflict resolved by inheritance (or waits).
+    Planner,
 }
 
 impl Default for HybridConfig {
@@ -83,6 +102,8 @@ impl Default for HybridConfig {
             loop_lag: 2,
             upkeep: HiddenUpkeep::OnDemand,
             shield: true,
+            inherit: false,
+            crowd_policy: CrowdPolicy::Learned,
             sampling: Sampling::Argmax,
             obstacles: ObstacleSource::Memory,
         }
@@ -123,6 +144,7 @@ pub struct Hybrid {
     fleet: DStarFleet,
     brain: Brain,
     shield: Shield,
+    inheritance: Inheritance,
     history: Vec<VecDeque<Cell>>,
     decisions: Vec<Decision>,
     stats: HybridStats,
@@ -144,6 +166,7 @@ impl Hybrid {
             fleet: DStarFleet::new(setup)?,
             brain: Brain::new(model, cfg.obstacles, cfg.sampling, setup.seed, setup.agents),
             shield: Shield::default(),
+            inheritance: Inheritance::new(setup.collision == crate::sim::CollisionSystem::Soft),
             history: vec![VecDeque::new(); setup.agents],
             decisions: Vec::new(),
             stats: HybridStats::default(),
@@ -207,6 +230,8 @@ impl Hybrid {
         actions.clear();
         actions.resize(n, Action::Wait);
         let mut reasons = vec![Reason::Dstar; n];
+        let mut planned: Vec<Option<Cell>> = vec![None; n];
+        let mut probs: Vec<Option<[f32; 5]>> = vec![None; n];
         let mut policy_agents = Vec::new();
         for i in 0..n {
             if !obs.active[i] {
@@ -221,10 +246,14 @@ impl Hybrid {
             let looped = self.cfg.loop_detection
                 && h.len() > self.cfg.loop_lag
                 && h[0] == h[self.cfg.loop_lag];
+            // D* Lite runs for every agent, so that its plan is current whenever the agent
+            // comes back from the policy (and so that inheritance can rank by it).
+            let next = self.fleet.plan(i, obs.positions[i], obs.goals[i]);
+            planned[i] = next;
             let reason = if self.crowd(obs, i) > self.cfg.crowd_threshold {
                 Reason::Crowded
             } else {
-                match self.fleet.plan(i, obs.positions[i], obs.goals[i]) {
+                match next {
                     None => Reason::NoPath,
                     Some(_) if looped => Reason::Loop,
                     Some(next) => {
@@ -237,6 +266,12 @@ impl Hybrid {
                     }
                 }
             };
+            if reason.is_policy() && self.cfg.crowd_policy == CrowdPolicy::Planner {
+                // The planner-only variant: D* Lite's move, resolved by the shield/inheritance.
+                if let Some(n) = next {
+                    actions[i] = Action::between(obs.positions[i], n).unwrap_or(Action::Wait);
+                }
+            }
             reasons[i] = reason;
             match reason {
                 Reason::Dstar => self.stats.dstar += 1,
@@ -244,7 +279,8 @@ impl Hybrid {
                 Reason::Loop => self.stats.looped += 1,
                 Reason::NoPath => self.stats.no_path += 1,
             }
-            if reason.is_policy() || self.cfg.upkeep == HiddenUpkeep::All {
+            let learned = self.cfg.crowd_policy == CrowdPolicy::Learned;
+            if learned && (reason.is_policy() || self.cfg.upkeep == HiddenUpkeep::All) {
                 policy_agents.push(i);
             }
         }
@@ -257,6 +293,7 @@ impl Hybrid {
             for (k, &i) in policy_agents.iter().enumerate() {
                 if reasons[i].is_policy() {
                     actions[i] = out[k].0;
+                    probs[i] = Some(out[k].1);
                 }
             }
             self.stats.policy_inferences += policy_agents.len() as u64;
@@ -267,7 +304,28 @@ impl Hybrid {
             }
         }
         let t3 = std::time::Instant::now();
-        let shielded = if self.cfg.shield {
+        let shielded = if self.cfg.inherit {
+            let ranked: Vec<Vec<Cell>> = (0..n)
+                .map(|i| {
+                    if obs.active[i] {
+                        self.ranked_options(obs, i, planned[i], probs[i])
+                    } else {
+                        Vec::new()
+                    }
+                })
+                .collect();
+            let before = self.inheritance.interventions;
+            let (a, over) = self.inheritance.resolve(
+                self.dims,
+                &obs.positions,
+                &obs.goals,
+                &obs.active,
+                &ranked,
+            );
+            *actions = a;
+            self.stats.shield_interventions += self.inheritance.interventions - before;
+            over
+        } else if self.cfg.shield {
             let fleet = &self.fleet;
             let before = self.shield.interventions;
             let ch = self
@@ -295,6 +353,44 @@ impl Hybrid {
             })
             .collect();
         Ok(())
+    }
+}
+
+impl Hybrid {
+    /// Agent `i`'s options best first: the policy's probabilities in policy mode; else the
+    /// D* Lite move first, then the rest by D* Lite cost-to-goal. Known-blocked cells and
+    /// cells off the map are left out.
+    fn ranked_options(
+        &self,
+        obs: &FleetObs,
+        i: usize,
+        planned: Option<Cell>,
+        probs: Option<[f32; 5]>,
+    ) -> Vec<Cell> {
+        let here = self.dims.idx(obs.positions[i]);
+        let view = self.fleet.knowledge.view(i);
+        let mut opts: Vec<(Action, u32)> = Action::ALL
+            .iter()
+            .filter_map(|&a| self.dims.step(here, a).map(|c| (a, c)))
+            .filter(|&(a, c)| a == Action::Wait || !view.is_blocked(c))
+            .collect();
+        match probs {
+            Some(p) => {
+                opts.retain(|&(a, _)| a == Action::Wait || p[a.index() as usize] > 0.0);
+                opts.sort_by(|x, y| p[y.0.index() as usize].total_cmp(&p[x.0.index() as usize]));
+            }
+            None => {
+                let first = planned.map(|c| self.dims.idx(c));
+                opts.sort_by_key(|&(_, c)| {
+                    let cost = self
+                        .fleet
+                        .cost_to_goal(i, self.dims.cell(c))
+                        .unwrap_or(u32::MAX);
+                    (Some(c) != first, cost)
+                });
+            }
+        }
+        opts.into_iter().map(|(_, c)| self.dims.cell(c)).collect()
     }
 }
 

@@ -204,6 +204,17 @@ impl DStarLite {
         (cost < INF && !map.is_blocked(self.start)).then_some(cost)
     }
 
+    /// The current estimate of the cost from `cell` to the goal (`INF` when unknown or
+    /// unreachable). Exact for the cells next to the agent after [`DStarLite::compute`]
+    /// when they lie on a shortest path; an upper bound of the truth elsewhere it searched.
+    pub fn cost_to_goal(&self, cell: u32) -> u32 {
+        if cell == self.goal {
+            return 0;
+        }
+        let n = self.store.get(cell);
+        n.g.min(n.rhs)
+    }
+
     /// The next cell on a shortest path from the agent (the agent's own cell at the goal),
     /// after [`DStarLite::compute`]. `None` when there is no path.
     pub fn next_step<P: Passability + ?Sized>(&self, map: &P) -> Option<u32> {

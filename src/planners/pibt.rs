@@ -67,7 +67,7 @@ pub struct Pibt {
 /// Turns every rotation in the joint move `pos -> next` (a cycle of agents, each moving
 /// into the cell that the next one leaves) into waits. That stays conflict-free: a cell of
 /// the cycle was wanted only by its predecessor in the cycle. Returns whether any was found.
-fn break_rotations(next: &mut [u32], pos: &[u32], live: &[bool]) -> bool {
+pub(crate) fn break_rotations(next: &mut [u32], pos: &[u32], live: &[bool]) -> bool {
     let n = pos.len();
     let at: std::collections::HashMap<u32, usize> =
         (0..n).filter(|&i| live[i]).map(|i| (pos[i], i)).collect();

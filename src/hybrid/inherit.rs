@@ -1,0 +1,255 @@
+//! Priority inheritance among neighbours (beyond the paper): the joint action of a step is
+//! resolved by PIBT over each agent's own ranking of its five options, instead of turning
+//! every conflicting move into a wait.
+//!
+//! An agent in policy mode ranks its options by the policy's probabilities; an agent on
+//! D* Lite puts its planned move first and the rest by its D* Lite cost-to-goal. Priorities
+//! are PIBT's: the time since the agent got its current goal, ties broken by a fixed random
+//! draw per agent, so the order is stable from step to step (two agents in a corridor do
+//! not take turns pushing each other back) and an agent's priority only grows until it
+//! reaches its goal, so nobody waits forever. When an agent wants a cell that another occupies, that
+//! agent inherits the priority and must move out of the way (or the first agent tries its
+//! next option). The result has no vertex or swap conflict and never enters a cell that the
+//! mover knows blocked (the learned-policy variant of this is CS-PIBT, Veerapaneni et al.
+//! 2024). Following a leader that moves away is allowed.
+
+use crate::grid::{Action, Cell, Dims};
+
+const NONE: u32 = u32::MAX;
+
+/// Reusable state: occupancy, reservations and how long each agent has been held back.
+#[derive(Clone, Debug, Default)]
+pub struct Inheritance {
+    occ_now: Vec<u32>,
+    occ_next: Vec<u32>,
+    next: Vec<u32>,
+    held: Vec<u32>,
+    age: Vec<u32>,
+    goals: Vec<Cell>,
+    tie: Vec<u64>,
+    round: u64,
+    /// Whether the executor carries out rotations (only `soft` does).
+    pub rotations: bool,
+
+    /// Agents whose first choice was overridden, over the lifetime.
+    pub interventions: u64,
+}
+
+impl Inheritance {
+    /// A resolver for an executor that does (`soft`) or does not (`priority`,
+    /// `block_both`: agents move one at a time) carry out rotations.
+    pub fn new(rotations: bool) -> Self {
+        Inheritance {
+            rotations,
+            ..Default::default()
+        }
+    }
+
+    /// Resolves one step. `ranked[i]` lists agent `i`'s options best first (cells it may
+    /// enter, its own cell included; blocked cells already removed). Returns the actions
+    /// and, per agent, whether its first choice was overridden.
+    pub fn resolve(
+        &mut self,
+        dims: Dims,
+        positions: &[Cell],
+        goals: &[Cell],
+        active: &[bool],
+        ranked: &[Vec<Cell>],
+    ) -> (Vec<Action>, Vec<bool>) {
+        let n = positions.len();
+        if self.occ_now.len() != dims.len() {
+            self.occ_now = vec![NONE; dims.len()];
+            self.occ_next = vec![NONE; dims.len()];
+        }
+        self.held.resize(n, 0);
+        while self.age.len() < n {
+            let k = self.tie.len() as u64;
+            // A fixed pseudo-random tie-break per agent (splitmix64 of its index).
+            let mut z = k.wrapping_add(0x9e37_79b9_7f4a_7c15);
+            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+            self.tie.push(z ^ (z >> 31));
+            self.age.push(0);
+            self.goals.push(goals[self.goals.len()]);
+        }
+        for i in 0..n {
+            if !active[i] || self.goals[i] != goals[i] {
+                self.age[i] = 0;
+                self.goals[i] = goals[i];
+            } else {
+                self.age[i] += 1;
+            }
+        }
+        self.next.clear();
+        self.next.resize(n, NONE);
+        self.round += 1;
+        let pos: Vec<u32> = positions.iter().map(|c| dims.idx(*c)).collect();
+        let ranked: Vec<Vec<u32>> = ranked
+            .iter()
+            .map(|r| r.iter().map(|c| dims.idx(*c)).collect())
+            .collect();
+        let mut order: Vec<usize> = (0..n).filter(|&i| active[i]).collect();
+        for &i in &order {
+            self.occ_now[pos[i] as usize] = i as u32;
+        }
+        let (age, tie) = (&self.age, &self.tie);
+        order.sort_by_key(|&i| std::cmp::Reverse((age[i], tie[i])));
+        for &i in &order {
+            if self.next[i] == NONE {
+                self.plan(&pos, &ranked, i);
+            }
+        }
+        if !self.rotations {
+            let live: Vec<bool> = (0..n).map(|i| active[i]).collect();
+            let mut next = self.next.clone();
+            for i in 0..n {
+                if !live[i] {
+                    next[i] = pos[i];
+                }
+            }
+            crate::planners::break_rotations(&mut next, &pos, &live);
+            for i in (0..n).filter(|&i| live[i]) {
+                self.occ_next[self.next[i] as usize] = NONE;
+                self.next[i] = next[i];
+            }
+            for i in (0..n).filter(|&i| live[i]) {
+                self.occ_next[self.next[i] as usize] = i as u32;
+            }
+        }
+        let mut actions = vec![Action::Wait; n];
+        let mut overridden = vec![false; n];
+        for &i in &order {
+            self.occ_now[pos[i] as usize] = NONE;
+            self.occ_next[self.next[i] as usize] = NONE;
+            actions[i] =
+                Action::between(positions[i], dims.cell(self.next[i])).unwrap_or(Action::Wait);
+            let first = ranked[i].first().copied().unwrap_or(pos[i]);
+            if self.next[i] != first {
+                overridden[i] = true;
+                self.interventions += 1;
+                self.held[i] += 1;
+            } else if self.next[i] != pos[i] {
+                self.held[i] = 0;
+            }
+        }
+        (actions, overridden)
+    }
+
+    fn plan(&mut self, pos: &[u32], ranked: &[Vec<u32>], i: usize) -> bool {
+        let here = pos[i];
+        let mut options = ranked[i].clone();
+        if !options.contains(&here) {
+            options.push(here);
+        }
+        for c in options {
+            if self.occ_next[c as usize] != NONE {
+                continue;
+            }
+            let j = self.occ_now[c as usize];
+            if j != NONE && j as usize != i && self.next[j as usize] == here {
+                continue;
+            }
+            self.occ_next[c as usize] = i as u32;
+            self.next[i] = c;
+            if j != NONE
+                && j as usize != i
+                && self.next[j as usize] == NONE
+                && !self.plan(pos, ranked, j as usize)
+            {
+                continue;
+            }
+            return true;
+        }
+        self.occ_next[here as usize] = i as u32;
+        self.next[i] = here;
+        false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::HashSet;
+
+    #[test]
+    fn the_occupant_steps_aside_instead_of_a_deadlock() {
+        // A corridor with a side pocket at (0, 2): agent 0 at (1, 1) wants (1, 2), where
+        // agent 1 stands wanting to stay. With inheritance agent 1 moves out of the way.
+        let d = Dims {
+            width: 4,
+            height: 2,
+        };
+        let pos = [Cell::new(1, 1), Cell::new(1, 2)];
+        let ranked = vec![
+            vec![Cell::new(1, 2), Cell::new(1, 1)],
+            vec![Cell::new(1, 2), Cell::new(0, 2), Cell::new(1, 3)],
+        ];
+        let mut inh = Inheritance::default();
+        let goals = [Cell::new(1, 3), Cell::new(1, 2)];
+        // Agent 0 has had its goal longer, so it decides first.
+        inh.resolve(
+            d,
+            &pos,
+            &[Cell::new(0, 0), goals[1]],
+            &[true, true],
+            &ranked,
+        );
+        inh.resolve(d, &pos, &goals, &[true, true], &ranked);
+        inh.age[0] = 5;
+        let (a, over) = inh.resolve(d, &pos, &goals, &[true, true], &ranked);
+        assert_eq!(a[0], Action::Right);
+        assert_ne!(a[1], Action::Wait);
+        assert_eq!(over, vec![false, true]);
+    }
+
+    #[test]
+    fn random_rankings_give_safe_joint_actions() {
+        use rand::seq::SliceRandom;
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let d = Dims {
+            width: 6,
+            height: 6,
+        };
+        let mut inh = Inheritance::default();
+        for _ in 0..300 {
+            let mut cells: Vec<u32> = (0..36).collect();
+            cells.shuffle(&mut rng);
+            let n = rng.random_range(2..24);
+            let pos: Vec<Cell> = cells[..n].iter().map(|&c| d.cell(c)).collect();
+            let ranked: Vec<Vec<Cell>> = pos
+                .iter()
+                .map(|&p| {
+                    let i = d.idx(p);
+                    let mut o: Vec<Cell> = std::iter::once(i)
+                        .chain(d.neighbors(i))
+                        .map(|c| d.cell(c))
+                        .collect();
+                    o.shuffle(&mut rng);
+                    o
+                })
+                .collect();
+            let (a, _) = inh.resolve(d, &pos, &pos, &vec![true; n], &ranked);
+            let next: Vec<u32> = (0..n)
+                .map(|i| d.step(d.idx(pos[i]), a[i]).unwrap())
+                .collect();
+            assert_eq!(
+                next.iter().collect::<HashSet<_>>().len(),
+                n,
+                "vertex conflict"
+            );
+            for i in 0..n {
+                assert!(
+                    ranked[i].contains(&d.cell(next[i])) || next[i] == d.idx(pos[i]),
+                    "only ranked options"
+                );
+                for j in 0..n {
+                    assert!(
+                        i == j || !(next[i] == d.idx(pos[j]) && next[j] == d.idx(pos[i])),
+                        "swap"
+                    );
+                }
+            }
+        }
+    }
+}
