@@ -4,7 +4,7 @@
 //! Run: `cargo bench --bench hybrid`.
 
 use chs::grid::Action;
-use chs::hybrid::{HiddenUpkeep, Hybrid, HybridConfig};
+use chs::hybrid::{CrowdPolicy, HiddenUpkeep, Hybrid, HybridConfig};
 use chs::knowledge::ShareConfig;
 use chs::maps::Instance;
 use chs::policies::PolicySetup;
@@ -33,12 +33,39 @@ fn step(c: &mut Criterion) {
         .sample_size(30)
         .measurement_time(Duration::from_secs(4))
         .warm_up_time(Duration::from_millis(500));
-    for upkeep in [HiddenUpkeep::OnDemand, HiddenUpkeep::All] {
+    let variants = [
+        (
+            "learned_ondemand",
+            HybridConfig {
+                upkeep: HiddenUpkeep::OnDemand,
+                ..Default::default()
+            },
+        ),
+        (
+            "learned_all",
+            HybridConfig {
+                upkeep: HiddenUpkeep::All,
+                ..Default::default()
+            },
+        ),
+        (
+            "learned_inherit",
+            HybridConfig {
+                inherit: true,
+                ..Default::default()
+            },
+        ),
+        (
+            "planner_inherit",
+            HybridConfig {
+                inherit: true,
+                crowd_policy: CrowdPolicy::Planner,
+                ..Default::default()
+            },
+        ),
+    ];
+    for (name, cfg) in variants {
         let inst = Instance::random(40, 0.3, 128, 5).unwrap();
-        let cfg = HybridConfig {
-            upkeep,
-            ..Default::default()
-        };
         let setup = PolicySetup {
             dims: inst.grid.dims(),
             collision: CollisionSystem::Priority,
@@ -62,7 +89,6 @@ fn step(c: &mut Criterion) {
         let mut actions: Vec<Action> = Vec::new();
         // The episode goes on inside the benchmark: every iteration is one real step (with
         // the episode restarted when everyone has arrived).
-        let name = format!("{upkeep:?}").to_lowercase();
         let before = h.hybrid_stats();
         group.bench_function(format!("128_agents_40x40_30pct/{name}"), |b| {
             b.iter(|| {
