@@ -204,7 +204,7 @@ struct HybridArgs {
     /// What drives an agent in policy mode: the learned policy or D* Lite (no network).
     #[arg(long, value_enum, default_value_t = CrowdPolicy::Learned)]
     crowd_policy: CrowdPolicy,
-    #[arg(long, value_enum, default_value_t = Sampling::Argmax)]
+    #[arg(long, value_enum, default_value_t = Sampling::Sample)]
     sampling: Sampling,
     /// What the policy's obstacle channel reads.
     #[arg(long, value_enum, default_value_t = ObstacleSource::Memory)]

@@ -104,7 +104,7 @@ impl Default for HybridConfig {
             shield: true,
             inherit: false,
             crowd_policy: CrowdPolicy::Learned,
-            sampling: Sampling::Argmax,
+            sampling: Sampling::Sample,
             obstacles: ObstacleSource::Memory,
         }
     }

@@ -15,10 +15,12 @@ use std::sync::Arc;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Sampling {
-    /// The most likely action (deterministic).
-    #[default]
+    /// The most likely action (deterministic; a behaviour-cloned policy then tends to
+    /// oscillate where its expert's choice was ambiguous).
     Argmax,
-    /// Drawn from the softmax, from a seeded stream (EPOM sampled).
+    /// Drawn from the softmax, from a seeded stream, as EPOM did. The default: it breaks the
+    /// oscillations (measured in docs/results.md).
+    #[default]
     Sample,
 }
 
