@@ -25,12 +25,16 @@ run ref40soft --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy pi
 run chs20 --size 20 --density 0,0.15,0.3 --agents 4,8,16,32,64 --policy chs,epom,dstar
 # Shared-map ablation on 80x80 at 30 %.
 for k in full shared local; do
-  run "map80-$k" --size 80 --density 0.3 --agents 8,32,128 --policy chs --knowledge "$k" --label "chs knowledge=$k"
+  run "map80-$k" --size 80 --density 0.3 --agents 8,32,128 --policy chs --knowledge "$k" --label "knowledge $k"
 done
 # Loop-detection ablation, hidden-state upkeep and shield on 40x40 at 30 %.
-run loop40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-loop-detection --label "chs no loop detection"
-run upkeep40-all --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --upkeep all --label "chs upkeep=all"
-run shield40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-shield --label "chs no shield"
+run loop40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-loop-detection --label "no loop detection"
+run upkeep40-all --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --upkeep all --label "upkeep all"
+run inherit40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-inherit --label "waits, no inheritance"
+run shield40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-inherit --no-shield --label "no shield, no inheritance"
+run planner40 --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --crowd-policy planner --label "planner in crowds"
+run argmax40 --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs,epom --sampling argmax --label "argmax"
+run chs40soft --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs,epom,dstar --collision soft --label "soft"
 python3 scripts/results.py docs/results.md \
   "CHS on 40x40 (the paper's table)=$out/chs40.json,docs/charts/chs40" \
   "Full-information references on 40x40=$out/ref40.json" \
@@ -41,5 +45,9 @@ python3 scripts/results.py docs/results.md \
   "Shared-map ablation, 80x80, 30 %: local=$out/map80-local.json" \
   "Loop detection off, 40x40, 30 %=$out/loop40-off.json" \
   "Hidden-state upkeep for every agent, 40x40, 30 %=$out/upkeep40-all.json" \
-  "Shield off, 40x40, 30 %=$out/shield40-off.json"
+  "Waits instead of priority inheritance, 40x40, 30 %=$out/inherit40-off.json" \
+  "Shield and inheritance off, 40x40, 30 %=$out/shield40-off.json" \
+  "The planner instead of the network in crowds, 40x40, 30 %=$out/planner40.json" \
+  "Argmax instead of sampled actions, 40x40, 30 %=$out/argmax40.json" \
+  "The whole 40x40 grid under soft collisions=$out/chs40soft.json"
 echo "wrote docs/results.md (seeds per cell: $SEEDS)" >&2

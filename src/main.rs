@@ -198,9 +198,10 @@ struct HybridArgs {
     /// Turn off the collision shield.
     #[arg(long)]
     no_shield: bool,
-    /// Resolve joint actions by priority inheritance among neighbours instead of waits.
+    /// Resolve conflicts with waits only (the plain shield) instead of priority
+    /// inheritance among neighbours.
     #[arg(long)]
-    inherit: bool,
+    no_inherit: bool,
     /// What drives an agent in policy mode: the learned policy or D* Lite (no network).
     #[arg(long, value_enum, default_value_t = CrowdPolicy::Learned)]
     crowd_policy: CrowdPolicy,
@@ -220,7 +221,7 @@ impl HybridArgs {
             loop_lag: self.loop_lag,
             upkeep: self.upkeep,
             shield: !self.no_shield,
-            inherit: self.inherit,
+            inherit: !self.no_inherit,
             crowd_policy: self.crowd_policy,
             sampling: self.sampling,
             obstacles: self.policy_obstacles,

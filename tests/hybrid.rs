@@ -155,7 +155,8 @@ fn the_shield_leaves_no_conflicts_in_any_episode() {
             "seed {seed}: the shield never drives into a known wall"
         );
     }
-    // Without the shield the same untrained policy does produce conflicts.
+    // Without the shield (and without inheritance) the same untrained policy does produce
+    // conflicts.
     let mut total = 0;
     for seed in 0..6 {
         let inst = Instance::random(16, 0.2, 24, seed).unwrap();

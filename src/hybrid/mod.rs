@@ -102,7 +102,7 @@ impl Default for HybridConfig {
             loop_lag: 2,
             upkeep: HiddenUpkeep::OnDemand,
             shield: true,
-            inherit: false,
+            inherit: true,
             crowd_policy: CrowdPolicy::Learned,
             sampling: Sampling::Sample,
             obstacles: ObstacleSource::Memory,
@@ -308,7 +308,7 @@ impl Hybrid {
             let ranked: Vec<Vec<Cell>> = (0..n)
                 .map(|i| {
                     if obs.active[i] {
-                        self.ranked_options(obs, i, planned[i], probs[i])
+                        self.ranked_options(obs, i, planned[i], probs[i].map(|p| (actions[i], p)))
                     } else {
                         Vec::new()
                     }
@@ -357,15 +357,15 @@ impl Hybrid {
 }
 
 impl Hybrid {
-    /// Agent `i`'s options best first: the policy's probabilities in policy mode; else the
-    /// D* Lite move first, then the rest by D* Lite cost-to-goal. Known-blocked cells and
-    /// cells off the map are left out.
+    /// Agent `i`'s options best first: in policy mode the policy's chosen (sampled) action,
+    /// then the rest by probability; else the D* Lite move first, then the rest by D* Lite
+    /// cost-to-goal. Known-blocked cells and cells off the map are left out.
     fn ranked_options(
         &self,
         obs: &FleetObs,
         i: usize,
         planned: Option<Cell>,
-        probs: Option<[f32; 5]>,
+        policy: Option<(Action, [f32; 5])>,
     ) -> Vec<Cell> {
         let here = self.dims.idx(obs.positions[i]);
         let view = self.fleet.knowledge.view(i);
@@ -374,10 +374,14 @@ impl Hybrid {
             .filter_map(|&a| self.dims.step(here, a).map(|c| (a, c)))
             .filter(|&(a, c)| a == Action::Wait || !view.is_blocked(c))
             .collect();
-        match probs {
-            Some(p) => {
+        match policy {
+            Some((chosen, p)) => {
                 opts.retain(|&(a, _)| a == Action::Wait || p[a.index() as usize] > 0.0);
-                opts.sort_by(|x, y| p[y.0.index() as usize].total_cmp(&p[x.0.index() as usize]));
+                opts.sort_by(|x, y| {
+                    (y.0 == chosen)
+                        .cmp(&(x.0 == chosen))
+                        .then(p[y.0.index() as usize].total_cmp(&p[x.0.index() as usize]))
+                });
             }
             None => {
                 let first = planned.map(|c| self.dims.idx(c));

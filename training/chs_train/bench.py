@@ -75,6 +75,9 @@ def main(argv=None) -> None:
     p.add_argument("--runs", type=int, default=200)
     p.add_argument("--warmup", type=int, default=20)
     p.add_argument("--threads", type=int, default=1, help="ORT intra-op threads")
+    p.add_argument("--rounds", type=int, default=1,
+                   help="timing rounds, interleaved over the models; the median round is reported "
+                        "(robust to other processes on a shared machine)")
     p.add_argument("--json", type=Path, default=None, help="append one JSON line per model here")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -94,21 +97,31 @@ def main(argv=None) -> None:
         jobs.append((path, None, cfg, Path(path)))
 
     with tempfile.TemporaryDirectory() as tmp:
+        paths = []
         for i, (name, model, cfg, path) in enumerate(jobs):
             if path is None:
                 path = Path(tmp) / f"m{i}.onnx"
                 export_onnx(model, path)
+            paths.append(path)
+        rounds: list[list[dict]] = [[] for _ in jobs]
+        for _ in range(args.rounds):
+            for i, (name, model, cfg, path) in enumerate(jobs):
+                rounds[i].append(time_onnx(paths[i], cfg, args.batch, args.runs, args.warmup, args.threads))
+        for i, (name, model, cfg, path) in enumerate(jobs):
+            by_p50 = sorted(rounds[i], key=lambda r: r["p50_ms"])
+            r = dict(by_p50[len(by_p50) // 2])
             params = sum(p.numel() for p in EpomPolicy(cfg).parameters())
-            r = time_onnx(path, cfg, args.batch, args.runs, args.warmup, args.threads)
-            r.update(name=name, params=params, config=cfg.to_dict())
+            r.update(name=name, params=params, config=cfg.to_dict(), rounds=args.rounds,
+                     round_p50_ms=[x["p50_ms"] for x in rounds[i]])
             print(
                 f"bench: {name}: params {params}, {r['file_bytes']} bytes, batch {args.batch} x "
                 f"{args.threads} thread: p50 {r['p50_ms']:.2f} ms, p90 {r['p90_ms']:.2f} ms, mean {r['mean_ms']:.2f} ms"
+                + (f" (median of {args.rounds} rounds, p50s " + " ".join(f"{x:.2f}" for x in r["round_p50_ms"]) + ")"
+                   if args.rounds > 1 else "")
             )
             if args.json is not None:
                 with args.json.open("a") as f:
                     f.write(json.dumps(r) + "\n")
-
 
 if __name__ == "__main__":
     main()
