@@ -169,6 +169,7 @@ fn the_shield_leaves_no_conflicts_in_any_episode() {
         };
         let cfg = HybridConfig {
             shield: false,
+            inherit: false,
             ..Default::default()
         };
         let (metrics, ..) = chs::bench::run_episode(
