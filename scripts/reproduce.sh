@@ -4,18 +4,22 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SEEDS=${SEEDS:-100}
+# Ablations and the 80x80 maps use fewer instances per cell to keep the run near 30 minutes.
+ABL_SEEDS=${ABL_SEEDS:-50}
 MODEL=${MODEL:-models/epom.onnx}
-[ "${QUICK:-0}" = 1 ] && SEEDS=10
+[ "${QUICK:-0}" = 1 ] && SEEDS=10 && ABL_SEEDS=5
 cargo build --release --quiet
 chs=./target/release/chs
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
 rm -rf docs/charts && mkdir -p docs/charts
-run() { # name, then chs bench arguments
-  local name=$1; shift
-  echo "== $name" >&2
-  $chs bench --model "$MODEL" --seeds "$SEEDS" --json "$out/$name.json" --plot "docs/charts/$name" "$@" >/dev/null
+bench() { # seeds, name, then chs bench arguments
+  local seeds=$1 name=$2; shift 2
+  echo "== $name ($seeds seeds)" >&2
+  $chs bench --model "$MODEL" --seeds "$seeds" --json "$out/$name.json" --plot "docs/charts/$name" "$@" >/dev/null
 }
+run() { bench "$SEEDS" "$@"; }
+abl() { bench "$ABL_SEEDS" "$@"; }
 # The paper's 40x40 table: the hybrid, the policy alone and D* Lite alone, POGEMA's
 # default collision system; then the full-information references.
 run chs40 --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs,epom,dstar --compare-paper
@@ -25,16 +29,16 @@ run ref40soft --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy pi
 run chs20 --size 20 --density 0,0.15,0.3 --agents 4,8,16,32,64 --policy chs,epom,dstar
 # Shared-map ablation on 80x80 at 30 %.
 for k in full shared local; do
-  run "map80-$k" --size 80 --density 0.3 --agents 8,32,128 --policy chs --knowledge "$k" --label "knowledge $k"
+  abl "map80-$k" --size 80 --density 0.3 --agents 8,32,128 --policy chs --knowledge "$k" --label "knowledge $k"
 done
 # Loop-detection ablation, hidden-state upkeep and shield on 40x40 at 30 %.
-run loop40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-loop-detection --label "no loop detection"
-run upkeep40-all --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --upkeep all --label "upkeep all"
-run inherit40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-inherit --label "waits, no inheritance"
-run shield40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-inherit --no-shield --label "no shield, no inheritance"
-run planner40 --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --crowd-policy planner --label "planner in crowds"
-run argmax40 --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs,epom --sampling argmax --label "argmax"
-run chs40soft --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs,epom,dstar --collision soft --label "soft"
+abl loop40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-loop-detection --label "no loop detection"
+abl upkeep40-all --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --upkeep all --label "upkeep all"
+abl inherit40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-inherit --label "waits, no inheritance"
+abl shield40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-inherit --no-shield --label "no shield, no inheritance"
+abl planner40 --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --crowd-policy planner --label "planner in crowds"
+abl argmax40 --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs,epom --sampling argmax --label "argmax"
+abl chs40soft --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs,epom,dstar --collision soft --label "soft"
 python3 scripts/results.py docs/results.md \
   "CHS on 40x40 (the paper's table)=$out/chs40.json,docs/charts/chs40" \
   "Full-information references on 40x40=$out/ref40.json" \
@@ -50,4 +54,4 @@ python3 scripts/results.py docs/results.md \
   "The planner instead of the network in crowds, 40x40, 30 %=$out/planner40.json" \
   "Argmax instead of sampled actions, 40x40, 30 %=$out/argmax40.json" \
   "The whole 40x40 grid under soft collisions=$out/chs40soft.json"
-echo "wrote docs/results.md (seeds per cell: $SEEDS)" >&2
+echo "wrote docs/results.md (seeds per cell: $SEEDS, ablations: $ABL_SEEDS)" >&2
