@@ -25,6 +25,9 @@ abl() { bench "$ABL_SEEDS" "$@"; }
 run chs40 --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs,epom,dstar --compare-paper
 run ref40 --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy pibt,lacam,astar-replan --compare-paper
 run ref40soft --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy pibt,lacam --collision soft --compare-paper
+# The hybrid without the crowd switch (loops and missing paths still hand over to the
+# policy): the best variant measured.
+run chs40-loops --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs --crowd-threshold 100000 --label "no crowd switch" --compare-paper
 # The paper's 20x20 figure.
 run chs20 --size 20 --density 0,0.15,0.3 --agents 4,8,16,32,64 --policy chs,epom,dstar
 # Shared-map ablation on 80x80 at 30 %.
@@ -41,6 +44,7 @@ abl argmax40 --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs,epom -
 abl chs40soft --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs,epom,dstar --collision soft --label "soft"
 python3 scripts/results.py docs/results.md \
   "CHS on 40x40 (the paper's table)=$out/chs40.json,docs/charts/chs40" \
+  "CHS without the crowd switch on 40x40=$out/chs40-loops.json,docs/charts/chs40-loops" \
   "Full-information references on 40x40=$out/ref40.json" \
   "Full-information references on 40x40, soft collisions=$out/ref40soft.json" \
   "20x20 (the paper's figure)=$out/chs20.json,docs/charts/chs20" \
