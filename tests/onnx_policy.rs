@@ -78,11 +78,17 @@ struct Fixture {
 }
 
 fn fixture() -> Fixture {
-    let path = fixtures().join("tiny_policy_fixture.json");
-    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    fixture_at(
+        &fixtures().join("tiny_policy_fixture.json"),
+        "tiny_policy.onnx",
+    )
+}
+
+fn fixture_at(path: &Path, model: &str) -> Fixture {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let doc: Value = serde_json::from_str(&text).unwrap();
     assert_eq!(doc["format"], "chs-epom-fixture");
-    assert_eq!(doc["model"], "tiny_policy.onnx");
+    assert_eq!(doc["model"], model);
     let tensor = |group: &str, name: &str| {
         let t = &doc[group][name];
         let shape: Vec<usize> = t["shape"]
@@ -136,6 +142,29 @@ fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
 fn assert_close(name: &str, got: &[f32], want: &[f32], tol: f32) {
     let d = max_abs_diff(got, want);
     assert!(d <= tol, "{name}: max abs diff {d:e} > {tol:e}");
+}
+
+/// The shipped policy replays the fixture its export wrote (PyTorch's outputs) to 1e-5.
+#[test]
+fn shipped_model_matches_its_fixture() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    let fx = fixture_at(&root.join("epom_fixture.json"), "epom.onnx");
+    let model = PolicyModel::load(&root.join("epom.onnx"), &LoadOptions::default())
+        .unwrap_or_else(|e| panic!("loading the shipped policy: {e}"));
+    assert_eq!((model.window(), model.hidden()), (fx.window, fx.hidden));
+    let mut out = Inference::new();
+    model
+        .infer(
+            fx.batch,
+            &fx.obs.data,
+            &fx.scalars.data,
+            &fx.hidden_in.data,
+            &mut out,
+        )
+        .unwrap();
+    assert_close("logits", &out.logits, &fx.logits.data, TOLERANCE);
+    assert_close("value", &out.value, &fx.value.data, TOLERANCE);
+    assert_close("hidden_out", &out.hidden, &fx.hidden_out.data, TOLERANCE);
 }
 
 #[test]
