@@ -21,9 +21,12 @@
 # Needs: cargo, and the Python packages of training/requirements.txt. Step 2 overwrites
 # training/runs/data-v1 (its shards and manifest are deleted first so that no stale shard of
 # an earlier, larger run is mixed in); step 3 deletes training/runs/epom-v1 first (train.py
-# appends to its log). The numbers in models/README.md came from this script's commands; bf16
-# training on another CPU (without AMX, or with another oneDNN) may round differently and so
-# end with slightly different weights.
+# appends to its log). The numbers in models/README.md came from this script's commands.
+# Training is bit-reproducible on the dev VM (two short runs with the same seed and --threads 1
+# gave identical weights; the full 25-minute run was not repeated); bf16 training on another
+# CPU (without AMX, or with another oneDNN) may round differently and end with slightly
+# different weights. That `chs dataset` regenerates bit-identical shards (it is seeded from
+# first_seed 0) was not re-checked here.
 set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$repo"

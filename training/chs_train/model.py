@@ -2,10 +2,12 @@
 
 The original EPOM network has about 9.7 M parameters, almost all of them in the Linear
 that flattens a 64x15x15 feature map. This project runs the policy for every agent at
-every step on CPU, so the default here (258,506 parameters) is ~37x smaller. The two
-changes are a 1x1 "reduce" convolution before the flatten (it keeps the spatial layout,
-which global pooling would throw away, while shrinking the flatten from C*W*W to R*W*W
-features) and narrower layers. Every width is a constructor argument so bigger variants need no code change.
+every step on CPU, so the default here (the shipped size, 867,918 parameters, no residual
+block) is ~11x smaller; models/README.md has the measured size/latency trade-off behind it
+(on one core the 3x3 convolutions dominate the latency, so depth goes first). The other
+change is a 1x1 "reduce" convolution before the flatten (it keeps the spatial layout, which
+global pooling would throw away, while shrinking the flatten from C*W*W to R*W*W features).
+Every width is a constructor argument so other variants need no code change.
 
 `forward` is one step for a batch of agents and is the graph exported to ONNX; the Rust
 side owns the hidden state (it zeroes an agent's row when its episode starts).
@@ -30,10 +32,10 @@ class PolicyConfig:
 
     window: int = 15
     channels: int = 32
-    blocks: int = 2
-    reduce: int = 4
+    blocks: int = 0
+    reduce: int = 8
     scalar_hidden: int = 32
-    hidden: int = 128
+    hidden: int = 256
 
     def to_dict(self) -> dict:
         return asdict(self)
