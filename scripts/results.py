@@ -69,7 +69,7 @@ def main():
         groups = {}
         for r in rows:
             groups.setdefault((r["map"], r["collision"], r["knowledge"]), []).append(r)
-            if r["policy"] == "chs" and r["label"] == "chs":
+            if r["label"] == "chs":
                 chs_rows.append((title, r))
         for (m, coll, know), rs in groups.items():
             parts += [f"### {m}, collision `{coll}`, knowledge `{know}`", "", table(rs), ""]

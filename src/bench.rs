@@ -385,10 +385,10 @@ fn run_job(spec: &BenchSpec, job: &Job) -> Result<EpisodeRecord, String> {
         agents: job.agents,
         seed: job.seed,
         policy: job.policy.name().into(),
-        label: spec
-            .label
-            .clone()
-            .unwrap_or_else(|| job.policy.name().into()),
+        label: match &spec.label {
+            Some(l) => format!("{} ({l})", job.policy.name()),
+            None => job.policy.name().into(),
+        },
         knowledge: format!("{:?}", spec.share.mode).to_lowercase(),
         collision: format!("{:?}", spec.collision).to_lowercase(),
         max_steps,
