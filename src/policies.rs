@@ -199,16 +199,43 @@ impl DStarFleet {
     }
 
     fn map_changed(&mut self, step: u32, changes: &[(Cell, bool)]) {
-        if self.knowledge.config().mode == crate::knowledge::KnowledgeMode::Full {
-            let deltas: Vec<Delta> = changes
-                .iter()
-                .map(|&(c, b)| Delta {
-                    cell: self.dims.idx(c),
-                    blocked: b,
-                })
-                .collect();
-            self.knowledge.report(step, &deltas);
-        }
+        report_if_full(&mut self.knowledge, self.dims, step, changes);
+    }
+}
+
+/// In `full` knowledge mode the true map is known, so world changes reach every agent at
+/// once; in the other modes agents discover them by observing.
+fn report_if_full(knowledge: &mut FleetKnowledge, dims: Dims, step: u32, changes: &[(Cell, bool)]) {
+    if knowledge.config().mode == crate::knowledge::KnowledgeMode::Full {
+        let deltas: Vec<Delta> = changes
+            .iter()
+            .map(|&(c, b)| Delta {
+                cell: dims.idx(c),
+                blocked: b,
+            })
+            .collect();
+        knowledge.report(step, &deltas);
+    }
+}
+
+/// The actions that take each agent from `positions` to `next` (waits where not adjacent).
+fn moves_to(positions: &[Cell], next: &[Cell], actions: &mut Vec<Action>) {
+    actions.clear();
+    actions.extend(
+        next.iter()
+            .zip(positions)
+            .map(|(&n, &p)| Action::between(p, n).unwrap_or(Action::Wait)),
+    );
+}
+
+/// Applies world changes to a full-information policy's copy of the true map.
+fn apply_to_truth(grid: &mut Grid, pibt: Option<&mut Pibt>, changes: &[(Cell, bool)]) {
+    for &(c, b) in changes {
+        let i = grid.idx(c);
+        grid.set_blocked(i, b);
+    }
+    if let Some(p) = pibt {
+        p.refresh_distances(grid);
     }
 }
 
@@ -310,16 +337,7 @@ impl FleetPolicy for AStarReplanPolicy {
         }
     }
     fn map_changed(&mut self, changes: &[(Cell, bool)]) {
-        if self.knowledge.config().mode == crate::knowledge::KnowledgeMode::Full {
-            let deltas: Vec<Delta> = changes
-                .iter()
-                .map(|&(c, b)| Delta {
-                    cell: self.dims.idx(c),
-                    blocked: b,
-                })
-                .collect();
-            self.knowledge.report(self.step, &deltas);
-        }
+        report_if_full(&mut self.knowledge, self.dims, self.step, changes);
     }
     fn stats(&self) -> PolicyStats {
         PolicyStats {
@@ -381,21 +399,10 @@ impl FleetPolicy for PibtPolicy {
     }
     fn act(&mut self, obs: &FleetObs, actions: &mut Vec<Action>) {
         let next = self.next_cells(obs);
-        actions.clear();
-        actions.extend(
-            next.iter()
-                .zip(&obs.positions)
-                .map(|(&n, &p)| Action::between(p, n).unwrap_or(Action::Wait)),
-        );
+        moves_to(&obs.positions, &next, actions);
     }
     fn map_changed(&mut self, changes: &[(Cell, bool)]) {
-        for &(c, b) in changes {
-            let i = self.grid.idx(c);
-            self.grid.set_blocked(i, b);
-        }
-        if let Some(p) = self.pibt.as_mut() {
-            p.refresh_distances(&self.grid);
-        }
+        apply_to_truth(&mut self.grid, self.pibt.as_mut(), changes);
     }
     fn stats(&self) -> PolicyStats {
         PolicyStats::default()
@@ -556,21 +563,10 @@ impl FleetPolicy for LacamPolicy {
     }
     fn act(&mut self, obs: &FleetObs, actions: &mut Vec<Action>) {
         let next = self.next_cells(obs);
-        actions.clear();
-        actions.extend(
-            next.iter()
-                .zip(&obs.positions)
-                .map(|(&n, &p)| Action::between(p, n).unwrap_or(Action::Wait)),
-        );
+        moves_to(&obs.positions, &next, actions);
     }
     fn map_changed(&mut self, changes: &[(Cell, bool)]) {
-        for &(c, b) in changes {
-            let i = self.grid.idx(c);
-            self.grid.set_blocked(i, b);
-        }
-        if let Some(p) = self.pibt.as_mut() {
-            p.refresh_distances(&self.grid);
-        }
+        apply_to_truth(&mut self.grid, self.pibt.as_mut(), changes);
         self.plan.clear();
         self.retry_at = 0;
     }
