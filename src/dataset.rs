@@ -12,7 +12,7 @@ use crate::grid::Action;
 use crate::knowledge::{FleetKnowledge, KnowledgeMode, ShareConfig};
 use crate::maps::{maze, place_agents, random_grid, warehouse, Instance, WarehouseSpec};
 use crate::policies::{LacamPolicy, PolicySetup};
-use crate::policy::encode::{encode, AgentView, EncodeConfig, ObstacleSource, SCALARS};
+use crate::policy::encode::{encode_agent, EncodeConfig, SCALARS};
 use crate::sim::{CollisionSystem, Env, FleetObs, OnTarget, SimConfig};
 use ndarray::{Array2, Array3, Array5};
 use rand::{Rng, SeedableRng};
@@ -169,19 +169,15 @@ fn run_episode(spec: &DatasetSpec, seed: u64) -> Result<EpisodeData, String> {
             if !obs.active[i] || seqs[i].actions.len() >= spec.seq_len {
                 continue;
             }
-            let k = match spec.encode.obstacles {
-                ObstacleSource::Memory => knowledge.memory(i),
-                ObstacleSource::View => knowledge.view(i),
-            };
-            let view = AgentView {
-                knowledge: k,
-                pos: obs.positions[i],
-                start: inst.starts[i],
-                goal: obs.goals[i],
-                agents_window: obs.agent_window(i),
-                sensor_radius: spec.obs_radius,
-            };
-            encode(&spec.encode, dims, &view, &mut buf, &mut sc);
+            encode_agent(
+                &spec.encode,
+                &knowledge,
+                &obs,
+                i,
+                inst.starts[i],
+                &mut buf,
+                &mut sc,
+            );
             let others = obs.agent_window(i).iter().map(|&b| b as i64).sum::<i64>() - 1;
             debug_assert!(others >= 0 && others <= (2 * r + 1) * (2 * r + 1));
             let s = &mut seqs[i];
@@ -202,7 +198,7 @@ fn run_episode(spec: &DatasetSpec, seed: u64) -> Result<EpisodeData, String> {
             // The student's GRU state must follow every step, whoever drives.
             let live: Vec<usize> = (0..n).filter(|&i| obs.active[i]).collect();
             let out = brain
-                .decide(dims, &knowledge, &obs, &live)
+                .decide(&knowledge, &obs, &live)
                 .map_err(|e| e.to_string())?;
             if !expert_drives {
                 for (k, &i) in live.iter().enumerate() {

@@ -127,28 +127,35 @@ fn a_loop_and_a_missing_path_hand_over_to_the_policy() {
     assert_eq!((s.no_path, s.looped), (3, 0));
 }
 
+/// One 64-step `chs` episode on a 16x16 map with 24 agents, under `priority` collisions.
+fn episode(seed: u64, model: &Arc<PolicyModel>, cfg: HybridConfig) -> chs::sim::EpisodeMetrics {
+    let inst = Instance::random(16, 0.2, 24, seed).unwrap();
+    let sim = SimConfig {
+        obs_radius: 4,
+        on_target: OnTarget::Finish,
+        collision: CollisionSystem::Priority,
+        max_steps: 64,
+        seed,
+    };
+    let share = ShareConfig::default();
+    let (metrics, ..) = chs::bench::run_episode(
+        &inst,
+        sim,
+        PolicyKind::Chs,
+        share,
+        Vec::new(),
+        Some(model.clone()),
+        cfg,
+    )
+    .unwrap();
+    metrics
+}
+
 #[test]
 fn the_shield_leaves_no_conflicts_in_any_episode() {
     let m = model();
     for seed in 0..6 {
-        let inst = Instance::random(16, 0.2, 24, seed).unwrap();
-        let sim = SimConfig {
-            obs_radius: 4,
-            on_target: OnTarget::Finish,
-            collision: CollisionSystem::Priority,
-            max_steps: 64,
-            seed,
-        };
-        let (metrics, ..) = chs::bench::run_episode(
-            &inst,
-            sim,
-            PolicyKind::Chs,
-            ShareConfig::default(),
-            Vec::new(),
-            Some(m.clone()),
-            HybridConfig::default(),
-        )
-        .unwrap();
+        let metrics = episode(seed, &m, HybridConfig::default());
         assert_eq!(metrics.conflicts, 0, "seed {seed}");
         assert_eq!(
             metrics.obstacle_bumps, 0,
@@ -157,33 +164,12 @@ fn the_shield_leaves_no_conflicts_in_any_episode() {
     }
     // Without the shield (and without inheritance) the same untrained policy does produce
     // conflicts.
-    let mut total = 0;
-    for seed in 0..6 {
-        let inst = Instance::random(16, 0.2, 24, seed).unwrap();
-        let sim = SimConfig {
-            obs_radius: 4,
-            on_target: OnTarget::Finish,
-            collision: CollisionSystem::Priority,
-            max_steps: 64,
-            seed,
-        };
-        let cfg = HybridConfig {
-            shield: false,
-            inherit: false,
-            ..Default::default()
-        };
-        let (metrics, ..) = chs::bench::run_episode(
-            &inst,
-            sim,
-            PolicyKind::Chs,
-            ShareConfig::default(),
-            Vec::new(),
-            Some(m.clone()),
-            cfg,
-        )
-        .unwrap();
-        total += metrics.conflicts;
-    }
+    let cfg = HybridConfig {
+        shield: false,
+        inherit: false,
+        ..Default::default()
+    };
+    let total: u64 = (0..6).map(|seed| episode(seed, &m, cfg).conflicts).sum();
     assert!(total > 0, "the ablation must show what the shield removes");
 }
 
@@ -202,21 +188,21 @@ fn recurrent_state_is_kept_and_reset() {
     let o = observe(&grid, &pos, &goals, 0);
     k.observe(&o);
     let mut b = Brain::new(model(), ObstacleSource::Memory, Sampling::Argmax, 0, 1);
-    let first = b.decide(d, &k, &o, &[0]).unwrap()[0].1;
-    let second = b.decide(d, &k, &o, &[0]).unwrap()[0].1;
+    let first = b.decide(&k, &o, &[0]).unwrap()[0].1;
+    let second = b.decide(&k, &o, &[0]).unwrap()[0].1;
     assert_ne!(
         first, second,
         "the same input with a carried GRU state gives other outputs"
     );
     b.reset(0);
-    let again = b.decide(d, &k, &o, &[0]).unwrap()[0].1;
+    let again = b.decide(&k, &o, &[0]).unwrap()[0].1;
     assert_eq!(first, again, "after a reset the state starts from zero");
     // A new goal also starts a new recurrent episode.
-    let _ = b.decide(d, &k, &o, &[0]).unwrap();
+    let _ = b.decide(&k, &o, &[0]).unwrap();
     let o2 = observe(&grid, &pos, &[Cell::new(0, 0)], 1);
     let fresh = {
         let mut b2 = Brain::new(model(), ObstacleSource::Memory, Sampling::Argmax, 0, 1);
-        b2.decide(d, &k, &o2, &[0]).unwrap()[0].1
+        b2.decide(&k, &o2, &[0]).unwrap()[0].1
     };
-    assert_eq!(b.decide(d, &k, &o2, &[0]).unwrap()[0].1, fresh);
+    assert_eq!(b.decide(&k, &o2, &[0]).unwrap()[0].1, fresh);
 }

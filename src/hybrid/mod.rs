@@ -288,7 +288,7 @@ impl Hybrid {
         if !policy_agents.is_empty() {
             let out = self
                 .brain
-                .decide(self.dims, &self.fleet.knowledge, obs, &policy_agents)
+                .decide(&self.fleet.knowledge, obs, &policy_agents)
                 .map_err(|e| e.to_string())?;
             for (k, &i) in policy_agents.iter().enumerate() {
                 if reasons[i].is_policy() {

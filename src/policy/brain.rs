@@ -1,9 +1,9 @@
 //! The learned policy at run time: per-agent recurrent state, batched inference over the
 //! agents that need the policy in a step, and the action choice.
 
-use super::encode::{encode, AgentView, EncodeConfig, ObstacleSource, SCALARS};
+use super::encode::{encode_agent, EncodeConfig, ObstacleSource, SCALARS};
 use super::onnx::{Inference, PolicyModel};
-use crate::grid::{Action, Cell, Dims};
+use crate::grid::{Action, Cell};
 use crate::knowledge::FleetKnowledge;
 use crate::sim::FleetObs;
 use rand::{Rng, SeedableRng};
@@ -98,7 +98,6 @@ impl Brain {
     /// never chosen. The GRU state of every listed agent advances.
     pub fn decide(
         &mut self,
-        dims: Dims,
         knowledge: &FleetKnowledge,
         obs: &FleetObs,
         agents: &[usize],
@@ -121,26 +120,10 @@ impl Brain {
                 self.hidden[i] = vec![0.0; h];
             }
             self.hid.extend_from_slice(&self.hidden[i]);
-            let know = match self.enc.obstacles {
-                ObstacleSource::Memory => knowledge.memory(i),
-                ObstacleSource::View => knowledge.view(i),
-            };
-            let view = AgentView {
-                knowledge: know,
-                pos: obs.positions[i],
-                start: self.starts[i].expect("set above"),
-                goal: obs.goals[i],
-                agents_window: obs.agent_window(i),
-                sensor_radius: obs.radius,
-            };
+            let start = self.starts[i].expect("set above");
             let mut sc = [0f32; SCALARS];
-            encode(
-                &self.enc,
-                dims,
-                &view,
-                &mut self.obs[k * olen..(k + 1) * olen],
-                &mut sc,
-            );
+            let row = &mut self.obs[k * olen..(k + 1) * olen];
+            encode_agent(&self.enc, knowledge, obs, i, start, row, &mut sc);
             self.scalars[k * SCALARS..(k + 1) * SCALARS].copy_from_slice(&sc);
         }
         self.obs_f.clear();

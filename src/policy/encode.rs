@@ -13,8 +13,8 @@
 //! start cell, each `v / max(|v|, 64)` (EPOM's normalisation).
 
 use crate::grid::{Cell, Dims};
-use crate::knowledge::{CellState, Knowledge};
-use crate::sim::goal_in_window;
+use crate::knowledge::{CellState, FleetKnowledge, Knowledge};
+use crate::sim::{goal_in_window, FleetObs};
 use serde::{Deserialize, Serialize};
 
 /// Number of scalar inputs.
@@ -75,6 +75,33 @@ pub struct AgentView<'a> {
     /// The sensed agents window (`(2R+1)^2`, row-major) and its radius `R`.
     pub agents_window: &'a [u8],
     pub sensor_radius: u32,
+}
+
+/// Encodes agent `i` of a fleet observation, reading the obstacle channel from the source
+/// `cfg` names. The one entry point for both the training data and the served policy, so
+/// the two build the agent's view the same way.
+pub fn encode_agent(
+    cfg: &EncodeConfig,
+    knowledge: &FleetKnowledge,
+    obs: &FleetObs,
+    i: usize,
+    start: Cell,
+    out: &mut [u8],
+    scalars: &mut [f32; SCALARS],
+) {
+    let k = match cfg.obstacles {
+        ObstacleSource::Memory => knowledge.memory(i),
+        ObstacleSource::View => knowledge.view(i),
+    };
+    let view = AgentView {
+        knowledge: k,
+        pos: obs.positions[i],
+        start,
+        goal: obs.goals[i],
+        agents_window: obs.agent_window(i),
+        sensor_radius: obs.radius,
+    };
+    encode(cfg, k.dims(), &view, out, scalars);
 }
 
 /// EPOM's coordinate normalisation.

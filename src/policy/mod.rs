@@ -5,7 +5,7 @@ pub mod brain;
 pub mod encode;
 pub mod onnx;
 
-use crate::grid::{Action, Dims};
+use crate::grid::Action;
 use crate::knowledge::FleetKnowledge;
 use crate::policies::{FleetPolicy, PolicySetup, PolicyStats};
 use crate::sim::FleetObs;
@@ -17,7 +17,6 @@ use std::sync::Arc;
 /// `epom`: the learned policy alone drives every agent at every step (the ablation that
 /// shows what the network can do without D* Lite).
 pub struct EpomPolicy {
-    dims: Dims,
     knowledge: FleetKnowledge,
     brain: Brain,
     active: Vec<usize>,
@@ -31,7 +30,6 @@ impl EpomPolicy {
         sampling: Sampling,
     ) -> Result<Self, String> {
         Ok(EpomPolicy {
-            dims: setup.dims,
             knowledge: FleetKnowledge::new(setup.share, setup.dims, setup.agents, setup.known)?,
             brain: Brain::new(model, obstacles, sampling, setup.seed, setup.agents),
             active: Vec::new(),
@@ -60,10 +58,7 @@ impl FleetPolicy for EpomPolicy {
                 self.brain.reset(i);
             }
         }
-        match self
-            .brain
-            .decide(self.dims, &self.knowledge, obs, &self.active)
-        {
+        match self.brain.decide(&self.knowledge, obs, &self.active) {
             Ok(out) => {
                 for (k, &i) in self.active.iter().enumerate() {
                     actions[i] = out[k].0;
