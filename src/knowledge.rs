@@ -199,6 +199,10 @@ impl SharedMap {
     }
 }
 
+/// The value of an obstacle-window cell that the agent did not sense (windows reported by
+/// outside controllers may be partial; the simulator always senses everything).
+pub const NOT_SENSED: u8 = 2;
+
 /// Where an agent's planning knowledge comes from (the paper's ablation).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
@@ -382,7 +386,8 @@ impl FleetKnowledge {
         }
     }
 
-    /// Reads every active agent's obstacle window into its memory and view.
+    /// Reads every active agent's obstacle window into its memory and view. Cells marked
+    /// [`NOT_SENSED`] (an outside robot that did not sense them) teach nothing.
     pub fn observe(&mut self, obs: &FleetObs) {
         let r = obs.radius as i64;
         let side = obs.side();
@@ -403,6 +408,9 @@ impl FleetKnowledge {
                         continue;
                     }
                     let k = ((dr + r) as usize) * side + (dc + r) as usize;
+                    if window[k] == NOT_SENSED {
+                        continue;
+                    }
                     let cell = row as u32 * self.dims.width + col as u32;
                     self.sense(i, cell, window[k] != 0);
                 }

@@ -10,10 +10,12 @@
 //! - [`knowledge`]: the shared exploration map (versioned deltas) and per-agent grid memory.
 //! - [`policies`]: fleet policies behind one trait (`dstar`, `astar-replan`, `pibt`).
 //! - [`bench`]: the paper's experimental grid, as run by `chs bench`.
+//! - [`session`]: sessions of the service (a world, a shared map, a hybrid fleet).
 
 pub mod bench;
 pub mod dataset;
 pub mod grid;
+pub mod http;
 pub mod hybrid;
 pub mod knowledge;
 pub mod maps;
@@ -21,4 +23,5 @@ pub mod planners;
 pub mod plot;
 pub mod policies;
 pub mod policy;
+pub mod session;
 pub mod sim;

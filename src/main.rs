@@ -8,6 +8,7 @@ use chs::policies::PolicyKind;
 use chs::policy::brain::Sampling;
 use chs::policy::encode::ObstacleSource;
 use chs::sim::{CollisionSystem, OnTarget};
+use chs_api::limits::Limits;
 use clap::{Args, Parser, Subcommand};
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -34,6 +35,58 @@ enum Command {
     Dataset(DatasetArgs),
     /// Time batched policy inference (p50 / p99) through ONNX Runtime.
     BenchInference(InferenceArgs),
+    /// Run the planning service (REST, WebSocket, viewer) until SIGINT / SIGTERM.
+    Serve(ServeArgs),
+    /// Print the OpenAPI document (what `openapi/openapi.json` holds).
+    Openapi,
+}
+
+/// `chs serve`. Every flag can also be set by the environment variable named beside it.
+#[derive(Args)]
+struct ServeArgs {
+    /// Address to listen on.
+    #[arg(long, env = "CHS_BIND", default_value = "127.0.0.1")]
+    bind: String,
+    /// Port (0: any free port; the one chosen is printed).
+    #[arg(long, env = "CHS_PORT", default_value_t = 8080)]
+    port: u16,
+    /// The learned policy. The server refuses to start without a loadable model.
+    #[arg(long, env = "CHS_MODEL", default_value = "models/epom.onnx")]
+    model: PathBuf,
+    /// ONNX Runtime intra-op threads per inference (sessions already run in parallel).
+    #[arg(long, env = "CHS_ORT_THREADS", default_value_t = 1)]
+    ort_threads: usize,
+    /// Create a simulated demo session at start (lifelong, stepping by itself).
+    #[arg(long, env = "CHS_DEMO")]
+    demo: bool,
+    /// Accepted bearer tokens, comma separated (none: authentication off). Never logged.
+    #[arg(
+        long = "token",
+        env = "CHS_TOKENS",
+        value_delimiter = ',',
+        hide_env_values = true
+    )]
+    tokens: Vec<String>,
+    /// Log filter (`info`, `debug`, `chs=debug,tower_http=info`, ...).
+    #[arg(long, env = "CHS_LOG", default_value = "info")]
+    log_level: String,
+    /// Log lines as JSON objects instead of text.
+    #[arg(long, env = "CHS_LOG_JSON")]
+    log_json: bool,
+    #[arg(long, env = "CHS_MAX_BODY_BYTES", default_value_t = Limits::default().max_body_bytes)]
+    max_body_bytes: u64,
+    #[arg(long, env = "CHS_MAX_CELLS", default_value_t = Limits::default().max_cells)]
+    max_cells: u64,
+    #[arg(long, env = "CHS_MAX_AGENTS", default_value_t = Limits::default().max_agents)]
+    max_agents: u64,
+    #[arg(long, env = "CHS_MAX_SESSIONS", default_value_t = Limits::default().max_sessions)]
+    max_sessions: u64,
+    #[arg(long, env = "CHS_MAX_CONCURRENCY", default_value_t = Limits::default().max_concurrency)]
+    max_concurrency: u64,
+    #[arg(long, env = "CHS_REQUEST_TIMEOUT_MS", default_value_t = Limits::default().request_timeout_ms)]
+    request_timeout_ms: u64,
+    #[arg(long, env = "CHS_WS_BUFFER", default_value_t = Limits::default().ws_buffer)]
+    ws_buffer: u64,
 }
 
 #[derive(Args)]
@@ -257,6 +310,11 @@ fn main() -> ExitCode {
         Command::BenchReplan(a) => run_replan(a),
         Command::Dataset(a) => run_dataset(a),
         Command::BenchInference(a) => run_inference(a),
+        Command::Serve(a) => run_serve(a),
+        Command::Openapi => {
+            print!("{}", chs::http::openapi::document());
+            Ok(())
+        }
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,
@@ -531,4 +589,96 @@ fn run_inference(a: InferenceArgs) -> Result<(), String> {
         .map_err(|e| format!("cannot write {}: {e}", p.display()))?;
     }
     Ok(())
+}
+
+fn run_serve(a: ServeArgs) -> Result<(), String> {
+    use tracing_subscriber::EnvFilter;
+    let filter = EnvFilter::try_new(&a.log_level)
+        .map_err(|e| format!("--log-level {:?}: {e}", a.log_level))?;
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_target(false);
+    if a.log_json {
+        builder.json().init();
+    } else {
+        builder.init();
+    }
+    let limits = Limits {
+        max_body_bytes: a.max_body_bytes,
+        max_cells: a.max_cells,
+        max_agents: a.max_agents,
+        max_sessions: a.max_sessions,
+        max_concurrency: a.max_concurrency,
+        request_timeout_ms: a.request_timeout_ms,
+        ws_buffer: a.ws_buffer,
+    };
+    for (name, v) in [
+        ("--max-body-bytes", limits.max_body_bytes),
+        ("--max-cells", limits.max_cells),
+        ("--max-agents", limits.max_agents),
+        ("--max-sessions", limits.max_sessions),
+        ("--max-concurrency", limits.max_concurrency),
+        ("--request-timeout-ms", limits.request_timeout_ms),
+        ("--ws-buffer", limits.ws_buffer),
+    ] {
+        if v == 0 {
+            return Err(format!("{name} must be positive"));
+        }
+    }
+    if a.tokens.iter().any(|t| t.trim().is_empty()) {
+        return Err("--token / CHS_TOKENS: empty token".into());
+    }
+    let opts = chs::policy::onnx::LoadOptions {
+        intra_threads: a.ort_threads,
+        ort_library: ort_library(),
+    };
+    let model = chs::policy::onnx::PolicyModel::load(&a.model, &opts)
+        .map_err(|e| format!("cannot serve without the policy: {e}"))?;
+    let model_name = a.model.display().to_string();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| format!("cannot start the async runtime: {e}"))?;
+    rt.block_on(async move {
+        let registry = chs::session::registry::Registry::new(std::sync::Arc::new(model), limits);
+        let state = chs::http::AppState::new(registry.clone(), a.tokens.clone(), model_name);
+        let listener = tokio::net::TcpListener::bind((a.bind.as_str(), a.port))
+            .await
+            .map_err(|e| format!("cannot listen on {}:{}: {e}", a.bind, a.port))?;
+        let addr = listener
+            .local_addr()
+            .map_err(|e| format!("no local address: {e}"))?;
+        let host = if addr.ip().is_unspecified() {
+            format!("127.0.0.1:{}", addr.port())
+        } else {
+            addr.to_string()
+        };
+        println!(
+            "chs {} listening on http://{host}",
+            env!("CARGO_PKG_VERSION")
+        );
+        if a.demo {
+            let owner = a.tokens.first().cloned();
+            let reg = registry.clone();
+            let h =
+                tokio::task::spawn_blocking(move || reg.create(chs::http::demo_session(), owner))
+                    .await
+                    .map_err(|e| format!("demo session: {e}"))?
+                    .map_err(|e| format!("demo session: {e}"))?;
+            let token = if a.tokens.is_empty() {
+                String::new()
+            } else {
+                "?token=<your token>".into()
+            };
+            println!("demo session: http://{host}/sessions/{}{token}", h.id);
+        }
+        println!("API: http://{host}/openapi.json   health: http://{host}/healthz");
+        use std::io::Write;
+        let _ = std::io::stdout().flush();
+        chs::http::serve(listener, state, chs::http::shutdown_signal())
+            .await
+            .map_err(|e| format!("server failed: {e}"))?;
+        tracing::info!("stopped");
+        Ok::<(), String>(())
+    })
 }

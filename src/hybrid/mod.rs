@@ -189,6 +189,21 @@ impl Hybrid {
         &self.fleet
     }
 
+    /// Map changes reported from outside the agents' sensors (an operator, a controller):
+    /// every agent hears them; plans repair at the next step.
+    pub fn report_cells(&mut self, step: u32, cells: &[crate::knowledge::Delta]) {
+        self.fleet.knowledge.report(step, cells);
+    }
+
+    /// Forgets agent `i`'s plan, recurrent state and history (new goal, removal).
+    pub fn reset_agent(&mut self, i: usize) {
+        if i < self.history.len() {
+            self.fleet.retire(i);
+            self.brain.reset(i);
+            self.history[i].clear();
+        }
+    }
+
     /// Other active agents within the crowd range of agent `i`.
     fn crowd(&self, obs: &FleetObs, i: usize) -> usize {
         let r = self.cfg.crowd_range as i64;

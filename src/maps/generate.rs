@@ -142,6 +142,45 @@ impl WarehouseSpec {
     }
 }
 
+/// A warehouse floor of exactly `height` x `width`: 2-cell shelf rows, 2-cell aisles and a
+/// 2-cell margin, as many shelf blocks as fit (the rest of the floor is free).
+///
+/// ```
+/// let g = chs::maps::warehouse_fitting(40, 60).unwrap();
+/// assert_eq!((g.dims().height, g.dims().width), (40, 60));
+/// assert!(g.density() > 0.2);
+/// ```
+pub fn warehouse_fitting(height: u32, width: u32) -> Result<Grid, String> {
+    check_side("height", height)?;
+    check_side("width", width)?;
+    let (margin, aisle, shelf_height) = (2, 2, 2);
+    let shelf_width = if width >= 30 { 8 } else { 3 };
+    let fit = |side: u32, block: u32| (side.saturating_sub(2 * margin) + aisle) / (block + aisle);
+    let spec = WarehouseSpec {
+        block_rows: fit(height, shelf_height),
+        block_cols: fit(width, shelf_width),
+        shelf_width,
+        shelf_height,
+        aisle,
+        margin,
+    };
+    let mut g = Grid::new(height, width);
+    if spec.block_rows == 0 || spec.block_cols == 0 {
+        return Ok(g);
+    }
+    let shelves = warehouse(&spec)?;
+    let (h, w) = spec.dims();
+    for r in 0..h.min(height) {
+        for c in 0..w.min(width) {
+            if shelves.blocked_at(Cell::new(r, c)) {
+                let i = g.idx(Cell::new(r, c));
+                g.set_blocked(i, true);
+            }
+        }
+    }
+    Ok(g)
+}
+
 /// Builds the warehouse floor described by `spec`.
 pub fn warehouse(spec: &WarehouseSpec) -> Result<Grid, String> {
     if spec.block_rows == 0

@@ -10,7 +10,7 @@ mod instance;
 mod movingai;
 
 pub use ascii::{parse_ascii, to_ascii};
-pub use generate::{maze, random_grid, warehouse, MapSpec, WarehouseSpec};
+pub use generate::{maze, random_grid, warehouse, warehouse_fitting, MapSpec, WarehouseSpec};
 pub use instance::{place_agents, Instance};
 pub use movingai::{parse_map, parse_scen, write_map, write_scen, ScenEntry};
 

@@ -129,6 +129,8 @@ pub struct Env {
     pos: Vec<u32>,
     goals: Vec<u32>,
     active: Vec<bool>,
+    /// Agents taken off the map by a fleet change (never active again).
+    removed: Vec<bool>,
     arrival: Vec<Option<u32>>,
     occ: Vec<u32>,
     step: u32,
@@ -174,6 +176,7 @@ impl Env {
             pos,
             goals,
             active: vec![true; n],
+            removed: vec![false; n],
             arrival: vec![None; n],
             occ,
             step: 0,
@@ -212,6 +215,103 @@ impl Env {
         self.events = events;
         self.next_event = 0;
         Ok(())
+    }
+
+    /// Adds an agent at `start` heading for `goal` (fleet changes while running). The
+    /// start must be a free cell no active agent stands on; the goal a free cell.
+    pub fn add_agent(&mut self, start: Cell, goal: Cell) -> Result<usize, String> {
+        for (what, c) in [("start", start), ("goal", goal)] {
+            if !self.grid.contains(c) {
+                return Err(format!("{what} {c} is outside the map"));
+            }
+            if self.grid.blocked_at(c) {
+                return Err(format!("{what} {c} is a blocked cell"));
+            }
+        }
+        let s = self.grid.idx(start);
+        if self.occ[s as usize] != NONE {
+            return Err(format!("start {start} is taken by another agent"));
+        }
+        let i = self.pos.len();
+        self.pos.push(s);
+        self.goals.push(self.grid.idx(goal));
+        self.active.push(true);
+        self.removed.push(false);
+        self.arrival.push(None);
+        self.occ[s as usize] = i as u32;
+        self.want.push(s);
+        self.out.push(s);
+        self.m.agents += 1;
+        let mut outcome = StepOutcome::default();
+        self.settle_arrivals(&mut outcome);
+        Ok(i)
+    }
+
+    /// Takes agent `i` off the map for good. Its slot stays (indices do not shift).
+    pub fn remove_agent(&mut self, i: usize) {
+        if self.active[i] {
+            self.occ[self.pos[i] as usize] = NONE;
+        }
+        self.active[i] = false;
+        self.removed[i] = true;
+    }
+
+    /// Whether agent `i` was removed.
+    pub fn is_removed(&self, i: usize) -> bool {
+        self.removed[i]
+    }
+
+    /// Gives agent `i` a new goal (lifelong operation). An agent that finished comes back
+    /// at the cell where it arrived, which must be free of other agents.
+    pub fn set_goal(&mut self, i: usize, goal: Cell) -> Result<StepOutcome, String> {
+        if self.removed[i] {
+            return Err("the agent was removed".into());
+        }
+        if !self.grid.contains(goal) {
+            return Err(format!("goal {goal} is outside the map"));
+        }
+        if self.grid.blocked_at(goal) {
+            return Err(format!("goal {goal} is a blocked cell"));
+        }
+        if !self.active[i] {
+            let p = self.pos[i] as usize;
+            if self.occ[p] != NONE {
+                return Err(format!(
+                    "the agent finished at {} and another agent stands there now",
+                    self.grid.cell(p as u32)
+                ));
+            }
+            self.occ[p] = i as u32;
+            self.active[i] = true;
+        }
+        self.goals[i] = self.grid.idx(goal);
+        self.arrival[i] = None;
+        let mut outcome = StepOutcome::default();
+        self.settle_arrivals(&mut outcome);
+        Ok(outcome)
+    }
+
+    /// Blocks or frees a cell of the true map now (blocking waits while an agent stands
+    /// there). Returns the changes applied.
+    pub fn set_cell(&mut self, cell: Cell, blocked: bool) -> Result<Vec<(Cell, bool)>, String> {
+        if !self.grid.contains(cell) {
+            return Err(format!("cell {cell} is outside the map"));
+        }
+        self.deferred.push(DynamicEvent {
+            step: self.step,
+            cell,
+            blocked,
+        });
+        // Scheduled events due by now were applied at the end of the last step, so this
+        // applies the deferred ones and this change only.
+        let mut outcome = StepOutcome::default();
+        self.apply_events(&mut outcome);
+        Ok(outcome.map_changes)
+    }
+
+    /// Whether agent `i` has reached its goal (and, under `nothing`, is on it now).
+    pub fn has_arrived(&self, i: usize) -> bool {
+        self.arrival[i].is_some()
     }
 
     pub fn config(&self) -> &SimConfig {
@@ -254,7 +354,11 @@ impl Env {
     fn all_arrived(&self) -> bool {
         match self.cfg.on_target {
             OnTarget::Finish => self.active.iter().all(|a| !a),
-            OnTarget::Nothing => self.arrival.iter().all(|a| a.is_some()),
+            OnTarget::Nothing => self
+                .arrival
+                .iter()
+                .zip(&self.removed)
+                .all(|(a, r)| a.is_some() || *r),
             OnTarget::Restart => false,
         }
     }

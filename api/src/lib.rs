@@ -1,0 +1,670 @@
+//! # chs-api: the wire protocol of the CHS planning service
+//!
+//! Every JSON body the service accepts or returns over REST, and every message on its
+//! WebSocket, is one of the types here. The server, its tests and any Rust client depend on
+//! this crate, so the protocol is described once. `asyncapi.yaml` next to this crate
+//! describes the WebSocket channel; the OpenAPI document is generated from these types and
+//! the server's routes (`openapi/openapi.json`).
+//!
+//! Conventions:
+//! - Cells are `{"row": r, "col": c}`, row 0 at the top, as in POGEMA and MovingAI (where
+//!   x is the column).
+//! - Actions use POGEMA's indices: 0 wait, 1 up, 2 down, 3 left, 4 right.
+//! - Map rows are strings: `.` free, `#` blocked, `?` never seen (knowledge views only).
+//! - Unknown fields in requests are rejected, so a typo never passes silently.
+
+use serde::{Deserialize, Serialize};
+use utoipa::{IntoParams, ToSchema};
+use uuid::Uuid;
+
+pub mod limits;
+
+/// A grid cell. Row 0 is the top row.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Pos {
+    pub row: u32,
+    pub col: u32,
+}
+
+impl Pos {
+    pub fn new(row: u32, col: u32) -> Self {
+        Pos { row, col }
+    }
+}
+
+/// Where a session's map comes from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum MapSource {
+    /// Inline rows: `.` or `G` free, `#`, `@`, `T` or `O` blocked; all rows equally long.
+    Rows { rows: Vec<String> },
+    /// The text of a MovingAI `.map` file (`type octile` header).
+    Movingai { text: String },
+    /// A generated map.
+    Generate(GeneratorSpec),
+}
+
+/// The generator families of the engine.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Generator {
+    /// Independent random obstacles at `density`.
+    Random,
+    /// A perfect maze with 2-cell corridors and 1-cell walls.
+    Maze,
+    /// Shelf blocks and aisles filling roughly `width` x `height`.
+    Warehouse,
+}
+
+/// A generated map: family, size, density (random only) and seed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct GeneratorSpec {
+    pub generator: Generator,
+    pub width: u32,
+    pub height: u32,
+    /// Obstacle density in `[0, 0.9]` (random maps; ignored by the others).
+    #[serde(default)]
+    pub density: f64,
+    #[serde(default)]
+    pub seed: u64,
+}
+
+/// One robot: its id (chosen by the caller, unique in the session), start and goal.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct AgentSpec {
+    /// 1 to 64 characters: letters, digits, `-`, `_`, `.`, `:`.
+    pub id: String,
+    pub start: Pos,
+    pub goal: Pos,
+}
+
+/// Agents placed by the service: distinct random starts and goals in the largest
+/// connected part of the map; ids are `a0`, `a1`, ...
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RandomFleet {
+    pub count: u32,
+    #[serde(default)]
+    pub seed: u64,
+}
+
+/// Who moves the robots.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum World {
+    /// An outside controller reports positions and sensing each step (the default).
+    #[default]
+    External,
+    /// The engine's simulator is the world: the service observes and steps it itself.
+    Simulated,
+}
+
+/// Where the agents' planning knowledge comes from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum KnowledgeMode {
+    /// The session's map is known from the start.
+    Full,
+    /// Own sensing plus teammates' deltas through the shared map (CHS).
+    #[default]
+    Shared,
+    /// Own sensing only.
+    Local,
+}
+
+/// What happens when an agent reaches its goal.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum OnTarget {
+    /// The agent is done and no longer planned for (until it gets a new goal).
+    #[default]
+    Finish,
+    /// The agent stays active on its goal and may step aside for others.
+    Nothing,
+    /// Simulated sessions: a new random goal is drawn (lifelong).
+    Restart,
+}
+
+/// How the learned policy picks an action.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Sampling {
+    /// Draw from the policy's distribution (seeded: reproducible).
+    #[default]
+    Sample,
+    /// The most probable action (deterministic, but prone to oscillate).
+    Argmax,
+}
+
+/// How a simulated world resolves conflicting moves.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Collision {
+    /// POGEMA's default: agents in index order, later ones wait.
+    #[default]
+    Priority,
+    /// Both agents of a conflict wait.
+    BlockBoth,
+    /// Conflicts resolved so that as many moves as possible go through.
+    Soft,
+}
+
+/// A session's planning configuration. Every field has a default.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(default, deny_unknown_fields)]
+pub struct SessionConfig {
+    /// Observation radius R: windows are (2R+1) x (2R+1). 1..=10.
+    pub obs_radius: u32,
+    /// Chebyshev range within which other agents count as near. 1..=10.
+    pub crowd_range: u32,
+    /// An agent with more than this many agents near switches to the policy.
+    pub crowd_threshold: u32,
+    /// Switch to the policy when an agent is back where it was two steps ago.
+    pub loop_detection: bool,
+    pub knowledge: KnowledgeMode,
+    /// Share deltas every this many steps (1 = every step).
+    pub share_period: u32,
+    /// Hear only teammates within this Chebyshev range (absent = everyone).
+    pub share_range: Option<u32>,
+    /// Resolve conflicts in the joint action before it is returned.
+    pub shield: bool,
+    pub sampling: Sampling,
+    /// Seeds the policy's sampling (and the simulated world's new goals).
+    pub seed: u64,
+    pub on_target: OnTarget,
+    /// Simulated worlds only.
+    pub collision: Collision,
+    /// Simulated worlds: the episode ends after this many steps (absent = the paper's limit
+    /// for the map size; 0 = never).
+    pub max_steps: Option<u32>,
+    /// Simulated worlds: step by themselves every this many milliseconds (absent = only
+    /// when asked). 10..=60000.
+    pub step_interval_ms: Option<u64>,
+}
+
+impl Default for SessionConfig {
+    fn default() -> Self {
+        SessionConfig {
+            obs_radius: 4,
+            crowd_range: 4,
+            crowd_threshold: 4,
+            loop_detection: true,
+            knowledge: KnowledgeMode::Shared,
+            share_period: 1,
+            share_range: None,
+            shield: true,
+            sampling: Sampling::Sample,
+            seed: 0,
+            on_target: OnTarget::Finish,
+            collision: Collision::Priority,
+            max_steps: None,
+            step_interval_ms: None,
+        }
+    }
+}
+
+/// `POST /v1/sessions`: a map, a fleet and a configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CreateSession {
+    /// A label for people (at most 100 characters).
+    #[serde(default)]
+    pub name: Option<String>,
+    #[serde(default)]
+    pub world: World,
+    pub map: MapSource,
+    /// Agents with explicit starts and goals.
+    #[serde(default)]
+    pub agents: Vec<AgentSpec>,
+    /// Agents placed by the service (added after `agents`).
+    #[serde(default)]
+    pub random_agents: Option<RandomFleet>,
+    #[serde(default)]
+    pub config: SessionConfig,
+}
+
+/// A session in a listing.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SessionSummary {
+    pub id: Uuid,
+    pub name: Option<String>,
+    pub world: World,
+    pub width: u32,
+    pub height: u32,
+    /// Agents in the session (removed ones excluded).
+    pub agents: u32,
+    /// Agents on their goal (`finish`: done).
+    pub arrived: u32,
+    /// Steps taken.
+    pub step: u32,
+    /// The last accepted `seq` (0 before the first step).
+    pub seq: u64,
+    pub map_version: u64,
+    /// A simulated world whose clock runs by itself.
+    pub running: bool,
+    /// A simulated episode that is over (all arrived or the step limit).
+    pub done: bool,
+    /// Seconds since the Unix epoch.
+    pub created_at: u64,
+}
+
+/// `GET /v1/sessions`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SessionList {
+    pub sessions: Vec<SessionSummary>,
+    /// All sessions visible to the caller.
+    pub total: u64,
+    pub offset: u64,
+    pub limit: u64,
+}
+
+/// Paging of `GET /v1/sessions` (oldest first).
+#[derive(Clone, Debug, Default, Serialize, Deserialize, IntoParams, ToSchema)]
+#[serde(default, deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct ListParams {
+    pub offset: Option<u64>,
+    /// 1..=200, default 50.
+    pub limit: Option<u64>,
+}
+
+/// The planning mode an agent is in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// Following its D* Lite plan.
+    Dstar,
+    /// Driven by the learned policy.
+    Policy,
+}
+
+/// Why an agent is in its mode.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Reason {
+    /// Not crowded, not looping, a path exists.
+    Dstar,
+    /// More than `crowd_threshold` agents within `crowd_range`.
+    Crowded,
+    /// Back where it was two steps ago.
+    Loop,
+    /// No path to the goal on what the agent knows.
+    NoPath,
+}
+
+/// One agent as the session knows it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct AgentState {
+    pub id: String,
+    /// The last reported (external) or simulated position.
+    pub position: Pos,
+    pub goal: Pos,
+    /// Still being planned for (`finish` turns an arrived agent inactive).
+    pub active: bool,
+    /// On its goal now (or, under `finish`, arrived).
+    pub arrived: bool,
+    /// The mode of its last decision (absent before the first step).
+    pub mode: Option<Mode>,
+    pub reason: Option<Reason>,
+    /// The planned path from its position, at most 32 cells (its D* Lite plan).
+    pub path: Vec<Pos>,
+}
+
+/// `GET /v1/sessions/{id}`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SessionState {
+    pub session: SessionSummary,
+    pub config: SessionConfig,
+    pub agents: Vec<AgentState>,
+}
+
+/// One agent's report in a step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct AgentReport {
+    pub id: String,
+    /// Where the robot is now: its last position or a neighbour of it.
+    pub position: Pos,
+    /// What it senses: 2R+1 rows of 2R+1 characters centred on it (`.` free, `#` blocked,
+    /// `?` not sensed). Cells outside the map are ignored.
+    #[serde(default)]
+    pub window: Option<Vec<String>>,
+}
+
+/// A cell found blocked or free (a dynamic obstacle appearing or going away).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CellUpdate {
+    pub row: u32,
+    pub col: u32,
+    pub blocked: bool,
+}
+
+/// `POST /v1/sessions/{id}/step`.
+///
+/// External worlds: every active agent reports its position (agents not listed are taken
+/// to stand still). Simulated worlds: no reports; the service observes its simulator.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct StepRequest {
+    /// Strictly increasing per session. Repeating the last `seq` with the same body returns
+    /// the same response without stepping again; an older one is refused (409).
+    pub seq: u64,
+    #[serde(default)]
+    pub agents: Vec<AgentReport>,
+    /// Cells found changed, applied before planning (external: to the knowledge;
+    /// simulated: to the true map, deferred while a robot stands there).
+    #[serde(default)]
+    pub cells: Vec<CellUpdate>,
+}
+
+/// One agent's decision.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct AgentAction {
+    pub id: String,
+    /// POGEMA index: 0 wait, 1 up, 2 down, 3 left, 4 right.
+    pub action: u8,
+    /// `wait`, `up`, `down`, `left` or `right`.
+    pub action_name: String,
+    /// The cell the action leads to.
+    pub next: Pos,
+    pub mode: Mode,
+    pub reason: Reason,
+    /// The shield changed what the planner or policy proposed.
+    pub shielded: bool,
+}
+
+/// The answer to a step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct StepResponse {
+    pub seq: u64,
+    /// Steps taken by the session after this one.
+    pub step: u32,
+    /// The shared map's version after fusing this step's observations.
+    pub map_version: u64,
+    /// One per active agent.
+    pub actions: Vec<AgentAction>,
+    /// Agents that reached their goal in this step (simulated) or reported standing on
+    /// it (external).
+    pub arrived: Vec<String>,
+    /// Every agent has arrived (or a simulated episode hit its step limit).
+    pub done: bool,
+}
+
+/// `POST /v1/sessions/{id}/agents`: more agents.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct AddAgents {
+    pub agents: Vec<AgentSpec>,
+}
+
+/// `PUT /v1/sessions/{id}/agents/{agent}/goal`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct NewGoal {
+    pub goal: Pos,
+}
+
+/// `POST /v1/sessions/{id}/cells`: cells found changed outside a step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CellUpdates {
+    pub cells: Vec<CellUpdate>,
+}
+
+/// What a change of the fleet or map did.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ChangeAck {
+    pub map_version: u64,
+    pub agents: u32,
+}
+
+/// `PUT /v1/sessions/{id}/clock`: run or pause a simulated world.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Clock {
+    pub running: bool,
+    /// 10..=60000; absent keeps the current interval (default 200).
+    #[serde(default)]
+    pub interval_ms: Option<u64>,
+}
+
+/// `?since=` of `GET /v1/sessions/{id}/map`.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, IntoParams, ToSchema)]
+#[serde(default, deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct MapParams {
+    /// Return the deltas after this version instead of a snapshot.
+    pub since: Option<u64>,
+}
+
+/// The shared map: a snapshot or the deltas since a version.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum MapView {
+    Snapshot(MapSnapshot),
+    Deltas(MapDeltas),
+}
+
+/// The whole map as the fleet knows it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct MapSnapshot {
+    pub version: u64,
+    pub width: u32,
+    pub height: u32,
+    /// `.` known free, `#` known blocked, `?` never seen.
+    pub known: Vec<String>,
+    /// Simulated worlds: the true map (`.` and `#`).
+    pub truth: Option<Vec<String>>,
+}
+
+/// Map changes after `since`, oldest first (a cell may appear more than once).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct MapDeltas {
+    pub since: u64,
+    pub version: u64,
+    pub deltas: Vec<CellUpdate>,
+}
+
+/// `GET /v1/sessions/{id}/metrics`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SessionMetrics {
+    pub steps: u32,
+    /// Goals reached (an agent given a new goal can arrive again).
+    pub arrivals: u64,
+    /// Agent-steps decided in each mode and reason.
+    pub dstar_steps: u64,
+    pub crowded_steps: u64,
+    pub loop_steps: u64,
+    pub no_path_steps: u64,
+    pub shield_interventions: u64,
+    pub policy_inferences: u64,
+    /// Shared-map deltas broadcast by agents, and their bytes.
+    pub deltas_sent: u64,
+    pub delta_bytes: u64,
+    /// What syncing the whole map to every agent each round would have cost.
+    pub full_sync_bytes: u64,
+    pub map_version: u64,
+    /// Planning time per step: mean and worst, milliseconds.
+    pub step_ms_mean: f64,
+    pub step_ms_max: f64,
+    /// Simulated worlds: the episode's metrics (as `chs bench` reports them).
+    pub episode: Option<serde_json::Value>,
+}
+
+/// `/healthz` and `/readyz`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Health {
+    pub status: String,
+    pub version: String,
+    pub sessions: u64,
+    pub model: String,
+}
+
+/// An error, as `application/problem+json` (RFC 9457).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Problem {
+    /// A URI naming the kind of problem (`about:blank` or `urn:chs:...`).
+    #[serde(rename = "type")]
+    pub kind: String,
+    pub title: String,
+    pub status: u16,
+    /// What was wrong, in words.
+    pub detail: String,
+    /// The offending field as a JSON path (`agents[3].position`), when one is to blame.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub field: Option<String>,
+    /// The agent the problem is about, when there is one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub agent: Option<String>,
+}
+
+/// Messages a client sends on the session WebSocket.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ClientMessage {
+    /// A controller's step (the same body as `POST .../step`); answered by `step_result`
+    /// or `error`.
+    Step(StepRequest),
+    /// Start receiving events. With `since_seq`, the results of later steps still held
+    /// are replayed first; otherwise a `snapshot` comes first.
+    Subscribe {
+        #[serde(default)]
+        since_seq: Option<u64>,
+    },
+    /// Ask for a fresh `snapshot` (after `lagged`).
+    Resync,
+    /// Run or pause a simulated world (as `PUT .../clock`).
+    Clock(Clock),
+    /// Step a simulated world once (the next `seq`).
+    Tick,
+    /// Application-level keep-alive; answered by `pong`.
+    Ping {
+        #[serde(default)]
+        nonce: Option<u64>,
+    },
+}
+
+/// Messages the service sends on the session WebSocket.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum ServerMessage {
+    /// First message on every socket.
+    Hello {
+        session: SessionSummary,
+        protocol: u32,
+    },
+    /// The whole state: sent on `subscribe` and `resync`.
+    Snapshot {
+        state: SessionState,
+        map: MapSnapshot,
+    },
+    /// A step was taken (by anyone: this socket, another one, REST or the clock).
+    StepResult {
+        result: StepResponse,
+        /// Every agent after the step.
+        agents: Vec<AgentState>,
+    },
+    /// The shared map changed.
+    MapDelta(MapDeltas),
+    Arrival {
+        agent: String,
+        step: u32,
+    },
+    /// An agent changed mode.
+    ModeSwitch {
+        agent: String,
+        step: u32,
+        mode: Mode,
+        reason: Reason,
+    },
+    /// Agents were added or removed, or a goal changed.
+    FleetChanged {
+        agents: Vec<AgentState>,
+    },
+    /// A simulated world's clock started or stopped.
+    ClockChanged {
+        running: bool,
+        interval_ms: u64,
+    },
+    /// This socket fell behind and `missed` events were dropped; send `resync`.
+    Lagged {
+        missed: u64,
+    },
+    /// An answer to a message that failed.
+    Error {
+        problem: Problem,
+    },
+    Pong {
+        #[serde(default)]
+        nonce: Option<u64>,
+    },
+    /// The session was deleted; the socket closes.
+    SessionClosed,
+}
+
+/// The WebSocket protocol version sent in `hello`.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// The name of an action index (POGEMA order).
+pub fn action_name(index: u8) -> &'static str {
+    match index {
+        0 => "wait",
+        1 => "up",
+        2 => "down",
+        3 => "left",
+        4 => "right",
+        _ => "invalid",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_fill_a_minimal_create() {
+        let c: CreateSession = serde_json::from_str(
+            r#"{"map":{"kind":"rows","rows":["..",".."]},"agents":[{"id":"r1","start":{"row":0,"col":0},"goal":{"row":1,"col":1}}]}"#,
+        )
+        .unwrap();
+        assert_eq!(c.world, World::External);
+        assert_eq!(c.config, SessionConfig::default());
+        assert_eq!(c.agents[0].goal, Pos::new(1, 1));
+    }
+
+    #[test]
+    fn unknown_fields_are_refused() {
+        let e = serde_json::from_str::<StepRequest>(r#"{"seq":1,"agnts":[]}"#).unwrap_err();
+        assert!(e.to_string().contains("agnts"), "{e}");
+    }
+
+    #[test]
+    fn messages_are_tagged() {
+        let m: ClientMessage = serde_json::from_str(r#"{"type":"step","seq":3}"#).unwrap();
+        assert_eq!(
+            m,
+            ClientMessage::Step(StepRequest {
+                seq: 3,
+                agents: vec![],
+                cells: vec![]
+            })
+        );
+        let s = serde_json::to_value(ServerMessage::Lagged { missed: 4 }).unwrap();
+        assert_eq!(s, serde_json::json!({"type": "lagged", "missed": 4}));
+        let g: MapSource = serde_json::from_str(
+            r#"{"kind":"generate","generator":"maze","width":20,"height":20,"seed":3}"#,
+        )
+        .unwrap();
+        assert!(matches!(
+            g,
+            MapSource::Generate(GeneratorSpec {
+                generator: Generator::Maze,
+                ..
+            })
+        ));
+    }
+}

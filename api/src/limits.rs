@@ -1,0 +1,39 @@
+//! The service's limits, as `GET /v1/limits` reports them. Requests beyond a limit are
+//! refused: 413 for a body too large, 422 for a map or fleet too large, 429 when the server
+//! holds as many sessions as it may.
+
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+/// Limits of one server (set by flags or environment variables of `chs serve`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct Limits {
+    /// Request bodies larger than this are refused with 413 (`--max-body-bytes`).
+    pub max_body_bytes: u64,
+    /// Cells per map, width x height (`--max-cells`).
+    pub max_cells: u64,
+    /// Agents per session (`--max-agents`).
+    pub max_agents: u64,
+    /// Sessions per server (`--max-sessions`).
+    pub max_sessions: u64,
+    /// Requests handled at once; more wait (`--max-concurrency`).
+    pub max_concurrency: u64,
+    /// A request taking longer is answered 503 (`--request-timeout-ms`).
+    pub request_timeout_ms: u64,
+    /// Events buffered per WebSocket viewer before it is told it lagged.
+    pub ws_buffer: u64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            max_body_bytes: 4 << 20,
+            max_cells: 1 << 20,
+            max_agents: 2048,
+            max_sessions: 256,
+            max_concurrency: 512,
+            request_timeout_ms: 30_000,
+            ws_buffer: 256,
+        }
+    }
+}

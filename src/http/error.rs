@@ -1,0 +1,225 @@
+//! The one error type of the HTTP layer, rendered as `application/problem+json`
+//! (RFC 9457). Internal errors are logged with their detail and answered with a generic
+//! message: nothing of the server's insides leaks to clients.
+
+use crate::session::registry::CreateError;
+use crate::session::SessionError;
+use axum::extract::{FromRequest, Request};
+use axum::http::{header, HeaderValue, StatusCode};
+use axum::response::{IntoResponse, Response};
+use chs_api::Problem;
+use serde::de::DeserializeOwned;
+
+/// Everything a handler can fail with.
+#[derive(Debug, thiserror::Error)]
+pub enum ApiError {
+    #[error("{detail}")]
+    BadRequest {
+        detail: String,
+        field: Option<String>,
+    },
+    #[error("{detail}")]
+    Unprocessable {
+        detail: String,
+        field: Option<String>,
+        agent: Option<String>,
+    },
+    #[error("{0}")]
+    Limit(String, Option<String>),
+    #[error("{0}")]
+    NotFound(String),
+    #[error("{0}")]
+    Conflict(String),
+    #[error("the request body is larger than {0} bytes")]
+    TooLarge(u64),
+    #[error("{0}")]
+    UnsupportedMedia(String),
+    #[error("{0}")]
+    TooMany(String),
+    #[error("a bearer token is required (Authorization: Bearer <token>)")]
+    Unauthorized,
+    #[error("{0}")]
+    Unavailable(String),
+    /// Logged, never shown.
+    #[error("internal error")]
+    Internal(String),
+}
+
+impl ApiError {
+    pub fn no_session(id: &str) -> ApiError {
+        ApiError::NotFound(format!("no session {id}"))
+    }
+}
+
+impl From<SessionError> for ApiError {
+    fn from(e: SessionError) -> Self {
+        match e {
+            SessionError::Invalid {
+                field,
+                agent,
+                detail,
+            } => ApiError::Unprocessable {
+                detail,
+                field,
+                agent,
+            },
+            SessionError::Limit { field, detail } => ApiError::Limit(detail, Some(field)),
+            SessionError::Conflict { detail } => ApiError::Conflict(detail),
+            SessionError::NotFound { detail } => ApiError::NotFound(detail),
+            SessionError::Internal(d) => ApiError::Internal(d),
+        }
+    }
+}
+
+impl From<CreateError> for ApiError {
+    fn from(e: CreateError) -> Self {
+        match e {
+            CreateError::Full(_) => ApiError::TooMany(e.to_string()),
+            CreateError::Session(s) => s.into(),
+        }
+    }
+}
+
+impl ApiError {
+    /// The problem document of this error.
+    pub fn problem(&self) -> Problem {
+        let (status, kind, title) = match self {
+            ApiError::BadRequest { .. } => (400, "urn:chs:malformed", "Malformed request"),
+            ApiError::Unprocessable { .. } => (422, "urn:chs:invalid", "Invalid request"),
+            ApiError::Limit(..) => (422, "urn:chs:limit", "Beyond a limit of this server"),
+            ApiError::NotFound(_) => (404, "urn:chs:not-found", "Not found"),
+            ApiError::Conflict(_) => (409, "urn:chs:conflict", "Conflict"),
+            ApiError::TooLarge(_) => (413, "urn:chs:too-large", "Request body too large"),
+            ApiError::UnsupportedMedia(_) => (415, "urn:chs:media-type", "Unsupported media type"),
+            ApiError::TooMany(_) => (429, "urn:chs:too-many", "Too many sessions"),
+            ApiError::Unauthorized => (401, "urn:chs:unauthorized", "Unauthorized"),
+            ApiError::Unavailable(_) => (503, "urn:chs:unavailable", "Unavailable"),
+            ApiError::Internal(_) => (500, "urn:chs:internal", "Internal error"),
+        };
+        let (field, agent) = match self {
+            ApiError::BadRequest { field, .. } => (field.clone(), None),
+            ApiError::Unprocessable { field, agent, .. } => (field.clone(), agent.clone()),
+            ApiError::Limit(_, field) => (field.clone(), None),
+            _ => (None, None),
+        };
+        Problem {
+            kind: kind.into(),
+            title: title.into(),
+            status,
+            detail: match self {
+                ApiError::Internal(_) => {
+                    "the server failed to handle this request; it has been logged".into()
+                }
+                other => other.to_string(),
+            },
+            field,
+            agent,
+        }
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        if let ApiError::Internal(detail) = &self {
+            tracing::error!(%detail, "internal error");
+        }
+        problem_response(&self.problem())
+    }
+}
+
+/// A problem document as a response.
+pub fn problem_response(p: &Problem) -> Response {
+    let status = StatusCode::from_u16(p.status).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR);
+    let body = serde_json::to_vec(p).unwrap_or_default();
+    let mut r = (status, body).into_response();
+    r.headers_mut().insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/problem+json"),
+    );
+    if status == StatusCode::UNAUTHORIZED {
+        r.headers_mut()
+            .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+    }
+    r
+}
+
+/// Decodes a JSON body with a path to the offending field in every error: `400` for
+/// syntax, `422` for a wrong type, a missing or an unknown field, `413` beyond the body
+/// limit, `415` for another content type.
+pub struct ApiJson<T>(pub T);
+
+/// Decodes `bytes` as `T`, naming the field that failed.
+pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
+    let de = &mut serde_json::Deserializer::from_slice(bytes);
+    match serde_path_to_error::deserialize::<_, T>(de) {
+        Ok(v) => Ok(v),
+        Err(e) => {
+            let path = e.path().to_string();
+            let inner = e.into_inner();
+            let field = (path != ".").then_some(path);
+            let detail = match &field {
+                Some(f) => format!("{f}: {inner}"),
+                None => inner.to_string(),
+            };
+            if inner.is_syntax() || inner.is_eof() {
+                Err(ApiError::BadRequest { detail, field })
+            } else {
+                Err(ApiError::Unprocessable {
+                    detail,
+                    field,
+                    agent: None,
+                })
+            }
+        }
+    }
+}
+
+impl<S, T> FromRequest<S> for ApiJson<T>
+where
+    S: Send + Sync,
+    T: DeserializeOwned,
+{
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+        let json = req
+            .headers()
+            .get(header::CONTENT_TYPE)
+            .and_then(|v| v.to_str().ok())
+            .map(|v| {
+                let m = v
+                    .split(';')
+                    .next()
+                    .unwrap_or("")
+                    .trim()
+                    .to_ascii_lowercase();
+                m == "application/json" || (m.starts_with("application/") && m.ends_with("+json"))
+            })
+            .unwrap_or(false);
+        if !json {
+            return Err(ApiError::UnsupportedMedia(
+                "send the body as JSON with Content-Type: application/json".into(),
+            ));
+        }
+        let limit = req
+            .extensions()
+            .get::<BodyLimit>()
+            .map(|l| l.0)
+            .unwrap_or(u64::MAX);
+        let bytes = bytes::Bytes::from_request(req, state).await.map_err(|e| {
+            if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+                ApiError::TooLarge(limit)
+            } else {
+                ApiError::BadRequest {
+                    detail: format!("the body could not be read: {e}"),
+                    field: None,
+                }
+            }
+        })?;
+        decode(&bytes).map(ApiJson)
+    }
+}
+
+/// The configured body limit, put in request extensions so that the rejection can name it.
+#[derive(Clone, Copy, Debug)]
+pub struct BodyLimit(pub u64);

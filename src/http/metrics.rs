@@ -1,0 +1,153 @@
+//! `/metrics` in the Prometheus text format: request counts and latency histograms per
+//! route, sessions, steps, and time spent planning and in policy inference.
+//!
+//! A handful of counters does not need a metrics framework: atomics and one mutex-guarded
+//! map keyed by (method, route, status), locked for a few instructions per request.
+
+use std::collections::BTreeMap;
+use std::fmt::Write;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Mutex;
+
+/// Upper bounds of the latency buckets, seconds.
+const BUCKETS: [f64; 12] = [
+    0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 5.0,
+];
+
+/// A fixed-bucket histogram.
+#[derive(Default)]
+pub struct Histogram {
+    counts: [AtomicU64; BUCKETS.len()],
+    count: AtomicU64,
+    /// Microseconds.
+    sum_us: AtomicU64,
+}
+
+impl Histogram {
+    pub fn observe(&self, seconds: f64) {
+        for (b, c) in BUCKETS.iter().zip(&self.counts) {
+            if seconds <= *b {
+                c.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+        self.count.fetch_add(1, Ordering::Relaxed);
+        self.sum_us
+            .fetch_add((seconds * 1e6) as u64, Ordering::Relaxed);
+    }
+
+    fn render(&self, out: &mut String, name: &str, labels: &str) {
+        let sep = if labels.is_empty() { "" } else { "," };
+        for (b, c) in BUCKETS.iter().zip(&self.counts) {
+            let _ = writeln!(
+                out,
+                "{name}_bucket{{{labels}{sep}le=\"{b}\"}} {}",
+                c.load(Ordering::Relaxed)
+            );
+        }
+        let n = self.count.load(Ordering::Relaxed);
+        let _ = writeln!(out, "{name}_bucket{{{labels}{sep}le=\"+Inf\"}} {n}");
+        let brace = |s: &str| {
+            if s.is_empty() {
+                String::new()
+            } else {
+                format!("{{{s}}}")
+            }
+        };
+        let _ = writeln!(
+            out,
+            "{name}_sum{} {}",
+            brace(labels),
+            self.sum_us.load(Ordering::Relaxed) as f64 / 1e6
+        );
+        let _ = writeln!(out, "{name}_count{} {n}", brace(labels));
+    }
+}
+
+/// The server's metrics.
+#[derive(Default)]
+pub struct Metrics {
+    requests: Mutex<BTreeMap<(String, String, u16), u64>>,
+    latency: Mutex<BTreeMap<String, std::sync::Arc<Histogram>>>,
+    /// Planning time of one step inside a session (lock held), all sessions.
+    pub step_seconds: Histogram,
+    /// Policy inference time, microseconds, all sessions.
+    pub inference_us: AtomicU64,
+    pub ws_connections: AtomicU64,
+    pub ws_lagged_events: AtomicU64,
+}
+
+impl Metrics {
+    /// Records one request on `route` (the route template, not the path).
+    pub fn record(&self, method: &str, route: &str, status: u16, seconds: f64) {
+        if let Ok(mut m) = self.requests.lock() {
+            *m.entry((method.to_string(), route.to_string(), status))
+                .or_default() += 1;
+        }
+        let h = match self.latency.lock() {
+            Ok(mut m) => m.entry(route.to_string()).or_default().clone(),
+            Err(_) => return,
+        };
+        h.observe(seconds);
+    }
+
+    /// The exposition text.
+    pub fn render(&self, sessions: usize, steps: u64) -> String {
+        let mut out = String::new();
+        out.push_str("# HELP chs_http_requests_total HTTP requests by method, route and status.\n");
+        out.push_str("# TYPE chs_http_requests_total counter\n");
+        if let Ok(m) = self.requests.lock() {
+            for ((method, route, status), n) in m.iter() {
+                let _ = writeln!(
+                    out,
+                    "chs_http_requests_total{{method=\"{method}\",route=\"{route}\",status=\"{status}\"}} {n}"
+                );
+            }
+        }
+        out.push_str("# HELP chs_http_request_duration_seconds HTTP request latency by route.\n");
+        out.push_str("# TYPE chs_http_request_duration_seconds histogram\n");
+        if let Ok(m) = self.latency.lock() {
+            for (route, h) in m.iter() {
+                h.render(
+                    &mut out,
+                    "chs_http_request_duration_seconds",
+                    &format!("route=\"{route}\""),
+                );
+            }
+        }
+        out.push_str(
+            "# HELP chs_sessions Sessions held by the server.\n# TYPE chs_sessions gauge\n",
+        );
+        let _ = writeln!(out, "chs_sessions {sessions}");
+        out.push_str(
+            "# HELP chs_steps_total Steps taken by all sessions.\n# TYPE chs_steps_total counter\n",
+        );
+        let _ = writeln!(out, "chs_steps_total {steps}");
+        out.push_str("# HELP chs_step_duration_seconds Planning time of one session step.\n");
+        out.push_str("# TYPE chs_step_duration_seconds histogram\n");
+        self.step_seconds
+            .render(&mut out, "chs_step_duration_seconds", "");
+        out.push_str("# HELP chs_policy_inference_seconds_total Time spent in ONNX Runtime.\n");
+        out.push_str("# TYPE chs_policy_inference_seconds_total counter\n");
+        let _ = writeln!(
+            out,
+            "chs_policy_inference_seconds_total {}",
+            self.inference_us.load(Ordering::Relaxed) as f64 / 1e6
+        );
+        out.push_str("# HELP chs_ws_connections Open WebSocket connections.\n# TYPE chs_ws_connections gauge\n");
+        let _ = writeln!(
+            out,
+            "chs_ws_connections {}",
+            self.ws_connections.load(Ordering::Relaxed)
+        );
+        out.push_str(
+            "# HELP chs_ws_lagged_events_total Events dropped for slow WebSocket consumers.\n",
+        );
+        out.push_str("# TYPE chs_ws_lagged_events_total counter\n");
+        let _ = writeln!(
+            out,
+            "chs_ws_lagged_events_total {}",
+            self.ws_lagged_events.load(Ordering::Relaxed)
+        );
+        out
+    }
+}

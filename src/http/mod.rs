@@ -1,0 +1,322 @@
+//! The HTTP layer: REST routes, the session WebSocket, the viewer page, OpenAPI, health
+//! and metrics. Handlers only translate between HTTP and the session module: they find
+//! the session, run one session method on a blocking thread, and turn errors into
+//! problem documents.
+
+pub mod error;
+pub mod metrics;
+pub mod openapi;
+mod routes;
+mod viewer;
+mod ws;
+
+use crate::session::registry::{Handle, Registry};
+use crate::session::{Session, SessionError};
+use axum::extract::{FromRequestParts, MatchedPath, Request, State};
+use axum::http::request::Parts;
+use axum::http::{HeaderName, Method};
+use axum::middleware::{self, Next};
+use axum::response::Response;
+use axum::routing::{get, post, put};
+use axum::Router;
+use chs_api as api;
+use chs_api::limits::Limits;
+use error::{ApiError, BodyLimit};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tower::ServiceBuilder;
+use tower_http::compression::CompressionLayer;
+use tower_http::cors::CorsLayer;
+use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
+use tower_http::trace::TraceLayer;
+
+/// Everything the handlers share.
+#[derive(Clone)]
+pub struct AppState {
+    pub registry: Arc<Registry>,
+    pub metrics: Arc<metrics::Metrics>,
+    /// Accepted bearer tokens; empty = authentication off.
+    tokens: Arc<Vec<String>>,
+    /// Set when shutdown begins: `/readyz` turns 503 so that load balancers drain us.
+    pub draining: Arc<AtomicBool>,
+    /// Turns true when shutdown begins; WebSocket tasks watch it and close their sockets.
+    pub closing: tokio::sync::watch::Sender<bool>,
+    pub model_name: Arc<String>,
+}
+
+impl AppState {
+    pub fn new(registry: Arc<Registry>, tokens: Vec<String>, model_name: String) -> Self {
+        AppState {
+            registry,
+            metrics: Arc::new(metrics::Metrics::default()),
+            tokens: Arc::new(tokens),
+            draining: Arc::new(AtomicBool::new(false)),
+            closing: tokio::sync::watch::channel(false).0,
+            model_name: Arc::new(model_name),
+        }
+    }
+
+    pub fn limits(&self) -> &Limits {
+        &self.registry.limits
+    }
+
+    /// The session `id` for `caller`, or 404 (also for another tenant's session).
+    fn session(&self, id: &str, caller: &Caller) -> Result<Arc<Handle>, ApiError> {
+        let uuid = uuid::Uuid::parse_str(id).map_err(|_| ApiError::no_session(id))?;
+        self.registry
+            .get(uuid, caller.0.as_deref())
+            .ok_or_else(|| ApiError::no_session(id))
+    }
+
+    /// Runs `f` on the locked session in a blocking thread (sessions step in parallel; the
+    /// async runtime never waits on a lock or on planning).
+    async fn with_session<T, F>(&self, h: Arc<Handle>, f: F) -> Result<T, ApiError>
+    where
+        T: Send + 'static,
+        F: FnOnce(&mut Session) -> Result<T, SessionError> + Send + 'static,
+    {
+        let id = h.id;
+        tokio::task::spawn_blocking(move || {
+            if h.is_closed() {
+                return Err(ApiError::no_session(&h.id.to_string()));
+            }
+            let mut s = h.lock()?;
+            f(&mut s).map_err(ApiError::from)
+        })
+        .await
+        .map_err(|e| ApiError::Internal(format!("session {id}: task failed: {e}")))?
+    }
+
+    /// One step of a session, with the server's step metrics. The flag is false when the
+    /// response was a retry's cached answer (nothing was stepped).
+    pub async fn step(
+        &self,
+        h: Arc<Handle>,
+        req: Option<api::StepRequest>,
+    ) -> Result<(Arc<api::StepResponse>, bool), ApiError> {
+        let metrics = self.metrics.clone();
+        let registry = self.registry.clone();
+        self.with_session(h, move |s| {
+            let (before_ms, before_seq) = (s.inference_ms(), s.seq());
+            let t = Instant::now();
+            let r = match req {
+                Some(req) => s.step(req),
+                None => s.tick(),
+            }?;
+            let fresh = s.seq() != before_seq;
+            if fresh {
+                metrics.step_seconds.observe(t.elapsed().as_secs_f64());
+                registry.steps.fetch_add(1, Ordering::Relaxed);
+                let us = ((s.inference_ms() - before_ms) * 1e3).max(0.0) as u64;
+                metrics.inference_us.fetch_add(us, Ordering::Relaxed);
+            }
+            Ok((r, fresh))
+        })
+        .await
+    }
+}
+
+/// The caller's bearer token (`None` when authentication is off). With tokens configured,
+/// a request without a valid one is refused with 401 before any handler runs.
+pub struct Caller(pub Option<String>);
+
+impl FromRequestParts<AppState> for Caller {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
+        if state.tokens.is_empty() {
+            return Ok(Caller(None));
+        }
+        let header = parts
+            .headers
+            .get(axum::http::header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok());
+        // Browsers cannot set headers on a WebSocket: the viewer passes `?token=`.
+        let query = parts.uri.query().and_then(|q| {
+            q.split('&')
+                .find_map(|kv| kv.strip_prefix("token="))
+                .map(|t| t.to_string())
+        });
+        let token = header
+            .and_then(|h| h.strip_prefix("Bearer ").map(|t| t.trim().to_string()))
+            .or(query);
+        match token {
+            Some(t) if state.tokens.iter().any(|k| constant_time_eq(k, &t)) => Ok(Caller(Some(t))),
+            _ => Err(ApiError::Unauthorized),
+        }
+    }
+}
+
+fn constant_time_eq(a: &str, b: &str) -> bool {
+    a.len() == b.len()
+        && a.bytes()
+            .zip(b.bytes())
+            .fold(0u8, |acc, (x, y)| acc | (x ^ y))
+            == 0
+}
+
+/// Request counts and latencies by route template.
+async fn track(State(state): State<AppState>, req: Request, next: Next) -> Response {
+    let route = req
+        .extensions()
+        .get::<MatchedPath>()
+        .map(|p| p.as_str().to_string())
+        .unwrap_or_else(|| "unmatched".into());
+    let method = req.method().to_string();
+    let t = Instant::now();
+    let mut req = req;
+    req.extensions_mut()
+        .insert(BodyLimit(state.limits().max_body_bytes));
+    let res = next.run(req).await;
+    state.metrics.record(
+        &method,
+        &route,
+        res.status().as_u16(),
+        t.elapsed().as_secs_f64(),
+    );
+    res
+}
+
+/// The application: every route and every layer.
+pub fn router(state: AppState) -> Router {
+    let limits = *state.limits();
+    let request_id = HeaderName::from_static("x-request-id");
+    let api = Router::new()
+        .route("/v1/limits", get(routes::limits))
+        .route(
+            "/v1/sessions",
+            post(routes::create_session).get(routes::list_sessions),
+        )
+        .route(
+            "/v1/sessions/{id}",
+            get(routes::get_session).delete(routes::delete_session),
+        )
+        .route("/v1/sessions/{id}/step", post(routes::step))
+        .route("/v1/sessions/{id}/agents", post(routes::add_agents))
+        .route(
+            "/v1/sessions/{id}/agents/{agent}",
+            axum::routing::delete(routes::remove_agent),
+        )
+        .route(
+            "/v1/sessions/{id}/agents/{agent}/goal",
+            put(routes::set_goal),
+        )
+        .route("/v1/sessions/{id}/cells", post(routes::update_cells))
+        .route("/v1/sessions/{id}/clock", put(routes::set_clock))
+        .route("/v1/sessions/{id}/map", get(routes::get_map))
+        .route("/v1/sessions/{id}/metrics", get(routes::session_metrics))
+        .layer(
+            ServiceBuilder::new()
+                .layer(axum::error_handling::HandleErrorLayer::new(
+                    routes::overload,
+                ))
+                .timeout(Duration::from_millis(limits.request_timeout_ms))
+                .concurrency_limit(limits.max_concurrency as usize),
+        );
+    Router::new()
+        .merge(api)
+        // The socket lives long: outside the timeout and the concurrency limit.
+        .route("/v1/sessions/{id}/ws", get(ws::upgrade))
+        .route("/healthz", get(routes::healthz))
+        .route("/readyz", get(routes::readyz))
+        .route("/metrics", get(routes::prometheus))
+        .route("/openapi.json", get(routes::openapi_json))
+        .route("/", get(viewer::index))
+        .route("/sessions/{id}", get(viewer::index))
+        .route("/assets/{file}", get(viewer::asset))
+        .fallback(routes::not_found)
+        .method_not_allowed_fallback(routes::method_not_allowed)
+        .layer(middleware::from_fn_with_state(state.clone(), track))
+        .layer(axum::extract::DefaultBodyLimit::max(limits.max_body_bytes as usize))
+        .layer(
+            ServiceBuilder::new()
+                .layer(SetRequestIdLayer::new(request_id.clone(), MakeRequestUuid))
+                .layer(
+                    TraceLayer::new_for_http().make_span_with(|req: &Request| {
+                        let id = req
+                            .headers()
+                            .get("x-request-id")
+                            .and_then(|v| v.to_str().ok())
+                            .unwrap_or("-");
+                        // The path only: query strings may carry a token.
+                        tracing::info_span!("request", method = %req.method(), path = %req.uri().path(), request_id = %id)
+                    }),
+                )
+                .layer(PropagateRequestIdLayer::new(request_id))
+                .layer(CompressionLayer::new())
+                .layer(
+                    CorsLayer::new()
+                        .allow_origin(tower_http::cors::Any)
+                        .allow_methods([Method::GET, Method::POST, Method::PUT, Method::DELETE])
+                        .allow_headers(tower_http::cors::Any),
+                ),
+        )
+        .with_state(state)
+}
+
+/// Serves `app` on `listener` until `shutdown` resolves; then stops accepting, lets
+/// in-flight requests (and the steps they run) finish, and returns.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    state: AppState,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    let draining = state.draining.clone();
+    let closing = state.closing.clone();
+    let app = router(state);
+    axum::serve(listener, app)
+        .with_graceful_shutdown(async move {
+            shutdown.await;
+            draining.store(true, Ordering::Release);
+            closing.send_replace(true);
+            tracing::info!("shutting down: finishing in-flight requests");
+        })
+        .await
+}
+
+/// Resolves on SIGINT or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {}
+        _ = term => {}
+    }
+}
+
+/// The demo session of `chs serve --demo`: a 32 x 32 random floor (20 % obstacles), 32
+/// robots exploring it, lifelong (a new goal at each arrival), five steps a second.
+pub fn demo_session() -> api::CreateSession {
+    api::CreateSession {
+        name: Some("demo: 32 robots exploring a 32 x 32 floor".into()),
+        world: api::World::Simulated,
+        map: api::MapSource::Generate(api::GeneratorSpec {
+            generator: api::Generator::Random,
+            width: 32,
+            height: 32,
+            density: 0.2,
+            seed: 7,
+        }),
+        agents: Vec::new(),
+        random_agents: Some(api::RandomFleet { count: 32, seed: 7 }),
+        config: api::SessionConfig {
+            on_target: api::OnTarget::Restart,
+            step_interval_ms: Some(200),
+            max_steps: Some(0),
+            ..Default::default()
+        },
+    }
+}

@@ -1,0 +1,304 @@
+//! The session WebSocket (`GET /v1/sessions/{id}/ws`): controllers step over it, viewers
+//! subscribe to events. Described in `api/asyncapi.yaml`.
+//!
+//! The socket is split into a receiving task (parses client messages, runs them) and a
+//! sending task (forwards replies, session events and pings). Events come from the
+//! session's bounded broadcast channel: a socket that cannot keep up loses the oldest
+//! events, is told how many with `lagged`, and can `resync`; the session never waits for
+//! it.
+
+use super::error::{decode, ApiError};
+use super::{AppState, Caller};
+use crate::session::registry::Handle;
+use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
+use axum::extract::{Path, State};
+use axum::response::Response;
+use chs_api as api;
+use futures_util::{SinkExt, StreamExt};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::sync::{broadcast, mpsc};
+
+/// How often the server pings; a socket silent for three intervals is closed.
+const PING_EVERY: Duration = Duration::from_secs(15);
+
+/// The session WebSocket (upgrade). See `api/asyncapi.yaml` for the messages.
+#[utoipa::path(get, path = "/v1/sessions/{id}/ws", tag = "control",
+    params(("id" = String, Path, description = "Session id (UUID)")),
+    responses(
+        (status = 101, description = "Switching protocols: JSON messages tagged by `type` \
+            (`ClientMessage` in, `ServerMessage` out), described in api/asyncapi.yaml"),
+        (status = 400, description = "Not a WebSocket upgrade request", content_type = "application/problem+json", body = api::Problem),
+        (status = 401, description = "No valid token", content_type = "application/problem+json", body = api::Problem),
+        (status = 404, description = "No such session", content_type = "application/problem+json", body = api::Problem)))]
+pub async fn upgrade(
+    State(state): State<AppState>,
+    c: Caller,
+    Path(id): Path<String>,
+    ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
+) -> Result<Response, ApiError> {
+    let h = state.session(&id, &c)?;
+    let ws = ws.map_err(|e| ApiError::BadRequest {
+        detail: format!("this route is a WebSocket: {}", e.body_text()),
+        field: None,
+    })?;
+    let max = state.limits().max_body_bytes as usize;
+    Ok(ws
+        .max_message_size(max)
+        .max_frame_size(max)
+        .on_upgrade(move |socket| run(socket, state, h)))
+}
+
+/// What the receiving task asks the sending task to do.
+enum Out {
+    Send(Arc<api::ServerMessage>),
+    Subscribe(Option<u64>),
+    Resync,
+}
+
+fn text(m: &api::ServerMessage) -> Message {
+    Message::Text(Utf8Bytes::from(
+        serde_json::to_string(m).unwrap_or_else(|_| "{}".into()),
+    ))
+}
+
+async fn run(socket: WebSocket, state: AppState, h: Arc<Handle>) {
+    state.metrics.ws_connections.fetch_add(1, Ordering::Relaxed);
+    let (mut sink, mut stream) = socket.split();
+    let hello = state
+        .with_session(h.clone(), |s| {
+            Ok(api::ServerMessage::Hello {
+                session: s.summary(),
+                protocol: api::PROTOCOL_VERSION,
+            })
+        })
+        .await;
+    let ok = match hello {
+        Ok(m) => sink.send(text(&m)).await.is_ok(),
+        Err(_) => false,
+    };
+    if !ok {
+        state.metrics.ws_connections.fetch_sub(1, Ordering::Relaxed);
+        return;
+    }
+    let (out_tx, out_rx) = mpsc::channel::<Out>(32);
+    let subscribed = Arc::new(AtomicBool::new(false));
+    let started = Instant::now();
+    let last_heard = Arc::new(AtomicU64::new(0));
+    let mut send_task = tokio::spawn(send_loop(
+        sink,
+        out_rx,
+        state.clone(),
+        h.clone(),
+        subscribed.clone(),
+        last_heard.clone(),
+        started,
+    ));
+    let recv_state = state.clone();
+    let mut recv_task = tokio::spawn(async move {
+        while let Some(Ok(msg)) = stream.next().await {
+            last_heard.store(started.elapsed().as_millis() as u64, Ordering::Relaxed);
+            let m = match msg {
+                Message::Text(t) => t,
+                Message::Binary(_) => {
+                    let e = ApiError::BadRequest {
+                        detail: "send JSON text messages, not binary ones".into(),
+                        field: None,
+                    };
+                    let _ = out_tx
+                        .send(Out::Send(Arc::new(api::ServerMessage::Error {
+                            problem: e.problem(),
+                        })))
+                        .await;
+                    continue;
+                }
+                Message::Close(_) => break,
+                Message::Ping(_) | Message::Pong(_) => continue,
+            };
+            let reply = match decode::<api::ClientMessage>(m.as_bytes()) {
+                Err(e) => Some(Out::Send(Arc::new(api::ServerMessage::Error {
+                    problem: e.problem(),
+                }))),
+                Ok(cm) => handle(&recv_state, &h, cm, subscribed.load(Ordering::Acquire)).await,
+            };
+            if let Some(r) = reply {
+                if out_tx.send(r).await.is_err() {
+                    break;
+                }
+            }
+        }
+    });
+    tokio::select! {
+        _ = &mut send_task => recv_task.abort(),
+        _ = &mut recv_task => {
+            // Let the sender flush what it holds, then stop it.
+            let _ = tokio::time::timeout(Duration::from_millis(200), &mut send_task).await;
+            send_task.abort();
+        }
+    }
+    state.metrics.ws_connections.fetch_sub(1, Ordering::Relaxed);
+}
+
+fn error(e: ApiError) -> Option<Out> {
+    Some(Out::Send(Arc::new(api::ServerMessage::Error {
+        problem: e.problem(),
+    })))
+}
+
+/// Runs one client message; returns what to send back (subscribed sockets get step
+/// results and clock changes as events instead).
+async fn handle(
+    state: &AppState,
+    h: &Arc<Handle>,
+    m: api::ClientMessage,
+    subscribed: bool,
+) -> Option<Out> {
+    match m {
+        api::ClientMessage::Step(req) => step(state, h, Some(req), subscribed).await,
+        api::ClientMessage::Tick => step(state, h, None, subscribed).await,
+        api::ClientMessage::Subscribe { since_seq } => Some(Out::Subscribe(since_seq)),
+        api::ClientMessage::Resync => Some(Out::Resync),
+        api::ClientMessage::Ping { nonce } => {
+            Some(Out::Send(Arc::new(api::ServerMessage::Pong { nonce })))
+        }
+        api::ClientMessage::Clock(c) => {
+            match state.with_session(h.clone(), move |s| s.set_clock(c)).await {
+                Ok(c) if !subscribed => {
+                    Some(Out::Send(Arc::new(api::ServerMessage::ClockChanged {
+                        running: c.running,
+                        interval_ms: c.interval_ms.unwrap_or_default(),
+                    })))
+                }
+                Ok(_) => None,
+                Err(e) => error(e),
+            }
+        }
+    }
+}
+
+async fn step(
+    state: &AppState,
+    h: &Arc<Handle>,
+    req: Option<api::StepRequest>,
+    subscribed: bool,
+) -> Option<Out> {
+    match state.step(h.clone(), req).await {
+        // A subscribed socket gets the fresh result as an event.
+        Ok((_, true)) if subscribed => None,
+        Ok((r, _)) => {
+            let seq = r.seq;
+            let held = state
+                .with_session(h.clone(), move |s| Ok(s.result_for(seq)))
+                .await
+                .ok()
+                .flatten();
+            Some(Out::Send(held.unwrap_or_else(|| {
+                Arc::new(api::ServerMessage::StepResult {
+                    result: (*r).clone(),
+                    agents: Vec::new(),
+                })
+            })))
+        }
+        Err(e) => error(e),
+    }
+}
+
+async fn next_event(
+    rx: &mut Option<broadcast::Receiver<Arc<api::ServerMessage>>>,
+) -> Result<Arc<api::ServerMessage>, broadcast::error::RecvError> {
+    match rx {
+        Some(rx) => rx.recv().await,
+        None => std::future::pending().await,
+    }
+}
+
+async fn send_loop(
+    mut sink: futures_util::stream::SplitSink<WebSocket, Message>,
+    mut out: mpsc::Receiver<Out>,
+    state: AppState,
+    h: Arc<Handle>,
+    subscribed: Arc<AtomicBool>,
+    last_heard: Arc<AtomicU64>,
+    started: Instant,
+) {
+    let mut events = None;
+    let mut ping = tokio::time::interval(PING_EVERY);
+    ping.tick().await;
+    let mut closing = state.closing.subscribe();
+    loop {
+        let msg: Arc<api::ServerMessage> = tokio::select! {
+            o = out.recv() => match o {
+                None => break,
+                Some(Out::Send(m)) => m,
+                Some(Out::Subscribe(since)) => {
+                    let r = state.with_session(h.clone(), move |s| Ok(s.subscribe_from(since))).await;
+                    match r {
+                        Ok((rx, backlog)) => {
+                            events = Some(rx);
+                            subscribed.store(true, Ordering::Release);
+                            let mut failed = false;
+                            for m in backlog {
+                                if sink.send(text(&m)).await.is_err() {
+                                    failed = true;
+                                    break;
+                                }
+                            }
+                            if failed { break; }
+                            continue;
+                        }
+                        Err(e) => Arc::new(api::ServerMessage::Error { problem: e.problem() }),
+                    }
+                }
+                Some(Out::Resync) => {
+                    match state.with_session(h.clone(), |s| Ok(s.snapshot_message())).await {
+                        Ok(m) => Arc::new(m),
+                        Err(e) => Arc::new(api::ServerMessage::Error { problem: e.problem() }),
+                    }
+                }
+            },
+            ev = next_event(&mut events) => match ev {
+                Ok(m) => m,
+                Err(broadcast::error::RecvError::Lagged(n)) => {
+                    state.metrics.ws_lagged_events.fetch_add(n, Ordering::Relaxed);
+                    Arc::new(api::ServerMessage::Lagged { missed: n })
+                }
+                Err(broadcast::error::RecvError::Closed) => Arc::new(api::ServerMessage::SessionClosed),
+            },
+            _ = ping.tick() => {
+                let heard = last_heard.load(Ordering::Relaxed);
+                let silent = started.elapsed().as_millis() as u64 - heard;
+                if silent > 3 * PING_EVERY.as_millis() as u64 {
+                    let _ = sink.send(Message::Close(Some(CloseFrame {
+                        code: 1001,
+                        reason: Utf8Bytes::from_static("no pong: closing an idle socket"),
+                    }))).await;
+                    break;
+                }
+                if sink.send(Message::Ping(Default::default())).await.is_err() {
+                    break;
+                }
+                continue;
+            }
+            _ = closing.changed() => {
+                let _ = sink.send(Message::Close(Some(CloseFrame {
+                    code: 1001,
+                    reason: Utf8Bytes::from_static("server shutting down"),
+                }))).await;
+                break;
+            }
+        };
+        if sink.send(text(&msg)).await.is_err() {
+            break;
+        }
+        if matches!(*msg, api::ServerMessage::SessionClosed) {
+            let _ = sink
+                .send(Message::Close(Some(CloseFrame {
+                    code: 1000,
+                    reason: Utf8Bytes::from_static("session deleted"),
+                })))
+                .await;
+            break;
+        }
+    }
+}

@@ -1,0 +1,1429 @@
+//! Sessions: one shared map and one fleet of hybrid agents each, driven step by step by an
+//! outside controller or by the engine's simulator.
+//!
+//! A [`Session`] speaks the wire protocol of `chs-api` (it is the protocol's
+//! implementation) but knows nothing of HTTP: the HTTP layer finds the session, locks it,
+//! calls one method and translates the [`SessionError`]. Every method validates its whole
+//! input before it changes anything, so a refused request leaves the session as it was.
+//!
+//! Events (step results, map deltas, arrivals, mode switches) go out on a bounded
+//! broadcast channel: a slow subscriber loses events (and is told how many), it never slows
+//! the session down.
+
+mod world;
+
+pub mod registry;
+
+use crate::grid::{Action, Cell, Grid};
+use crate::hybrid::{Decision, Hybrid, HybridConfig, Reason as HReason};
+use crate::knowledge::{CellState, Delta, KnowledgeMode as KMode, ShareConfig, NOT_SENSED};
+use crate::maps::{self, place_agents};
+use crate::policies::PolicySetup;
+use crate::policy::brain::Sampling as PSampling;
+use crate::policy::onnx::PolicyModel;
+use crate::sim::{CollisionSystem, Env, FleetObs, OnTarget as SOnTarget, SimConfig};
+use chs_api as api;
+use chs_api::limits::Limits;
+use std::collections::{HashMap, VecDeque};
+use std::sync::Arc;
+use tokio::sync::broadcast;
+use uuid::Uuid;
+pub use world::{External, World};
+
+/// The longest planned path reported per agent.
+pub const PATH_CELLS: usize = 32;
+/// Step results kept for WebSocket clients that reconnect (`subscribe` with `since_seq`).
+pub const REPLAY_STEPS: usize = 64;
+/// The default clock interval of a simulated world.
+pub const DEFAULT_INTERVAL_MS: u64 = 200;
+
+/// Why a session refused a request. The HTTP layer maps each kind to a status.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum SessionError {
+    /// The request contradicts itself or the session (422).
+    #[error("{detail}")]
+    Invalid {
+        field: Option<String>,
+        agent: Option<String>,
+        detail: String,
+    },
+    /// Beyond a configured limit of the map or fleet (422, `urn:chs:limit`).
+    #[error("{detail}")]
+    Limit { field: String, detail: String },
+    /// An out-of-order or reused `seq`, or an operation the session's state forbids (409).
+    #[error("{detail}")]
+    Conflict { detail: String },
+    /// An agent of the session that does not exist (404).
+    #[error("{detail}")]
+    NotFound { detail: String },
+    /// The engine failed (500); the detail is logged, never sent.
+    #[error("{0}")]
+    Internal(String),
+}
+
+impl SessionError {
+    fn field(field: impl Into<String>, detail: impl Into<String>) -> Self {
+        SessionError::Invalid {
+            field: Some(field.into()),
+            agent: None,
+            detail: detail.into(),
+        }
+    }
+    fn agent(field: impl Into<String>, agent: &str, detail: impl Into<String>) -> Self {
+        SessionError::Invalid {
+            field: Some(field.into()),
+            agent: Some(agent.to_string()),
+            detail: detail.into(),
+        }
+    }
+}
+
+type Result<T> = std::result::Result<T, SessionError>;
+
+/// The last accepted step, kept to answer a retry with the same response.
+struct LastStep {
+    seq: u64,
+    request: api::StepRequest,
+    response: Arc<api::StepResponse>,
+}
+
+/// Running counters behind `GET .../metrics`.
+#[derive(Default, Clone, Copy)]
+struct Counters {
+    arrivals: u64,
+    step_ms_sum: f64,
+    step_ms_max: f64,
+}
+
+/// One session: its world, its hybrid controller and everything it has promised.
+pub struct Session {
+    pub id: Uuid,
+    /// The token that created it (authentication); `None` when auth is off.
+    pub owner: Option<String>,
+    name: Option<String>,
+    created_at: u64,
+    config: api::SessionConfig,
+    world: World,
+    hybrid: Hybrid,
+    /// Agent id per slot (slots are never reused; removed agents keep theirs).
+    ids: Vec<String>,
+    index: HashMap<String, usize>,
+    last: Option<LastStep>,
+    /// `(previous seq, seq, step_result)` of the last steps.
+    recent: VecDeque<(u64, u64, Arc<api::ServerMessage>)>,
+    decisions: Vec<Option<Decision>>,
+    events: broadcast::Sender<Arc<api::ServerMessage>>,
+    running: bool,
+    interval_ms: u64,
+    counters: Counters,
+    max_agents: usize,
+    obs: FleetObs,
+    actions: Vec<Action>,
+}
+
+fn to_cell(p: api::Pos) -> Cell {
+    Cell::new(p.row, p.col)
+}
+fn to_pos(c: Cell) -> api::Pos {
+    api::Pos::new(c.row, c.col)
+}
+
+fn valid_id(id: &str) -> bool {
+    (1..=64).contains(&id.len())
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b"-_.:".contains(&b))
+}
+
+/// Builds the map a request names, within `limits`.
+pub fn build_map(src: &api::MapSource, limits: &Limits) -> Result<Grid> {
+    let check_dims = |h: u64, w: u64, field: &str| {
+        if h == 0 || w == 0 {
+            return Err(SessionError::field(
+                field,
+                "the map must have at least one cell",
+            ));
+        }
+        if h * w > limits.max_cells {
+            return Err(SessionError::Limit {
+                field: field.into(),
+                detail: format!(
+                    "a {h} x {w} map has {} cells; this server allows at most {}",
+                    h * w,
+                    limits.max_cells
+                ),
+            });
+        }
+        Ok(())
+    };
+    let grid = match src {
+        api::MapSource::Rows { rows } => {
+            let w = rows.first().map(|r| r.chars().count()).unwrap_or(0) as u64;
+            check_dims(rows.len() as u64, w, "map.rows")?;
+            let mut bools = Vec::with_capacity(rows.len());
+            for (r, row) in rows.iter().enumerate() {
+                if row.chars().count() as u64 != w {
+                    return Err(SessionError::field(
+                        format!("map.rows[{r}]"),
+                        format!("row {r} has {} cells, row 0 has {w}", row.chars().count()),
+                    ));
+                }
+                let mut out = Vec::with_capacity(w as usize);
+                for (c, ch) in row.chars().enumerate() {
+                    out.push(match ch {
+                        '.' | 'G' | 'S' => false,
+                        '#' | '@' | 'T' | 'O' => true,
+                        _ => {
+                            return Err(SessionError::field(
+                                format!("map.rows[{r}]"),
+                                format!(
+                                    "row {r}, column {c}: {ch:?} is not a map cell \
+                                     (use '.' for free, '#' for blocked)"
+                                ),
+                            ))
+                        }
+                    });
+                }
+                bools.push(out);
+            }
+            Grid::from_bool_rows(&bools).map_err(|e| SessionError::field("map.rows", e))?
+        }
+        api::MapSource::Movingai { text } => {
+            if text.len() as u64 > limits.max_cells * 2 + 1024 {
+                return Err(SessionError::Limit {
+                    field: "map.text".into(),
+                    detail: format!("the map text is larger than {} cells", limits.max_cells),
+                });
+            }
+            let g = maps::parse_map(text)
+                .map_err(|e| SessionError::field("map.text", format!("MovingAI map: {e}")))?;
+            check_dims(g.dims().height as u64, g.dims().width as u64, "map.text")?;
+            g
+        }
+        api::MapSource::Generate(g) => {
+            check_dims(g.height as u64, g.width as u64, "map")?;
+            if !(0.0..=0.9).contains(&g.density) {
+                return Err(SessionError::field(
+                    "map.density",
+                    format!("density must be in [0, 0.9], got {}", g.density),
+                ));
+            }
+            let built = match g.generator {
+                api::Generator::Random => maps::random_grid(g.height, g.width, g.density, g.seed),
+                api::Generator::Maze => maps::maze(g.height, g.width, 2, 1, g.seed),
+                api::Generator::Warehouse => maps::warehouse_fitting(g.height, g.width),
+            };
+            built.map_err(|e| SessionError::field("map", e))?
+        }
+    };
+    Ok(grid)
+}
+
+fn check_config(c: &api::SessionConfig, world: api::World) -> Result<()> {
+    let range = |field: &str, v: u64, lo: u64, hi: u64| {
+        if (lo..=hi).contains(&v) {
+            Ok(())
+        } else {
+            Err(SessionError::field(
+                format!("config.{field}"),
+                format!("{field} must be in {lo}..={hi}, got {v}"),
+            ))
+        }
+    };
+    range("obs_radius", c.obs_radius as u64, 1, 10)?;
+    range("crowd_range", c.crowd_range as u64, 1, 10)?;
+    range("share_period", c.share_period as u64, 1, 10_000)?;
+    if let Some(r) = c.share_range {
+        range("share_range", r as u64, 1, 100_000)?;
+    }
+    if let Some(ms) = c.step_interval_ms {
+        range("step_interval_ms", ms, 10, 60_000)?;
+        if world == api::World::External {
+            return Err(SessionError::field(
+                "config.step_interval_ms",
+                "only simulated worlds step by themselves",
+            ));
+        }
+    }
+    if world == api::World::External && c.on_target == api::OnTarget::Restart {
+        return Err(SessionError::field(
+            "config.on_target",
+            "restart draws goals in a simulated world; give external agents new goals with \
+             PUT /v1/sessions/{id}/agents/{agent}/goal",
+        ));
+    }
+    Ok(())
+}
+
+/// Checks a new agent against the map and the fleet (`taken`: cells of active agents).
+fn check_agent(
+    grid: &Grid,
+    spec: &api::AgentSpec,
+    field: &str,
+    index: &HashMap<String, usize>,
+    taken: &HashMap<Cell, String>,
+) -> Result<()> {
+    if !valid_id(&spec.id) {
+        return Err(SessionError::field(
+            format!("{field}.id"),
+            format!(
+                "agent id {:?} must be 1 to 64 letters, digits, '-', '_', '.' or ':'",
+                spec.id
+            ),
+        ));
+    }
+    if index.contains_key(&spec.id) {
+        return Err(SessionError::agent(
+            format!("{field}.id"),
+            &spec.id,
+            format!("agent id {:?} is already in the session", spec.id),
+        ));
+    }
+    for (what, p) in [("start", spec.start), ("goal", spec.goal)] {
+        let c = to_cell(p);
+        if !grid.contains(c) {
+            return Err(SessionError::agent(
+                format!("{field}.{what}"),
+                &spec.id,
+                format!(
+                    "{what} (row {}, col {}) is outside the {} x {} map",
+                    p.row,
+                    p.col,
+                    grid.dims().height,
+                    grid.dims().width
+                ),
+            ));
+        }
+        if grid.blocked_at(c) {
+            return Err(SessionError::agent(
+                format!("{field}.{what}"),
+                &spec.id,
+                format!("{what} (row {}, col {}) is a blocked cell", p.row, p.col),
+            ));
+        }
+    }
+    if let Some(other) = taken.get(&to_cell(spec.start)) {
+        return Err(SessionError::agent(
+            format!("{field}.start"),
+            &spec.id,
+            format!(
+                "start (row {}, col {}) is where agent {other:?} stands",
+                spec.start.row, spec.start.col
+            ),
+        ));
+    }
+    Ok(())
+}
+
+fn now_secs() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0)
+}
+
+fn mode_of(r: HReason) -> (api::Mode, api::Reason) {
+    match r {
+        HReason::Dstar => (api::Mode::Dstar, api::Reason::Dstar),
+        HReason::Crowded => (api::Mode::Policy, api::Reason::Crowded),
+        HReason::Loop => (api::Mode::Policy, api::Reason::Loop),
+        HReason::NoPath => (api::Mode::Policy, api::Reason::NoPath),
+    }
+}
+
+/// Parses one reported window into `out` (one byte a cell).
+fn parse_window(rows: &[String], side: usize, field: &str, id: &str, out: &mut [u8]) -> Result<()> {
+    if rows.len() != side {
+        return Err(SessionError::agent(
+            field,
+            id,
+            format!(
+                "the window has {} rows; with obs_radius {} it must have {side}",
+                rows.len(),
+                (side - 1) / 2
+            ),
+        ));
+    }
+    for (r, row) in rows.iter().enumerate() {
+        if row.chars().count() != side {
+            return Err(SessionError::agent(
+                format!("{field}[{r}]"),
+                id,
+                format!(
+                    "window row {r} has {} cells; it must have {side}",
+                    row.chars().count()
+                ),
+            ));
+        }
+        for (c, ch) in row.chars().enumerate() {
+            out[r * side + c] = match ch {
+                '.' => 0,
+                '#' | '@' | 'T' => 1,
+                '?' => NOT_SENSED,
+                _ => {
+                    return Err(SessionError::agent(
+                        format!("{field}[{r}]"),
+                        id,
+                        format!("window row {r}, column {c}: {ch:?} is not '.', '#' or '?'"),
+                    ))
+                }
+            };
+        }
+    }
+    Ok(())
+}
+
+impl Session {
+    /// A new session. `owner` is the creating token (kept for authorization).
+    pub fn create(
+        req: api::CreateSession,
+        model: Arc<PolicyModel>,
+        limits: &Limits,
+        owner: Option<String>,
+    ) -> Result<Session> {
+        if let Some(n) = &req.name {
+            if n.chars().count() > 100 {
+                return Err(SessionError::field(
+                    "name",
+                    "the name is longer than 100 characters",
+                ));
+            }
+        }
+        check_config(&req.config, req.world)?;
+        let grid = build_map(&req.map, limits)?;
+        let cfg = &req.config;
+        let random = req
+            .random_agents
+            .as_ref()
+            .map(|r| r.count as u64)
+            .unwrap_or(0);
+        let total = req.agents.len() as u64 + random;
+        if total > limits.max_agents {
+            return Err(SessionError::Limit {
+                field: "agents".into(),
+                detail: format!(
+                    "{total} agents asked for; this server allows at most {} per session",
+                    limits.max_agents
+                ),
+            });
+        }
+        let mut index = HashMap::new();
+        let mut taken = HashMap::new();
+        let mut specs = Vec::new();
+        for (k, a) in req.agents.iter().enumerate() {
+            check_agent(&grid, a, &format!("agents[{k}]"), &index, &taken)?;
+            index.insert(a.id.clone(), k);
+            taken.insert(to_cell(a.start), a.id.clone());
+            specs.push((a.id.clone(), to_cell(a.start), to_cell(a.goal)));
+        }
+        if let Some(r) = &req.random_agents {
+            if r.count > 0 {
+                let (starts, goals) = place_agents(&grid, r.count as usize + specs.len(), r.seed)
+                    .map_err(|e| SessionError::field("random_agents.count", e))?;
+                let mut k = 0;
+                for (s, g) in starts.into_iter().zip(goals) {
+                    if specs.len() as u64 >= total {
+                        break;
+                    }
+                    if taken.contains_key(&s) {
+                        continue;
+                    }
+                    let mut id = format!("a{k}");
+                    while index.contains_key(&id) {
+                        k += 1;
+                        id = format!("a{k}");
+                    }
+                    k += 1;
+                    index.insert(id.clone(), specs.len());
+                    taken.insert(s, id.clone());
+                    specs.push((id, s, g));
+                }
+                if (specs.len() as u64) < total {
+                    return Err(SessionError::field(
+                        "random_agents.count",
+                        "not enough free cells for the agents asked for",
+                    ));
+                }
+            }
+        }
+        let n = specs.len();
+        let starts: Vec<Cell> = specs.iter().map(|s| s.1).collect();
+        let goals: Vec<Cell> = specs.iter().map(|s| s.2).collect();
+        let on_target = match cfg.on_target {
+            api::OnTarget::Finish => SOnTarget::Finish,
+            api::OnTarget::Nothing => SOnTarget::Nothing,
+            api::OnTarget::Restart => SOnTarget::Restart,
+        };
+        let simulated = req.world == api::World::Simulated;
+        let world = if simulated {
+            let inst = maps::Instance {
+                grid: grid.clone(),
+                starts: starts.clone(),
+                goals: goals.clone(),
+            };
+            // Reachability and distinct goals, named by agent id.
+            if let Err(e) = inst.validate() {
+                let (field, agent) = match e.split_once(':') {
+                    Some((lead, _)) => {
+                        let k: Option<usize> =
+                            lead.strip_prefix("agent ").and_then(|k| k.parse().ok());
+                        match k {
+                            Some(k) if k < req.agents.len() => {
+                                (format!("agents[{k}]"), Some(specs[k].0.clone()))
+                            }
+                            Some(k) => ("random_agents".into(), specs.get(k).map(|s| s.0.clone())),
+                            None => ("agents".into(), None),
+                        }
+                    }
+                    None => ("agents".into(), None),
+                };
+                let detail = match &agent {
+                    Some(id) => format!(
+                        "agent {id:?}: {}",
+                        e.split_once(": ").map(|x| x.1).unwrap_or(&e)
+                    ),
+                    None => e,
+                };
+                return Err(SessionError::Invalid {
+                    field: Some(field),
+                    agent,
+                    detail,
+                });
+            }
+            let max_steps = match cfg.max_steps {
+                None => crate::sim::default_max_steps(grid.dims().width.max(grid.dims().height)),
+                Some(0) => u32::MAX,
+                Some(m) => m,
+            };
+            let sim = SimConfig {
+                obs_radius: cfg.obs_radius,
+                on_target,
+                collision: match cfg.collision {
+                    api::Collision::Priority => CollisionSystem::Priority,
+                    api::Collision::BlockBoth => CollisionSystem::BlockBoth,
+                    api::Collision::Soft => CollisionSystem::Soft,
+                },
+                max_steps,
+                seed: cfg.seed,
+            };
+            World::Simulated(Box::new(
+                Env::new(&inst, sim).map_err(|e| SessionError::field("agents", e))?,
+            ))
+        } else {
+            if cfg.on_target == api::OnTarget::Nothing {
+                let mut seen = HashMap::new();
+                for (id, _, g) in &specs {
+                    if let Some(other) = seen.insert(*g, id.clone()) {
+                        return Err(SessionError::agent(
+                            format!("agents[{}].goal", index[id]),
+                            id,
+                            format!(
+                                "goal {g} is also agent {other:?}'s goal; with on_target \
+                                     \"nothing\" goals must differ"
+                            ),
+                        ));
+                    }
+                }
+            }
+            let side = 2 * cfg.obs_radius as usize + 1;
+            let mut x = External {
+                grid: grid.clone(),
+                radius: cfg.obs_radius,
+                positions: Vec::new(),
+                goals: Vec::new(),
+                active: Vec::new(),
+                removed: Vec::new(),
+                arrived: Vec::new(),
+                finish: cfg.on_target == api::OnTarget::Finish,
+                step: 0,
+                windows: Vec::with_capacity(n * side * side),
+            };
+            for (_, s, g) in &specs {
+                x.add(*s, *g);
+            }
+            x.settle();
+            World::External(x)
+        };
+        let known_mode = match cfg.knowledge {
+            api::KnowledgeMode::Full => KMode::Full,
+            api::KnowledgeMode::Shared => KMode::Shared,
+            api::KnowledgeMode::Local => KMode::Local,
+        };
+        let hcfg = HybridConfig {
+            crowd_range: cfg.crowd_range,
+            crowd_threshold: cfg.crowd_threshold as usize,
+            loop_detection: cfg.loop_detection,
+            shield: cfg.shield,
+            inherit: cfg.shield,
+            sampling: match cfg.sampling {
+                api::Sampling::Sample => PSampling::Sample,
+                api::Sampling::Argmax => PSampling::Argmax,
+            },
+            ..HybridConfig::default()
+        };
+        let setup = PolicySetup {
+            dims: grid.dims(),
+            collision: match (simulated, cfg.collision) {
+                (true, api::Collision::Soft) => CollisionSystem::Soft,
+                _ => CollisionSystem::Priority,
+            },
+            agents: n,
+            share: ShareConfig {
+                mode: known_mode,
+                period: cfg.share_period,
+                range: cfg.share_range,
+            },
+            known: Some(&grid),
+            seed: cfg.seed,
+            model: Some(model.clone()),
+            hybrid: hcfg,
+        };
+        let mut hybrid =
+            Hybrid::new(&setup, model, hcfg).map_err(|e| SessionError::field("config", e))?;
+        if !simulated && known_mode != KMode::Full {
+            // The given floor plan is what everyone knows up front.
+            let walls: Vec<Delta> = (0..grid.len() as u32)
+                .filter(|&c| crate::grid::Passability::is_blocked(&grid, c))
+                .map(|cell| Delta {
+                    cell,
+                    blocked: true,
+                })
+                .collect();
+            hybrid.report_cells(0, &walls);
+        }
+        let (events, _) = broadcast::channel(limits.ws_buffer.max(1) as usize);
+        let running = simulated && cfg.step_interval_ms.is_some();
+        Ok(Session {
+            id: Uuid::new_v4(),
+            owner,
+            name: req.name.clone(),
+            created_at: now_secs(),
+            interval_ms: cfg.step_interval_ms.unwrap_or(DEFAULT_INTERVAL_MS),
+            config: req.config.clone(),
+            world,
+            hybrid,
+            ids: specs.iter().map(|s| s.0.clone()).collect(),
+            index,
+            last: None,
+            recent: VecDeque::new(),
+            decisions: vec![None; n],
+            events,
+            running,
+            counters: Counters::default(),
+            max_agents: limits.max_agents as usize,
+            obs: FleetObs::default(),
+            actions: Vec::new(),
+        })
+    }
+
+    /// A receiver of this session's events.
+    pub fn subscribe(&self) -> broadcast::Receiver<Arc<api::ServerMessage>> {
+        self.events.subscribe()
+    }
+
+    fn emit(&self, m: api::ServerMessage) {
+        // No receivers is fine: nobody is watching.
+        let _ = self.events.send(Arc::new(m));
+    }
+
+    pub fn is_simulated(&self) -> bool {
+        self.world.is_simulated()
+    }
+    pub fn seq(&self) -> u64 {
+        self.last.as_ref().map(|l| l.seq).unwrap_or(0)
+    }
+    pub fn running(&self) -> bool {
+        self.running
+    }
+    pub fn interval_ms(&self) -> u64 {
+        self.interval_ms
+    }
+    pub fn is_done(&self) -> bool {
+        self.world.is_done()
+    }
+
+    fn live_agents(&self) -> usize {
+        (0..self.ids.len())
+            .filter(|&i| !self.world.is_removed(i))
+            .count()
+    }
+
+    fn map_version(&self) -> u64 {
+        self.hybrid.fleet().knowledge.shared().version()
+    }
+
+    pub fn summary(&self) -> api::SessionSummary {
+        let dims = self.world.dims();
+        api::SessionSummary {
+            id: self.id,
+            name: self.name.clone(),
+            world: if self.is_simulated() {
+                api::World::Simulated
+            } else {
+                api::World::External
+            },
+            width: dims.width,
+            height: dims.height,
+            agents: self.live_agents() as u32,
+            arrived: (0..self.ids.len())
+                .filter(|&i| !self.world.is_removed(i) && self.world.has_arrived(i))
+                .count() as u32,
+            step: self.world.step_count(),
+            seq: self.seq(),
+            map_version: self.map_version(),
+            running: self.running,
+            done: self.is_simulated() && self.world.is_done(),
+            created_at: self.created_at,
+        }
+    }
+
+    fn agent_state(&self, i: usize) -> api::AgentState {
+        let d = self.decisions[i];
+        let active = self.world.is_active(i);
+        api::AgentState {
+            id: self.ids[i].clone(),
+            position: to_pos(self.world.position(i)),
+            goal: to_pos(self.world.goal(i)),
+            active,
+            arrived: self.world.has_arrived(i),
+            mode: d.map(|d| mode_of(d.reason).0),
+            reason: d.map(|d| mode_of(d.reason).1),
+            path: if active && i < self.hybrid.fleet().knowledge.agents() {
+                self.hybrid
+                    .fleet()
+                    .path(i, PATH_CELLS)
+                    .into_iter()
+                    .map(to_pos)
+                    .collect()
+            } else {
+                Vec::new()
+            },
+        }
+    }
+
+    fn agent_states(&self) -> Vec<api::AgentState> {
+        (0..self.ids.len())
+            .filter(|&i| !self.world.is_removed(i))
+            .map(|i| self.agent_state(i))
+            .collect()
+    }
+
+    pub fn state(&self) -> api::SessionState {
+        api::SessionState {
+            session: self.summary(),
+            config: self.config.clone(),
+            agents: self.agent_states(),
+        }
+    }
+
+    fn known_rows(&self) -> Vec<String> {
+        let k = &self.hybrid.fleet().knowledge;
+        let dims = self.world.dims();
+        let state = |c: u32| -> CellState {
+            match k.config().mode {
+                KMode::Shared => k.shared().state().state(c),
+                KMode::Full => k.view(0).state(c),
+                KMode::Local => {
+                    let mut s = CellState::Unknown;
+                    for i in 0..k.agents() {
+                        match k.memory(i).state(c) {
+                            CellState::Unknown => {}
+                            other => {
+                                s = other;
+                                if s == CellState::Blocked {
+                                    break;
+                                }
+                            }
+                        }
+                    }
+                    s
+                }
+            }
+        };
+        if k.config().mode == KMode::Full && k.agents() == 0 {
+            return self
+                .world
+                .grid()
+                .to_ascii_rows()
+                .iter()
+                .map(|r| r.replace('@', "#"))
+                .collect();
+        }
+        (0..dims.height)
+            .map(|r| {
+                (0..dims.width)
+                    .map(|c| match state(r * dims.width + c) {
+                        CellState::Free => '.',
+                        CellState::Blocked => '#',
+                        CellState::Unknown => '?',
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    pub fn snapshot(&self) -> api::MapSnapshot {
+        let dims = self.world.dims();
+        api::MapSnapshot {
+            version: self.map_version(),
+            width: dims.width,
+            height: dims.height,
+            known: self.known_rows(),
+            truth: match &self.world {
+                World::Simulated(e) => Some(
+                    e.grid()
+                        .to_ascii_rows()
+                        .iter()
+                        .map(|r| r.replace('@', "#"))
+                        .collect(),
+                ),
+                World::External(_) => None,
+            },
+        }
+    }
+
+    /// The shared map's changes after `since`.
+    pub fn deltas_since(&self, since: u64) -> Result<api::MapDeltas> {
+        let shared = self.hybrid.fleet().knowledge.shared();
+        let version = shared.version();
+        if since > version {
+            return Err(SessionError::field(
+                "since",
+                format!("version {since} is newer than the map's version {version}"),
+            ));
+        }
+        let dims = self.world.dims();
+        Ok(api::MapDeltas {
+            since,
+            version,
+            deltas: shared
+                .deltas_since(since)
+                .iter()
+                .map(|d| {
+                    let c = dims.cell(d.cell);
+                    api::CellUpdate {
+                        row: c.row,
+                        col: c.col,
+                        blocked: d.blocked,
+                    }
+                })
+                .collect(),
+        })
+    }
+
+    pub fn metrics(&self) -> api::SessionMetrics {
+        let h = self.hybrid.hybrid_stats();
+        let t = self.hybrid.fleet().knowledge.traffic();
+        let steps = self.world.step_count();
+        api::SessionMetrics {
+            steps,
+            arrivals: self.counters.arrivals,
+            dstar_steps: h.dstar,
+            crowded_steps: h.crowded,
+            loop_steps: h.looped,
+            no_path_steps: h.no_path,
+            shield_interventions: h.shield_interventions,
+            policy_inferences: h.policy_inferences,
+            deltas_sent: t.cells_sent,
+            delta_bytes: t.bytes_sent,
+            full_sync_bytes: t.full_sync_bytes,
+            map_version: self.map_version(),
+            step_ms_mean: if h.steps == 0 {
+                0.0
+            } else {
+                self.counters.step_ms_sum / h.steps as f64
+            },
+            step_ms_max: self.counters.step_ms_max,
+            episode: match &self.world {
+                World::Simulated(e) => serde_json::to_value(e.metrics()).ok(),
+                World::External(_) => None,
+            },
+        }
+    }
+
+    /// Policy inference time so far (milliseconds), for the server's metrics.
+    pub fn inference_ms(&self) -> f64 {
+        self.hybrid.brain_ms()
+    }
+
+    fn slot(&self, id: &str, field: &str) -> Result<usize> {
+        self.index
+            .get(id)
+            .copied()
+            .ok_or_else(|| SessionError::Invalid {
+                field: Some(field.into()),
+                agent: Some(id.into()),
+                detail: format!("agent {id:?} is not in this session"),
+            })
+    }
+
+    fn check_cells(&self, cells: &[api::CellUpdate], field: &str) -> Result<()> {
+        let dims = self.world.dims();
+        for (k, c) in cells.iter().enumerate() {
+            if !dims.contains(Cell::new(c.row, c.col)) {
+                return Err(SessionError::field(
+                    format!("{field}[{k}]"),
+                    format!(
+                        "cell (row {}, col {}) is outside the {} x {} map",
+                        c.row, c.col, dims.height, dims.width
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Applies validated cell changes: to the true map (simulated) or to everyone's
+    /// knowledge (external). Returns the changes that took effect.
+    fn apply_cells(&mut self, cells: &[api::CellUpdate]) -> Result<()> {
+        let step = self.world.step_count();
+        let dims = self.world.dims();
+        match &mut self.world {
+            World::Simulated(env) => {
+                for c in cells {
+                    env.set_cell(Cell::new(c.row, c.col), c.blocked)
+                        .map_err(SessionError::Internal)?;
+                }
+            }
+            World::External(_) => {
+                let deltas: Vec<Delta> = cells
+                    .iter()
+                    .map(|c| Delta {
+                        cell: dims.idx(Cell::new(c.row, c.col)),
+                        blocked: c.blocked,
+                    })
+                    .collect();
+                self.hybrid.report_cells(step, &deltas);
+            }
+        }
+        Ok(())
+    }
+
+    /// One controller step (see [`api::StepRequest`]).
+    pub fn step(&mut self, req: api::StepRequest) -> Result<Arc<api::StepResponse>> {
+        if let Some(last) = &self.last {
+            if req.seq == last.seq {
+                if req == last.request {
+                    return Ok(last.response.clone());
+                }
+                return Err(SessionError::Conflict {
+                    detail: format!(
+                        "seq {} was already used for a different request; send seq {} or later",
+                        req.seq,
+                        req.seq + 1
+                    ),
+                });
+            }
+            if req.seq < last.seq {
+                return Err(SessionError::Conflict {
+                    detail: format!(
+                        "seq {} is older than the last accepted seq {}; send seq {} or later",
+                        req.seq,
+                        last.seq,
+                        last.seq + 1
+                    ),
+                });
+            }
+        }
+        if req.seq == 0 {
+            return Err(SessionError::field("seq", "seq starts at 1"));
+        }
+        self.check_cells(&req.cells, "cells")?;
+        let mut arrived_now = Vec::new();
+        match &self.world {
+            World::Simulated(env) => {
+                if !req.agents.is_empty() {
+                    return Err(SessionError::field(
+                        "agents",
+                        "a simulated world observes itself: send no agent reports",
+                    ));
+                }
+                if env.is_done() {
+                    return Err(SessionError::Conflict {
+                        detail: format!(
+                            "the simulated episode is over (step {}); create a new session",
+                            env.step_count()
+                        ),
+                    });
+                }
+            }
+            World::External(x) => {
+                // Validate every report before anything changes.
+                let side = x.side();
+                let mut next = x.positions.clone();
+                let mut windows = x.windows.clone();
+                windows.fill(NOT_SENSED);
+                let mut seen = vec![false; next.len()];
+                let dims = x.grid.dims();
+                for (k, a) in req.agents.iter().enumerate() {
+                    let field = format!("agents[{k}]");
+                    let i = self.slot(&a.id, &format!("{field}.id"))?;
+                    if seen[i] {
+                        return Err(SessionError::agent(
+                            format!("{field}.id"),
+                            &a.id,
+                            format!("agent {:?} is reported twice", a.id),
+                        ));
+                    }
+                    seen[i] = true;
+                    let p = to_cell(a.position);
+                    if !dims.contains(p) {
+                        return Err(SessionError::agent(
+                            format!("{field}.position"),
+                            &a.id,
+                            format!(
+                                "position (row {}, col {}) is outside the {} x {} map",
+                                p.row, p.col, dims.height, dims.width
+                            ),
+                        ));
+                    }
+                    let last = x.positions[i];
+                    if Action::between(last, p).is_none() {
+                        return Err(SessionError::agent(
+                            format!("{field}.position"),
+                            &a.id,
+                            format!(
+                                "position (row {}, col {}) is neither the last position \
+                                 (row {}, col {}) nor next to it",
+                                p.row, p.col, last.row, last.col
+                            ),
+                        ));
+                    }
+                    if !x.active[i] && p != last {
+                        return Err(SessionError::agent(
+                            format!("{field}.position"),
+                            &a.id,
+                            format!(
+                                "agent {:?} has finished; give it a new goal before it moves",
+                                a.id
+                            ),
+                        ));
+                    }
+                    next[i] = p;
+                    if let Some(rows) = &a.window {
+                        parse_window(
+                            rows,
+                            side,
+                            &format!("{field}.window"),
+                            &a.id,
+                            &mut windows[i * side * side..(i + 1) * side * side],
+                        )?;
+                    }
+                }
+                let mut at: HashMap<Cell, usize> = HashMap::new();
+                for (i, &cell) in next.iter().enumerate() {
+                    if !x.active[i] {
+                        continue;
+                    }
+                    if let Some(j) = at.insert(cell, i) {
+                        return Err(SessionError::agent(
+                            "agents",
+                            &self.ids[i],
+                            format!(
+                                "agents {:?} and {:?} are both at (row {}, col {})",
+                                self.ids[j], self.ids[i], cell.row, cell.col
+                            ),
+                        ));
+                    }
+                }
+                let x = match &mut self.world {
+                    World::External(x) => x,
+                    World::Simulated(_) => unreachable!("matched above"),
+                };
+                x.positions = next;
+                x.windows = windows;
+                arrived_now = x.settle();
+            }
+        }
+        // Everything is valid: apply.
+        let t0 = std::time::Instant::now();
+        self.apply_cells(&req.cells)?;
+        let version_before = self.map_version();
+        match &self.world {
+            World::Simulated(env) => env.observe(&mut self.obs),
+            World::External(x) => x.observe(&mut self.obs),
+        }
+        let mut actions = std::mem::take(&mut self.actions);
+        self.hybrid
+            .step(&self.obs, &mut actions)
+            .map_err(SessionError::Internal)?;
+        let decided: Vec<Decision> = self.hybrid.decisions().to_vec();
+        let step_before = self.world.step_count();
+        let mut new_goals = Vec::new();
+        match &mut self.world {
+            World::Simulated(env) => {
+                let out = env.step(&actions);
+                arrived_now = out.arrived;
+                new_goals = out.new_goals;
+            }
+            World::External(x) => x.step += 1,
+        }
+        for &i in &new_goals {
+            self.hybrid.reset_agent(i);
+        }
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
+        self.counters.step_ms_sum += ms;
+        self.counters.step_ms_max = self.counters.step_ms_max.max(ms);
+        self.counters.arrivals += arrived_now.len() as u64;
+        let dims = self.world.dims();
+        let mut out_actions = Vec::new();
+        let mut switches = Vec::new();
+        for (i, &d) in decided.iter().enumerate().take(self.ids.len()) {
+            if !self.obs.active[i] {
+                continue;
+            }
+            let from = self.obs.positions[i];
+            let next = dims
+                .step(dims.idx(from), d.action)
+                .map(|c| dims.cell(c))
+                .unwrap_or(from);
+            let (mode, reason) = mode_of(d.reason);
+            if self.decisions[i].map(|p| p.reason) != Some(d.reason) {
+                switches.push((i, mode, reason));
+            }
+            self.decisions[i] = Some(d);
+            out_actions.push(api::AgentAction {
+                id: self.ids[i].clone(),
+                action: d.action.index(),
+                action_name: d.action.name().to_string(),
+                next: to_pos(next),
+                mode,
+                reason,
+                shielded: d.shielded,
+            });
+        }
+        self.actions = actions;
+        let response = Arc::new(api::StepResponse {
+            seq: req.seq,
+            step: self.world.step_count(),
+            map_version: self.map_version(),
+            actions: out_actions,
+            arrived: arrived_now.iter().map(|&i| self.ids[i].clone()).collect(),
+            done: self.world.is_done(),
+        });
+        // Events: mode switches, map deltas, arrivals, then the result with every agent.
+        for (i, mode, reason) in switches {
+            self.emit(api::ServerMessage::ModeSwitch {
+                agent: self.ids[i].clone(),
+                step: step_before,
+                mode,
+                reason,
+            });
+        }
+        if self.map_version() > version_before {
+            if let Ok(d) = self.deltas_since(version_before) {
+                self.emit(api::ServerMessage::MapDelta(d));
+            }
+        }
+        for &i in &arrived_now {
+            self.emit(api::ServerMessage::Arrival {
+                agent: self.ids[i].clone(),
+                step: self.world.step_count(),
+            });
+        }
+        let result = Arc::new(api::ServerMessage::StepResult {
+            result: (*response).clone(),
+            agents: self.agent_states(),
+        });
+        self.recent.push_back((self.seq(), req.seq, result.clone()));
+        while self.recent.len() > REPLAY_STEPS {
+            self.recent.pop_front();
+        }
+        let _ = self.events.send(result);
+        if self.running && self.world.is_done() {
+            self.running = false;
+            self.emit(api::ServerMessage::ClockChanged {
+                running: false,
+                interval_ms: self.interval_ms,
+            });
+        }
+        self.last = Some(LastStep {
+            seq: req.seq,
+            request: req,
+            response: response.clone(),
+        });
+        Ok(response)
+    }
+
+    /// Steps a simulated world with the next `seq` (the clock, the viewer's "step").
+    pub fn tick(&mut self) -> Result<Arc<api::StepResponse>> {
+        if !self.is_simulated() {
+            return Err(SessionError::Conflict {
+                detail: "only simulated worlds step by themselves".into(),
+            });
+        }
+        let seq = self.seq() + 1;
+        self.step(api::StepRequest {
+            seq,
+            agents: Vec::new(),
+            cells: Vec::new(),
+        })
+    }
+
+    /// Step results after `seq` still held (for reconnecting clients), oldest first, or
+    /// `None` when some of them are gone (the client must take a snapshot instead).
+    pub fn replay_since(&self, seq: u64) -> Option<Vec<Arc<api::ServerMessage>>> {
+        match self.recent.iter().position(|(_, s, _)| *s > seq) {
+            None => Some(Vec::new()),
+            Some(k) if self.recent[k].0 <= seq => Some(
+                self.recent
+                    .iter()
+                    .skip(k)
+                    .map(|(_, _, m)| m.clone())
+                    .collect(),
+            ),
+            Some(_) => None,
+        }
+    }
+
+    /// The `step_result` event of step `seq`, when still held.
+    pub fn result_for(&self, seq: u64) -> Option<Arc<api::ServerMessage>> {
+        self.recent
+            .iter()
+            .find(|(_, s, _)| *s == seq)
+            .map(|(_, _, m)| m.clone())
+    }
+
+    /// A subscription that misses nothing: the receiver, then either the held results
+    /// after `since_seq` or a snapshot, taken under one lock.
+    pub fn subscribe_from(
+        &self,
+        since_seq: Option<u64>,
+    ) -> (
+        broadcast::Receiver<Arc<api::ServerMessage>>,
+        Vec<Arc<api::ServerMessage>>,
+    ) {
+        let rx = self.events.subscribe();
+        let backlog = match since_seq.and_then(|s| self.replay_since(s)) {
+            Some(held) => held,
+            None => vec![Arc::new(self.snapshot_message())],
+        };
+        (rx, backlog)
+    }
+
+    /// The `snapshot` message: state and map.
+    pub fn snapshot_message(&self) -> api::ServerMessage {
+        api::ServerMessage::Snapshot {
+            state: self.state(),
+            map: self.snapshot(),
+        }
+    }
+
+    /// Adds agents (all or none).
+    pub fn add_agents(&mut self, req: api::AddAgents) -> Result<api::ChangeAck> {
+        if self.live_agents() + req.agents.len() > self.max_agents {
+            return Err(SessionError::Limit {
+                field: "agents".into(),
+                detail: format!(
+                    "the session would have {} agents; this server allows at most {}",
+                    self.live_agents() + req.agents.len(),
+                    self.max_agents
+                ),
+            });
+        }
+        let grid = self.world.grid().clone();
+        let mut index = self.index.clone();
+        let mut taken: HashMap<Cell, String> = (0..self.ids.len())
+            .filter(|&i| self.world.is_active(i))
+            .map(|i| (self.world.position(i), self.ids[i].clone()))
+            .collect();
+        for (k, a) in req.agents.iter().enumerate() {
+            check_agent(&grid, a, &format!("agents[{k}]"), &index, &taken)?;
+            if self.is_simulated() {
+                let labels = grid.components();
+                if labels[grid.idx(to_cell(a.start)) as usize]
+                    != labels[grid.idx(to_cell(a.goal)) as usize]
+                {
+                    return Err(SessionError::agent(
+                        format!("agents[{k}].goal"),
+                        &a.id,
+                        "the goal cannot be reached from the start on this map",
+                    ));
+                }
+            }
+            index.insert(a.id.clone(), usize::MAX);
+            taken.insert(to_cell(a.start), a.id.clone());
+        }
+        for a in req.agents {
+            let i = match &mut self.world {
+                World::Simulated(env) => env
+                    .add_agent(to_cell(a.start), to_cell(a.goal))
+                    .map_err(SessionError::Internal)?,
+                World::External(x) => {
+                    let i = x.add(to_cell(a.start), to_cell(a.goal));
+                    x.settle();
+                    i
+                }
+            };
+            debug_assert_eq!(i, self.ids.len());
+            self.index.insert(a.id.clone(), i);
+            self.ids.push(a.id);
+            self.decisions.push(None);
+        }
+        self.emit_fleet();
+        Ok(self.ack())
+    }
+
+    fn ack(&self) -> api::ChangeAck {
+        api::ChangeAck {
+            map_version: self.map_version(),
+            agents: self.live_agents() as u32,
+        }
+    }
+
+    fn emit_fleet(&self) {
+        self.emit(api::ServerMessage::FleetChanged {
+            agents: self.agent_states(),
+        });
+    }
+
+    pub fn remove_agent(&mut self, id: &str) -> Result<api::ChangeAck> {
+        let i = self
+            .index
+            .get(id)
+            .copied()
+            .ok_or_else(|| SessionError::NotFound {
+                detail: format!("agent {id:?} is not in this session"),
+            })?;
+        match &mut self.world {
+            World::Simulated(env) => env.remove_agent(i),
+            World::External(x) => {
+                x.active[i] = false;
+                x.removed[i] = true;
+            }
+        }
+        self.index.remove(id);
+        self.hybrid.reset_agent(i);
+        self.decisions[i] = None;
+        self.emit_fleet();
+        Ok(self.ack())
+    }
+
+    pub fn set_goal(&mut self, id: &str, goal: api::Pos) -> Result<api::ChangeAck> {
+        let i = self
+            .index
+            .get(id)
+            .copied()
+            .ok_or_else(|| SessionError::NotFound {
+                detail: format!("agent {id:?} is not in this session"),
+            })?;
+        let g = to_cell(goal);
+        let grid = self.world.grid();
+        if !grid.contains(g) {
+            return Err(SessionError::agent(
+                "goal",
+                id,
+                format!(
+                    "goal (row {}, col {}) is outside the {} x {} map",
+                    g.row,
+                    g.col,
+                    grid.dims().height,
+                    grid.dims().width
+                ),
+            ));
+        }
+        if grid.blocked_at(g) {
+            return Err(SessionError::agent(
+                "goal",
+                id,
+                format!("goal (row {}, col {}) is a blocked cell", g.row, g.col),
+            ));
+        }
+        if !self.is_simulated()
+            && self
+                .hybrid
+                .fleet()
+                .knowledge
+                .view(i)
+                .state(self.world.dims().idx(g))
+                == CellState::Blocked
+        {
+            return Err(SessionError::agent(
+                "goal",
+                id,
+                format!("goal (row {}, col {}) is known to be blocked", g.row, g.col),
+            ));
+        }
+        let arrived = match &mut self.world {
+            World::Simulated(env) => {
+                env.set_goal(i, g)
+                    .map_err(|e| SessionError::Conflict { detail: e })?
+                    .arrived
+            }
+            World::External(x) => {
+                if !x.active[i] {
+                    let p = x.positions[i];
+                    if let Some(j) = (0..x.positions.len())
+                        .find(|&j| j != i && x.active[j] && x.positions[j] == p)
+                    {
+                        return Err(SessionError::Conflict {
+                            detail: format!(
+                                "agent {id:?} finished at (row {}, col {}) and agent {:?} \
+                                 stands there now",
+                                p.row, p.col, self.ids[j]
+                            ),
+                        });
+                    }
+                }
+                x.goals[i] = g;
+                x.active[i] = true;
+                x.arrived[i] = false;
+                x.settle()
+            }
+        };
+        self.counters.arrivals += arrived.len() as u64;
+        self.hybrid.reset_agent(i);
+        self.emit_fleet();
+        Ok(self.ack())
+    }
+
+    /// Cells found changed outside a step.
+    pub fn update_cells(&mut self, req: api::CellUpdates) -> Result<api::ChangeAck> {
+        self.check_cells(&req.cells, "cells")?;
+        let before = self.map_version();
+        self.apply_cells(&req.cells)?;
+        if self.map_version() > before {
+            if let Ok(d) = self.deltas_since(before) {
+                self.emit(api::ServerMessage::MapDelta(d));
+            }
+        }
+        Ok(self.ack())
+    }
+
+    /// Runs or pauses a simulated world's clock.
+    pub fn set_clock(&mut self, c: api::Clock) -> Result<api::Clock> {
+        if !self.is_simulated() {
+            return Err(SessionError::Conflict {
+                detail: "an external world is stepped by its controller; it has no clock".into(),
+            });
+        }
+        if let Some(ms) = c.interval_ms {
+            if !(10..=60_000).contains(&ms) {
+                return Err(SessionError::field(
+                    "interval_ms",
+                    format!("interval_ms must be in 10..=60000, got {ms}"),
+                ));
+            }
+            self.interval_ms = ms;
+        }
+        if c.running && self.world.is_done() {
+            return Err(SessionError::Conflict {
+                detail: "the simulated episode is over".into(),
+            });
+        }
+        self.running = c.running;
+        self.emit(api::ServerMessage::ClockChanged {
+            running: self.running,
+            interval_ms: self.interval_ms,
+        });
+        Ok(api::Clock {
+            running: self.running,
+            interval_ms: Some(self.interval_ms),
+        })
+    }
+
+    /// Tells subscribers the session is gone.
+    pub fn close(&self) {
+        self.emit(api::ServerMessage::SessionClosed);
+    }
+}

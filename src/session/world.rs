@@ -1,0 +1,157 @@
+//! The world a session plans for: the engine's simulator, or robots reported by an outside
+//! controller. Both offer the same few operations to the session.
+
+use crate::grid::{Cell, Dims, Grid};
+use crate::knowledge::NOT_SENSED;
+use crate::sim::{agent_windows, Env, FleetObs};
+
+/// Robots moved by an outside controller: the session only knows what is reported.
+///
+/// The map given at creation is the prior: its blocked cells are known to every agent
+/// from the start. Positions are the last reported ones; an agent that is not reported in a
+/// step is taken to stand still.
+#[derive(Clone, Debug)]
+pub struct External {
+    pub grid: Grid,
+    pub radius: u32,
+    pub positions: Vec<Cell>,
+    pub goals: Vec<Cell>,
+    pub active: Vec<bool>,
+    pub removed: Vec<bool>,
+    pub arrived: Vec<bool>,
+    pub finish: bool,
+    pub step: u32,
+    /// This step's sensing, `n * side * side`, [`NOT_SENSED`] where nothing was reported.
+    pub windows: Vec<u8>,
+}
+
+impl External {
+    pub fn side(&self) -> usize {
+        2 * self.radius as usize + 1
+    }
+
+    pub fn add(&mut self, start: Cell, goal: Cell) -> usize {
+        self.positions.push(start);
+        self.goals.push(goal);
+        self.active.push(true);
+        self.removed.push(false);
+        self.arrived.push(false);
+        let s = self.side();
+        self.windows.extend(std::iter::repeat_n(NOT_SENSED, s * s));
+        self.positions.len() - 1
+    }
+
+    /// Marks arrivals of agents standing on their goal; returns the newly arrived.
+    pub fn settle(&mut self) -> Vec<usize> {
+        let mut out = Vec::new();
+        for i in 0..self.positions.len() {
+            if !self.active[i] {
+                continue;
+            }
+            let on = self.positions[i] == self.goals[i];
+            if on && !self.arrived[i] {
+                self.arrived[i] = true;
+                out.push(i);
+                if self.finish {
+                    self.active[i] = false;
+                }
+            } else if !on {
+                self.arrived[i] = false;
+            }
+        }
+        out
+    }
+
+    pub fn observe(&self, obs: &mut FleetObs) {
+        let dims = self.grid.dims();
+        obs.radius = self.radius;
+        obs.step = self.step;
+        obs.dims = Some(dims);
+        obs.positions.clone_from(&self.positions);
+        obs.goals.clone_from(&self.goals);
+        obs.active.clone_from(&self.active);
+        obs.obstacles.clone_from(&self.windows);
+        let mut occ = vec![u32::MAX; dims.len()];
+        for (i, p) in self.positions.iter().enumerate() {
+            if self.active[i] {
+                occ[dims.idx(*p) as usize] = i as u32;
+            }
+        }
+        agent_windows(dims, &occ, &self.positions, self.radius, &mut obs.agents);
+    }
+}
+
+/// A session's world.
+#[derive(Clone)]
+pub enum World {
+    Simulated(Box<Env>),
+    External(External),
+}
+
+impl World {
+    pub fn dims(&self) -> Dims {
+        match self {
+            World::Simulated(e) => e.dims(),
+            World::External(x) => x.grid.dims(),
+        }
+    }
+    pub fn agents(&self) -> usize {
+        match self {
+            World::Simulated(e) => e.agents(),
+            World::External(x) => x.positions.len(),
+        }
+    }
+    pub fn step_count(&self) -> u32 {
+        match self {
+            World::Simulated(e) => e.step_count(),
+            World::External(x) => x.step,
+        }
+    }
+    pub fn position(&self, i: usize) -> Cell {
+        match self {
+            World::Simulated(e) => e.position(i),
+            World::External(x) => x.positions[i],
+        }
+    }
+    pub fn goal(&self, i: usize) -> Cell {
+        match self {
+            World::Simulated(e) => e.goal(i),
+            World::External(x) => x.goals[i],
+        }
+    }
+    pub fn is_active(&self, i: usize) -> bool {
+        match self {
+            World::Simulated(e) => e.is_active(i),
+            World::External(x) => x.active[i],
+        }
+    }
+    pub fn is_removed(&self, i: usize) -> bool {
+        match self {
+            World::Simulated(e) => e.is_removed(i),
+            World::External(x) => x.removed[i],
+        }
+    }
+    pub fn has_arrived(&self, i: usize) -> bool {
+        match self {
+            World::Simulated(e) => e.has_arrived(i),
+            World::External(x) => x.arrived[i],
+        }
+    }
+    /// The map the session was created with (external) or the true map (simulated).
+    pub fn grid(&self) -> &Grid {
+        match self {
+            World::Simulated(e) => e.grid(),
+            World::External(x) => &x.grid,
+        }
+    }
+    /// Every live agent has arrived, or a simulated episode is over.
+    pub fn is_done(&self) -> bool {
+        match self {
+            World::Simulated(e) => e.is_done(),
+            World::External(x) => (0..x.positions.len()).all(|i| x.removed[i] || x.arrived[i]),
+        }
+    }
+    pub fn is_simulated(&self) -> bool {
+        matches!(self, World::Simulated(_))
+    }
+}

@@ -1,0 +1,131 @@
+//! A real server on an ephemeral loopback port, for the service tests.
+#![allow(dead_code)]
+
+use chs::http::AppState;
+use chs::policy::onnx::{LoadOptions, PolicyModel};
+use chs::session::registry::Registry;
+use chs_api::limits::Limits;
+use serde_json::{json, Value};
+use std::path::PathBuf;
+use std::sync::Arc;
+
+pub struct Server {
+    pub base: String,
+    pub addr: std::net::SocketAddr,
+    pub client: reqwest::Client,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    pub task: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
+}
+
+pub fn model() -> Arc<PolicyModel> {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/epom.onnx");
+    Arc::new(PolicyModel::load(&path, &LoadOptions::default()).expect("the shipped model loads"))
+}
+
+impl Server {
+    pub async fn start() -> Server {
+        Server::with(Limits::default(), Vec::new()).await
+    }
+
+    pub async fn with(limits: Limits, tokens: Vec<String>) -> Server {
+        let registry = Registry::new(model(), limits);
+        let state = AppState::new(registry, tokens, "models/epom.onnx".into());
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+        let task = tokio::spawn(chs::http::serve(listener, state, async move {
+            let _ = rx.await;
+        }));
+        Server {
+            base: format!("http://{addr}"),
+            addr,
+            client: reqwest::Client::new(),
+            stop: Some(tx),
+            task: Some(task),
+        }
+    }
+
+    pub fn url(&self, path: &str) -> String {
+        format!("{}{path}", self.base)
+    }
+
+    pub async fn post(&self, path: &str, body: &Value) -> (u16, Value) {
+        let r = self
+            .client
+            .post(self.url(path))
+            .json(body)
+            .send()
+            .await
+            .unwrap();
+        decode(r).await
+    }
+    pub async fn put(&self, path: &str, body: &Value) -> (u16, Value) {
+        let r = self
+            .client
+            .put(self.url(path))
+            .json(body)
+            .send()
+            .await
+            .unwrap();
+        decode(r).await
+    }
+    pub async fn get(&self, path: &str) -> (u16, Value) {
+        let r = self.client.get(self.url(path)).send().await.unwrap();
+        decode(r).await
+    }
+    pub async fn delete(&self, path: &str) -> (u16, Value) {
+        let r = self.client.delete(self.url(path)).send().await.unwrap();
+        decode(r).await
+    }
+
+    /// Creates a session; panics unless 201.
+    pub async fn create(&self, body: Value) -> String {
+        let (st, v) = self.post("/v1/sessions", &body).await;
+        assert_eq!(st, 201, "create failed: {v}");
+        v["session"]["id"].as_str().unwrap().to_string()
+    }
+
+    /// Graceful shutdown; returns once the server has stopped.
+    pub async fn stop(mut self) {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        if let Some(t) = self.task.take() {
+            t.await.unwrap().unwrap();
+        }
+    }
+}
+
+pub async fn decode(r: reqwest::Response) -> (u16, Value) {
+    let status = r.status().as_u16();
+    let problem = r
+        .headers()
+        .get("content-type")
+        .map(|v| v.to_str().unwrap_or("").to_string())
+        .unwrap_or_default();
+    let text = r.text().await.unwrap();
+    if status >= 400 {
+        assert_eq!(
+            problem, "application/problem+json",
+            "error {status} without a problem document: {text}"
+        );
+    }
+    let v = if text.is_empty() {
+        Value::Null
+    } else {
+        serde_json::from_str(&text).unwrap_or(Value::String(text))
+    };
+    (status, v)
+}
+
+/// A small open map with a wall in the middle.
+pub fn rows_map() -> Value {
+    json!({"kind": "rows", "rows": [
+        "........",
+        "........",
+        "...##...",
+        "...##...",
+        "........",
+        "........"
+    ]})
+}
