@@ -1,9 +1,14 @@
 #!/usr/bin/env bash
 # The whole test suite, as the README and CI run it: set-up, then every Rust test
-# (unit, property, integration, doc tests), then the benchmarks built but not run.
+# (unit, property, integration with the real server, doc tests), the benchmarks built but
+# not run, schemathesis against the live server, and the deployment checks.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 cargo test --all-targets
 cargo test --doc
 cargo bench --no-run --quiet
+# The live API against its own OpenAPI document (no 5xx, every response per the spec).
+bash scripts/schemathesis.sh
+# The compose file through a real parser; the Dockerfile's build commands are the README's.
+bash scripts/check-deploy.sh

@@ -39,6 +39,17 @@ enum Command {
     Serve(ServeArgs),
     /// Print the OpenAPI document (what `openapi/openapi.json` holds).
     Openapi,
+    /// Exit 0 when the local server answers `/healthz` with 200 (the container healthcheck).
+    Healthcheck(HealthArgs),
+}
+
+#[derive(Args)]
+struct HealthArgs {
+    #[arg(long, env = "CHS_PORT", default_value_t = 8080)]
+    port: u16,
+    /// Seconds to wait for the answer.
+    #[arg(long, default_value_t = 2)]
+    timeout: u64,
 }
 
 /// `chs serve`. Every flag can also be set by the environment variable named beside it.
@@ -311,6 +322,7 @@ fn main() -> ExitCode {
         Command::Dataset(a) => run_dataset(a),
         Command::BenchInference(a) => run_inference(a),
         Command::Serve(a) => run_serve(a),
+        Command::Healthcheck(a) => healthcheck(a),
         Command::Openapi => {
             print!("{}", chs::http::openapi::document());
             Ok(())
@@ -681,4 +693,24 @@ fn run_serve(a: ServeArgs) -> Result<(), String> {
         tracing::info!("stopped");
         Ok::<(), String>(())
     })
+}
+
+/// A dependency-free HTTP probe: the slim runtime image has no curl.
+fn healthcheck(a: HealthArgs) -> Result<(), String> {
+    use std::io::{Read, Write};
+    let t = std::time::Duration::from_secs(a.timeout.max(1));
+    let addr = std::net::SocketAddr::from(([127, 0, 0, 1], a.port));
+    let mut s = std::net::TcpStream::connect_timeout(&addr, t)
+        .map_err(|e| format!("cannot connect to {addr}: {e}"))?;
+    s.set_read_timeout(Some(t)).map_err(|e| e.to_string())?;
+    s.write_all(b"GET /healthz HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n")
+        .map_err(|e| format!("cannot send: {e}"))?;
+    let mut head = [0u8; 12];
+    s.read_exact(&mut head)
+        .map_err(|e| format!("no answer: {e}"))?;
+    if &head[9..12] == b"200" {
+        Ok(())
+    } else {
+        Err(format!("unhealthy: {}", String::from_utf8_lossy(&head)))
+    }
 }

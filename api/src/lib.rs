@@ -23,7 +23,9 @@ pub mod limits;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Pos {
+    #[schema(maximum = 4095)]
     pub row: u32,
+    #[schema(maximum = 4095)]
     pub col: u32,
 }
 
@@ -38,7 +40,10 @@ impl Pos {
 #[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
 pub enum MapSource {
     /// Inline rows: `.` or `G` free, `#`, `@`, `T` or `O` blocked; all rows equally long.
-    Rows { rows: Vec<String> },
+    Rows {
+        #[schema(min_items = 1)]
+        rows: Vec<String>,
+    },
     /// The text of a MovingAI `.map` file (`type octile` header).
     Movingai { text: String },
     /// A generated map.
@@ -62,10 +67,13 @@ pub enum Generator {
 #[serde(deny_unknown_fields)]
 pub struct GeneratorSpec {
     pub generator: Generator,
+    #[schema(minimum = 1, maximum = 4096)]
     pub width: u32,
+    #[schema(minimum = 1, maximum = 4096)]
     pub height: u32,
     /// Obstacle density in `[0, 0.9]` (random maps; ignored by the others).
     #[serde(default)]
+    #[schema(minimum = 0.0, maximum = 0.9)]
     pub density: f64,
     #[serde(default)]
     pub seed: u64,
@@ -76,6 +84,7 @@ pub struct GeneratorSpec {
 #[serde(deny_unknown_fields)]
 pub struct AgentSpec {
     /// 1 to 64 characters: letters, digits, `-`, `_`, `.`, `:`.
+    #[schema(min_length = 1, max_length = 64, pattern = "^[A-Za-z0-9._:-]{1,64}$")]
     pub id: String,
     pub start: Pos,
     pub goal: Pos,
@@ -157,8 +166,10 @@ pub enum Collision {
 #[serde(default, deny_unknown_fields)]
 pub struct SessionConfig {
     /// Observation radius R: windows are (2R+1) x (2R+1). 1..=10.
+    #[schema(minimum = 1, maximum = 10)]
     pub obs_radius: u32,
     /// Chebyshev range within which other agents count as near. 1..=10.
+    #[schema(minimum = 1, maximum = 10)]
     pub crowd_range: u32,
     /// An agent with more than this many agents near switches to the policy.
     pub crowd_threshold: u32,
@@ -166,8 +177,10 @@ pub struct SessionConfig {
     pub loop_detection: bool,
     pub knowledge: KnowledgeMode,
     /// Share deltas every this many steps (1 = every step).
+    #[schema(minimum = 1, maximum = 10000)]
     pub share_period: u32,
     /// Hear only teammates within this Chebyshev range (absent = everyone).
+    #[schema(minimum = 1, maximum = 100000)]
     pub share_range: Option<u32>,
     /// Resolve conflicts in the joint action before it is returned.
     pub shield: bool,
@@ -182,6 +195,7 @@ pub struct SessionConfig {
     pub max_steps: Option<u32>,
     /// Simulated worlds: step by themselves every this many milliseconds (absent = only
     /// when asked). 10..=60000.
+    #[schema(minimum = 10, maximum = 60000)]
     pub step_interval_ms: Option<u64>,
 }
 
@@ -212,6 +226,7 @@ impl Default for SessionConfig {
 pub struct CreateSession {
     /// A label for people (at most 100 characters).
     #[serde(default)]
+    #[schema(max_length = 100)]
     pub name: Option<String>,
     #[serde(default)]
     pub world: World,
@@ -268,6 +283,8 @@ pub struct SessionList {
 pub struct ListParams {
     pub offset: Option<u64>,
     /// 1..=200, default 50.
+    #[param(minimum = 1, maximum = 200)]
+    #[schema(minimum = 1, maximum = 200)]
     pub limit: Option<u64>,
 }
 
@@ -338,7 +355,9 @@ pub struct AgentReport {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CellUpdate {
+    #[schema(maximum = 4095)]
     pub row: u32,
+    #[schema(maximum = 4095)]
     pub col: u32,
     pub blocked: bool,
 }
@@ -352,6 +371,7 @@ pub struct CellUpdate {
 pub struct StepRequest {
     /// Strictly increasing per session. Repeating the last `seq` with the same body returns
     /// the same response without stepping again; an older one is refused (409).
+    #[schema(minimum = 1)]
     pub seq: u64,
     #[serde(default)]
     pub agents: Vec<AgentReport>,
@@ -429,6 +449,7 @@ pub struct Clock {
     pub running: bool,
     /// 10..=60000; absent keeps the current interval (default 200).
     #[serde(default)]
+    #[schema(minimum = 10, maximum = 60000)]
     pub interval_ms: Option<u64>,
 }
 

@@ -149,28 +149,47 @@ pub fn problem_response(p: &Problem) -> Response {
 pub struct ApiJson<T>(pub T);
 
 /// Decodes `bytes` as `T`, naming the field that failed.
+///
+/// JSON Schema counts `3.0` as an integer, and so do many clients' encoders: integral
+/// floats are turned into integers before the typed decoding.
 pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
-    let de = &mut serde_json::Deserializer::from_slice(bytes);
-    match serde_path_to_error::deserialize::<_, T>(de) {
-        Ok(v) => Ok(v),
-        Err(e) => {
-            let path = e.path().to_string();
-            let inner = e.into_inner();
-            let field = (path != ".").then_some(path);
-            let detail = match &field {
-                Some(f) => format!("{f}: {inner}"),
-                None => inner.to_string(),
-            };
-            if inner.is_syntax() || inner.is_eof() {
-                Err(ApiError::BadRequest { detail, field })
-            } else {
-                Err(ApiError::Unprocessable {
-                    detail,
-                    field,
-                    agent: None,
-                })
+    let mut value: serde_json::Value =
+        serde_json::from_slice(bytes).map_err(|e| ApiError::BadRequest {
+            detail: format!("the body is not valid JSON: {e}"),
+            field: None,
+        })?;
+    integral_floats(&mut value);
+    serde_path_to_error::deserialize::<_, T>(value).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        let field = (path != ".").then_some(path);
+        let detail = match &field {
+            Some(f) => format!("{f}: {inner}"),
+            None => inner.to_string(),
+        };
+        ApiError::Unprocessable {
+            detail,
+            field,
+            agent: None,
+        }
+    })
+}
+
+fn integral_floats(v: &mut serde_json::Value) {
+    use serde_json::Value;
+    match v {
+        Value::Number(n) if n.is_f64() => {
+            if let Some(f) = n.as_f64() {
+                if f.fract() == 0.0 && f >= 0.0 && f < 1.8e19 {
+                    *v = Value::from(f as u64);
+                } else if f.fract() == 0.0 && f < 0.0 && f > -9.2e18 {
+                    *v = Value::from(f as i64);
+                }
             }
         }
+        Value::Array(a) => a.iter_mut().for_each(integral_floats),
+        Value::Object(o) => o.values_mut().for_each(integral_floats),
+        _ => {}
     }
 }
 

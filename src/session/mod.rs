@@ -1329,15 +1329,15 @@ impl Session {
                 format!("goal (row {}, col {}) is a blocked cell", g.row, g.col),
             ));
         }
-        if !self.is_simulated()
-            && self
-                .hybrid
-                .fleet()
-                .knowledge
-                .view(i)
-                .state(self.world.dims().idx(g))
-                == CellState::Blocked
-        {
+        let knowledge = &self.hybrid.fleet().knowledge;
+        // An agent added since the last step has no knowledge of its own yet: it will start
+        // from the shared map, so that is what to check.
+        let known = if i < knowledge.agents() {
+            knowledge.view(i).state(self.world.dims().idx(g))
+        } else {
+            knowledge.shared().state().state(self.world.dims().idx(g))
+        };
+        if !self.is_simulated() && known == CellState::Blocked {
             return Err(SessionError::agent(
                 "goal",
                 id,

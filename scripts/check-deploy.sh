@@ -1,0 +1,52 @@
+#!/usr/bin/env bash
+# Checks the deployment files without a Docker engine:
+# 1. docker/docker-compose.yml through a real Compose parser (docker-compose 1.29's
+#    `config`, from PyPI into .tools/venv), and the service's port, volume, restart policy
+#    and healthcheck in what it resolved;
+# 2. docker/Dockerfile's build stage runs the same set-up and build commands as the
+#    README's run command (scripts/run.sh), and those commands produce every file the
+#    runtime stage copies.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+VENV=.tools/venv
+die() { echo "check-deploy: $*" >&2; exit 1; }
+if [ ! -x "$VENV/bin/docker-compose" ]; then
+  [ -x "$VENV/bin/pip" ] || python3 -m venv "$VENV" || die "python3 -m venv failed: install python3-venv"
+  # 1.29.2 pins PyYAML<6, which no longer builds; its parser runs on current versions.
+  "$VENV/bin/pip" install --quiet --no-deps "docker-compose==1.29.2" \
+    && "$VENV/bin/pip" install --quiet pyyaml jsonschema docopt texttable python-dotenv \
+      docker dockerpty distro websocket-client requests \
+    || die "cannot install docker-compose from PyPI (network?)"
+fi
+resolved=$("$VENV/bin/docker-compose" -f docker/docker-compose.yml config) \
+  || die "docker/docker-compose.yml is not a valid Compose file"
+"$VENV/bin/python" - "$resolved" <<'PY' || die "the compose file lacks something the service needs"
+import sys, yaml
+doc = yaml.safe_load(sys.argv[1])
+svc = doc["services"]["chs"]
+assert svc["build"]["dockerfile"] == "docker/Dockerfile", svc["build"]
+assert any(p["target"] == 8080 for p in svc["ports"]), svc["ports"]
+assert any(v.startswith("chs-data:/var/lib/chs") for v in svc["volumes"]), svc["volumes"]
+assert "chs-data" in doc["volumes"]
+assert svc["restart"] == "unless-stopped"
+assert svc["healthcheck"]["test"] == ["CMD", "chs", "healthcheck"]
+print("check-deploy: compose file valid (service chs, port 8080, volume chs-data, healthcheck)")
+PY
+# The build stage's commands, in order, must be the README's.
+build_cmds=$(awk '/^FROM .* AS build/{b=1;next} /^FROM /{b=0} b' docker/Dockerfile \
+  | tr '\n' ' ' | sed 's/\\ */ /g' | grep -o 'bash scripts/setup.sh\|cargo build --release --locked --bin chs' | tr '\n' ';')
+run_cmds=$(grep -o 'bash scripts/setup.sh\|cargo build --release --locked --bin chs' scripts/run.sh | tr '\n' ';')
+[ "$build_cmds" = "bash scripts/setup.sh;cargo build --release --locked --bin chs;" ] \
+  || die "the Dockerfile's build stage does not run setup.sh then the release build: $build_cmds"
+[ "$build_cmds" = "$run_cmds" ] || die "Dockerfile ($build_cmds) and scripts/run.sh ($run_cmds) differ"
+grep -q 'bash scripts/run.sh' README.md || die "the README does not show scripts/run.sh"
+grep -q 'HEALTHCHECK' docker/Dockerfile || die "the Dockerfile has no HEALTHCHECK"
+grep -q '^USER chs' docker/Dockerfile || die "the Dockerfile does not drop root"
+# Run those commands here and check that the runtime stage's sources exist.
+bash scripts/setup.sh >/dev/null
+cargo build --release --locked --bin chs --quiet
+for src in $(grep -o 'COPY --from=build /src/[^ ]*' docker/Dockerfile | sed 's|COPY --from=build /src/||'); do
+  [ -e "$src" ] || die "the runtime stage copies $src, which the build commands did not produce"
+done
+./target/release/chs healthcheck --help >/dev/null || die "the binary has no healthcheck command"
+echo "check-deploy: the Dockerfile's build commands are the README's and produce what it copies"

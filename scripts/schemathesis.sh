@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# Property-based API testing: schemathesis (PyPI) generates requests from the live server's
+# /openapi.json and checks that nothing answers 5xx and that every response matches the
+# document (status codes, content types, headers, bodies).
+#
+#   bash scripts/schemathesis.sh            # 40 examples per operation (what CI runs)
+#   EXAMPLES=500 bash scripts/schemathesis.sh
+#
+# Needs the debug binary (cargo build) and the ONNX Runtime library (scripts/setup.sh).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+EXAMPLES="${EXAMPLES:-40}"
+VENV=.tools/venv
+if [ ! -x "$VENV/bin/schemathesis" ]; then
+  python3 -m venv "$VENV" || { echo "error: python3 -m venv failed: install python3-venv" >&2; exit 1; }
+  "$VENV/bin/pip" install --quiet "schemathesis==4.32.5" \
+    || { echo "error: cannot install schemathesis from PyPI (network?)" >&2; exit 1; }
+fi
+LOG=$(mktemp)
+# Small limits keep the fuzzed sessions cheap; a demo session gives the stateful phase data.
+./target/debug/chs serve --port 0 --demo --max-sessions 32 --max-cells 4096 --max-agents 64 \
+  --log-level warn >"$LOG" 2>&1 &
+PID=$!
+trap 'kill $PID 2>/dev/null || true; rm -f "$LOG" "${CONF:-}"' EXIT
+for _ in $(seq 1 100); do
+  URL=$(grep -o 'listening on http://[0-9.:]*' "$LOG" | sed 's/listening on //' || true)
+  [ -n "$URL" ] && break
+  kill -0 $PID 2>/dev/null || { cat "$LOG" >&2; exit 1; }
+  sleep 0.1
+done
+[ -n "$URL" ] || { echo "error: the server did not start" >&2; cat "$LOG" >&2; exit 1; }
+# Path parameters point at the demo session and one of its agents, so that generated
+# steps, goals and fleet changes reach the session logic instead of a 404.
+ID=$(grep -o 'sessions/[0-9a-f-]*' "$LOG" | head -1 | sed 's|sessions/||')
+CONF=$(mktemp --suffix .toml)
+printf '[parameters]\n"path.id" = "%s"\n"path.agent" = "a3"\n' "$ID" >"$CONF"
+"$VENV/bin/schemathesis" --config-file "$CONF" run "$URL/openapi.json" \
+  --checks not_a_server_error,status_code_conformance,content_type_conformance,response_headers_conformance,response_schema_conformance \
+  --max-examples "$EXAMPLES" --workers 1 --seed 1 --suppress-health-check all
