@@ -12,3 +12,5 @@ cargo bench --no-run --quiet
 bash scripts/schemathesis.sh
 # The compose file through a real parser; the Dockerfile's build commands are the README's.
 bash scripts/check-deploy.sh
+# The viewer in a real headless Chromium: live, the step counter advances, agents move.
+bash scripts/viewer-test.sh

@@ -235,6 +235,9 @@
     el.shieldStep.textContent = String(S.shielded.size);
     el.shieldTotal.textContent = String(S.shieldBase + S.shieldExtra);
     document.body.dataset.step = String(S.step);
+    // Where every agent is, for tests that check that agents move.
+    document.body.dataset.positions = S.agents
+      .map(function (a) { return a.position.row + ',' + a.position.col; }).join(';');
     document.title = 'chs · step ' + S.step;
   }
 

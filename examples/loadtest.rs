@@ -1,0 +1,231 @@
+//! Service benchmark on loopback (what `docs/performance.md` reports):
+//!
+//! 1. HTTP step round trip of one external session with 128 robots (reports with
+//!    positions and windows, the engine's simulator standing in for the floor): p50 / p99.
+//! 2. The same session driven over one WebSocket: steps per second.
+//! 3. `--sessions` simulated sessions of `--agents` agents, each stepped by its own client
+//!    as fast as it answers: p50 / p99 step latency, steps per second, CPU use.
+//!
+//! ```sh
+//! cargo run --release --example loadtest -- --steps 300 --sessions 100 --agents 64 --seconds 20
+//! ```
+//! The server runs in this process on its own runtime; clients on another.
+
+use chs::grid::Action;
+use chs::maps::Instance;
+use chs::policy::onnx::{LoadOptions, PolicyModel};
+use chs::sim::{Env, FleetObs, SimConfig};
+use chs_api::limits::Limits;
+use futures_util::{SinkExt, StreamExt};
+use serde_json::{json, Value};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio_tungstenite::tungstenite::Message;
+
+struct Args {
+    steps: usize,
+    sessions: usize,
+    agents: usize,
+    seconds: u64,
+    fleet: usize,
+}
+
+fn args() -> Args {
+    let mut a = Args {
+        steps: 300,
+        sessions: 100,
+        agents: 64,
+        seconds: 20,
+        fleet: 128,
+    };
+    let v: Vec<String> = std::env::args().skip(1).collect();
+    for w in v.chunks(2) {
+        let n: usize = w.get(1).and_then(|x| x.parse().ok()).expect("a number after each flag");
+        match w[0].as_str() {
+            "--steps" => a.steps = n,
+            "--sessions" => a.sessions = n,
+            "--agents" => a.agents = n,
+            "--seconds" => a.seconds = n as u64,
+            "--fleet" => a.fleet = n,
+            f => panic!("unknown flag {f}"),
+        }
+    }
+    a
+}
+
+fn pct(v: &mut [f64], p: f64) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    if v.is_empty() {
+        return 0.0;
+    }
+    v[((v.len() as f64 - 1.0) * p).round() as usize]
+}
+
+fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let after = stat.rsplit(')').next().unwrap_or("");
+    let f: Vec<&str> = after.split_whitespace().collect();
+    let tick = 100.0;
+    let ut: f64 = f.get(11).and_then(|x| x.parse().ok()).unwrap_or(0.0);
+    let st: f64 = f.get(12).and_then(|x| x.parse().ok()).unwrap_or(0.0);
+    (ut + st) / tick
+}
+
+fn reports(env: &Env, ids: &[String], obs: &mut FleetObs) -> Vec<Value> {
+    env.observe(obs);
+    let side = obs.side();
+    (0..env.agents())
+        .map(|i| {
+            let w = obs.obstacle_window(i);
+            let rows: Vec<String> = (0..side)
+                .map(|r| (0..side).map(|c| if w[r * side + c] != 0 { '#' } else { '.' }).collect())
+                .collect();
+            let p = env.position(i);
+            json!({"id": ids[i], "position": {"row": p.row, "col": p.col}, "window": rows})
+        })
+        .collect()
+}
+
+fn apply(env: &mut Env, resp: &Value, ids: &[String]) {
+    let mut acts = vec![Action::Wait; ids.len()];
+    for a in resp["actions"].as_array().into_iter().flatten() {
+        let id = a["id"].as_str().unwrap_or("");
+        if let Some(k) = ids.iter().position(|i| i == id) {
+            acts[k] = Action::from_index(a["action"].as_u64().unwrap_or(0) as u8).unwrap_or(Action::Wait);
+        }
+    }
+    env.step(&acts);
+}
+
+/// A 64 x 64 floor at 20 % obstacles with `n` robots, lifelong goals.
+fn external_session(n: usize) -> (Instance, Value, Vec<String>) {
+    let inst = Instance::random(64, 0.2, n, 11).unwrap();
+    let ids: Vec<String> = (0..n).map(|i| format!("r{i}")).collect();
+    let agents: Vec<Value> = (0..n)
+        .map(|i| json!({"id": ids[i], "start": {"row": inst.starts[i].row, "col": inst.starts[i].col},
+            "goal": {"row": inst.goals[i].row, "col": inst.goals[i].col}}))
+        .collect();
+    let rows = vec![".".repeat(64); 64];
+    let body = json!({"map": {"kind": "rows", "rows": rows}, "agents": agents,
+        "config": {"on_target": "nothing"}});
+    (inst, body, ids)
+}
+
+fn main() {
+    let a = args();
+    let model = Arc::new(
+        PolicyModel::load(std::path::Path::new("models/epom.onnx"), &LoadOptions::default())
+            .expect("models/epom.onnx loads (run scripts/setup.sh)"),
+    );
+    let server_rt = tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap();
+    let limits = Limits { max_sessions: (a.sessions as u64 + 16).max(256), ..Limits::default() };
+    let registry = chs::session::registry::Registry::new(model, limits);
+    let state = chs::http::AppState::new(registry, Vec::new(), "models/epom.onnx".into());
+    let listener = server_rt.block_on(tokio::net::TcpListener::bind("127.0.0.1:0")).unwrap();
+    let addr = listener.local_addr().unwrap();
+    server_rt.spawn(chs::http::serve(listener, state, std::future::pending()));
+    let client_rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let base = format!("http://{addr}");
+    println!("machine: {} cores; server and clients in one process on loopback", std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+    client_rt.block_on(async move {
+        let c = reqwest::Client::new();
+        // 1. HTTP round trip, external session.
+        let (inst, body, ids) = external_session(a.fleet);
+        let r: Value = c.post(format!("{base}/v1/sessions")).json(&body).send().await.unwrap().json().await.unwrap();
+        let id = r["session"]["id"].as_str().unwrap().to_string();
+        let mut env = Env::new(&inst, SimConfig { on_target: chs::sim::OnTarget::Nothing, max_steps: u32::MAX, ..SimConfig::default() }).unwrap();
+        let mut obs = FleetObs::default();
+        let mut rtt = Vec::new();
+        let mut bytes = 0;
+        for seq in 1..=a.steps as u64 {
+            let req = json!({"seq": seq, "agents": reports(&env, &ids, &mut obs)});
+            let text = req.to_string();
+            bytes = text.len();
+            let t = Instant::now();
+            let resp: Value = c.post(format!("{base}/v1/sessions/{id}/step"))
+                .header("content-type", "application/json").body(text).send().await.unwrap().json().await.unwrap();
+            rtt.push(t.elapsed().as_secs_f64() * 1e3);
+            apply(&mut env, &resp, &ids);
+        }
+        let m: Value = c.get(format!("{base}/v1/sessions/{id}/metrics")).send().await.unwrap().json().await.unwrap();
+        println!(
+            "HTTP step round trip, {} robots, {} steps, request {} KB: p50 {:.2} ms, p99 {:.2} ms (planning inside: mean {:.2} ms, max {:.2} ms)",
+            a.fleet, a.steps, bytes / 1024, pct(&mut rtt.clone(), 0.5), pct(&mut rtt, 0.99),
+            m["step_ms_mean"].as_f64().unwrap_or(0.0), m["step_ms_max"].as_f64().unwrap_or(0.0)
+        );
+        // 2. WebSocket throughput, same kind of session.
+        let (inst, body, ids) = external_session(a.fleet);
+        let r: Value = c.post(format!("{base}/v1/sessions")).json(&body).send().await.unwrap().json().await.unwrap();
+        let id = r["session"]["id"].as_str().unwrap().to_string();
+        let mut env = Env::new(&inst, SimConfig { on_target: chs::sim::OnTarget::Nothing, max_steps: u32::MAX, ..SimConfig::default() }).unwrap();
+        let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/v1/sessions/{id}/ws")).await.unwrap();
+        ws.next().await; // hello
+        let t = Instant::now();
+        for seq in 1..=a.steps as u64 {
+            let req = json!({"type": "step", "seq": seq, "agents": reports(&env, &ids, &mut obs)});
+            ws.send(Message::Text(req.to_string().into())).await.unwrap();
+            loop {
+                let Some(Ok(Message::Text(t))) = ws.next().await else { panic!("socket closed") };
+                let v: Value = serde_json::from_str(&t).unwrap();
+                if v["type"] == "step_result" {
+                    apply(&mut env, &v["result"], &ids);
+                    break;
+                }
+                assert_ne!(v["type"], "error", "{v}");
+            }
+        }
+        let secs = t.elapsed().as_secs_f64();
+        println!("WebSocket, {} robots, one controller: {:.0} steps/s ({} steps in {:.2} s)", a.fleet, a.steps as f64 / secs, a.steps, secs);
+        // 3. Concurrent simulated sessions.
+        let mut ids = Vec::new();
+        for k in 0..a.sessions {
+            let r: Value = c.post(format!("{base}/v1/sessions")).json(&json!({
+                "world": "simulated",
+                "map": {"kind": "generate", "generator": "random", "width": 40, "height": 40, "density": 0.2, "seed": k},
+                "random_agents": {"count": a.agents, "seed": k},
+                "config": {"on_target": "restart", "max_steps": 0}
+            })).send().await.unwrap().json().await.unwrap();
+            ids.push(r["session"]["id"].as_str().unwrap().to_string());
+        }
+        let cpu0 = cpu_seconds();
+        let t0 = Instant::now();
+        let deadline = t0 + Duration::from_secs(a.seconds);
+        let mut tasks = Vec::new();
+        for id in ids {
+            let c = c.clone();
+            let base = base.clone();
+            tasks.push(tokio::spawn(async move {
+                let mut lat = Vec::new();
+                let mut errors = 0u64;
+                let mut seq = 0u64;
+                while Instant::now() < deadline {
+                    seq += 1;
+                    let t = Instant::now();
+                    match c.post(format!("{base}/v1/sessions/{id}/step")).json(&json!({"seq": seq})).send().await {
+                        Ok(r) if r.status().is_success() => { let _ = r.bytes().await; lat.push(t.elapsed().as_secs_f64() * 1e3) }
+                        _ => errors += 1,
+                    }
+                }
+                (lat, errors)
+            }));
+        }
+        let mut all = Vec::new();
+        let mut errors = 0;
+        for t in tasks {
+            let (l, e) = t.await.unwrap();
+            all.extend(l);
+            errors += e;
+        }
+        let wall = t0.elapsed().as_secs_f64();
+        let cpu = cpu_seconds() - cpu0;
+        let n = all.len();
+        println!(
+            "{} concurrent simulated sessions x {} agents, {:.0} s: {} steps ({:.0} steps/s), latency p50 {:.1} ms, p99 {:.1} ms, {} errors; CPU {:.0} % of one core (process, clients included)",
+            a.sessions, a.agents, wall, n, n as f64 / wall, pct(&mut all.clone(), 0.5), pct(&mut all, 0.99), errors, 100.0 * cpu / wall
+        );
+    });
+}
