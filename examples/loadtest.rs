@@ -40,7 +40,10 @@ fn args() -> Args {
     };
     let v: Vec<String> = std::env::args().skip(1).collect();
     for w in v.chunks(2) {
-        let n: usize = w.get(1).and_then(|x| x.parse().ok()).expect("a number after each flag");
+        let n: usize = w
+            .get(1)
+            .and_then(|x| x.parse().ok())
+            .expect("a number after each flag");
         match w[0].as_str() {
             "--steps" => a.steps = n,
             "--sessions" => a.sessions = n,
@@ -78,7 +81,11 @@ fn reports(env: &Env, ids: &[String], obs: &mut FleetObs) -> Vec<Value> {
         .map(|i| {
             let w = obs.obstacle_window(i);
             let rows: Vec<String> = (0..side)
-                .map(|r| (0..side).map(|c| if w[r * side + c] != 0 { '#' } else { '.' }).collect())
+                .map(|r| {
+                    (0..side)
+                        .map(|c| if w[r * side + c] != 0 { '#' } else { '.' })
+                        .collect()
+                })
                 .collect();
             let p = env.position(i);
             json!({"id": ids[i], "position": {"row": p.row, "col": p.col}, "window": rows})
@@ -91,7 +98,8 @@ fn apply(env: &mut Env, resp: &Value, ids: &[String]) {
     for a in resp["actions"].as_array().into_iter().flatten() {
         let id = a["id"].as_str().unwrap_or("");
         if let Some(k) = ids.iter().position(|i| i == id) {
-            acts[k] = Action::from_index(a["action"].as_u64().unwrap_or(0) as u8).unwrap_or(Action::Wait);
+            acts[k] =
+                Action::from_index(a["action"].as_u64().unwrap_or(0) as u8).unwrap_or(Action::Wait);
         }
     }
     env.step(&acts);
@@ -102,8 +110,10 @@ fn external_session(n: usize) -> (Instance, Value, Vec<String>) {
     let inst = Instance::random(64, 0.2, n, 11).unwrap();
     let ids: Vec<String> = (0..n).map(|i| format!("r{i}")).collect();
     let agents: Vec<Value> = (0..n)
-        .map(|i| json!({"id": ids[i], "start": {"row": inst.starts[i].row, "col": inst.starts[i].col},
-            "goal": {"row": inst.goals[i].row, "col": inst.goals[i].col}}))
+        .map(|i| {
+            json!({"id": ids[i], "start": {"row": inst.starts[i].row, "col": inst.starts[i].col},
+            "goal": {"row": inst.goals[i].row, "col": inst.goals[i].col}})
+        })
         .collect();
     let rows = vec![".".repeat(64); 64];
     let body = json!({"map": {"kind": "rows", "rows": rows}, "agents": agents,
@@ -114,14 +124,25 @@ fn external_session(n: usize) -> (Instance, Value, Vec<String>) {
 fn main() {
     let a = args();
     let model = Arc::new(
-        PolicyModel::load(std::path::Path::new("models/epom.onnx"), &LoadOptions::default())
-            .expect("models/epom.onnx loads (run scripts/setup.sh)"),
+        PolicyModel::load(
+            std::path::Path::new("models/epom.onnx"),
+            &LoadOptions::default(),
+        )
+        .expect("models/epom.onnx loads (run scripts/setup.sh)"),
     );
-    let server_rt = tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap();
-    let limits = Limits { max_sessions: (a.sessions as u64 + 16).max(256), ..Limits::default() };
+    let server_rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let limits = Limits {
+        max_sessions: (a.sessions as u64 + 16).max(256),
+        ..Limits::default()
+    };
     let registry = chs::session::registry::Registry::new(model, limits);
     let state = chs::http::AppState::new(registry, Vec::new(), "models/epom.onnx".into());
-    let listener = server_rt.block_on(tokio::net::TcpListener::bind("127.0.0.1:0")).unwrap();
+    let listener = server_rt
+        .block_on(tokio::net::TcpListener::bind("127.0.0.1:0"))
+        .unwrap();
     let addr = listener.local_addr().unwrap();
     server_rt.spawn(chs::http::serve(listener, state, std::future::pending()));
     let client_rt = tokio::runtime::Builder::new_multi_thread()
@@ -130,7 +151,12 @@ fn main() {
         .build()
         .unwrap();
     let base = format!("http://{addr}");
-    println!("machine: {} cores; server and clients in one process on loopback", std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+    println!(
+        "machine: {} cores; server and clients in one process on loopback",
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+    );
     client_rt.block_on(async move {
         let c = reqwest::Client::new();
         // 1. HTTP round trip, external session.

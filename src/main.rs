@@ -90,6 +90,8 @@ struct ServeArgs {
     max_cells: u64,
     #[arg(long, env = "CHS_MAX_AGENTS", default_value_t = Limits::default().max_agents)]
     max_agents: u64,
+    #[arg(long, env = "CHS_MAX_AGENT_CELLS", default_value_t = Limits::default().max_agent_cells)]
+    max_agent_cells: u64,
     #[arg(long, env = "CHS_MAX_SESSIONS", default_value_t = Limits::default().max_sessions)]
     max_sessions: u64,
     #[arg(long, env = "CHS_MAX_CONCURRENCY", default_value_t = Limits::default().max_concurrency)]
@@ -98,6 +100,8 @@ struct ServeArgs {
     request_timeout_ms: u64,
     #[arg(long, env = "CHS_WS_BUFFER", default_value_t = Limits::default().ws_buffer)]
     ws_buffer: u64,
+    #[arg(long, env = "CHS_HEADER_TIMEOUT_MS", default_value_t = Limits::default().header_timeout_ms)]
+    header_timeout_ms: u64,
 }
 
 #[derive(Args)]
@@ -619,10 +623,12 @@ fn run_serve(a: ServeArgs) -> Result<(), String> {
         max_body_bytes: a.max_body_bytes,
         max_cells: a.max_cells,
         max_agents: a.max_agents,
+        max_agent_cells: a.max_agent_cells,
         max_sessions: a.max_sessions,
         max_concurrency: a.max_concurrency,
         request_timeout_ms: a.request_timeout_ms,
         ws_buffer: a.ws_buffer,
+        header_timeout_ms: a.header_timeout_ms,
     };
     for (name, v) in [
         ("--max-body-bytes", limits.max_body_bytes),
@@ -632,6 +638,8 @@ fn run_serve(a: ServeArgs) -> Result<(), String> {
         ("--max-concurrency", limits.max_concurrency),
         ("--request-timeout-ms", limits.request_timeout_ms),
         ("--ws-buffer", limits.ws_buffer),
+        ("--max-agent-cells", limits.max_agent_cells),
+        ("--header-timeout-ms", limits.header_timeout_ms),
     ] {
         if v == 0 {
             return Err(format!("{name} must be positive"));

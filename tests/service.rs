@@ -864,3 +864,90 @@ fn cells_helper_matches_engine() {
     assert_eq!(w[0].as_str().unwrap().as_bytes()[1] == b'#', up_blocked);
     let _ = grid_rows(&inst.grid);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn slow_clients_are_disconnected() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let s = Server::with(
+        Limits {
+            header_timeout_ms: 300,
+            ..Limits::default()
+        },
+        Vec::new(),
+    )
+    .await;
+    let mut c = tokio::net::TcpStream::connect(s.addr).await.unwrap();
+    // Half a request line, then nothing.
+    c.write_all(b"GET /healthz HT").await.unwrap();
+    let mut buf = Vec::new();
+    let t = std::time::Instant::now();
+    let read =
+        tokio::time::timeout(std::time::Duration::from_secs(5), c.read_to_end(&mut buf)).await;
+    assert!(
+        read.is_ok(),
+        "the server kept a slow client's connection open"
+    );
+    assert!(t.elapsed() < std::time::Duration::from_secs(3));
+    let text = String::from_utf8_lossy(&buf);
+    assert!(buf.is_empty() || text.starts_with("HTTP/1.1 408"), "{text}");
+    // The server still serves everyone else.
+    let (st, _) = s.get("/healthz").await;
+    assert_eq!(st, 200);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn agent_cells_are_bounded() {
+    let s = Server::with(
+        Limits {
+            max_agent_cells: 48 * 10,
+            ..Limits::default()
+        },
+        Vec::new(),
+    )
+    .await;
+    let (st, p) = s
+        .post(
+            "/v1/sessions",
+            &json!({"world": "simulated", "map": rows_map(), "random_agents": {"count": 11}}),
+        )
+        .await;
+    assert_eq!(
+        (st, p["type"].as_str()),
+        (422, Some("urn:chs:limit")),
+        "{p}"
+    );
+    let id = s
+        .create(json!({"world": "simulated", "map": rows_map(), "random_agents": {"count": 10}}))
+        .await;
+    let (st, p) = s
+        .post(
+            &format!("/v1/sessions/{id}/agents"),
+            &json!({"agents": [{"id": "x", "start": {"row": 0, "col": 0}, "goal": {"row": 5, "col": 5}}]}),
+        )
+        .await;
+    assert_eq!(st, 422, "{p}");
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shutdown_finishes_the_step_in_flight() {
+    let s = Server::start().await;
+    let id = s
+        .create(json!({"world": "simulated",
+            "map": {"kind": "generate", "generator": "random", "width": 96, "height": 96, "density": 0.2, "seed": 9},
+            "random_agents": {"count": 512, "seed": 9}}))
+        .await;
+    let url = s.url(&format!("/v1/sessions/{id}/step"));
+    let c = s.client.clone();
+    let inflight = tokio::spawn(async move { c.post(url).json(&json!({"seq": 1})).send().await });
+    tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    s.stop().await;
+    let r = inflight
+        .await
+        .unwrap()
+        .expect("the in-flight step was answered");
+    assert_eq!(r.status(), 200);
+    let v: Value = r.json().await.unwrap();
+    assert_eq!(v["seq"], 1);
+}

@@ -14,6 +14,9 @@ pub struct Limits {
     pub max_cells: u64,
     /// Agents per session (`--max-agents`).
     pub max_agents: u64,
+    /// Agents times cells per session (`--max-agent-cells`): each agent keeps its own view
+    /// of the map, so this bounds a session's memory (2^26: about 32 MiB of views).
+    pub max_agent_cells: u64,
     /// Sessions per server (`--max-sessions`).
     pub max_sessions: u64,
     /// Requests handled at once; more wait (`--max-concurrency`).
@@ -22,6 +25,9 @@ pub struct Limits {
     pub request_timeout_ms: u64,
     /// Events buffered per WebSocket viewer before it is told it lagged.
     pub ws_buffer: u64,
+    /// A client that has not sent a request's headers within this is disconnected
+    /// (`--header-timeout-ms`): slow clients cannot hold connections open.
+    pub header_timeout_ms: u64,
 }
 
 impl Default for Limits {
@@ -30,10 +36,12 @@ impl Default for Limits {
             max_body_bytes: 4 << 20,
             max_cells: 1 << 20,
             max_agents: 2048,
+            max_agent_cells: 1 << 26,
             max_sessions: 256,
             max_concurrency: 512,
             request_timeout_ms: 30_000,
             ws_buffer: 256,
+            header_timeout_ms: 10_000,
         }
     }
 }

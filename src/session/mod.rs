@@ -117,6 +117,7 @@ pub struct Session {
     interval_ms: u64,
     counters: Counters,
     max_agents: usize,
+    max_agent_cells: u64,
     obs: FleetObs,
     actions: Vec<Action>,
 }
@@ -407,6 +408,18 @@ impl Session {
                 ),
             });
         }
+        let cells = grid.len() as u64;
+        if total.max(1) * cells > limits.max_agent_cells {
+            return Err(SessionError::Limit {
+                field: "agents".into(),
+                detail: format!(
+                    "{total} agents on {cells} cells is {} agent-cells; this server allows at \
+                     most {} per session (each agent keeps its own view of the map)",
+                    total.max(1) * cells,
+                    limits.max_agent_cells
+                ),
+            });
+        }
         let mut index = HashMap::new();
         let mut taken = HashMap::new();
         let mut specs = Vec::new();
@@ -611,6 +624,7 @@ impl Session {
             running,
             counters: Counters::default(),
             max_agents: limits.max_agents as usize,
+            max_agent_cells: limits.max_agent_cells,
             obs: FleetObs::default(),
             actions: Vec::new(),
         })
@@ -1211,6 +1225,18 @@ impl Session {
 
     /// Adds agents (all or none).
     pub fn add_agents(&mut self, req: api::AddAgents) -> Result<api::ChangeAck> {
+        let cells = self.world.dims().len() as u64;
+        let slots = (self.ids.len() + req.agents.len()) as u64;
+        if slots * cells > self.max_agent_cells {
+            return Err(SessionError::Limit {
+                field: "agents".into(),
+                detail: format!(
+                    "{slots} agent slots on {cells} cells exceed this server's {} agent-cells \
+                     per session",
+                    self.max_agent_cells
+                ),
+            });
+        }
         if self.live_agents() + req.agents.len() > self.max_agents {
             return Err(SessionError::Limit {
                 field: "agents".into(),
