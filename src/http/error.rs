@@ -180,9 +180,9 @@ fn integral_floats(v: &mut serde_json::Value) {
     match v {
         Value::Number(n) if n.is_f64() => {
             if let Some(f) = n.as_f64() {
-                if f.fract() == 0.0 && f >= 0.0 && f < 1.8e19 {
+                if f.fract() == 0.0 && (0.0..1.8e19).contains(&f) {
                     *v = Value::from(f as u64);
-                } else if f.fract() == 0.0 && f < 0.0 && f > -9.2e18 {
+                } else if f.fract() == 0.0 && (-9.2e18..0.0).contains(&f) {
                     *v = Value::from(f as i64);
                 }
             }
