@@ -24,6 +24,7 @@ ENV ORT_DYLIB_PATH=/usr/local/lib/chs/libonnxruntime.so.1.32.0 \
     CHS_MODEL=/usr/local/share/chs/epom.onnx \
     CHS_BIND=0.0.0.0 \
     CHS_PORT=8080 \
+    CHS_DATA_DIR=/var/lib/chs \
     CHS_LOG=info \
     CHS_LOG_JSON=true
 USER chs

@@ -18,7 +18,7 @@ fi
 "$VENV/bin/python" -c "import websocket" 2>/dev/null \
   || "$VENV/bin/pip" install --quiet websocket-client || die "cannot install websocket-client"
 LOG=$(mktemp)
-./target/debug/chs serve --port 0 --log-level warn >"$LOG" 2>&1 &
+./target/debug/chs serve --port 0 --ephemeral --log-level warn >"$LOG" 2>&1 &
 PID=$!
 trap 'kill $PID 2>/dev/null || true; rm -f "$LOG"' EXIT
 for _ in $(seq 1 100); do

@@ -125,7 +125,7 @@ pub trait Passability {
 }
 
 /// Flat-index geometry shared by every grid-shaped structure.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Dims {
     pub width: u32,
     pub height: u32,
@@ -219,7 +219,7 @@ impl IntoIterator for Neighbors {
 pub const UNREACHABLE: u32 = u32::MAX;
 
 /// The true map: a rectangle of free and blocked cells.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Grid {
     dims: Dims,
     blocked: Vec<bool>,

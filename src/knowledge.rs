@@ -36,7 +36,7 @@ pub enum Learned {
 
 /// Partial knowledge of a map at two bits per cell. Unknown cells read as free for
 /// planning (the optimistic assumption of D* Lite).
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Knowledge {
     dims: Dims,
     known: Vec<u64>,
@@ -131,7 +131,7 @@ pub struct Delta {
 }
 
 /// One agent's contribution to the shared map in one share round.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Batch {
     /// Sending agent, or `None` for a report that did not come from an agent's sensor
     /// (an operator's map change), which every agent hears.
@@ -146,7 +146,7 @@ pub struct Batch {
 
 /// The versioned shared exploration map: its current state and the log of every delta
 /// fused into it. The version is the number of deltas in the log.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct SharedMap {
     state: Knowledge,
     log: Vec<Delta>,
@@ -252,7 +252,7 @@ pub struct Traffic {
 
 /// The knowledge side of a fleet: one grid memory per agent, one planning view per agent,
 /// the shared map, and the changed cells each agent's planner has yet to consume.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct FleetKnowledge {
     cfg: ShareConfig,
     dims: Dims,

@@ -67,9 +67,21 @@ struct ServeArgs {
     /// ONNX Runtime intra-op threads per inference (sessions already run in parallel).
     #[arg(long, env = "CHS_ORT_THREADS", default_value_t = 1)]
     ort_threads: usize,
-    /// Create a simulated demo session at start (lifelong, stepping by itself).
+    /// Create a simulated demo session at start (lifelong, stepping by itself), unless one
+    /// was recovered from the data directory.
     #[arg(long, env = "CHS_DEMO")]
     demo: bool,
+    /// Where sessions are stored (an embedded redb database, `chs.redb`); every accepted
+    /// change is committed there before it is acknowledged, and recovered at start.
+    #[arg(long, env = "CHS_DATA_DIR", default_value = "data")]
+    data_dir: PathBuf,
+    /// Keep sessions in memory only (nothing survives a restart).
+    #[arg(long, env = "CHS_EPHEMERAL")]
+    ephemeral: bool,
+    /// Start even when some stored sessions cannot be recovered (they are reported and
+    /// left in the store untouched); without it such a store stops the start-up.
+    #[arg(long, env = "CHS_SKIP_BROKEN")]
+    skip_broken: bool,
     /// Accepted bearer tokens, comma separated (none: authentication off). Never logged.
     #[arg(
         long = "token",
@@ -659,8 +671,44 @@ fn run_serve(a: ServeArgs) -> Result<(), String> {
         .enable_all()
         .build()
         .map_err(|e| format!("cannot start the async runtime: {e}"))?;
+    let model = std::sync::Arc::new(model);
+    let registry = if a.ephemeral {
+        tracing::warn!("--ephemeral: sessions are kept in memory only");
+        chs::session::registry::Registry::new(model, limits)
+    } else {
+        let store = chs::session::store::Store::open(&a.data_dir).map_err(|e| e.to_string())?;
+        let r = chs::session::registry::Registry::with_store(model, limits, store);
+        let t = std::time::Instant::now();
+        // Recovery needs the runtime (simulated sessions restart their clocks).
+        let report = rt.block_on(async { r.recover() })?;
+        for (id, why) in &report.broken {
+            tracing::error!(session = %id, reason = %why, "stored session cannot be recovered");
+        }
+        if !report.broken.is_empty() && !a.skip_broken {
+            let list: Vec<String> = report
+                .broken
+                .iter()
+                .map(|(id, why)| format!("  session {id}: {why}"))
+                .collect();
+            return Err(format!(
+                "{} stored session(s) in {} cannot be recovered:\n{}\nfix or move the data \
+                 directory, or start with --skip-broken to serve the others (the broken ones \
+                 stay in the store)",
+                report.broken.len(),
+                a.data_dir.display(),
+                list.join("\n")
+            ));
+        }
+        tracing::info!(
+            sessions = report.sessions,
+            replayed = report.replayed,
+            ms = t.elapsed().as_millis() as u64,
+            dir = %a.data_dir.display(),
+            "sessions recovered"
+        );
+        r
+    };
     rt.block_on(async move {
-        let registry = chs::session::registry::Registry::new(std::sync::Arc::new(model), limits);
         let state = chs::http::AppState::new(registry.clone(), a.tokens.clone(), model_name);
         let listener = tokio::net::TcpListener::bind((a.bind.as_str(), a.port))
             .await
@@ -677,8 +725,8 @@ fn run_serve(a: ServeArgs) -> Result<(), String> {
             "chs {} listening on http://{host}",
             env!("CARGO_PKG_VERSION")
         );
-        if a.demo {
-            let owner = a.tokens.first().cloned();
+        if a.demo && registry.is_empty() {
+            let owner = a.tokens.first().map(|t| chs::session::store::owner_key(t));
             let reg = registry.clone();
             let h =
                 tokio::task::spawn_blocking(move || reg.create(chs::http::demo_session(), owner))
@@ -691,6 +739,11 @@ fn run_serve(a: ServeArgs) -> Result<(), String> {
                 "?token=<your token>".into()
             };
             println!("demo session: http://{host}/sessions/{}{token}", h.id);
+        } else if !registry.is_empty() {
+            println!(
+                "{} session(s) recovered; viewer: http://{host}/",
+                registry.len()
+            );
         }
         println!("API: http://{host}/openapi.json   health: http://{host}/healthz");
         use std::io::Write;

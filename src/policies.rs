@@ -181,6 +181,13 @@ impl DStarFleet {
         }
     }
 
+    /// Replaces the knowledge (a durable session restored from a snapshot); plans are
+    /// rebuilt from it at the next step.
+    pub fn set_knowledge(&mut self, knowledge: FleetKnowledge) {
+        self.planners = (0..knowledge.agents()).map(|_| None).collect();
+        self.knowledge = knowledge;
+    }
+
     /// Frees agent `i`'s planner (it arrived or left).
     pub fn retire(&mut self, i: usize) {
         if let Some(p) = self.planners[i].take() {

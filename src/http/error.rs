@@ -67,6 +67,14 @@ impl From<SessionError> for ApiError {
             SessionError::Conflict { detail } => ApiError::Conflict(detail),
             SessionError::NotFound { detail } => ApiError::NotFound(detail),
             SessionError::Internal(d) => ApiError::Internal(d),
+            SessionError::Unavailable(d) => {
+                tracing::error!(detail = %d, "storage failed");
+                ApiError::Unavailable(
+                    "the change could not be stored and was not acknowledged; the session \
+                     refuses changes until the server restarts"
+                        .into(),
+                )
+            }
         }
     }
 }

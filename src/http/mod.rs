@@ -69,23 +69,31 @@ impl AppState {
             .ok_or_else(|| ApiError::no_session(id))
     }
 
-    /// Runs `f` on the locked session in a blocking thread (sessions step in parallel; the
-    /// async runtime never waits on a lock or on planning).
-    async fn with_session<T, F>(&self, h: Arc<Handle>, f: F) -> Result<T, ApiError>
+    /// Runs `f` on the session's handle in a blocking thread (sessions step in parallel;
+    /// the async runtime never waits on a lock, on planning or on the store).
+    async fn on_handle<T, F>(&self, h: Arc<Handle>, f: F) -> Result<T, ApiError>
     where
         T: Send + 'static,
-        F: FnOnce(&mut Session) -> Result<T, SessionError> + Send + 'static,
+        F: FnOnce(&Handle) -> Result<T, SessionError> + Send + 'static,
     {
         let id = h.id;
         tokio::task::spawn_blocking(move || {
             if h.is_closed() {
                 return Err(ApiError::no_session(&h.id.to_string()));
             }
-            let mut s = h.lock()?;
-            f(&mut s).map_err(ApiError::from)
+            f(&h).map_err(ApiError::from)
         })
         .await
         .map_err(|e| ApiError::Internal(format!("session {id}: task failed: {e}")))?
+    }
+
+    /// Reads the session in a blocking thread.
+    async fn read<T, F>(&self, h: Arc<Handle>, f: F) -> Result<T, ApiError>
+    where
+        T: Send + 'static,
+        F: FnOnce(&Session) -> T + Send + 'static,
+    {
+        self.on_handle(h, move |h| h.read(f)).await
     }
 
     /// One step of a session, with the server's step metrics. The flag is false when the
@@ -97,19 +105,14 @@ impl AppState {
     ) -> Result<(Arc<api::StepResponse>, bool), ApiError> {
         let metrics = self.metrics.clone();
         let registry = self.registry.clone();
-        self.with_session(h, move |s| {
-            let (before_ms, before_seq) = (s.inference_ms(), s.seq());
-            let t = Instant::now();
-            let r = match req {
-                Some(req) => s.step(req),
-                None => s.tick(),
-            }?;
-            let fresh = s.seq() != before_seq;
+        self.on_handle(h, move |h| {
+            let (r, fresh, cost) = h.step(req)?;
             if fresh {
-                metrics.step_seconds.observe(t.elapsed().as_secs_f64());
+                metrics.step_seconds.observe(cost.seconds);
                 registry.steps.fetch_add(1, Ordering::Relaxed);
-                let us = ((s.inference_ms() - before_ms) * 1e3).max(0.0) as u64;
-                metrics.inference_us.fetch_add(us, Ordering::Relaxed);
+                metrics
+                    .inference_us
+                    .fetch_add((cost.inference_ms * 1e3) as u64, Ordering::Relaxed);
             }
             Ok((r, fresh))
         })
@@ -117,8 +120,9 @@ impl AppState {
     }
 }
 
-/// The caller's bearer token (`None` when authentication is off). With tokens configured,
-/// a request without a valid one is refused with 401 before any handler runs.
+/// The caller: the key (SHA-256) of its bearer token, `None` when authentication is off.
+/// With tokens configured, a request without a valid one is refused with 401 before any
+/// handler runs. Tokens themselves are never logged or stored.
 pub struct Caller(pub Option<String>);
 
 impl FromRequestParts<AppState> for Caller {
@@ -142,7 +146,9 @@ impl FromRequestParts<AppState> for Caller {
             .and_then(|h| h.strip_prefix("Bearer ").map(|t| t.trim().to_string()))
             .or(query);
         match token {
-            Some(t) if state.tokens.iter().any(|k| constant_time_eq(k, &t)) => Ok(Caller(Some(t))),
+            Some(t) if state.tokens.iter().any(|k| constant_time_eq(k, &t)) => {
+                Ok(Caller(Some(crate::session::store::owner_key(&t))))
+            }
             _ => Err(ApiError::Unauthorized),
         }
     }

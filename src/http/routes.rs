@@ -122,7 +122,7 @@ pub async fn create_session(
     let registry = s.registry.clone();
     let state = tokio::task::spawn_blocking(move || {
         let h = registry.create(req, c.0)?;
-        let st = h.lock()?.state();
+        let st = h.read(|s| s.state())?;
         Ok::<_, ApiError>(st)
     })
     .await
@@ -169,7 +169,7 @@ pub async fn list_sessions(
         .collect();
     let sessions = tokio::task::spawn_blocking(move || {
         page.iter()
-            .filter_map(|h| h.lock().ok().map(|s| s.summary()))
+            .filter_map(|h| h.read(|s| s.summary()).ok())
             .collect::<Vec<_>>()
     })
     .await
@@ -192,7 +192,7 @@ pub async fn get_session(
     Path(id): Path<String>,
 ) -> Result<Json<api::SessionState>, ApiError> {
     let h = s.session(&id, &c)?;
-    Ok(Json(s.with_session(h, |s| Ok(s.state())).await?))
+    Ok(Json(s.read(h, |s| s.state()).await?))
 }
 
 /// Deletes a session; its WebSocket subscribers get `session_closed`.
@@ -210,7 +210,7 @@ pub async fn delete_session(
     let removed = tokio::task::spawn_blocking(move || registry.remove(uuid, owner.as_deref()))
         .await
         .map_err(|e| ApiError::Internal(format!("delete task failed: {e}")))?;
-    match removed {
+    match removed? {
         Some(_) => {
             tracing::info!(session = %id, "session deleted");
             Ok(StatusCode::NO_CONTENT)
@@ -247,7 +247,7 @@ pub async fn add_agents(
     ApiJson(req): ApiJson<api::AddAgents>,
 ) -> Result<Json<api::ChangeAck>, ApiError> {
     let h = s.session(&id, &c)?;
-    Ok(Json(s.with_session(h, move |s| s.add_agents(req)).await?))
+    Ok(Json(s.on_handle(h, move |h| h.add_agents(req)).await?))
 }
 
 /// Removes an agent.
@@ -261,9 +261,7 @@ pub async fn remove_agent(
     Path((id, agent)): Path<(String, String)>,
 ) -> Result<Json<api::ChangeAck>, ApiError> {
     let h = s.session(&id, &c)?;
-    Ok(Json(
-        s.with_session(h, move |s| s.remove_agent(&agent)).await?,
-    ))
+    Ok(Json(s.on_handle(h, move |h| h.remove_agent(&agent)).await?))
 }
 
 /// Gives an agent a new goal (lifelong operation); a finished agent becomes active again.
@@ -280,7 +278,7 @@ pub async fn set_goal(
 ) -> Result<Json<api::ChangeAck>, ApiError> {
     let h = s.session(&id, &c)?;
     Ok(Json(
-        s.with_session(h, move |s| s.set_goal(&agent, req.goal))
+        s.on_handle(h, move |h| h.set_goal(&agent, req.goal))
             .await?,
     ))
 }
@@ -297,7 +295,7 @@ pub async fn update_cells(
     ApiJson(req): ApiJson<api::CellUpdates>,
 ) -> Result<Json<api::ChangeAck>, ApiError> {
     let h = s.session(&id, &c)?;
-    Ok(Json(s.with_session(h, move |s| s.update_cells(req)).await?))
+    Ok(Json(s.on_handle(h, move |h| h.update_cells(req)).await?))
 }
 
 /// Runs or pauses a simulated world.
@@ -312,7 +310,7 @@ pub async fn set_clock(
     ApiJson(req): ApiJson<api::Clock>,
 ) -> Result<Json<api::Clock>, ApiError> {
     let h = s.session(&id, &c)?;
-    Ok(Json(s.with_session(h, move |s| s.set_clock(req)).await?))
+    Ok(Json(s.on_handle(h, move |h| h.set_clock(req)).await?))
 }
 
 /// The shared map: a snapshot, or the deltas after `since`.
@@ -332,11 +330,13 @@ pub async fn get_map(
     })?;
     let h = s.session(&id, &c)?;
     Ok(Json(
-        s.with_session(h, move |s| {
-            Ok(match q.since {
-                Some(v) => api::MapView::Deltas(s.deltas_since(v)?),
-                None => api::MapView::Snapshot(s.snapshot()),
-            })
+        s.on_handle(h, move |h| {
+            h.read(|s| {
+                Ok(match q.since {
+                    Some(v) => api::MapView::Deltas(s.deltas_since(v)?),
+                    None => api::MapView::Snapshot(s.snapshot()),
+                })
+            })?
         })
         .await?,
     ))
@@ -352,7 +352,7 @@ pub async fn session_metrics(
     Path(id): Path<String>,
 ) -> Result<Json<api::SessionMetrics>, ApiError> {
     let h = s.session(&id, &c)?;
-    Ok(Json(s.with_session(h, |s| Ok(s.metrics())).await?))
+    Ok(Json(s.read(h, |s| s.metrics()).await?))
 }
 
 pub async fn not_found(uri: Uri) -> ApiError {

@@ -67,11 +67,9 @@ async fn run(socket: WebSocket, state: AppState, h: Arc<Handle>) {
     state.metrics.ws_connections.fetch_add(1, Ordering::Relaxed);
     let (mut sink, mut stream) = socket.split();
     let hello = state
-        .with_session(h.clone(), |s| {
-            Ok(api::ServerMessage::Hello {
-                session: s.summary(),
-                protocol: api::PROTOCOL_VERSION,
-            })
+        .read(h.clone(), |s| api::ServerMessage::Hello {
+            session: s.summary(),
+            protocol: api::PROTOCOL_VERSION,
         })
         .await;
     let ok = match hello {
@@ -163,7 +161,7 @@ async fn handle(
             Some(Out::Send(Arc::new(api::ServerMessage::Pong { nonce })))
         }
         api::ClientMessage::Clock(c) => {
-            match state.with_session(h.clone(), move |s| s.set_clock(c)).await {
+            match state.on_handle(h.clone(), move |h| h.set_clock(c)).await {
                 Ok(c) if !subscribed => {
                     Some(Out::Send(Arc::new(api::ServerMessage::ClockChanged {
                         running: c.running,
@@ -189,7 +187,7 @@ async fn step(
         Ok((r, _)) => {
             let seq = r.seq;
             let held = state
-                .with_session(h.clone(), move |s| Ok(s.result_for(seq)))
+                .read(h.clone(), move |s| s.result_for(seq))
                 .await
                 .ok()
                 .flatten();
@@ -232,7 +230,7 @@ async fn send_loop(
                 None => break,
                 Some(Out::Send(m)) => m,
                 Some(Out::Subscribe(since)) => {
-                    let r = state.with_session(h.clone(), move |s| Ok(s.subscribe_from(since))).await;
+                    let r = state.read(h.clone(), move |s| s.subscribe_from(since)).await;
                     match r {
                         Ok((rx, backlog)) => {
                             events = Some(rx);
@@ -251,7 +249,7 @@ async fn send_loop(
                     }
                 }
                 Some(Out::Resync) => {
-                    match state.with_session(h.clone(), |s| Ok(s.snapshot_message())).await {
+                    match state.read(h.clone(), |s| s.snapshot_message()).await {
                         Ok(m) => Arc::new(m),
                         Err(e) => Arc::new(api::ServerMessage::Error { problem: e.problem() }),
                     }

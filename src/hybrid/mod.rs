@@ -137,6 +137,15 @@ pub struct HybridStats {
     pub steps: u64,
 }
 
+/// What a durable session stores of its controller (see [`Hybrid::state`]).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct HybridState {
+    pub knowledge: crate::knowledge::FleetKnowledge,
+    pub history: Vec<VecDeque<Cell>>,
+    pub stats: HybridStats,
+    pub decisions: Vec<Decision>,
+}
+
 /// The hybrid controller for one fleet.
 pub struct Hybrid {
     cfg: HybridConfig,
@@ -193,6 +202,63 @@ impl Hybrid {
     /// every agent hears them; plans repair at the next step.
     pub fn report_cells(&mut self, step: u32, cells: &[crate::knowledge::Delta]) {
         self.fleet.knowledge.report(step, cells);
+    }
+
+    /// Advances knowledge, loop history and counters by one step whose actions were
+    /// decided earlier (a durable session replaying its log): no planning, no inference.
+    /// The replayed agents' recurrent policy state starts afresh.
+    pub fn replay(&mut self, obs: &FleetObs, decisions: Vec<Decision>) {
+        let n = obs.len();
+        self.fleet.observe(obs);
+        while self.history.len() < n {
+            self.history.push(VecDeque::new());
+        }
+        for i in 0..n {
+            if !obs.active[i] {
+                self.fleet.retire(i);
+                self.brain.reset(i);
+                self.history[i].clear();
+                continue;
+            }
+            let h = &mut self.history[i];
+            h.push_front(obs.positions[i]);
+            h.truncate(self.cfg.loop_lag + 1);
+        }
+        for d in &decisions {
+            match d.reason {
+                Reason::Dstar => self.stats.dstar += 1,
+                Reason::Crowded => self.stats.crowded += 1,
+                Reason::Loop => self.stats.looped += 1,
+                Reason::NoPath => self.stats.no_path += 1,
+            }
+            if d.shielded {
+                self.stats.shield_interventions += 1;
+            }
+        }
+        self.stats.steps += 1;
+        self.decisions = decisions;
+    }
+
+    /// The controller's durable state: knowledge, loop history, counters, last decisions.
+    /// Plans and the policy's recurrent state are not part of it: they are rebuilt.
+    pub fn state(&self) -> HybridState {
+        HybridState {
+            knowledge: self.fleet.knowledge.clone(),
+            history: self.history.clone(),
+            stats: self.stats,
+            decisions: self.decisions.clone(),
+        }
+    }
+
+    /// Puts back a [`Hybrid::state`].
+    pub fn restore(&mut self, st: HybridState) {
+        self.fleet.set_knowledge(st.knowledge);
+        self.history = st.history;
+        self.stats = st.stats;
+        self.decisions = st.decisions;
+        for i in 0..self.history.len() {
+            self.brain.reset(i);
+        }
     }
 
     /// Forgets agent `i`'s plan, recurrent state and history (new goal, removal).

@@ -13,6 +13,7 @@
 mod world;
 
 pub mod registry;
+pub mod store;
 
 use crate::grid::{Action, Cell, Grid};
 use crate::hybrid::{Decision, Hybrid, HybridConfig, Reason as HReason};
@@ -59,6 +60,10 @@ pub enum SessionError {
     /// The engine failed (500); the detail is logged, never sent.
     #[error("{0}")]
     Internal(String),
+    /// The change was applied but could not be stored, so it is not acknowledged (503);
+    /// the session refuses further changes until a restart recovers it from the store.
+    #[error("{0}")]
+    Unavailable(String),
 }
 
 impl SessionError {
@@ -88,20 +93,39 @@ struct LastStep {
 }
 
 /// Running counters behind `GET .../metrics`.
-#[derive(Default, Clone, Copy)]
+#[derive(Default, Clone, Copy, serde::Serialize, serde::Deserialize)]
 struct Counters {
     arrivals: u64,
     step_ms_sum: f64,
     step_ms_max: f64,
 }
 
+/// A session's durable state (see [`Session::snapshot`]).
+#[derive(serde::Serialize, serde::Deserialize)]
+pub struct SessionSnapshot {
+    world: WorldState,
+    hybrid: crate::hybrid::HybridState,
+    ids: Vec<String>,
+    last: Option<(u64, api::StepRequest, api::StepResponse)>,
+    decisions: Vec<Option<Decision>>,
+    counters: Counters,
+    running: bool,
+    interval_ms: u64,
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+enum WorldState {
+    Simulated(Box<crate::sim::EnvState>),
+    External(External),
+}
+
 /// One session: its world, its hybrid controller and everything it has promised.
 pub struct Session {
     pub id: Uuid,
-    /// The token that created it (authentication); `None` when auth is off.
+    /// The key of the token that created it (authentication); `None` when auth is off.
     pub owner: Option<String>,
     name: Option<String>,
-    created_at: u64,
+    pub created_at: u64,
     config: api::SessionConfig,
     world: World,
     hybrid: Hybrid,
@@ -120,6 +144,9 @@ pub struct Session {
     max_agent_cells: u64,
     obs: FleetObs,
     actions: Vec<Action>,
+    /// Log entries stored for this session, and how many the last snapshot covers.
+    pub logged: u64,
+    pub snapshot_at: u64,
 }
 
 fn to_cell(p: api::Pos) -> Cell {
@@ -382,6 +409,18 @@ impl Session {
         limits: &Limits,
         owner: Option<String>,
     ) -> Result<Session> {
+        Session::create_as(req, model, limits, owner, Uuid::new_v4(), now_secs())
+    }
+
+    /// [`Session::create`] with a given id and creation time (recovery).
+    pub fn create_as(
+        req: api::CreateSession,
+        model: Arc<PolicyModel>,
+        limits: &Limits,
+        owner: Option<String>,
+        id: Uuid,
+        created_at: u64,
+    ) -> Result<Session> {
         if let Some(n) = &req.name {
             if n.chars().count() > 100 {
                 return Err(SessionError::field(
@@ -607,10 +646,10 @@ impl Session {
         let (events, _) = broadcast::channel(limits.ws_buffer.max(1) as usize);
         let running = simulated && cfg.step_interval_ms.is_some();
         Ok(Session {
-            id: Uuid::new_v4(),
+            id,
             owner,
             name: req.name.clone(),
-            created_at: now_secs(),
+            created_at,
             interval_ms: cfg.step_interval_ms.unwrap_or(DEFAULT_INTERVAL_MS),
             config: req.config.clone(),
             world,
@@ -627,7 +666,64 @@ impl Session {
             max_agent_cells: limits.max_agent_cells,
             obs: FleetObs::default(),
             actions: Vec::new(),
+            logged: 0,
+            snapshot_at: 0,
         })
+    }
+
+    /// The session's durable state: world, knowledge, agents, the last acknowledged step,
+    /// counters and clock. Plans, the policy's recurrent state and the replay buffer of
+    /// WebSocket clients are not part of it.
+    pub fn snapshot_state(&self) -> SessionSnapshot {
+        SessionSnapshot {
+            world: match &self.world {
+                World::Simulated(e) => WorldState::Simulated(Box::new(e.state())),
+                World::External(x) => WorldState::External(x.clone()),
+            },
+            hybrid: self.hybrid.state(),
+            ids: self.ids.clone(),
+            last: self
+                .last
+                .as_ref()
+                .map(|l| (l.seq, l.request.clone(), (*l.response).clone())),
+            decisions: self.decisions.clone(),
+            counters: self.counters,
+            running: self.running,
+            interval_ms: self.interval_ms,
+        }
+    }
+
+    /// Puts back a [`Session::snapshot_state`] into a session created from the same
+    /// request.
+    pub fn restore(&mut self, snap: SessionSnapshot) -> Result<()> {
+        let n = snap.ids.len();
+        self.world = match snap.world {
+            WorldState::Simulated(st) => World::Simulated(Box::new(
+                Env::from_state(*st).map_err(SessionError::Internal)?,
+            )),
+            WorldState::External(x) => World::External(x),
+        };
+        if self.world.agents() != n || snap.decisions.len() != n {
+            return Err(SessionError::Internal(
+                "the snapshot's agents do not match its world".into(),
+            ));
+        }
+        self.hybrid.restore(snap.hybrid);
+        self.index = (0..n)
+            .filter(|&i| !self.world.is_removed(i))
+            .map(|i| (snap.ids[i].clone(), i))
+            .collect();
+        self.ids = snap.ids;
+        self.last = snap.last.map(|(seq, request, response)| LastStep {
+            seq,
+            request,
+            response: Arc::new(response),
+        });
+        self.decisions = snap.decisions;
+        self.counters = snap.counters;
+        self.running = snap.running;
+        self.interval_ms = snap.interval_ms;
+        Ok(())
     }
 
     /// A receiver of this session's events.
@@ -915,6 +1011,43 @@ impl Session {
 
     /// One controller step (see [`api::StepRequest`]).
     pub fn step(&mut self, req: api::StepRequest) -> Result<Arc<api::StepResponse>> {
+        self.step_inner(req, None)
+    }
+
+    /// Replays a logged step: the same validation and world update, but the acknowledged
+    /// actions instead of planning. Fails when the outcome differs from the logged response
+    /// (a log that does not belong to this session).
+    pub fn replay_step(
+        &mut self,
+        req: api::StepRequest,
+        actions: &[u8],
+        response: api::StepResponse,
+    ) -> Result<Arc<api::StepResponse>> {
+        let got = self.step_inner(req, Some((actions, &response)))?;
+        if *got != response {
+            return Err(SessionError::Internal(format!(
+                "replaying seq {} gave another outcome than the logged one",
+                response.seq
+            )));
+        }
+        Ok(got)
+    }
+
+    /// The request of the last accepted step.
+    pub fn last_request(&self) -> Option<&api::StepRequest> {
+        self.last.as_ref().map(|l| &l.request)
+    }
+
+    /// The joint action of the last step, POGEMA indices (what the log records).
+    pub fn last_actions(&self) -> Vec<u8> {
+        self.actions.iter().map(|a| a.index()).collect()
+    }
+
+    fn step_inner(
+        &mut self,
+        req: api::StepRequest,
+        recorded: Option<(&[u8], &api::StepResponse)>,
+    ) -> Result<Arc<api::StepResponse>> {
         if let Some(last) = &self.last {
             if req.seq == last.seq {
                 if req == last.request {
@@ -1058,10 +1191,53 @@ impl Session {
             World::External(x) => x.observe(&mut self.obs),
         }
         let mut actions = std::mem::take(&mut self.actions);
-        self.hybrid
-            .step(&self.obs, &mut actions)
-            .map_err(SessionError::Internal)?;
-        let decided: Vec<Decision> = self.hybrid.decisions().to_vec();
+        let decided: Vec<Decision> = match recorded {
+            None => {
+                self.hybrid
+                    .step(&self.obs, &mut actions)
+                    .map_err(SessionError::Internal)?;
+                self.hybrid.decisions().to_vec()
+            }
+            Some((logged, response)) => {
+                if logged.len() != self.obs.len() {
+                    return Err(SessionError::Internal(format!(
+                        "logged seq {} has {} actions for {} agents",
+                        req.seq,
+                        logged.len(),
+                        self.obs.len()
+                    )));
+                }
+                actions.clear();
+                for &a in logged {
+                    actions.push(Action::from_index(a).ok_or_else(|| {
+                        SessionError::Internal(format!("logged action index {a}"))
+                    })?);
+                }
+                let mut d: Vec<Decision> = actions
+                    .iter()
+                    .map(|&action| Decision {
+                        action,
+                        reason: HReason::Dstar,
+                        shielded: false,
+                    })
+                    .collect();
+                for a in &response.actions {
+                    if let Some(&i) = self.index.get(&a.id) {
+                        if let Some(x) = d.get_mut(i) {
+                            x.reason = match a.reason {
+                                api::Reason::Dstar => HReason::Dstar,
+                                api::Reason::Crowded => HReason::Crowded,
+                                api::Reason::Loop => HReason::Loop,
+                                api::Reason::NoPath => HReason::NoPath,
+                            };
+                            x.shielded = a.shielded;
+                        }
+                    }
+                }
+                self.hybrid.replay(&self.obs, d.clone());
+                d
+            }
+        };
         let step_before = self.world.step_count();
         let mut new_goals = Vec::new();
         match &mut self.world {

@@ -1,10 +1,16 @@
-//! All sessions of one server, and the clocks of the simulated ones.
+//! All sessions of one server, their durability, and the clocks of the simulated ones.
 //!
 //! Each session sits behind its own `std::sync::Mutex`, locked only inside blocking tasks
 //! (`spawn_blocking`) and never across an `.await`, so sessions step in parallel on every
 //! core and planning never stalls the async runtime. The map of sessions is behind a
 //! `RwLock` held only to look up, insert or remove.
+//!
+//! Every change goes through a [`Handle`] method, which applies it to the session and,
+//! with a store, logs it (committed) before it returns: what a caller has been told is
+//! stored. The log order is the order of application, because both happen under the
+//! session's lock.
 
+use super::store::{Entry, Record, Store, SNAPSHOT_EVERY};
 use super::{Session, SessionError};
 use crate::policy::onnx::PolicyModel;
 use chs_api as api;
@@ -15,6 +21,8 @@ use std::sync::{Arc, Mutex, MutexGuard, RwLock, Weak};
 use std::time::Duration;
 use uuid::Uuid;
 
+type Result<T> = std::result::Result<T, SessionError>;
+
 /// One session and what the server keeps beside it.
 pub struct Handle {
     pub id: Uuid,
@@ -23,19 +31,167 @@ pub struct Handle {
     pub serial: u64,
     session: Mutex<Session>,
     closed: AtomicBool,
+    store: Option<Arc<Store>>,
+    /// A change could not be stored: the session refuses further changes.
+    failed: AtomicBool,
 }
 
 impl Handle {
     /// Locks the session. A panic while it was held (a bug) poisons it: the session is then
     /// unusable, which the caller reports as an internal error.
-    pub fn lock(&self) -> Result<MutexGuard<'_, Session>, SessionError> {
+    fn lock(&self) -> Result<MutexGuard<'_, Session>> {
         self.session
             .lock()
             .map_err(|_| SessionError::Internal(format!("session {} is poisoned", self.id)))
     }
+
     pub fn is_closed(&self) -> bool {
         self.closed.load(Ordering::Acquire)
     }
+
+    /// Reads the session.
+    pub fn read<T>(&self, f: impl FnOnce(&Session) -> T) -> Result<T> {
+        Ok(f(&*self.lock()?))
+    }
+
+    fn writable(&self) -> Result<MutexGuard<'_, Session>> {
+        if self.failed.load(Ordering::Acquire) {
+            return Err(SessionError::Unavailable(format!(
+                "session {}: an earlier change could not be stored",
+                self.id
+            )));
+        }
+        self.lock()
+    }
+
+    /// Stores an applied change (and now and then a snapshot) before it is acknowledged.
+    fn log(&self, s: &mut Session, e: Entry) -> Result<()> {
+        let Some(store) = &self.store else {
+            return Ok(());
+        };
+        let stored = store.append(self.id, s.logged, &e).and_then(|_| {
+            s.logged += 1;
+            if s.logged - s.snapshot_at >= SNAPSHOT_EVERY {
+                let state = bincode::serialize(&s.snapshot_state())
+                    .map_err(|e| super::store::StoreError(format!("encode snapshot: {e}")))?;
+                store.snapshot(self.id, s.logged, &state)?;
+                s.snapshot_at = s.logged;
+            }
+            Ok(())
+        });
+        stored.map_err(|e| {
+            self.failed.store(true, Ordering::Release);
+            SessionError::Unavailable(format!("session {}: {e}", self.id))
+        })
+    }
+
+    /// One step (`None`: a simulated world's next step). The flag is false when the answer
+    /// was a retry's (nothing was stepped or stored).
+    pub fn step(
+        &self,
+        req: Option<api::StepRequest>,
+    ) -> Result<(Arc<api::StepResponse>, bool, StepCost)> {
+        let mut s = self.writable()?;
+        self.step_locked(&mut s, req)
+    }
+
+    /// The clock's step: only while the clock runs (checked under the same lock).
+    pub fn clock_tick(&self) -> Result<Option<StepCost>> {
+        let mut s = self.writable()?;
+        if !s.running() || self.is_closed() {
+            return Ok(None);
+        }
+        self.step_locked(&mut s, None)
+            .map(|(_, fresh, cost)| fresh.then_some(cost))
+    }
+
+    fn step_locked(
+        &self,
+        s: &mut Session,
+        req: Option<api::StepRequest>,
+    ) -> Result<(Arc<api::StepResponse>, bool, StepCost)> {
+        let (before_seq, before_ms) = (s.seq(), s.inference_ms());
+        let t = std::time::Instant::now();
+        let r = match req {
+            Some(req) => s.step(req),
+            None => s.tick(),
+        }?;
+        let fresh = s.seq() != before_seq;
+        let cost = StepCost {
+            seconds: t.elapsed().as_secs_f64(),
+            inference_ms: (s.inference_ms() - before_ms).max(0.0),
+        };
+        if fresh {
+            let request = s
+                .last_request()
+                .cloned()
+                .ok_or_else(|| SessionError::Internal("a fresh step without its request".into()))?;
+            let actions = s.last_actions();
+            self.log(
+                s,
+                Entry::Step {
+                    request,
+                    actions,
+                    response: (*r).clone(),
+                },
+            )?;
+        }
+        Ok((r, fresh, cost))
+    }
+
+    pub fn add_agents(&self, req: api::AddAgents) -> Result<api::ChangeAck> {
+        let mut s = self.writable()?;
+        let ack = s.add_agents(req.clone())?;
+        self.log(&mut s, Entry::AddAgents(req))?;
+        Ok(ack)
+    }
+
+    pub fn remove_agent(&self, agent: &str) -> Result<api::ChangeAck> {
+        let mut s = self.writable()?;
+        let ack = s.remove_agent(agent)?;
+        self.log(
+            &mut s,
+            Entry::RemoveAgent {
+                agent: agent.to_string(),
+            },
+        )?;
+        Ok(ack)
+    }
+
+    pub fn set_goal(&self, agent: &str, goal: api::Pos) -> Result<api::ChangeAck> {
+        let mut s = self.writable()?;
+        let ack = s.set_goal(agent, goal)?;
+        self.log(
+            &mut s,
+            Entry::SetGoal {
+                agent: agent.to_string(),
+                goal,
+            },
+        )?;
+        Ok(ack)
+    }
+
+    pub fn update_cells(&self, req: api::CellUpdates) -> Result<api::ChangeAck> {
+        let mut s = self.writable()?;
+        let ack = s.update_cells(req.clone())?;
+        self.log(&mut s, Entry::Cells(req))?;
+        Ok(ack)
+    }
+
+    pub fn set_clock(&self, c: api::Clock) -> Result<api::Clock> {
+        let mut s = self.writable()?;
+        let out = s.set_clock(c)?;
+        self.log(&mut s, Entry::Clock(c))?;
+        Ok(out)
+    }
+}
+
+/// What one step cost, for the server's metrics.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StepCost {
+    /// Wall time with the session locked (planning and storing excluded: planning only).
+    pub seconds: f64,
+    pub inference_ms: f64,
 }
 
 /// Why the registry refused to create a session.
@@ -47,6 +203,17 @@ pub enum CreateError {
     Session(#[from] SessionError),
 }
 
+/// What recovery found.
+#[derive(Debug, Default)]
+pub struct Recovery {
+    pub sessions: usize,
+    /// Log entries replayed (after the snapshots).
+    pub replayed: u64,
+    /// Sessions that could not be recovered: `(session id, why)`. Their data stays in the
+    /// store untouched.
+    pub broken: Vec<(String, String)>,
+}
+
 /// The server's sessions.
 pub struct Registry {
     sessions: RwLock<HashMap<Uuid, Arc<Handle>>>,
@@ -55,16 +222,28 @@ pub struct Registry {
     pub model: Arc<PolicyModel>,
     /// Steps taken by all sessions (for `/metrics`).
     pub steps: AtomicU64,
+    store: Option<Arc<Store>>,
 }
 
 impl Registry {
+    /// Sessions in memory only.
     pub fn new(model: Arc<PolicyModel>, limits: Limits) -> Arc<Registry> {
+        Registry::build(model, limits, None)
+    }
+
+    /// Durable sessions in `store`; call [`Registry::recover`] before serving.
+    pub fn with_store(model: Arc<PolicyModel>, limits: Limits, store: Store) -> Arc<Registry> {
+        Registry::build(model, limits, Some(Arc::new(store)))
+    }
+
+    fn build(model: Arc<PolicyModel>, limits: Limits, store: Option<Arc<Store>>) -> Arc<Self> {
         Arc::new(Registry {
             sessions: RwLock::new(HashMap::new()),
             serial: AtomicU64::new(0),
             limits,
             model,
             steps: AtomicU64::new(0),
+            store,
         })
     }
 
@@ -74,46 +253,136 @@ impl Registry {
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
+    pub fn is_durable(&self) -> bool {
+        self.store.is_some()
+    }
 
-    /// Builds a session (CPU work: call from a blocking task) and registers it; starts its
-    /// clock when it is simulated. Needs a tokio runtime for the clock.
-    pub fn create(
-        self: &Arc<Self>,
-        req: api::CreateSession,
-        owner: Option<String>,
-    ) -> Result<Arc<Handle>, CreateError> {
-        if self.len() as u64 >= self.limits.max_sessions {
-            return Err(CreateError::Full(self.limits.max_sessions));
-        }
-        let session = Session::create(req, self.model.clone(), &self.limits, owner.clone())?;
+    fn insert(self: &Arc<Self>, session: Session, serial: u64) -> Arc<Handle> {
         let simulated = session.is_simulated();
         let handle = Arc::new(Handle {
             id: session.id,
-            owner,
-            serial: self.serial.fetch_add(1, Ordering::Relaxed),
+            owner: session.owner.clone(),
+            serial,
             session: Mutex::new(session),
             closed: AtomicBool::new(false),
+            store: self.store.clone(),
+            failed: AtomicBool::new(false),
         });
-        {
-            let mut map = self
-                .sessions
-                .write()
-                .map_err(|_| SessionError::Internal("session registry poisoned".into()))?;
-            if map.len() as u64 >= self.limits.max_sessions {
-                return Err(CreateError::Full(self.limits.max_sessions));
-            }
-            map.insert(handle.id, handle.clone());
+        if let Ok(mut m) = self.sessions.write() {
+            m.insert(handle.id, handle.clone());
         }
         if simulated {
             if let Ok(rt) = tokio::runtime::Handle::try_current() {
                 rt.spawn(clock(Arc::downgrade(&handle), Arc::downgrade(self)));
             }
         }
-        Ok(handle)
+        handle
     }
 
-    /// The session `id` if the caller may see it (`owner` is the caller's token when auth
-    /// is on). Another tenant's session reads as absent.
+    /// Builds a session (CPU work: call from a blocking task), stores it, registers it and
+    /// starts its clock when it is simulated (needs a tokio runtime for that).
+    pub fn create(
+        self: &Arc<Self>,
+        req: api::CreateSession,
+        owner: Option<String>,
+    ) -> std::result::Result<Arc<Handle>, CreateError> {
+        if self.len() as u64 >= self.limits.max_sessions {
+            return Err(CreateError::Full(self.limits.max_sessions));
+        }
+        let session =
+            Session::create(req.clone(), self.model.clone(), &self.limits, owner.clone())?;
+        let serial = self.serial.fetch_add(1, Ordering::Relaxed);
+        if let Some(store) = &self.store {
+            store
+                .create(&Record {
+                    id: session.id,
+                    owner,
+                    created_at: session.created_at,
+                    serial,
+                    create: req,
+                })
+                .map_err(|e| SessionError::Unavailable(e.to_string()))?;
+        }
+        Ok(self.insert(session, serial))
+    }
+
+    /// Rebuilds every stored session: snapshot, then the log after it. A session that
+    /// cannot be rebuilt is reported (by id, with the reason) and left in the store.
+    pub fn recover(self: &Arc<Self>) -> std::result::Result<Recovery, String> {
+        let Some(store) = &self.store else {
+            return Ok(Recovery::default());
+        };
+        let mut report = Recovery::default();
+        let mut max_serial = 0;
+        for st in store.load().map_err(|e| e.to_string())? {
+            match self.rebuild(&st) {
+                Ok((session, serial, replayed)) => {
+                    max_serial = max_serial.max(serial + 1);
+                    report.sessions += 1;
+                    report.replayed += replayed;
+                    self.insert(session, serial);
+                }
+                Err(why) => report.broken.push((st.key.clone(), why)),
+            }
+        }
+        self.serial.fetch_max(max_serial, Ordering::Relaxed);
+        Ok(report)
+    }
+
+    fn rebuild(
+        &self,
+        st: &super::store::Stored,
+    ) -> std::result::Result<(Session, u64, u64), String> {
+        let rec = st.record.as_ref().map_err(|e| e.clone())?;
+        let mut s = Session::create_as(
+            rec.create.clone(),
+            self.model.clone(),
+            &self.limits,
+            rec.owner.clone(),
+            rec.id,
+            rec.created_at,
+        )
+        .map_err(|e| format!("its creation request no longer builds: {e}"))?;
+        let mut next = 0;
+        if let Some((upto, bytes)) = &st.snapshot {
+            let snap: super::SessionSnapshot = bincode::deserialize(bytes)
+                .map_err(|e| format!("its snapshot does not decode: {e}"))?;
+            s.restore(snap)
+                .map_err(|e| format!("its snapshot does not restore: {e}"))?;
+            next = *upto;
+        }
+        s.snapshot_at = next;
+        let mut replayed = 0;
+        for (n, e) in &st.entries {
+            if *n < next {
+                continue;
+            }
+            if *n != next {
+                return Err(format!("log entry {next} is missing (found {n})"));
+            }
+            let e = e.as_ref().map_err(|e| e.clone())?;
+            let r = match e.clone() {
+                Entry::Step {
+                    request,
+                    actions,
+                    response,
+                } => s.replay_step(request, &actions, response).map(|_| ()),
+                Entry::AddAgents(a) => s.add_agents(a).map(|_| ()),
+                Entry::RemoveAgent { agent } => s.remove_agent(&agent).map(|_| ()),
+                Entry::SetGoal { agent, goal } => s.set_goal(&agent, goal).map(|_| ()),
+                Entry::Cells(c) => s.update_cells(c).map(|_| ()),
+                Entry::Clock(c) => s.set_clock(c).map(|_| ()),
+            };
+            r.map_err(|err| format!("log entry {n} does not replay: {err}"))?;
+            next += 1;
+            replayed += 1;
+        }
+        s.logged = next;
+        Ok((s, rec.serial, replayed))
+    }
+
+    /// The session `id` if the caller may see it (`owner` is the caller's token key when
+    /// auth is on). Another tenant's session reads as absent.
     pub fn get(&self, id: Uuid, owner: Option<&str>) -> Option<Arc<Handle>> {
         let h = self.sessions.read().ok()?.get(&id).cloned()?;
         (h.owner.as_deref() == owner).then_some(h)
@@ -133,15 +402,24 @@ impl Registry {
         v
     }
 
-    /// Removes a session; subscribers are told and its clock stops.
-    pub fn remove(&self, id: Uuid, owner: Option<&str>) -> Option<Arc<Handle>> {
-        self.get(id, owner)?;
-        let h = self.sessions.write().ok()?.remove(&id)?;
+    /// Removes a session (from the store too); subscribers are told and its clock stops.
+    pub fn remove(&self, id: Uuid, owner: Option<&str>) -> Result<Option<Arc<Handle>>> {
+        if self.get(id, owner).is_none() {
+            return Ok(None);
+        }
+        if let Some(store) = &self.store {
+            store
+                .delete(id)
+                .map_err(|e| SessionError::Unavailable(e.to_string()))?;
+        }
+        let Some(h) = self.sessions.write().ok().and_then(|mut m| m.remove(&id)) else {
+            return Ok(None);
+        };
         h.closed.store(true, Ordering::Release);
         if let Ok(s) = h.lock() {
             s.close();
         }
-        Some(h)
+        Ok(Some(h))
     }
 }
 
@@ -167,26 +445,19 @@ async fn clock(handle: Weak<Handle>, registry: Weak<Registry>) {
         tokio::time::sleep(Duration::from_millis(wait)).await;
         let Some(h) = handle.upgrade() else { return };
         let reg = registry.clone();
-        let stepped = tokio::task::spawn_blocking(move || {
-            let Ok(mut s) = h.lock() else { return false };
-            if !s.running() || h.is_closed() {
-                return false;
+        let stepped = tokio::task::spawn_blocking(move || match h.clock_tick() {
+            Ok(Some(_)) => {
+                if let Some(r) = reg.upgrade() {
+                    r.steps.fetch_add(1, Ordering::Relaxed);
+                }
             }
-            match s.tick() {
-                Ok(_) => {
-                    if let Some(r) = reg.upgrade() {
-                        r.steps.fetch_add(1, Ordering::Relaxed);
-                    }
-                    true
-                }
-                Err(e) => {
-                    tracing::warn!(session = %h.id, error = %e, "clock step refused; clock paused");
-                    let _ = s.set_clock(api::Clock {
-                        running: false,
-                        interval_ms: None,
-                    });
-                    false
-                }
+            Ok(None) => {}
+            Err(e) => {
+                tracing::warn!(session = %h.id, error = %e, "clock step refused; clock paused");
+                let _ = h.set_clock(api::Clock {
+                    running: false,
+                    interval_ms: None,
+                });
             }
         })
         .await;

@@ -10,7 +10,7 @@ use crate::sim::{agent_windows, Env, FleetObs};
 /// The map given at creation is the prior: its blocked cells are known to every agent
 /// from the start. Positions are the last reported ones; an agent that is not reported in a
 /// step is taken to stand still.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct External {
     pub grid: Grid,
     pub radius: u32,

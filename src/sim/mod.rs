@@ -148,6 +148,95 @@ pub struct Env {
     claims: Vec<u32>,
 }
 
+/// Everything of an [`Env`] that is not scratch space: what a durable session stores.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct EnvState {
+    cfg: SimConfig,
+    grid: Grid,
+    pos: Vec<u32>,
+    goals: Vec<u32>,
+    active: Vec<bool>,
+    removed: Vec<bool>,
+    arrival: Vec<Option<u32>>,
+    step: u32,
+    events: Vec<DynamicEvent>,
+    next_event: usize,
+    deferred: Vec<DynamicEvent>,
+    rng: ChaCha8Rng,
+    m: EpisodeMetrics,
+}
+
+impl Env {
+    /// The world's state, without scratch space.
+    pub fn state(&self) -> EnvState {
+        EnvState {
+            cfg: self.cfg.clone(),
+            grid: self.grid.clone(),
+            pos: self.pos.clone(),
+            goals: self.goals.clone(),
+            active: self.active.clone(),
+            removed: self.removed.clone(),
+            arrival: self.arrival.clone(),
+            step: self.step,
+            events: self.events.clone(),
+            next_event: self.next_event,
+            deferred: self.deferred.clone(),
+            rng: self.rng.clone(),
+            m: self.m.clone(),
+        }
+    }
+
+    /// The world again from [`Env::state`]; refuses a state that does not hold together.
+    pub fn from_state(st: EnvState) -> Result<Env, String> {
+        let n = st.pos.len();
+        let cells = st.grid.len();
+        if [
+            st.goals.len(),
+            st.active.len(),
+            st.removed.len(),
+            st.arrival.len(),
+        ]
+        .iter()
+        .any(|&l| l != n)
+            || st.pos.iter().chain(&st.goals).any(|&c| c as usize >= cells)
+        {
+            return Err("inconsistent world state".into());
+        }
+        let mut occ = vec![NONE; cells];
+        for i in 0..n {
+            if st.active[i] {
+                if occ[st.pos[i] as usize] != NONE {
+                    return Err("two active agents share a cell".into());
+                }
+                occ[st.pos[i] as usize] = i as u32;
+            }
+        }
+        Ok(Env {
+            resolver: Resolver::new(cells),
+            want: st.pos.clone(),
+            out: st.pos.clone(),
+            active_ids: Vec::with_capacity(n),
+            labels: Vec::new(),
+            labels_stale: true,
+            claims: vec![0; cells],
+            occ,
+            cfg: st.cfg,
+            grid: st.grid,
+            pos: st.pos,
+            goals: st.goals,
+            active: st.active,
+            removed: st.removed,
+            arrival: st.arrival,
+            step: st.step,
+            events: st.events,
+            next_event: st.next_event,
+            deferred: st.deferred,
+            rng: st.rng,
+            m: st.m,
+        })
+    }
+}
+
 const NONE: u32 = u32::MAX;
 
 impl Env {

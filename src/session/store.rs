@@ -1,0 +1,222 @@
+//! Durable sessions: an embedded, crash-safe store (redb) under the data directory.
+//!
+//! Each session is its creation request, then a log of every accepted change (steps with
+//! the joint action that was acknowledged, fleet and map changes, clock changes), and now
+//! and then a snapshot of its state that replaces the log before it (compaction). Every
+//! change is committed (fsync) before its response goes out. Recovery loads the snapshot
+//! and replays the log after it with the logged actions, so the world, the shared map,
+//! the agents and goals come back exactly as acknowledged; plans are rebuilt at the next
+//! step and the policy's recurrent state starts afresh (it is not stored).
+
+use chs_api as api;
+use redb::{Database, ReadableTable, TableDefinition};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use uuid::Uuid;
+
+const SESSIONS: TableDefinition<&str, &[u8]> = TableDefinition::new("sessions");
+const LOG: TableDefinition<(&str, u64), &[u8]> = TableDefinition::new("log");
+const SNAPSHOTS: TableDefinition<&str, &[u8]> = TableDefinition::new("snapshots");
+
+/// A snapshot is taken every this many log entries.
+pub const SNAPSHOT_EVERY: u64 = 256;
+
+/// A store that cannot be read or written.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct StoreError(pub String);
+
+fn err(what: &str) -> impl Fn(&dyn std::fmt::Display) -> StoreError + '_ {
+    move |e| StoreError(format!("{what}: {e}"))
+}
+
+/// How a session was created (kept for as long as the session lives).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Record {
+    pub id: Uuid,
+    /// SHA-256 of the creating token (tokens themselves are never stored).
+    pub owner: Option<String>,
+    pub created_at: u64,
+    pub serial: u64,
+    pub create: api::CreateSession,
+}
+
+/// One accepted change.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "op", rename_all = "snake_case")]
+pub enum Entry {
+    Step {
+        request: api::StepRequest,
+        /// The joint action acknowledged, POGEMA indices, one per agent slot.
+        actions: Vec<u8>,
+        response: api::StepResponse,
+    },
+    AddAgents(api::AddAgents),
+    RemoveAgent {
+        agent: String,
+    },
+    SetGoal {
+        agent: String,
+        goal: api::Pos,
+    },
+    Cells(api::CellUpdates),
+    Clock(api::Clock),
+}
+
+/// What the store holds of one session; the parts that failed to decode say why.
+pub struct Stored {
+    pub key: String,
+    pub record: Result<Record, String>,
+    /// `(entries it covers, state)`.
+    pub snapshot: Option<(u64, Vec<u8>)>,
+    pub entries: Vec<(u64, Result<Entry, String>)>,
+}
+
+/// The embedded store.
+pub struct Store {
+    db: Database,
+    path: PathBuf,
+}
+
+impl Store {
+    /// Opens (or creates) `dir/chs.redb`.
+    pub fn open(dir: &Path) -> Result<Store, StoreError> {
+        std::fs::create_dir_all(dir).map_err(|e| {
+            StoreError(format!(
+                "cannot create the data directory {}: {e}",
+                dir.display()
+            ))
+        })?;
+        let path = dir.join("chs.redb");
+        let db = Database::create(&path)
+            .map_err(|e| StoreError(format!("cannot open the store {}: {e}", path.display())))?;
+        let tx = db.begin_write().map_err(|e| err("store")(&e))?;
+        {
+            tx.open_table(SESSIONS).map_err(|e| err("store")(&e))?;
+            tx.open_table(LOG).map_err(|e| err("store")(&e))?;
+            tx.open_table(SNAPSHOTS).map_err(|e| err("store")(&e))?;
+        }
+        tx.commit().map_err(|e| err("store")(&e))?;
+        Ok(Store { db, path })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Records a new session.
+    pub fn create(&self, rec: &Record) -> Result<(), StoreError> {
+        let key = rec.id.to_string();
+        let bytes = serde_json::to_vec(rec).map_err(|e| err("encode")(&e))?;
+        let tx = self.db.begin_write().map_err(|e| err("store")(&e))?;
+        {
+            let mut t = tx.open_table(SESSIONS).map_err(|e| err("store")(&e))?;
+            t.insert(key.as_str(), bytes.as_slice())
+                .map_err(|e| err("store")(&e))?;
+        }
+        tx.commit().map_err(|e| err("commit")(&e))
+    }
+
+    /// Appends entry number `n` of session `id` (durable when this returns).
+    pub fn append(&self, id: Uuid, n: u64, e: &Entry) -> Result<(), StoreError> {
+        let key = id.to_string();
+        let bytes = serde_json::to_vec(e).map_err(|e| err("encode")(&e))?;
+        let tx = self.db.begin_write().map_err(|e| err("store")(&e))?;
+        {
+            let mut t = tx.open_table(LOG).map_err(|e| err("store")(&e))?;
+            t.insert((key.as_str(), n), bytes.as_slice())
+                .map_err(|e| err("store")(&e))?;
+        }
+        tx.commit().map_err(|e| err("commit")(&e))
+    }
+
+    /// Stores a snapshot covering the first `upto` entries and drops those entries.
+    pub fn snapshot(&self, id: Uuid, upto: u64, state: &[u8]) -> Result<(), StoreError> {
+        let key = id.to_string();
+        let mut value = upto.to_le_bytes().to_vec();
+        value.extend_from_slice(state);
+        let tx = self.db.begin_write().map_err(|e| err("store")(&e))?;
+        {
+            let mut s = tx.open_table(SNAPSHOTS).map_err(|e| err("store")(&e))?;
+            s.insert(key.as_str(), value.as_slice())
+                .map_err(|e| err("store")(&e))?;
+            let mut l = tx.open_table(LOG).map_err(|e| err("store")(&e))?;
+            l.retain_in((key.as_str(), 0)..(key.as_str(), upto), |_, _| false)
+                .map_err(|e| err("store")(&e))?;
+        }
+        tx.commit().map_err(|e| err("commit")(&e))
+    }
+
+    /// Forgets a session.
+    pub fn delete(&self, id: Uuid) -> Result<(), StoreError> {
+        let key = id.to_string();
+        let tx = self.db.begin_write().map_err(|e| err("store")(&e))?;
+        {
+            tx.open_table(SESSIONS)
+                .and_then(|mut t| t.remove(key.as_str()).map(|_| ()).map_err(Into::into))
+                .map_err(|e| err("store")(&e))?;
+            tx.open_table(SNAPSHOTS)
+                .and_then(|mut t| t.remove(key.as_str()).map(|_| ()).map_err(Into::into))
+                .map_err(|e| err("store")(&e))?;
+            let mut l = tx.open_table(LOG).map_err(|e| err("store")(&e))?;
+            l.retain_in((key.as_str(), 0)..=(key.as_str(), u64::MAX), |_, _| false)
+                .map_err(|e| err("store")(&e))?;
+        }
+        tx.commit().map_err(|e| err("commit")(&e))
+    }
+
+    /// Every stored session, for recovery. Fails only when the store itself cannot be read;
+    /// a session whose parts do not decode comes back with the reason.
+    pub fn load(&self) -> Result<Vec<Stored>, StoreError> {
+        let tx = self.db.begin_read().map_err(|e| err("store")(&e))?;
+        let sessions = tx.open_table(SESSIONS).map_err(|e| err("store")(&e))?;
+        let snaps = tx.open_table(SNAPSHOTS).map_err(|e| err("store")(&e))?;
+        let log = tx.open_table(LOG).map_err(|e| err("store")(&e))?;
+        let mut out = Vec::new();
+        for row in sessions.iter().map_err(|e| err("store")(&e))? {
+            let (k, v) = row.map_err(|e| err("store")(&e))?;
+            let key = k.value().to_string();
+            let record = serde_json::from_slice::<Record>(v.value())
+                .map_err(|e| format!("its creation record does not decode: {e}"));
+            let snapshot = match snaps.get(key.as_str()).map_err(|e| err("store")(&e))? {
+                Some(v) => {
+                    let b = v.value();
+                    if b.len() < 8 {
+                        Some((u64::MAX, Vec::new()))
+                    } else {
+                        let upto = u64::from_le_bytes(b[..8].try_into().unwrap_or([0xff; 8]));
+                        Some((upto, b[8..].to_vec()))
+                    }
+                }
+                None => None,
+            };
+            let mut entries = Vec::new();
+            for row in log
+                .range((key.as_str(), 0)..=(key.as_str(), u64::MAX))
+                .map_err(|e| err("store")(&e))?
+            {
+                let (k, v) = row.map_err(|e| err("store")(&e))?;
+                let n = k.value().1;
+                entries.push((
+                    n,
+                    serde_json::from_slice::<Entry>(v.value())
+                        .map_err(|e| format!("log entry {n} does not decode: {e}")),
+                ));
+            }
+            out.push(Stored {
+                key,
+                record,
+                snapshot,
+                entries,
+            });
+        }
+        Ok(out)
+    }
+}
+
+/// The owner key stored for a token: its SHA-256, hex.
+pub fn owner_key(token: &str) -> String {
+    use sha2::Digest;
+    let d = sha2::Sha256::digest(token.as_bytes());
+    d.iter().map(|b| format!("{b:02x}")).collect()
+}

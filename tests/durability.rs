@@ -1,0 +1,419 @@
+//! Durable sessions: the real `chs serve` process, killed with SIGKILL mid-run and
+//! restarted on the same data directory.
+
+use chs::grid::Action;
+use chs::maps::Instance;
+use chs::sim::{Env, FleetObs, OnTarget, SimConfig};
+use serde_json::{json, Value};
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+
+struct Proc {
+    child: Child,
+    base: String,
+}
+
+/// Starts `chs serve` on a free port with `dir` as its data directory.
+// The child is waited for in `Proc::kill9`, in `Drop`, or here when it exits at start.
+#[allow(clippy::zombie_processes)]
+fn start(dir: &Path, extra: &[&str]) -> Result<Proc, String> {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_chs"))
+        .args(["serve", "--port", "0", "--log-level", "warn", "--data-dir"])
+        .arg(dir)
+        .args(extra)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut out = BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    loop {
+        line.clear();
+        if out.read_line(&mut line).unwrap() == 0 {
+            let mut err = String::new();
+            std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+            let _ = child.wait();
+            return Err(err);
+        }
+        if let Some(url) = line.split("listening on ").nth(1) {
+            let base = url.trim().to_string();
+            // Keep draining stdout so the server never blocks on it.
+            std::thread::spawn(move || for _ in out.lines() {});
+            return Ok(Proc { child, base });
+        }
+    }
+}
+
+impl Proc {
+    /// SIGKILL: no shutdown, no flush.
+    fn kill9(self) {}
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill(); // SIGKILL
+        let _ = self.child.wait();
+    }
+}
+
+fn client() -> reqwest::blocking::Client {
+    reqwest::blocking::Client::builder()
+        .timeout(std::time::Duration::from_secs(30))
+        .build()
+        .unwrap()
+}
+
+fn post(c: &reqwest::blocking::Client, url: String, body: &Value) -> (u16, Value) {
+    let r = c.post(url).json(body).send().unwrap();
+    let st = r.status().as_u16();
+    (st, r.json().unwrap_or(Value::Null))
+}
+
+fn reports(env: &Env, ids: &[String], obs: &mut FleetObs) -> Vec<Value> {
+    env.observe(obs);
+    let side = obs.side();
+    (0..env.agents())
+        .map(|i| {
+            let w = obs.obstacle_window(i);
+            let rows: Vec<String> = (0..side)
+                .map(|r| {
+                    (0..side)
+                        .map(|c| if w[r * side + c] != 0 { '#' } else { '.' })
+                        .collect()
+                })
+                .collect();
+            let p = env.position(i);
+            json!({"id": ids[i], "position": {"row": p.row, "col": p.col}, "window": rows})
+        })
+        .collect()
+}
+
+fn apply(env: &mut Env, resp: &Value, ids: &[String]) {
+    let mut acts = vec![Action::Wait; ids.len()];
+    for a in resp["actions"].as_array().unwrap() {
+        let k = ids
+            .iter()
+            .position(|i| i == a["id"].as_str().unwrap())
+            .unwrap();
+        acts[k] = Action::from_index(a["action"].as_u64().unwrap() as u8).unwrap();
+    }
+    env.step(&acts);
+}
+
+#[test]
+fn a_killed_server_loses_no_acknowledged_step_and_applies_none_twice() {
+    let dir = tempdir("crash");
+    let c = client();
+    let p = start(&dir, &[]).unwrap();
+    // An external fleet of 8 robots on 16 x 16, lifelong (on_target nothing + new goals).
+    let inst = Instance::random(16, 0.2, 8, 21).unwrap();
+    let ids: Vec<String> = (0..8).map(|i| format!("r{i}")).collect();
+    let agents: Vec<Value> = (0..8)
+        .map(|i| {
+            json!({"id": ids[i], "start": {"row": inst.starts[i].row, "col": inst.starts[i].col},
+            "goal": {"row": inst.goals[i].row, "col": inst.goals[i].col}})
+        })
+        .collect();
+    let (st, v) = post(
+        &c,
+        format!("{}/v1/sessions", p.base),
+        &json!({"map": {"kind": "rows", "rows": vec![".".repeat(16); 16]}, "agents": agents,
+                "config": {"on_target": "nothing"}}),
+    );
+    assert_eq!(st, 201, "{v}");
+    let id = v["session"]["id"].as_str().unwrap().to_string();
+    // A simulated session beside it, long enough to be snapshotted and compacted.
+    let (st, v) = post(
+        &c,
+        format!("{}/v1/sessions", p.base),
+        &json!({"world": "simulated", "map": {"kind": "generate", "generator": "random",
+            "width": 20, "height": 20, "density": 0.2, "seed": 3},
+            "random_agents": {"count": 10, "seed": 3}, "config": {"on_target": "restart", "max_steps": 0}}),
+    );
+    assert_eq!(st, 201, "{v}");
+    let sim = v["session"]["id"].as_str().unwrap().to_string();
+    for seq in 1..=300 {
+        let (st, _) = post(
+            &c,
+            format!("{}/v1/sessions/{sim}/step", p.base),
+            &json!({"seq": seq}),
+        );
+        assert_eq!(st, 200);
+    }
+    let sim_before: Value = c
+        .get(format!("{}/v1/sessions/{sim}", p.base))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    let mut env = Env::new(
+        &inst,
+        SimConfig {
+            on_target: OnTarget::Nothing,
+            max_steps: u32::MAX,
+            ..SimConfig::default()
+        },
+    )
+    .unwrap();
+    let mut obs = FleetObs::default();
+    let mut acked: Vec<Value> = Vec::new();
+    let mut bodies: Vec<Value> = Vec::new();
+    let mut seq = 0u64;
+    // 40 acknowledged steps, with a dynamic obstacle and a new goal among them.
+    while seq < 40 {
+        seq += 1;
+        if seq == 10 {
+            let (st, _) = post(
+                &c,
+                format!("{}/v1/sessions/{id}/cells", p.base),
+                &json!({"cells": [{"row": 0, "col": 0, "blocked": true}]}),
+            );
+            assert_eq!(st, 200);
+        }
+        if seq == 20 {
+            let g = inst.starts[0];
+            let r = c
+                .put(format!("{}/v1/sessions/{id}/agents/r0/goal", p.base))
+                .json(&json!({"goal": {"row": g.row, "col": g.col}}))
+                .send()
+                .unwrap();
+            assert_eq!(r.status(), 200);
+        }
+        let body = json!({"seq": seq, "agents": reports(&env, &ids, &mut obs)});
+        let (st, r) = post(&c, format!("{}/v1/sessions/{id}/step", p.base), &body);
+        assert_eq!(st, 200, "{r}");
+        apply(&mut env, &r, &ids);
+        acked.push(r);
+        bodies.push(body);
+    }
+    let map40: Value = c
+        .get(format!("{}/v1/sessions/{id}/map", p.base))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    // Step 41 is sent, and the server is killed while (or right after) it runs.
+    seq += 1;
+    let inflight = json!({"seq": seq, "agents": reports(&env, &ids, &mut obs)});
+    let url = format!("{}/v1/sessions/{id}/step", p.base);
+    let body = inflight.clone();
+    let sender = std::thread::spawn(move || {
+        client()
+            .post(url)
+            .json(&body)
+            .send()
+            .ok()
+            .map(|r| r.status().as_u16())
+    });
+    // The kill lands before, during or after the step, depending on timing: each outcome
+    // is checked below.
+    std::thread::sleep(std::time::Duration::from_micros(300));
+    p.kill9();
+    let _ = sender.join();
+
+    let p = start(&dir, &[]).unwrap();
+    let state: Value = c
+        .get(format!("{}/v1/sessions/{id}", p.base))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    let stored = state["session"]["seq"].as_u64().unwrap();
+    assert!(
+        stored == 40 || stored == 41,
+        "acknowledged seq 40, the store has {stored}"
+    );
+    eprintln!("after the kill the store holds seq {stored}");
+    assert_eq!(
+        state["session"]["step"].as_u64().unwrap(),
+        stored,
+        "one step per seq"
+    );
+    // Every robot is where the acknowledged actions put it (or one step on, if 41 was stored).
+    // The retry of the last acknowledged step gives the acknowledged answer.
+    if stored == 40 {
+        let m: Value = c
+            .get(format!("{}/v1/sessions/{id}/map", p.base))
+            .send()
+            .unwrap()
+            .json()
+            .unwrap();
+        assert_eq!(m, map40, "the shared map survives, version and all");
+        let (st, r) = post(
+            &c,
+            format!("{}/v1/sessions/{id}/step", p.base),
+            bodies.last().unwrap(),
+        );
+        assert_eq!(st, 200);
+        assert_eq!(
+            &r,
+            acked.last().unwrap(),
+            "the acknowledged response survives"
+        );
+    }
+    // The controller retries 41 (it never got an answer): applied exactly once either way.
+    let (st, r41) = post(&c, format!("{}/v1/sessions/{id}/step", p.base), &inflight);
+    assert_eq!(st, 200, "{r41}");
+    let (st, again) = post(&c, format!("{}/v1/sessions/{id}/step", p.base), &inflight);
+    assert_eq!((st, &again), (200, &r41));
+    let state: Value = c
+        .get(format!("{}/v1/sessions/{id}", p.base))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    assert_eq!(state["session"]["step"], 41);
+    for (k, a) in state["agents"].as_array().unwrap().iter().enumerate() {
+        let p = env.position(k);
+        assert_eq!(
+            a["position"],
+            json!({"row": p.row, "col": p.col}),
+            "robot {k}"
+        );
+    }
+    assert_eq!(
+        state["agents"][0]["goal"],
+        json!({"row": inst.starts[0].row, "col": inst.starts[0].col})
+    );
+    apply(&mut env, &r41, &ids);
+    // The controller goes on from there.
+    for _ in 0..20 {
+        seq += 1;
+        let body = json!({"seq": seq, "agents": reports(&env, &ids, &mut obs)});
+        let (st, r) = post(&c, format!("{}/v1/sessions/{id}/step", p.base), &body);
+        assert_eq!(st, 200, "{r}");
+        apply(&mut env, &r, &ids);
+    }
+    // The simulated session came back from its snapshot plus log, exactly.
+    let sim_after: Value = c
+        .get(format!("{}/v1/sessions/{sim}", p.base))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    assert_eq!(sim_after["session"]["seq"], 300);
+    for (a, b) in sim_before["agents"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(sim_after["agents"].as_array().unwrap())
+    {
+        assert_eq!((&a["position"], &a["goal"]), (&b["position"], &b["goal"]));
+    }
+    let (st, _) = post(
+        &c,
+        format!("{}/v1/sessions/{sim}/step", p.base),
+        &json!({"seq": 301}),
+    );
+    assert_eq!(st, 200);
+    // Deleted sessions stay deleted.
+    assert_eq!(
+        c.delete(format!("{}/v1/sessions/{sim}", p.base))
+            .send()
+            .unwrap()
+            .status(),
+        204
+    );
+    p.kill9();
+    let p = start(&dir, &[]).unwrap();
+    assert_eq!(
+        c.get(format!("{}/v1/sessions/{sim}", p.base))
+            .send()
+            .unwrap()
+            .status(),
+        404
+    );
+    assert_eq!(
+        c.get(format!("{}/v1/sessions/{id}", p.base))
+            .send()
+            .unwrap()
+            .status(),
+        200
+    );
+    p.kill9();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_corrupt_log_entry_is_reported_by_session_and_never_dropped() {
+    let dir = tempdir("corrupt");
+    let c = client();
+    let p = start(&dir, &[]).unwrap();
+    let (st, v) = post(
+        &c,
+        format!("{}/v1/sessions", p.base),
+        &json!({"map": {"kind": "rows", "rows": ["....", "...."]},
+                "agents": [{"id": "a", "start": {"row": 0, "col": 0}, "goal": {"row": 1, "col": 3}}]}),
+    );
+    assert_eq!(st, 201);
+    let id = v["session"]["id"].as_str().unwrap().to_string();
+    let (st, good) = post(
+        &c,
+        format!("{}/v1/sessions", p.base),
+        &json!({"map": {"kind": "rows", "rows": [".."]}}),
+    );
+    assert_eq!(st, 201);
+    let good = good["session"]["id"].as_str().unwrap().to_string();
+    let (st, _) = post(
+        &c,
+        format!("{}/v1/sessions/{id}/step", p.base),
+        &json!({"seq": 1}),
+    );
+    assert_eq!(st, 200);
+    p.kill9();
+    // Damage the session's second log entry on disk.
+    {
+        let db = redb::Database::open(dir.join("chs.redb")).unwrap();
+        let tx = db.begin_write().unwrap();
+        {
+            let def: redb::TableDefinition<(&str, u64), &[u8]> = redb::TableDefinition::new("log");
+            let mut t = tx.open_table(def).unwrap();
+            t.insert((id.as_str(), 1), b"{not json".as_slice()).unwrap();
+        }
+        tx.commit().unwrap();
+    }
+    let err = start(&dir, &[])
+        .err()
+        .expect("the server refuses to start on a broken store");
+    assert!(err.contains(&id), "the error names the session: {err}");
+    assert!(err.contains("log entry 1"), "{err}");
+    // Told to, it serves the others; the broken session stays in the store.
+    let p = start(&dir, &["--skip-broken"]).unwrap();
+    assert_eq!(
+        c.get(format!("{}/v1/sessions/{good}", p.base))
+            .send()
+            .unwrap()
+            .status(),
+        200
+    );
+    assert_eq!(
+        c.get(format!("{}/v1/sessions/{id}", p.base))
+            .send()
+            .unwrap()
+            .status(),
+        404
+    );
+    p.kill9();
+    let err = start(&dir, &[]).err().expect("still reported");
+    assert!(err.contains(&id));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn tempdir(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!(
+        "chs-{name}-{}-{}",
+        std::process::id(),
+        rand_suffix()
+    ));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn rand_suffix() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .subsec_nanos() as u64
+}
