@@ -312,6 +312,6 @@ fn the_corpus_itself_is_accepted_where_it_should_be() {
                 || String::from_utf8_lossy(r).contains("1e300")
         })
         .expect("the huge-numbers seed");
-    let e = decode::<api::StepRequest>(huge).err().expect("refused");
+    let e = decode::<api::StepRequest>(huge).expect_err("refused");
     assert!(e.problem().field.is_some(), "{:?}", e.problem());
 }
