@@ -890,6 +890,14 @@ async fn slow_clients_are_disconnected() {
     assert!(t.elapsed() < std::time::Duration::from_secs(3));
     let text = String::from_utf8_lossy(&buf);
     assert!(buf.is_empty() || text.starts_with("HTTP/1.1 408"), "{text}");
+    // A body that trickles in too slowly is answered 408.
+    let id = two_robots(&s).await;
+    let code = raw(
+        s.addr,
+        format!("POST /v1/sessions/{id}/step HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 40\r\n\r\n{{\"seq\"").as_bytes(),
+    )
+    .await;
+    assert_eq!(code, Some(408));
     // The server still serves everyone else.
     let (st, _) = s.get("/healthz").await;
     assert_eq!(st, 200);
@@ -950,4 +958,94 @@ async fn shutdown_finishes_the_step_in_flight() {
     assert_eq!(r.status(), 200);
     let v: Value = r.json().await.unwrap();
     assert_eq!(v["seq"], 1);
+}
+
+/// Sends raw bytes and returns the status line's code, or `None` when the server closed
+/// the connection without an answer.
+async fn raw(addr: std::net::SocketAddr, bytes: &[u8]) -> Option<u16> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut c = tokio::net::TcpStream::connect(addr).await.unwrap();
+    let _ = c.write_all(bytes).await;
+    let mut buf = Vec::new();
+    let _ = tokio::time::timeout(std::time::Duration::from_secs(5), c.read_to_end(&mut buf)).await;
+    let text = String::from_utf8_lossy(&buf);
+    text.strip_prefix("HTTP/1.1 ")
+        .and_then(|r| r[..3].parse().ok())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_input_gets_4xx_or_a_closed_connection_never_5xx() {
+    let s = Server::with(
+        Limits {
+            max_body_bytes: 64 * 1024,
+            header_timeout_ms: 500,
+            ..Limits::default()
+        },
+        Vec::new(),
+    )
+    .await;
+    let id = two_robots(&s).await;
+    let post = |path: &str, ct: &str, body: &[u8]| {
+        let mut r = format!(
+            "POST {path} HTTP/1.1\r\nHost: x\r\nContent-Type: {ct}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+            body.len()
+        )
+        .into_bytes();
+        r.extend_from_slice(body);
+        r
+    };
+    let step = format!("/v1/sessions/{id}/step");
+    let nested = format!("{}{}", "[".repeat(100_000), "]".repeat(100_000));
+    let cases: Vec<(&str, Vec<u8>)> = vec![
+        ("invalid UTF-8", post(&step, "application/json", b"{\"seq\": \xff\xfe}")),
+        ("deep nesting", post(&step, "application/json", format!("{{\"seq\":1,\"agents\":{}}}", &nested[..60_000]).as_bytes())),
+        ("huge number", post(&step, "application/json", b"{\"seq\": 1e999999}")),
+        ("negative seq", post(&step, "application/json", b"{\"seq\": -5}")),
+        ("u64 overflow", post(&step, "application/json", b"{\"seq\": 18446744073709551616}")),
+        ("null body", post(&step, "application/json", b"null")),
+        ("array body", post(&step, "application/json", b"[1,2,3]")),
+        ("empty body", post(&step, "application/json", b"")),
+        ("wrong type", post(&step, "application/json", b"{\"seq\": 1, \"agents\": \"all\"}")),
+        ("string row", post(&step, "application/json", b"{\"seq\": 1, \"agents\": [{\"id\": \"r1\", \"position\": {\"row\": \"0\", \"col\": 0}}]}")),
+        ("NUL in id", post(&step, "application/json", b"{\"seq\": 1, \"agents\": [{\"id\": \"r\\u0000\", \"position\": {\"row\": 0, \"col\": 0}}]}")),
+        ("oversized", post("/v1/sessions", "application/json", &vec![b' '; 200_000])),
+        ("lying length", b"POST /v1/sessions HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 99999999999\r\n\r\n{}".to_vec()),
+        ("bad chunking", b"POST /v1/sessions HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nTransfer-Encoding: chunked\r\n\r\nzz\r\n{}\r\n0\r\n\r\n".to_vec()),
+        ("garbage", b"\x16\x03\x01\x02\x00\x01\x00\x01\xfc\x03\x03 not http at all\r\n\r\n".to_vec()),
+        ("long path", format!("GET /v1/sessions/{} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n", "a".repeat(60_000)).into_bytes()),
+        ("many headers", {
+            let mut r = b"GET /healthz HTTP/1.1\r\nHost: x\r\n".to_vec();
+            for i in 0..500 {
+                r.extend_from_slice(format!("X-H{i}: v\r\n").as_bytes());
+            }
+            r.extend_from_slice(b"\r\n");
+            r
+        }),
+        ("bad ws upgrade", format!("GET /v1/sessions/{id}/ws HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").into_bytes()),
+        ("bad method", format!("PATCH /v1/sessions/{id} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").into_bytes()),
+    ];
+    for (what, bytes) in cases {
+        match raw(s.addr, &bytes).await {
+            None => {}
+            Some(code) => assert!((400..500).contains(&code), "{what}: answered {code}"),
+        }
+    }
+    // A huge WebSocket message closes that socket, nothing else.
+    let mut ws = ws_connect(&s, &id).await;
+    ws_next(&mut ws).await;
+    let _ = ws.send(Message::Text("x".repeat(200_000).into())).await;
+    let closed = tokio::time::timeout(std::time::Duration::from_secs(5), async {
+        loop {
+            match ws.next().await {
+                None | Some(Err(_)) | Some(Ok(Message::Close(_))) => break,
+                _ => {}
+            }
+        }
+    })
+    .await;
+    assert!(closed.is_ok(), "an oversized message closes the socket");
+    // The session is unharmed.
+    let (st, state) = s.get(&format!("/v1/sessions/{id}")).await;
+    assert_eq!((st, state["session"]["seq"].as_u64()), (200, Some(0)));
+    s.stop().await;
 }

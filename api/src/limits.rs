@@ -25,8 +25,9 @@ pub struct Limits {
     pub request_timeout_ms: u64,
     /// Events buffered per WebSocket viewer before it is told it lagged.
     pub ws_buffer: u64,
-    /// A client that has not sent a request's headers within this is disconnected
-    /// (`--header-timeout-ms`): slow clients cannot hold connections open.
+    /// A client that has not sent a request's headers within this is disconnected, and one
+    /// that has not sent its body within this is answered 408 (`--header-timeout-ms`):
+    /// slow clients cannot hold connections open.
     pub header_timeout_ms: u64,
 }
 

@@ -38,6 +38,8 @@ pub enum ApiError {
     TooMany(String),
     #[error("a bearer token is required (Authorization: Bearer <token>)")]
     Unauthorized,
+    #[error("the request body did not arrive within {0} ms")]
+    BodyTimeout(u64),
     #[error("{0}")]
     Unavailable(String),
     /// Logged, never shown.
@@ -101,6 +103,7 @@ impl ApiError {
             ApiError::UnsupportedMedia(_) => (415, "urn:chs:media-type", "Unsupported media type"),
             ApiError::TooMany(_) => (429, "urn:chs:too-many", "Too many sessions"),
             ApiError::Unauthorized => (401, "urn:chs:unauthorized", "Unauthorized"),
+            ApiError::BodyTimeout(_) => (408, "urn:chs:timeout", "Request timeout"),
             ApiError::Unavailable(_) => (503, "urn:chs:unavailable", "Unavailable"),
             ApiError::Internal(_) => (500, "urn:chs:internal", "Internal error"),
         };
@@ -228,25 +231,31 @@ where
                 "send the body as JSON with Content-Type: application/json".into(),
             ));
         }
-        let limit = req
+        let (limit, wait) = req
             .extensions()
             .get::<BodyLimit>()
-            .map(|l| l.0)
-            .unwrap_or(u64::MAX);
-        let bytes = bytes::Bytes::from_request(req, state).await.map_err(|e| {
-            if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
-                ApiError::TooLarge(limit)
-            } else {
-                ApiError::BadRequest {
-                    detail: format!("the body could not be read: {e}"),
-                    field: None,
+            .map(|l| (l.0, l.1))
+            .unwrap_or((u64::MAX, u64::MAX));
+        let read = bytes::Bytes::from_request(req, state);
+        let read = tokio::time::timeout(std::time::Duration::from_millis(wait), read);
+        let bytes = read
+            .await
+            .map_err(|_| ApiError::BodyTimeout(wait))?
+            .map_err(|e| {
+                if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+                    ApiError::TooLarge(limit)
+                } else {
+                    ApiError::BadRequest {
+                        detail: format!("the body could not be read: {e}"),
+                        field: None,
+                    }
                 }
-            }
-        })?;
+            })?;
         decode(&bytes).map(ApiJson)
     }
 }
 
-/// The configured body limit, put in request extensions so that the rejection can name it.
+/// The configured body limit and body timeout (ms), put in request extensions so that
+/// the extractor can enforce and name them.
 #[derive(Clone, Copy, Debug)]
-pub struct BodyLimit(pub u64);
+pub struct BodyLimit(pub u64, pub u64);

@@ -172,8 +172,10 @@ async fn track(State(state): State<AppState>, req: Request, next: Next) -> Respo
     let method = req.method().to_string();
     let t = Instant::now();
     let mut req = req;
-    req.extensions_mut()
-        .insert(BodyLimit(state.limits().max_body_bytes));
+    req.extensions_mut().insert(BodyLimit(
+        state.limits().max_body_bytes,
+        state.limits().header_timeout_ms,
+    ));
     let res = next.run(req).await;
     state.metrics.record(
         &method,

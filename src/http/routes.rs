@@ -25,6 +25,9 @@ pub enum Failures {
     /// An older or reused `seq`, or an operation the session's state forbids.
     #[response(status = 409, content_type = "application/problem+json")]
     Conflict(api::Problem),
+    /// The body did not arrive in time.
+    #[response(status = 408, content_type = "application/problem+json")]
+    Timeout(api::Problem),
     /// The body is larger than the server's limit.
     #[response(status = 413, content_type = "application/problem+json")]
     TooLarge(api::Problem),
