@@ -698,24 +698,46 @@ async fn a_slow_viewer_is_told_it_lagged_and_resyncs() {
         Vec::new(),
     )
     .await;
+    // 64 agents: every step sends a burst of events (mode switches, deltas, the result),
+    // far more than the 4 a viewer may have queued.
     let id = s
         .create(json!({"world": "simulated", "map": {"kind": "generate", "generator": "random",
-            "width": 20, "height": 20, "density": 0.1, "seed": 1},
-            "random_agents": {"count": 6, "seed": 1}, "config": {"max_steps": 0, "on_target": "restart"}}))
+            "width": 24, "height": 24, "density": 0.1, "seed": 1},
+            "random_agents": {"count": 64, "seed": 1}, "config": {"max_steps": 0, "on_target": "restart"}}))
         .await;
-    let mut viewer = ws_connect(&s, &id).await;
+    // A viewer with a tiny receive buffer, so that the server's socket backs up.
+    let sock = tokio::net::TcpSocket::new_v4().unwrap();
+    sock.set_recv_buffer_size(2048).unwrap();
+    let stream = sock.connect(s.addr).await.unwrap();
+    let (mut viewer, _) = tokio_tungstenite::client_async(
+        format!("ws://{}/v1/sessions/{id}/ws", s.addr),
+        tokio_tungstenite::MaybeTlsStream::Plain(stream),
+    )
+    .await
+    .unwrap();
     ws_next(&mut viewer).await;
     ws_send(&mut viewer, json!({"type": "subscribe"})).await;
     assert_eq!(ws_next(&mut viewer).await["type"], "snapshot");
-    // The viewer reads nothing while 30 steps go by; the session does not wait for it.
-    for seq in 1..=30 {
-        let (st, _) = s
-            .post(&format!("/v1/sessions/{id}/step"), &json!({"seq": seq}))
+    // The viewer reads nothing while 60 steps go by; the session does not wait for it.
+    let t = std::time::Instant::now();
+    for seq in 1..=60 {
+        let r = s
+            .client
+            .post(s.url(&format!("/v1/sessions/{id}/step")))
+            .json(&json!({"seq": seq}))
+            .send()
             .await;
-        assert_eq!(st, 200);
+        match r {
+            Ok(r) => assert_eq!(r.status(), 200),
+            Err(e) => panic!("step {seq} failed: {e:?}"),
+        }
     }
+    assert!(
+        t.elapsed() < std::time::Duration::from_secs(20),
+        "steps waited for the viewer"
+    );
     let mut lagged = None;
-    for _ in 0..10 {
+    for _ in 0..100_000 {
         let ev = ws_next(&mut viewer).await;
         if ev["type"] == "lagged" {
             lagged = ev["missed"].as_u64();
@@ -730,7 +752,7 @@ async fn a_slow_viewer_is_told_it_lagged_and_resyncs() {
     loop {
         let ev = ws_next(&mut viewer).await;
         if ev["type"] == "snapshot" {
-            assert_eq!(ev["state"]["session"]["seq"], 30);
+            assert_eq!(ev["state"]["session"]["seq"], 60);
             break;
         }
     }

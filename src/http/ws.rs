@@ -22,6 +22,8 @@ use tokio::sync::{broadcast, mpsc};
 
 /// How often the server pings; a socket silent for three intervals is closed.
 const PING_EVERY: Duration = Duration::from_secs(15);
+/// A client that takes longer than this to accept one message is dropped.
+const WRITE_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// The session WebSocket (upgrade). See `api/asyncapi.yaml` for the messages.
 #[utoipa::path(get, path = "/v1/sessions/{id}/ws", tag = "control",
@@ -211,6 +213,35 @@ async fn next_event(
     }
 }
 
+/// Sends a close frame, giving a client that does not read one second to take it.
+async fn close(
+    sink: &mut futures_util::stream::SplitSink<WebSocket, Message>,
+    code: u16,
+    reason: &'static str,
+) {
+    let frame = Message::Close(Some(CloseFrame {
+        code,
+        reason: Utf8Bytes::from_static(reason),
+    }));
+    let _ = tokio::time::timeout(Duration::from_secs(1), sink.send(frame)).await;
+}
+
+/// Writes one message unless the client stops reading (then the socket is given up) or
+/// the server shuts down. Returns whether the socket is still usable.
+async fn write(
+    sink: &mut futures_util::stream::SplitSink<WebSocket, Message>,
+    m: Message,
+    closing: &mut tokio::sync::watch::Receiver<bool>,
+) -> bool {
+    if *closing.borrow() {
+        return false;
+    }
+    tokio::select! {
+        r = tokio::time::timeout(WRITE_TIMEOUT, sink.send(m)) => matches!(r, Ok(Ok(()))),
+        _ = closing.changed() => false,
+    }
+}
+
 async fn send_loop(
     mut sink: futures_util::stream::SplitSink<WebSocket, Message>,
     mut out: mpsc::Receiver<Out>,
@@ -237,7 +268,7 @@ async fn send_loop(
                             subscribed.store(true, Ordering::Release);
                             let mut failed = false;
                             for m in backlog {
-                                if sink.send(text(&m)).await.is_err() {
+                                if !write(&mut sink, text(&m), &mut closing).await {
                                     failed = true;
                                     break;
                                 }
@@ -267,35 +298,27 @@ async fn send_loop(
                 let heard = last_heard.load(Ordering::Relaxed);
                 let silent = started.elapsed().as_millis() as u64 - heard;
                 if silent > 3 * PING_EVERY.as_millis() as u64 {
-                    let _ = sink.send(Message::Close(Some(CloseFrame {
-                        code: 1001,
-                        reason: Utf8Bytes::from_static("no pong: closing an idle socket"),
-                    }))).await;
+                    close(&mut sink, 1001, "no pong: closing an idle socket").await;
                     break;
                 }
-                if sink.send(Message::Ping(Default::default())).await.is_err() {
+                if !write(&mut sink, Message::Ping(Default::default()), &mut closing).await {
                     break;
                 }
                 continue;
             }
             _ = closing.changed() => {
-                let _ = sink.send(Message::Close(Some(CloseFrame {
-                    code: 1001,
-                    reason: Utf8Bytes::from_static("server shutting down"),
-                }))).await;
+                close(&mut sink, 1001, "server shutting down").await;
                 break;
             }
         };
-        if sink.send(text(&msg)).await.is_err() {
+        if !write(&mut sink, text(&msg), &mut closing).await {
+            if *closing.borrow() {
+                close(&mut sink, 1001, "server shutting down").await;
+            }
             break;
         }
         if matches!(*msg, api::ServerMessage::SessionClosed) {
-            let _ = sink
-                .send(Message::Close(Some(CloseFrame {
-                    code: 1000,
-                    reason: Utf8Bytes::from_static("session deleted"),
-                })))
-                .await;
+            close(&mut sink, 1000, "session deleted").await;
             break;
         }
     }

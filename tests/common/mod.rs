@@ -39,7 +39,10 @@ impl Server {
         Server {
             base: format!("http://{addr}"),
             addr,
-            client: reqwest::Client::new(),
+            client: reqwest::Client::builder()
+                .timeout(std::time::Duration::from_secs(15))
+                .build()
+                .unwrap(),
             stop: Some(tx),
             task: Some(task),
         }
