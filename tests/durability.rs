@@ -417,3 +417,54 @@ fn rand_suffix() -> u64 {
         .unwrap()
         .subsec_nanos() as u64
 }
+
+#[test]
+fn tokens_never_reach_the_logs_or_the_store() {
+    let dir = tempdir("tokens");
+    let secret = "s3cr3t-token-4711";
+    let mut child = Command::new(env!("CARGO_BIN_EXE_chs"))
+        .args(["serve", "--port", "0", "--log-level", "debug", "--token", secret, "--data-dir"])
+        .arg(&dir)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut out = BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    let base = loop {
+        line.clear();
+        assert!(out.read_line(&mut line).unwrap() > 0, "the server did not start");
+        if let Some(u) = line.split("listening on ").nth(1) {
+            break u.trim().to_string();
+        }
+    };
+    let c = client();
+    let r = c
+        .post(format!("{base}/v1/sessions"))
+        .bearer_auth(secret)
+        .json(&json!({"map": {"kind": "rows", "rows": ["...."]}}))
+        .send()
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    let id = r.json::<Value>().unwrap()["session"]["id"].as_str().unwrap().to_string();
+    // The query form (browsers' WebSocket), a wrong token, and no token.
+    let _ = c.get(format!("{base}/v1/sessions/{id}?token={secret}")).send().unwrap();
+    assert_eq!(c.get(format!("{base}/v1/sessions")).bearer_auth("wrong").send().unwrap().status(), 401);
+    assert_eq!(c.get(format!("{base}/v1/sessions")).send().unwrap().status(), 401);
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let mut logs = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut logs).unwrap();
+    for l in out.lines() {
+        logs.push_str(&l.unwrap());
+    }
+    assert!(logs.contains("request"), "debug logs were written: {logs}");
+    assert!(!logs.contains(secret), "a token reached the logs");
+    let db = std::fs::read(dir.join("chs.redb")).unwrap();
+    assert!(
+        !db.windows(secret.len()).any(|w| w == secret.as_bytes()),
+        "a token reached the store"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
