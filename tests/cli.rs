@@ -113,3 +113,31 @@ fn a_small_bench_runs_and_writes_json_and_charts() {
     let charts: Vec<_> = std::fs::read_dir(&plots).unwrap().collect();
     assert_eq!(charts.len(), 2, "SR and EL charts");
 }
+
+#[test]
+fn serve_refuses_to_start_without_what_it_needs() {
+    assert_clean_failure(
+        &[
+            "serve",
+            "--port",
+            "0",
+            "--ephemeral",
+            "--model",
+            "/nonexistent/epom.onnx",
+        ],
+        "cannot serve without the policy",
+    );
+    assert_clean_failure(
+        &["serve", "--port", "0", "--ephemeral", "--max-agents", "0"],
+        "--max-agents",
+    );
+    assert_clean_failure(
+        &["serve", "--port", "0", "--ephemeral", "--log-level", "[["],
+        "--log-level",
+    );
+    assert_clean_failure(
+        &["serve", "--port", "0", "--data-dir", "/proc/chs"],
+        "data directory",
+    );
+    assert_clean_failure(&["healthcheck", "--port", "1"], "cannot connect");
+}

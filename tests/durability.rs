@@ -423,7 +423,16 @@ fn tokens_never_reach_the_logs_or_the_store() {
     let dir = tempdir("tokens");
     let secret = "s3cr3t-token-4711";
     let mut child = Command::new(env!("CARGO_BIN_EXE_chs"))
-        .args(["serve", "--port", "0", "--log-level", "debug", "--token", secret, "--data-dir"])
+        .args([
+            "serve",
+            "--port",
+            "0",
+            "--log-level",
+            "debug",
+            "--token",
+            secret,
+            "--data-dir",
+        ])
         .arg(&dir)
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .stdout(Stdio::piped())
@@ -434,7 +443,10 @@ fn tokens_never_reach_the_logs_or_the_store() {
     let mut line = String::new();
     let base = loop {
         line.clear();
-        assert!(out.read_line(&mut line).unwrap() > 0, "the server did not start");
+        assert!(
+            out.read_line(&mut line).unwrap() > 0,
+            "the server did not start"
+        );
         if let Some(u) = line.split("listening on ").nth(1) {
             break u.trim().to_string();
         }
@@ -447,11 +459,30 @@ fn tokens_never_reach_the_logs_or_the_store() {
         .send()
         .unwrap();
     assert_eq!(r.status(), 201);
-    let id = r.json::<Value>().unwrap()["session"]["id"].as_str().unwrap().to_string();
+    let id = r.json::<Value>().unwrap()["session"]["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
     // The query form (browsers' WebSocket), a wrong token, and no token.
-    let _ = c.get(format!("{base}/v1/sessions/{id}?token={secret}")).send().unwrap();
-    assert_eq!(c.get(format!("{base}/v1/sessions")).bearer_auth("wrong").send().unwrap().status(), 401);
-    assert_eq!(c.get(format!("{base}/v1/sessions")).send().unwrap().status(), 401);
+    let _ = c
+        .get(format!("{base}/v1/sessions/{id}?token={secret}"))
+        .send()
+        .unwrap();
+    assert_eq!(
+        c.get(format!("{base}/v1/sessions"))
+            .bearer_auth("wrong")
+            .send()
+            .unwrap()
+            .status(),
+        401
+    );
+    assert_eq!(
+        c.get(format!("{base}/v1/sessions"))
+            .send()
+            .unwrap()
+            .status(),
+        401
+    );
     child.kill().unwrap();
     child.wait().unwrap();
     let mut logs = String::new();

@@ -17,7 +17,10 @@ use std::time::{Duration, Instant};
 use tokio_tungstenite::tungstenite::Message;
 
 fn env(name: &str, default: u64) -> u64 {
-    std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+    std::env::var(name)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -118,7 +121,11 @@ async fn websocket_clients_step_under_load_without_errors() {
         all.last().copied().unwrap_or(0.0),
         errors.len()
     );
-    assert!(errors.is_empty(), "errors under load: {:?}", &errors[..errors.len().min(5)]);
+    assert!(
+        errors.is_empty(),
+        "errors under load: {:?}",
+        &errors[..errors.len().min(5)]
+    );
     assert!(all.len() >= clients, "every client stepped");
     let _ = stop_tx.send(());
     server.await.unwrap().unwrap();

@@ -851,9 +851,11 @@
       case 'lagged':
         log('viewer lagged: ' + m.missed + ' events missed, resyncing');
         return requestResync();
-      case 'error':
-        showMessage(describeProblem(m) || 'The server refused the command.');
-        return log('error: ' + (m.detail || m.title || ''));
+      case 'error': {
+        const p = m.problem || {};
+        showMessage(describeProblem(p) || 'The server refused the command.');
+        return log('error: ' + (p.detail || p.title || ''));
+      }
       case 'pong': return;
       case 'session_closed': return sessionGone('The session was deleted.');
       default: return;
