@@ -290,6 +290,9 @@ struct HybridArgs {
     /// What the policy's obstacle channel reads.
     #[arg(long, value_enum, default_value_t = ObstacleSource::Memory)]
     policy_obstacles: ObstacleSource,
+    /// Under `priority` collisions, never plan a move into a higher-index agent's cell.
+    #[arg(long)]
+    follow_lower_only: bool,
 }
 
 impl HybridArgs {
@@ -305,6 +308,7 @@ impl HybridArgs {
             crowd_policy: self.crowd_policy,
             sampling: self.sampling,
             obstacles: self.policy_obstacles,
+            follow_lower_only: self.follow_lower_only,
         }
     }
 }

@@ -30,6 +30,10 @@ pub struct Inheritance {
     round: u64,
     /// Whether the executor carries out rotations (only `soft` does).
     pub rotations: bool,
+    /// Whether the executor moves agents one at a time in index order (POGEMA's
+    /// `priority`): then an agent can follow only a lower-index agent out of its cell,
+    /// and entering a higher-index agent's cell would be refused.
+    pub follow_lower_only: bool,
 
     /// Agents whose first choice was overridden, over the lifetime.
     pub interventions: u64,
@@ -147,6 +151,9 @@ impl Inheritance {
             }
             let j = self.occ_now[c as usize];
             if j != NONE && j as usize != i && self.next[j as usize] == here {
+                continue;
+            }
+            if self.follow_lower_only && j != NONE && j as usize > i {
                 continue;
             }
             self.occ_next[c as usize] = i as u32;

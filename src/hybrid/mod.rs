@@ -80,6 +80,9 @@ pub struct HybridConfig {
     pub crowd_policy: CrowdPolicy,
     pub sampling: Sampling,
     pub obstacles: ObstacleSource,
+    /// Under `priority` execution, never plan a move into a higher-index agent's cell (it
+    /// would be refused); experimental, off by default.
+    pub follow_lower_only: bool,
 }
 
 /// What drives an agent that the switching rules hand to "the policy".
@@ -106,6 +109,7 @@ impl Default for HybridConfig {
             crowd_policy: CrowdPolicy::Learned,
             sampling: Sampling::Sample,
             obstacles: ObstacleSource::Memory,
+            follow_lower_only: false,
         }
     }
 }
@@ -175,7 +179,13 @@ impl Hybrid {
             fleet: DStarFleet::new(setup)?,
             brain: Brain::new(model, cfg.obstacles, cfg.sampling, setup.seed, setup.agents),
             shield: Shield::default(),
-            inheritance: Inheritance::new(setup.collision == crate::sim::CollisionSystem::Soft),
+            inheritance: {
+                let mut inh =
+                    Inheritance::new(setup.collision == crate::sim::CollisionSystem::Soft);
+                inh.follow_lower_only = cfg.follow_lower_only
+                    && setup.collision == crate::sim::CollisionSystem::Priority;
+                inh
+            },
             history: vec![VecDeque::new(); setup.agents],
             decisions: Vec::new(),
             stats: HybridStats::default(),
