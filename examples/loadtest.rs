@@ -11,7 +11,6 @@
 //! ```
 //! The server runs in this process on its own runtime; clients on another.
 
-use chs::grid::Action;
 use chs::maps::Instance;
 use chs::policy::onnx::{LoadOptions, PolicyModel};
 use chs::sim::{Env, FleetObs, SimConfig};
@@ -75,34 +74,16 @@ fn cpu_seconds() -> f64 {
 }
 
 fn reports(env: &Env, ids: &[String], obs: &mut FleetObs) -> Vec<Value> {
-    env.observe(obs);
-    let side = obs.side();
-    (0..env.agents())
-        .map(|i| {
-            let w = obs.obstacle_window(i);
-            let rows: Vec<String> = (0..side)
-                .map(|r| {
-                    (0..side)
-                        .map(|c| if w[r * side + c] != 0 { '#' } else { '.' })
-                        .collect()
-                })
-                .collect();
-            let p = env.position(i);
-            json!({"id": ids[i], "position": {"row": p.row, "col": p.col}, "window": rows})
-        })
+    chs::session::reports_of(env, ids, obs)
+        .into_iter()
+        .map(|r| serde_json::to_value(r).unwrap())
         .collect()
 }
 
 fn apply(env: &mut Env, resp: &Value, ids: &[String]) {
-    let mut acts = vec![Action::Wait; ids.len()];
-    for a in resp["actions"].as_array().into_iter().flatten() {
-        let id = a["id"].as_str().unwrap_or("");
-        if let Some(k) = ids.iter().position(|i| i == id) {
-            acts[k] =
-                Action::from_index(a["action"].as_u64().unwrap_or(0) as u8).unwrap_or(Action::Wait);
-        }
+    if let Ok(r) = serde_json::from_value::<chs_api::StepResponse>(resp.clone()) {
+        chs::session::apply_response(env, &r, ids);
     }
-    env.step(&acts);
 }
 
 /// A 64 x 64 floor at 20 % obstacles with `n` robots, lifelong goals.

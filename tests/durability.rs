@@ -1,7 +1,6 @@
 //! Durable sessions: the real `chs serve` process, killed with SIGKILL mid-run and
 //! restarted on the same data directory.
 
-use chs::grid::Action;
 use chs::maps::Instance;
 use chs::sim::{Env, FleetObs, OnTarget, SimConfig};
 use serde_json::{json, Value};
@@ -12,6 +11,9 @@ use std::process::{Child, Command, Stdio};
 struct Proc {
     child: Child,
     base: String,
+    /// Everything the server printed to stdout (its logs included), collected by a thread.
+    out: std::sync::Arc<std::sync::Mutex<String>>,
+    drain: Option<std::thread::JoinHandle<()>>,
 }
 
 /// Starts `chs serve` on a free port with `dir` as its data directory.
@@ -19,9 +21,11 @@ struct Proc {
 #[allow(clippy::zombie_processes)]
 fn start(dir: &Path, extra: &[&str]) -> Result<Proc, String> {
     let mut child = Command::new(env!("CARGO_BIN_EXE_chs"))
-        .args(["serve", "--port", "0", "--log-level", "warn", "--data-dir"])
+        .args(["serve", "--port", "0", "--data-dir"])
         .arg(dir)
         .args(extra)
+        // Quiet unless the caller asks for a level.
+        .env("CHS_LOG", "warn")
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -40,8 +44,19 @@ fn start(dir: &Path, extra: &[&str]) -> Result<Proc, String> {
         if let Some(url) = line.split("listening on ").nth(1) {
             let base = url.trim().to_string();
             // Keep draining stdout so the server never blocks on it.
-            std::thread::spawn(move || for _ in out.lines() {});
-            return Ok(Proc { child, base });
+            let collected = std::sync::Arc::new(std::sync::Mutex::new(line.clone()));
+            let sink = collected.clone();
+            let drain = std::thread::spawn(move || {
+                for l in out.lines().map_while(Result::ok) {
+                    sink.lock().unwrap().push_str(&l);
+                }
+            });
+            return Ok(Proc {
+                child,
+                base,
+                out: collected,
+                drain: Some(drain),
+            });
         }
     }
 }
@@ -49,6 +64,20 @@ fn start(dir: &Path, extra: &[&str]) -> Result<Proc, String> {
 impl Proc {
     /// SIGKILL: no shutdown, no flush.
     fn kill9(self) {}
+
+    /// Kills the server and returns everything it printed (stdout and stderr).
+    fn logs(mut self) -> String {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        if let Some(d) = self.drain.take() {
+            let _ = d.join();
+        }
+        let mut logs = self.out.lock().unwrap().clone();
+        if let Some(mut e) = self.child.stderr.take() {
+            let _ = std::io::Read::read_to_string(&mut e, &mut logs);
+        }
+        logs
+    }
 }
 
 impl Drop for Proc {
@@ -72,34 +101,15 @@ fn post(c: &reqwest::blocking::Client, url: String, body: &Value) -> (u16, Value
 }
 
 fn reports(env: &Env, ids: &[String], obs: &mut FleetObs) -> Vec<Value> {
-    env.observe(obs);
-    let side = obs.side();
-    (0..env.agents())
-        .map(|i| {
-            let w = obs.obstacle_window(i);
-            let rows: Vec<String> = (0..side)
-                .map(|r| {
-                    (0..side)
-                        .map(|c| if w[r * side + c] != 0 { '#' } else { '.' })
-                        .collect()
-                })
-                .collect();
-            let p = env.position(i);
-            json!({"id": ids[i], "position": {"row": p.row, "col": p.col}, "window": rows})
-        })
+    chs::session::reports_of(env, ids, obs)
+        .into_iter()
+        .map(|r| serde_json::to_value(r).unwrap())
         .collect()
 }
 
 fn apply(env: &mut Env, resp: &Value, ids: &[String]) {
-    let mut acts = vec![Action::Wait; ids.len()];
-    for a in resp["actions"].as_array().unwrap() {
-        let k = ids
-            .iter()
-            .position(|i| i == a["id"].as_str().unwrap())
-            .unwrap();
-        acts[k] = Action::from_index(a["action"].as_u64().unwrap() as u8).unwrap();
-    }
-    env.step(&acts);
+    let r: chs_api::StepResponse = serde_json::from_value(resp.clone()).unwrap();
+    chs::session::apply_response(env, &r, ids);
 }
 
 #[test]
@@ -422,35 +432,8 @@ fn rand_suffix() -> u64 {
 fn tokens_never_reach_the_logs_or_the_store() {
     let dir = tempdir("tokens");
     let secret = "s3cr3t-token-4711";
-    let mut child = Command::new(env!("CARGO_BIN_EXE_chs"))
-        .args([
-            "serve",
-            "--port",
-            "0",
-            "--log-level",
-            "debug",
-            "--token",
-            secret,
-            "--data-dir",
-        ])
-        .arg(&dir)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut out = BufReader::new(child.stdout.take().unwrap());
-    let mut line = String::new();
-    let base = loop {
-        line.clear();
-        assert!(
-            out.read_line(&mut line).unwrap() > 0,
-            "the server did not start"
-        );
-        if let Some(u) = line.split("listening on ").nth(1) {
-            break u.trim().to_string();
-        }
-    };
+    let p = start(&dir, &["--log-level", "debug", "--token", secret]).unwrap();
+    let base = p.base.clone();
     let c = client();
     let r = c
         .post(format!("{base}/v1/sessions"))
@@ -483,13 +466,7 @@ fn tokens_never_reach_the_logs_or_the_store() {
             .status(),
         401
     );
-    child.kill().unwrap();
-    child.wait().unwrap();
-    let mut logs = String::new();
-    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut logs).unwrap();
-    for l in out.lines() {
-        logs.push_str(&l.unwrap());
-    }
+    let logs = p.logs();
     assert!(logs.contains("request"), "debug logs were written: {logs}");
     assert!(!logs.contains(secret), "a token reached the logs");
     let db = std::fs::read(dir.join("chs.redb")).unwrap();

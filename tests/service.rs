@@ -3,7 +3,7 @@
 
 mod common;
 
-use chs::grid::{Action, Cell};
+use chs::grid::Cell;
 use chs::maps::Instance;
 use chs::sim::{Env, FleetObs, SimConfig};
 use chs_api::limits::Limits;
@@ -21,34 +21,15 @@ fn grid_rows(g: &chs::grid::Grid) -> Vec<String> {
 
 /// The session's reports for the robots of `env`: every agent's position and window.
 fn reports(env: &Env, ids: &[String], obs: &mut FleetObs) -> Vec<Value> {
-    env.observe(obs);
-    let side = obs.side();
-    (0..env.agents())
-        .map(|i| {
-            let w = obs.obstacle_window(i);
-            let rows: Vec<String> = (0..side)
-                .map(|r| {
-                    (0..side)
-                        .map(|c| if w[r * side + c] != 0 { '#' } else { '.' })
-                        .collect()
-                })
-                .collect();
-            let p = env.position(i);
-            json!({"id": ids[i], "position": {"row": p.row, "col": p.col}, "window": rows})
-        })
+    chs::session::reports_of(env, ids, obs)
+        .into_iter()
+        .map(|r| serde_json::to_value(r).unwrap())
         .collect()
 }
 
-fn actions_of(resp: &Value, ids: &[String]) -> Vec<Action> {
-    let mut out = vec![Action::Wait; ids.len()];
-    for a in resp["actions"].as_array().unwrap() {
-        let k = ids
-            .iter()
-            .position(|i| i == a["id"].as_str().unwrap())
-            .unwrap();
-        out[k] = Action::from_index(a["action"].as_u64().unwrap() as u8).unwrap();
-    }
-    out
+fn apply(env: &mut Env, resp: &Value, ids: &[String]) {
+    let r: chs_api::StepResponse = serde_json::from_value(resp.clone()).unwrap();
+    chs::session::apply_response(env, &r, ids);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -125,8 +106,7 @@ async fn external_controller_drives_robots_to_their_goals() {
         let body = json!({"seq": seq, "agents": reports(&env, &ids, &mut obs)});
         let (st, r) = s.post(&format!("/v1/sessions/{id}/step"), &body).await;
         assert_eq!(st, 200, "{r}");
-        let acts = actions_of(&r, &ids);
-        env.step(&acts);
+        apply(&mut env, &r, &ids);
         // The shield: no two robots ever asked into one cell or through each other.
         assert_eq!(env.metrics().conflicts, 0, "conflict at seq {seq}: {r}");
     }

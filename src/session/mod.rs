@@ -29,7 +29,7 @@ use std::collections::{HashMap, VecDeque};
 use std::sync::Arc;
 use tokio::sync::broadcast;
 use uuid::Uuid;
-pub use world::{External, World};
+pub use world::{apply_response, reports_of, External, World};
 
 /// The longest planned path reported per agent.
 pub const PATH_CELLS: usize = 32;
@@ -283,6 +283,30 @@ fn check_config(c: &api::SessionConfig, world: api::World) -> Result<()> {
     Ok(())
 }
 
+/// Refuses a cell outside the map or blocked on it, naming the agent and the field.
+fn free_cell(grid: &Grid, p: api::Pos, what: &str, field: &str, agent: &str) -> Result<()> {
+    let c = to_cell(p);
+    if !grid.contains(c) {
+        let d = grid.dims();
+        return Err(SessionError::agent(
+            field,
+            agent,
+            format!(
+                "{what} (row {}, col {}) is outside the {} x {} map",
+                p.row, p.col, d.height, d.width
+            ),
+        ));
+    }
+    if grid.blocked_at(c) {
+        return Err(SessionError::agent(
+            field,
+            agent,
+            format!("{what} (row {}, col {}) is a blocked cell", p.row, p.col),
+        ));
+    }
+    Ok(())
+}
+
 /// Checks a new agent against the map and the fleet (`taken`: cells of active agents).
 fn check_agent(
     grid: &Grid,
@@ -308,27 +332,7 @@ fn check_agent(
         ));
     }
     for (what, p) in [("start", spec.start), ("goal", spec.goal)] {
-        let c = to_cell(p);
-        if !grid.contains(c) {
-            return Err(SessionError::agent(
-                format!("{field}.{what}"),
-                &spec.id,
-                format!(
-                    "{what} (row {}, col {}) is outside the {} x {} map",
-                    p.row,
-                    p.col,
-                    grid.dims().height,
-                    grid.dims().width
-                ),
-            ));
-        }
-        if grid.blocked_at(c) {
-            return Err(SessionError::agent(
-                format!("{field}.{what}"),
-                &spec.id,
-                format!("{what} (row {}, col {}) is a blocked cell", p.row, p.col),
-            ));
-        }
+        free_cell(grid, p, what, &format!("{field}.{what}"), &spec.id)?;
     }
     if let Some(other) = taken.get(&to_cell(spec.start)) {
         return Err(SessionError::agent(
@@ -1510,27 +1514,7 @@ impl Session {
                 detail: format!("agent {id:?} is not in this session"),
             })?;
         let g = to_cell(goal);
-        let grid = self.world.grid();
-        if !grid.contains(g) {
-            return Err(SessionError::agent(
-                "goal",
-                id,
-                format!(
-                    "goal (row {}, col {}) is outside the {} x {} map",
-                    g.row,
-                    g.col,
-                    grid.dims().height,
-                    grid.dims().width
-                ),
-            ));
-        }
-        if grid.blocked_at(g) {
-            return Err(SessionError::agent(
-                "goal",
-                id,
-                format!("goal (row {}, col {}) is a blocked cell", g.row, g.col),
-            ));
-        }
+        free_cell(self.world.grid(), goal, "goal", "goal", id)?;
         let knowledge = &self.hybrid.fleet().knowledge;
         // An agent added since the last step has no knowledge of its own yet: it will start
         // from the shared map, so that is what to check.

@@ -155,3 +155,40 @@ impl World {
         matches!(self, World::Simulated(_))
     }
 }
+
+/// The reports an outside controller would send for the robots of `env` (their positions
+/// and full windows), with `ids[i]` naming robot `i`: the engine's simulator standing in
+/// for a real floor, for tests, benchmarks and demos of external sessions.
+pub fn reports_of(env: &Env, ids: &[String], obs: &mut FleetObs) -> Vec<chs_api::AgentReport> {
+    env.observe(obs);
+    let side = obs.side();
+    (0..env.agents())
+        .map(|i| {
+            let w = obs.obstacle_window(i);
+            let window = (0..side)
+                .map(|r| {
+                    (0..side)
+                        .map(|c| if w[r * side + c] != 0 { '#' } else { '.' })
+                        .collect()
+                })
+                .collect();
+            let p = env.position(i);
+            chs_api::AgentReport {
+                id: ids[i].clone(),
+                position: chs_api::Pos::new(p.row, p.col),
+                window: Some(window),
+            }
+        })
+        .collect()
+}
+
+/// Carries out a step's answer in `env` (robots not in it wait).
+pub fn apply_response(env: &mut Env, resp: &chs_api::StepResponse, ids: &[String]) {
+    let mut actions = vec![crate::grid::Action::Wait; env.agents()];
+    for a in &resp.actions {
+        if let Some(k) = ids.iter().position(|i| *i == a.id) {
+            actions[k] = crate::grid::Action::from_index(a.action).unwrap_or_default();
+        }
+    }
+    env.step(&actions);
+}
