@@ -1,8 +1,11 @@
 //! Durable sessions: the real `chs serve` process, killed with SIGKILL mid-run and
 //! restarted on the same data directory.
 
+mod common;
+
 use chs::maps::Instance;
 use chs::sim::{Env, FleetObs, OnTarget, SimConfig};
+use common::{apply, reports};
 use serde_json::{json, Value};
 use std::io::{BufRead, BufReader};
 use std::path::Path;
@@ -98,18 +101,6 @@ fn post(c: &reqwest::blocking::Client, url: String, body: &Value) -> (u16, Value
     let r = c.post(url).json(body).send().unwrap();
     let st = r.status().as_u16();
     (st, r.json().unwrap_or(Value::Null))
-}
-
-fn reports(env: &Env, ids: &[String], obs: &mut FleetObs) -> Vec<Value> {
-    chs::session::reports_of(env, ids, obs)
-        .into_iter()
-        .map(|r| serde_json::to_value(r).unwrap())
-        .collect()
-}
-
-fn apply(env: &mut Env, resp: &Value, ids: &[String]) {
-    let r: chs_api::StepResponse = serde_json::from_value(resp.clone()).unwrap();
-    chs::session::apply_response(env, &r, ids);
 }
 
 #[test]

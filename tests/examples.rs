@@ -5,8 +5,8 @@
 
 mod common;
 
-use common::Server;
-use futures_util::{SinkExt, StreamExt};
+use common::{ws_next, Server};
+use futures_util::SinkExt;
 use serde_json::Value;
 use std::collections::HashMap;
 use std::path::Path;
@@ -110,21 +110,6 @@ async fn rest_examples_replay() {
         }
     }
     s.stop().await;
-}
-
-async fn ws_next(
-    ws: &mut (impl StreamExt<Item = Result<Message, tokio_tungstenite::tungstenite::Error>> + Unpin),
-) -> Value {
-    loop {
-        let m = tokio::time::timeout(std::time::Duration::from_secs(20), ws.next())
-            .await
-            .expect("a message in time")
-            .expect("socket open")
-            .unwrap();
-        if let Message::Text(t) = m {
-            return serde_json::from_str(&t).unwrap();
-        }
-    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -7,7 +7,7 @@ use chs::grid::Cell;
 use chs::maps::Instance;
 use chs::sim::{Env, FleetObs, SimConfig};
 use chs_api::limits::Limits;
-use common::{rows_map, Server};
+use common::{apply, reports, rows_map, ws_connect, ws_next, ws_send, Server};
 use futures_util::{SinkExt, StreamExt};
 use serde_json::{json, Value};
 use tokio_tungstenite::tungstenite::Message;
@@ -17,19 +17,6 @@ fn grid_rows(g: &chs::grid::Grid) -> Vec<String> {
         .iter()
         .map(|r| r.replace('@', "#"))
         .collect()
-}
-
-/// The session's reports for the robots of `env`: every agent's position and window.
-fn reports(env: &Env, ids: &[String], obs: &mut FleetObs) -> Vec<Value> {
-    chs::session::reports_of(env, ids, obs)
-        .into_iter()
-        .map(|r| serde_json::to_value(r).unwrap())
-        .collect()
-}
-
-fn apply(env: &mut Env, resp: &Value, ids: &[String]) {
-    let r: chs_api::StepResponse = serde_json::from_value(resp.clone()).unwrap();
-    chs::session::apply_response(env, &r, ids);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -565,33 +552,6 @@ async fn tokens_guard_sessions_per_tenant() {
     let (st, _) = s.get("/healthz").await;
     assert_eq!(st, 200, "health needs no token");
     s.stop().await;
-}
-
-type Ws =
-    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
-
-async fn ws_connect(s: &Server, id: &str) -> Ws {
-    let (ws, _) = tokio_tungstenite::connect_async(format!("ws://{}/v1/sessions/{id}/ws", s.addr))
-        .await
-        .unwrap();
-    ws
-}
-
-async fn ws_next(ws: &mut Ws) -> Value {
-    loop {
-        let m = tokio::time::timeout(std::time::Duration::from_secs(20), ws.next())
-            .await
-            .expect("a message in time")
-            .expect("socket open")
-            .unwrap();
-        if let Message::Text(t) = m {
-            return serde_json::from_str(&t).unwrap();
-        }
-    }
-}
-
-async fn ws_send(ws: &mut Ws, v: Value) {
-    ws.send(Message::Text(v.to_string().into())).await.unwrap();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

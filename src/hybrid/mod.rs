@@ -224,15 +224,7 @@ impl Hybrid {
             self.history.push(VecDeque::new());
         }
         for i in 0..n {
-            if !obs.active[i] {
-                self.fleet.retire(i);
-                self.brain.reset(i);
-                self.history[i].clear();
-                continue;
-            }
-            let h = &mut self.history[i];
-            h.push_front(obs.positions[i]);
-            h.truncate(self.cfg.loop_lag + 1);
+            self.advance(obs, i);
         }
         for d in &decisions {
             match d.reason {
@@ -280,6 +272,23 @@ impl Hybrid {
         }
     }
 
+    /// Agent `i`'s position history one step on. An inactive agent's plan, recurrent
+    /// state and history are dropped (`None`); an active one's answer says whether it is
+    /// back where it was `loop_lag` steps ago (with loop detection on).
+    fn advance(&mut self, obs: &FleetObs, i: usize) -> Option<bool> {
+        if !obs.active[i] {
+            self.fleet.retire(i);
+            self.brain.reset(i);
+            self.history[i].clear();
+            return None;
+        }
+        let lag = self.cfg.loop_lag;
+        let h = &mut self.history[i];
+        h.push_front(obs.positions[i]);
+        h.truncate(lag + 1);
+        Some(self.cfg.loop_detection && h.len() > lag && h[0] == h[lag])
+    }
+
     /// Other active agents within the crowd range of agent `i`.
     fn crowd(&self, obs: &FleetObs, i: usize) -> usize {
         let r = self.cfg.crowd_range as i64;
@@ -325,18 +334,9 @@ impl Hybrid {
         let mut probs: Vec<Option<[f32; 5]>> = vec![None; n];
         let mut policy_agents = Vec::new();
         for i in 0..n {
-            if !obs.active[i] {
-                self.fleet.retire(i);
-                self.brain.reset(i);
-                self.history[i].clear();
+            let Some(looped) = self.advance(obs, i) else {
                 continue;
-            }
-            let h = &mut self.history[i];
-            h.push_front(obs.positions[i]);
-            h.truncate(self.cfg.loop_lag + 1);
-            let looped = self.cfg.loop_detection
-                && h.len() > self.cfg.loop_lag
-                && h[0] == h[self.cfg.loop_lag];
+            };
             // D* Lite runs for every agent, so that its plan is current whenever the agent
             // comes back from the policy (and so that inheritance can rank by it).
             let next = self.fleet.plan(i, obs.positions[i], obs.goals[i]);

@@ -1483,14 +1483,18 @@ impl Session {
         });
     }
 
-    pub fn remove_agent(&mut self, id: &str) -> Result<api::ChangeAck> {
-        let i = self
-            .index
+    /// The slot of a live agent named in a path (404 when there is none).
+    fn live(&self, id: &str) -> Result<usize> {
+        self.index
             .get(id)
             .copied()
             .ok_or_else(|| SessionError::NotFound {
                 detail: format!("agent {id:?} is not in this session"),
-            })?;
+            })
+    }
+
+    pub fn remove_agent(&mut self, id: &str) -> Result<api::ChangeAck> {
+        let i = self.live(id)?;
         match &mut self.world {
             World::Simulated(env) => env.remove_agent(i),
             World::External(x) => {
@@ -1506,13 +1510,7 @@ impl Session {
     }
 
     pub fn set_goal(&mut self, id: &str, goal: api::Pos) -> Result<api::ChangeAck> {
-        let i = self
-            .index
-            .get(id)
-            .copied()
-            .ok_or_else(|| SessionError::NotFound {
-                detail: format!("agent {id:?} is not in this session"),
-            })?;
+        let i = self.live(id)?;
         let g = to_cell(goal);
         free_cell(self.world.grid(), goal, "goal", "goal", id)?;
         let knowledge = &self.hybrid.fleet().knowledge;

@@ -132,3 +132,52 @@ pub fn rows_map() -> Value {
         "........"
     ]})
 }
+
+/// The reports of the robots of `env` (the simulator standing in for a warehouse floor).
+pub fn reports(env: &chs::sim::Env, ids: &[String], obs: &mut chs::sim::FleetObs) -> Vec<Value> {
+    chs::session::reports_of(env, ids, obs)
+        .into_iter()
+        .map(|r| serde_json::to_value(r).unwrap())
+        .collect()
+}
+
+/// Carries out a step's answer in `env`.
+pub fn apply(env: &mut chs::sim::Env, resp: &Value, ids: &[String]) {
+    let r: chs_api::StepResponse = serde_json::from_value(resp.clone()).unwrap();
+    chs::session::apply_response(env, &r, ids);
+}
+
+pub type Ws =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// A WebSocket to session `id`.
+pub async fn ws_connect(s: &Server, id: &str) -> Ws {
+    let (ws, _) = tokio_tungstenite::connect_async(format!("ws://{}/v1/sessions/{id}/ws", s.addr))
+        .await
+        .unwrap();
+    ws
+}
+
+/// The next JSON message (20 s at most).
+pub async fn ws_next(ws: &mut Ws) -> Value {
+    use futures_util::StreamExt;
+    loop {
+        let m = tokio::time::timeout(std::time::Duration::from_secs(20), ws.next())
+            .await
+            .expect("a message in time")
+            .expect("socket open")
+            .unwrap();
+        if let tokio_tungstenite::tungstenite::Message::Text(t) = m {
+            return serde_json::from_str(&t).unwrap();
+        }
+    }
+}
+
+pub async fn ws_send(ws: &mut Ws, v: Value) {
+    use futures_util::SinkExt;
+    ws.send(tokio_tungstenite::tungstenite::Message::Text(
+        v.to_string().into(),
+    ))
+    .await
+    .unwrap();
+}
