@@ -135,6 +135,15 @@ fn a_killed_server_loses_no_acknowledged_step_and_applies_none_twice() {
     );
     assert_eq!(st, 201, "{v}");
     let sim = v["session"]["id"].as_str().unwrap().to_string();
+    let keyed = json!({"map": {"kind": "rows", "rows": ["..."]}});
+    let k1 = c
+        .post(format!("{}/v1/sessions", p.base))
+        .header("Idempotency-Key", "order-7")
+        .json(&keyed)
+        .send()
+        .unwrap()
+        .json::<Value>()
+        .unwrap();
     for seq in 1..=300 {
         let (st, _) = post(
             &c,
@@ -287,6 +296,18 @@ fn a_killed_server_loses_no_acknowledged_step_and_applies_none_twice() {
         assert_eq!(st, 200, "{r}");
         apply(&mut env, &r, &ids);
     }
+    // A create retried after the restart finds the session made before it.
+    let k2 = c
+        .post(format!("{}/v1/sessions", p.base))
+        .header("Idempotency-Key", "order-7")
+        .json(&keyed)
+        .send()
+        .unwrap();
+    assert_eq!(k2.headers()["idempotent-replayed"], "true");
+    assert_eq!(
+        k2.json::<Value>().unwrap()["session"]["id"],
+        k1["session"]["id"]
+    );
     // The simulated session came back from its snapshot plus log, exactly.
     let sim_after: Value = c
         .get(format!("{}/v1/sessions/{sim}", p.base))

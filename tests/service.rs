@@ -1011,3 +1011,46 @@ async fn hostile_input_gets_4xx_or_a_closed_connection_never_5xx() {
     assert_eq!((st, state["session"]["seq"].as_u64()), (200, Some(0)));
     s.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_idempotency_key_makes_session_creation_safe_to_retry() {
+    let s = Server::start().await;
+    let body = json!({"map": rows_map(), "name": "hall"});
+    let create = |key: &'static str, body: Value| {
+        s.client
+            .post(s.url("/v1/sessions"))
+            .header("Idempotency-Key", key)
+            .json(&body)
+            .send()
+    };
+    let a = create("k-1", body.clone()).await.unwrap();
+    assert_eq!(a.headers()["idempotent-replayed"], "false");
+    let a: Value = a.json().await.unwrap();
+    // The answer was lost; the client retries, twice at once.
+    let (b, c) = tokio::join!(create("k-1", body.clone()), create("k-1", body.clone()));
+    let (b, c) = (b.unwrap(), c.unwrap());
+    assert_eq!((b.status().as_u16(), c.status().as_u16()), (201, 201));
+    assert_eq!(b.headers()["idempotent-replayed"], "true");
+    let b: Value = b.json().await.unwrap();
+    assert_eq!(a["session"]["id"], b["session"]["id"]);
+    let (_, l) = s.get("/v1/sessions").await;
+    assert_eq!(l["total"], 1, "one session for three calls");
+    let (st, p) = common::decode(
+        create("k-1", json!({"map": rows_map(), "name": "other"}))
+            .await
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(
+        (st, p["field"].as_str()),
+        (422, Some("Idempotency-Key")),
+        "{p}"
+    );
+    let (st, _) = common::decode(create("bad key", body.clone()).await.unwrap()).await;
+    assert_eq!(st, 422);
+    let id = a["session"]["id"].as_str().unwrap();
+    s.delete(&format!("/v1/sessions/{id}")).await;
+    let (st, _) = common::decode(create("k-1", body).await.unwrap()).await;
+    assert_eq!(st, 409, "the keyed session was deleted");
+    s.stop().await;
+}

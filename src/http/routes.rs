@@ -2,6 +2,7 @@
 
 use super::error::{ApiError, ApiJson};
 use super::{AppState, Caller};
+use crate::session::registry::Created;
 use axum::extract::{Path, Query, State};
 use axum::http::{header, StatusCode, Uri};
 use axum::response::{IntoResponse, Response};
@@ -113,28 +114,64 @@ pub async fn limits(State(s): State<AppState>, _c: Caller) -> Json<api::limits::
 }
 
 /// Creates a session from a map, a fleet and a configuration.
+///
+/// With an `Idempotency-Key` header, a retry of the same request (after a lost answer)
+/// gets the session the first one created (`Idempotent-Replayed: true`), not a second one;
+/// the same key with another request is refused (422).
 #[utoipa::path(post, path = "/v1/sessions", tag = "sessions",
+    params(("Idempotency-Key" = Option<String>, Header,
+        description = "1 to 255 visible ASCII characters, unique per intended session")),
     request_body = api::CreateSession,
     responses((status = 201, body = api::SessionState,
-        headers(("location" = String, description = "The session's URL"))), Failures))]
+        headers(("location" = String, description = "The session's URL"),
+                ("idempotent-replayed" = String, description = "`true` on a retry's answer"))),
+        Failures))]
 pub async fn create_session(
     State(s): State<AppState>,
     c: Caller,
+    headers: axum::http::HeaderMap,
     ApiJson(req): ApiJson<api::CreateSession>,
 ) -> Result<Response, ApiError> {
+    let key = match headers.get("idempotency-key") {
+        None => None,
+        Some(v) => {
+            let k = v.to_str().ok().filter(|k| {
+                (1..=255).contains(&k.len()) && k.bytes().all(|b| b.is_ascii_graphic())
+            });
+            Some(
+                k.map(str::to_string)
+                    .ok_or_else(|| ApiError::Unprocessable {
+                        detail: "Idempotency-Key must be 1 to 255 visible ASCII characters".into(),
+                        field: Some("Idempotency-Key".into()),
+                        agent: None,
+                    })?,
+            )
+        }
+    };
     let registry = s.registry.clone();
-    let state = tokio::task::spawn_blocking(move || {
-        let h = registry.create(req, c.0)?;
+    let (state, replayed) = tokio::task::spawn_blocking(move || {
+        let (h, replayed) = match registry.create_keyed(req, c.0, key)? {
+            Created::New(h) => (h, false),
+            Created::Replayed(h) => (h, true),
+        };
         let st = h.read(|s| s.state())?;
-        Ok::<_, ApiError>(st)
+        Ok::<_, ApiError>((st, replayed))
     })
     .await
     .map_err(|e| ApiError::Internal(format!("create task failed: {e}")))??;
-    tracing::info!(session = %state.session.id, agents = state.agents.len(), "session created");
+    if !replayed {
+        tracing::info!(session = %state.session.id, agents = state.agents.len(), "session created");
+    }
     let location = format!("/v1/sessions/{}", state.session.id);
     Ok((
         StatusCode::CREATED,
-        [(header::LOCATION, location)],
+        [
+            (header::LOCATION, location),
+            (
+                header::HeaderName::from_static("idempotent-replayed"),
+                replayed.to_string(),
+            ),
+        ],
         Json(state),
     )
         .into_response())

@@ -67,7 +67,7 @@ pub enum SessionError {
 }
 
 impl SessionError {
-    fn field(field: impl Into<String>, detail: impl Into<String>) -> Self {
+    pub(crate) fn field(field: impl Into<String>, detail: impl Into<String>) -> Self {
         SessionError::Invalid {
             field: Some(field.into()),
             agent: None,

@@ -223,6 +223,18 @@ pub struct Registry {
     /// Steps taken by all sessions (for `/metrics`).
     pub steps: AtomicU64,
     store: Option<Arc<Store>>,
+    /// `(owner, Idempotency-Key)` -> the session created with it and the request.
+    keys: Mutex<HashMap<KeyOf, (Uuid, api::CreateSession)>>,
+}
+
+/// An `Idempotency-Key` in the namespace of its owner.
+type KeyOf = (Option<String>, String);
+
+/// What a create with an `Idempotency-Key` found.
+pub enum Created {
+    New(Arc<Handle>),
+    /// The key was used before with the same request: that session.
+    Replayed(Arc<Handle>),
 }
 
 impl Registry {
@@ -244,6 +256,7 @@ impl Registry {
             model,
             steps: AtomicU64::new(0),
             store,
+            keys: Mutex::new(HashMap::new()),
         })
     }
 
@@ -286,24 +299,71 @@ impl Registry {
         req: api::CreateSession,
         owner: Option<String>,
     ) -> std::result::Result<Arc<Handle>, CreateError> {
+        self.create_keyed(req, owner, None).map(|c| match c {
+            Created::New(h) | Created::Replayed(h) => h,
+        })
+    }
+
+    /// [`Registry::create`] with an optional `Idempotency-Key`: a retry with the same key
+    /// and request gets the session the first call created, not a second one.
+    pub fn create_keyed(
+        self: &Arc<Self>,
+        req: api::CreateSession,
+        owner: Option<String>,
+        key: Option<String>,
+    ) -> std::result::Result<Created, CreateError> {
+        // Keyed creates are serialized, so that two racing retries make one session.
+        let mut keys = match &key {
+            Some(_) => Some(
+                self.keys
+                    .lock()
+                    .map_err(|_| SessionError::Internal("key table poisoned".into()))?,
+            ),
+            None => None,
+        };
+        if let (Some(k), Some(keys)) = (&key, &keys) {
+            if let Some((id, first)) = keys.get(&(owner.clone(), k.clone())) {
+                if *first != req {
+                    return Err(SessionError::field(
+                        "Idempotency-Key",
+                        "this Idempotency-Key was used for a different request",
+                    )
+                    .into());
+                }
+                return match self.get(*id, owner.as_deref()) {
+                    Some(h) => Ok(Created::Replayed(h)),
+                    None => Err(SessionError::Conflict {
+                        detail: format!(
+                            "the session created with this Idempotency-Key ({id}) was deleted"
+                        ),
+                    }
+                    .into()),
+                };
+            }
+        }
         if self.len() as u64 >= self.limits.max_sessions {
             return Err(CreateError::Full(self.limits.max_sessions));
         }
         let session =
             Session::create(req.clone(), self.model.clone(), &self.limits, owner.clone())?;
         let serial = self.serial.fetch_add(1, Ordering::Relaxed);
+        let id = session.id;
         if let Some(store) = &self.store {
             store
                 .create(&Record {
-                    id: session.id,
-                    owner,
+                    id,
+                    owner: owner.clone(),
                     created_at: session.created_at,
                     serial,
-                    create: req,
+                    create: req.clone(),
+                    idempotency_key: key.clone(),
                 })
                 .map_err(|e| SessionError::Unavailable(e.to_string()))?;
         }
-        Ok(self.insert(session, serial))
+        if let (Some(k), Some(keys)) = (key, keys.as_mut()) {
+            keys.insert((owner, k), (id, req));
+        }
+        Ok(Created::New(self.insert(session, serial)))
     }
 
     /// Rebuilds every stored session: snapshot, then the log after it. A session that
@@ -318,6 +378,14 @@ impl Registry {
             match self.rebuild(&st) {
                 Ok((session, serial, replayed)) => {
                     max_serial = max_serial.max(serial + 1);
+                    if let Ok(rec) = &st.record {
+                        if let (Some(k), Ok(mut keys)) = (&rec.idempotency_key, self.keys.lock()) {
+                            keys.insert(
+                                (rec.owner.clone(), k.clone()),
+                                (rec.id, rec.create.clone()),
+                            );
+                        }
+                    }
                     report.sessions += 1;
                     report.replayed += replayed;
                     self.insert(session, serial);

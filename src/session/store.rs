@@ -39,6 +39,9 @@ pub struct Record {
     pub created_at: u64,
     pub serial: u64,
     pub create: api::CreateSession,
+    /// The `Idempotency-Key` it was created with, if any.
+    #[serde(default)]
+    pub idempotency_key: Option<String>,
 }
 
 /// One accepted change.
