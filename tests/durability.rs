@@ -488,3 +488,56 @@ fn tokens_never_reach_the_logs_or_the_store() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A snapshot of an external session (windows and all) goes through the store's encoding
+/// and comes back to the same state, map and last answer.
+#[test]
+fn an_external_session_snapshot_round_trips() {
+    use chs::session::Session;
+    let inst = Instance::random(12, 0.2, 4, 8).unwrap();
+    let ids: Vec<String> = (0..4).map(|i| format!("r{i}")).collect();
+    let req: chs_api::CreateSession = serde_json::from_value(json!({
+        "map": {"kind": "rows", "rows": vec![".".repeat(12); 12]},
+        "agents": (0..4).map(|i| json!({"id": ids[i],
+            "start": {"row": inst.starts[i].row, "col": inst.starts[i].col},
+            "goal": {"row": inst.goals[i].row, "col": inst.goals[i].col}})).collect::<Vec<_>>(),
+        "config": {"obs_radius": 2}
+    }))
+    .unwrap();
+    let limits = chs_api::limits::Limits::default();
+    let mut a = Session::create(req.clone(), common::model(), &limits, None).unwrap();
+    let mut env = Env::new(
+        &inst,
+        SimConfig {
+            obs_radius: 2,
+            ..SimConfig::default()
+        },
+    )
+    .unwrap();
+    let mut obs = FleetObs::default();
+    for seq in 1..=12 {
+        let body = json!({"seq": seq, "agents": reports(&env, &ids, &mut obs)});
+        let r = a.step(serde_json::from_value(body).unwrap()).unwrap();
+        apply(&mut env, &serde_json::to_value(&*r).unwrap(), &ids);
+    }
+    let bytes = bincode::serialize(&a.snapshot_state()).unwrap();
+    let mut b =
+        Session::create_as(req, common::model(), &limits, None, a.id, a.created_at).unwrap();
+    b.restore(bincode::deserialize(&bytes).unwrap()).unwrap();
+    let (sa, sb) = (a.state(), b.state());
+    assert_eq!(sa.session, sb.session);
+    for (x, y) in sa.agents.iter().zip(&sb.agents) {
+        assert_eq!(
+            (&x.id, x.position, x.goal, x.arrived),
+            (&y.id, y.position, y.goal, y.arrived)
+        );
+    }
+    assert_eq!(a.snapshot(), b.snapshot(), "the known map and its version");
+    assert_eq!(a.metrics().dstar_steps, b.metrics().dstar_steps);
+    let last = a.last_request().cloned().unwrap();
+    assert_eq!(
+        a.step(last.clone()).unwrap(),
+        b.step(last).unwrap(),
+        "the last answer"
+    );
+}
