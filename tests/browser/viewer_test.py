@@ -1,8 +1,8 @@
 """The viewer in a real headless Chromium, driven over the DevTools protocol.
 
 Opens the page of a simulated session on a running server, checks that the page is live,
-that the step counter advances, that agents move and that the canvas redraws, then saves a
-screenshot. Usage: viewer_test.py BASE_URL SESSION_ID SCREENSHOT_PATH
+that the step counter advances, that agents move and that the canvas redraws, saves a
+screenshot, then deletes the session and checks that the page says it is gone. Usage: viewer_test.py BASE_URL SESSION_ID SCREENSHOT_PATH
 """
 import base64, hashlib, json, os, shutil, subprocess, sys, tempfile, time, urllib.request
 
@@ -79,8 +79,15 @@ try:
     os.makedirs(os.path.dirname(shot) or ".", exist_ok=True)
     with open(shot, "wb") as f:
         f.write(png)
+    # The session goes away: the page says so instead of spinning.
+    req = urllib.request.Request(f"{base}/v1/sessions/{session}", method="DELETE")
+    urllib.request.urlopen(req).read()
+    wait_for("the page to report the session gone", "document.body.dataset.status === 'closed'")
+    banner = js("document.getElementById('banner').textContent")
+    assert banner and "deleted" in banner.lower(), f"banner: {banner!r}"
     print(f"viewer test: live, step {step1} -> {step2}, {moved} agents moved, "
-          f"canvas redrawn, screenshot {shot} ({len(png)} bytes)")
+          f"canvas redrawn, screenshot {shot} ({len(png)} bytes); "
+          f"after the delete: {banner.strip()!r}")
 finally:
     proc.kill()
     shutil.rmtree(profile, ignore_errors=True)
