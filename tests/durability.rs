@@ -97,6 +97,10 @@ fn client() -> reqwest::blocking::Client {
         .unwrap()
 }
 
+fn get(c: &reqwest::blocking::Client, url: String) -> Value {
+    c.get(url).send().unwrap().json().unwrap()
+}
+
 fn post(c: &reqwest::blocking::Client, url: String, body: &Value) -> (u16, Value) {
     let r = c.post(url).json(body).send().unwrap();
     let st = r.status().as_u16();
@@ -152,12 +156,7 @@ fn a_killed_server_loses_no_acknowledged_step_and_applies_none_twice() {
         );
         assert_eq!(st, 200);
     }
-    let sim_before: Value = c
-        .get(format!("{}/v1/sessions/{sim}", p.base))
-        .send()
-        .unwrap()
-        .json()
-        .unwrap();
+    let sim_before = get(&c, format!("{}/v1/sessions/{sim}", p.base));
     let mut env = Env::new(
         &inst,
         SimConfig {
@@ -198,12 +197,7 @@ fn a_killed_server_loses_no_acknowledged_step_and_applies_none_twice() {
         acked.push(r);
         bodies.push(body);
     }
-    let map40: Value = c
-        .get(format!("{}/v1/sessions/{id}/map", p.base))
-        .send()
-        .unwrap()
-        .json()
-        .unwrap();
+    let map40 = get(&c, format!("{}/v1/sessions/{id}/map", p.base));
     // Step 41 is sent, and the server is killed while (or right after) it runs.
     seq += 1;
     let inflight = json!({"seq": seq, "agents": reports(&env, &ids, &mut obs)});
@@ -224,12 +218,7 @@ fn a_killed_server_loses_no_acknowledged_step_and_applies_none_twice() {
     let _ = sender.join();
 
     let p = start(&dir, &[]).unwrap();
-    let state: Value = c
-        .get(format!("{}/v1/sessions/{id}", p.base))
-        .send()
-        .unwrap()
-        .json()
-        .unwrap();
+    let state = get(&c, format!("{}/v1/sessions/{id}", p.base));
     let stored = state["session"]["seq"].as_u64().unwrap();
     assert!(
         stored == 40 || stored == 41,
@@ -244,12 +233,7 @@ fn a_killed_server_loses_no_acknowledged_step_and_applies_none_twice() {
     // Every robot is where the acknowledged actions put it (or one step on, if 41 was stored).
     // The retry of the last acknowledged step gives the acknowledged answer.
     if stored == 40 {
-        let m: Value = c
-            .get(format!("{}/v1/sessions/{id}/map", p.base))
-            .send()
-            .unwrap()
-            .json()
-            .unwrap();
+        let m = get(&c, format!("{}/v1/sessions/{id}/map", p.base));
         assert_eq!(m, map40, "the shared map survives, version and all");
         let (st, r) = post(
             &c,
@@ -268,12 +252,7 @@ fn a_killed_server_loses_no_acknowledged_step_and_applies_none_twice() {
     assert_eq!(st, 200, "{r41}");
     let (st, again) = post(&c, format!("{}/v1/sessions/{id}/step", p.base), &inflight);
     assert_eq!((st, &again), (200, &r41));
-    let state: Value = c
-        .get(format!("{}/v1/sessions/{id}", p.base))
-        .send()
-        .unwrap()
-        .json()
-        .unwrap();
+    let state = get(&c, format!("{}/v1/sessions/{id}", p.base));
     assert_eq!(state["session"]["step"], 41);
     for (k, a) in state["agents"].as_array().unwrap().iter().enumerate() {
         let p = env.position(k);
@@ -309,12 +288,7 @@ fn a_killed_server_loses_no_acknowledged_step_and_applies_none_twice() {
         k1["session"]["id"]
     );
     // The simulated session came back from its snapshot plus log, exactly.
-    let sim_after: Value = c
-        .get(format!("{}/v1/sessions/{sim}", p.base))
-        .send()
-        .unwrap()
-        .json()
-        .unwrap();
+    let sim_after = get(&c, format!("{}/v1/sessions/{sim}", p.base));
     assert_eq!(sim_after["session"]["seq"], 300);
     for (a, b) in sim_before["agents"]
         .as_array()

@@ -12,13 +12,6 @@ use futures_util::{SinkExt, StreamExt};
 use serde_json::{json, Value};
 use tokio_tungstenite::tungstenite::Message;
 
-fn grid_rows(g: &chs::grid::Grid) -> Vec<String> {
-    g.to_ascii_rows()
-        .iter()
-        .map(|r| r.replace('@', "#"))
-        .collect()
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn simulated_session_steps_until_every_agent_arrives() {
     let s = Server::start().await;
@@ -824,7 +817,6 @@ fn cells_helper_matches_engine() {
     let w = r[0]["window"].as_array().unwrap();
     let up_blocked = p.row == 0 || inst.grid.blocked_at(Cell::new(p.row - 1, p.col));
     assert_eq!(w[0].as_str().unwrap().as_bytes()[1] == b'#', up_blocked);
-    let _ = grid_rows(&inst.grid);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

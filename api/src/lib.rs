@@ -630,18 +630,6 @@ pub enum ServerMessage {
 /// The WebSocket protocol version sent in `hello`.
 pub const PROTOCOL_VERSION: u32 = 1;
 
-/// The name of an action index (POGEMA order).
-pub fn action_name(index: u8) -> &'static str {
-    match index {
-        0 => "wait",
-        1 => "up",
-        2 => "down",
-        3 => "left",
-        4 => "right",
-        _ => "invalid",
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

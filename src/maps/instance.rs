@@ -41,11 +41,24 @@ impl Instance {
     /// Checks that starts and goals are free, in bounds, pairwise distinct and that each
     /// goal is reachable from its start on the true map.
     pub fn validate(&self) -> Result<(), String> {
+        match self.problem() {
+            None => Ok(()),
+            Some((Some(i), m)) => Err(format!("agent {i}: {m}")),
+            Some((None, m)) => Err(m),
+        }
+    }
+
+    /// The first thing [`Instance::validate`] refuses: the agent it concerns (when one
+    /// does) and what is wrong with it.
+    pub fn problem(&self) -> Option<(Option<usize>, String)> {
         if self.starts.len() != self.goals.len() {
-            return Err(format!(
-                "{} starts but {} goals",
-                self.starts.len(),
-                self.goals.len()
+            return Some((
+                None,
+                format!(
+                    "{} starts but {} goals",
+                    self.starts.len(),
+                    self.goals.len()
+                ),
             ));
         }
         let labels = self.grid.components();
@@ -54,25 +67,26 @@ impl Instance {
         for (i, (&s, &g)) in self.starts.iter().zip(&self.goals).enumerate() {
             for (what, c) in [("start", s), ("goal", g)] {
                 if !self.grid.contains(c) {
-                    return Err(format!("agent {i}: {what} {c} is outside the map"));
+                    return Some((Some(i), format!("{what} {c} is outside the map")));
                 }
                 if self.grid.blocked_at(c) {
-                    return Err(format!("agent {i}: {what} {c} is a blocked cell"));
+                    return Some((Some(i), format!("{what} {c} is a blocked cell")));
                 }
             }
             if !seen_s.insert(s) {
-                return Err(format!("agent {i}: start {s} is another agent's start"));
+                return Some((Some(i), format!("start {s} is another agent's start")));
             }
             if !seen_g.insert(g) {
-                return Err(format!("agent {i}: goal {g} is another agent's goal"));
+                return Some((Some(i), format!("goal {g} is another agent's goal")));
             }
             if labels[self.grid.idx(s) as usize] != labels[self.grid.idx(g) as usize] {
-                return Err(format!(
-                    "agent {i}: goal {g} cannot be reached from start {s}"
+                return Some((
+                    Some(i),
+                    format!("goal {g} cannot be reached from start {s}"),
                 ));
             }
         }
-        Ok(())
+        None
     }
 }
 

@@ -116,7 +116,7 @@ pub struct SessionSnapshot {
 #[derive(serde::Serialize, serde::Deserialize)]
 enum WorldState {
     Simulated(Box<crate::sim::EnvState>),
-    External(External),
+    External(Box<External>),
 }
 
 /// One session: its world, its hybrid controller and everything it has promised.
@@ -347,6 +347,14 @@ fn check_agent(
     Ok(())
 }
 
+/// A map's rows in the wire's alphabet (`.` free, `#` blocked).
+fn hash_rows(grid: &Grid) -> Vec<String> {
+    grid.to_ascii_rows()
+        .iter()
+        .map(|r| r.replace('@', "#"))
+        .collect()
+}
+
 fn now_secs() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -518,27 +526,16 @@ impl Session {
                 goals: goals.clone(),
             };
             // Reachability and distinct goals, named by agent id.
-            if let Err(e) = inst.validate() {
-                let (field, agent) = match e.split_once(':') {
-                    Some((lead, _)) => {
-                        let k: Option<usize> =
-                            lead.strip_prefix("agent ").and_then(|k| k.parse().ok());
-                        match k {
-                            Some(k) if k < req.agents.len() => {
-                                (format!("agents[{k}]"), Some(specs[k].0.clone()))
-                            }
-                            Some(k) => ("random_agents".into(), specs.get(k).map(|s| s.0.clone())),
-                            None => ("agents".into(), None),
-                        }
-                    }
-                    None => ("agents".into(), None),
+            if let Some((k, detail)) = inst.problem() {
+                let agent = k.and_then(|k| specs.get(k)).map(|s| s.0.clone());
+                let field = match k {
+                    Some(k) if k < req.agents.len() => format!("agents[{k}]"),
+                    Some(_) => "random_agents".into(),
+                    None => "agents".into(),
                 };
                 let detail = match &agent {
-                    Some(id) => format!(
-                        "agent {id:?}: {}",
-                        e.split_once(": ").map(|x| x.1).unwrap_or(&e)
-                    ),
-                    None => e,
+                    Some(id) => format!("agent {id:?}: {detail}"),
+                    None => detail,
                 };
                 return Err(SessionError::Invalid {
                     field: Some(field),
@@ -593,12 +590,13 @@ impl Session {
                 finish: cfg.on_target == api::OnTarget::Finish,
                 step: 0,
                 windows: Vec::with_capacity(n * side * side),
+                occ: Vec::new(),
             };
             for (_, s, g) in &specs {
                 x.add(*s, *g);
             }
             x.settle();
-            World::External(x)
+            World::External(Box::new(x))
         };
         let known_mode = match cfg.knowledge {
             api::KnowledgeMode::Full => KMode::Full,
@@ -730,11 +728,6 @@ impl Session {
         Ok(())
     }
 
-    /// A receiver of this session's events.
-    pub fn subscribe(&self) -> broadcast::Receiver<Arc<api::ServerMessage>> {
-        self.events.subscribe()
-    }
-
     fn emit(&self, m: api::ServerMessage) {
         // No receivers is fine: nobody is watching.
         let _ = self.events.send(Arc::new(m));
@@ -855,13 +848,7 @@ impl Session {
             }
         };
         if k.config().mode == KMode::Full && k.agents() == 0 {
-            return self
-                .world
-                .grid()
-                .to_ascii_rows()
-                .iter()
-                .map(|r| r.replace('@', "#"))
-                .collect();
+            return hash_rows(self.world.grid());
         }
         (0..dims.height)
             .map(|r| {
@@ -884,13 +871,7 @@ impl Session {
             height: dims.height,
             known: self.known_rows(),
             truth: match &self.world {
-                World::Simulated(e) => Some(
-                    e.grid()
-                        .to_ascii_rows()
-                        .iter()
-                        .map(|r| r.replace('@', "#"))
-                        .collect(),
-                ),
+                World::Simulated(e) => Some(hash_rows(e.grid())),
                 World::External(_) => None,
             },
         }
@@ -1190,7 +1171,7 @@ impl Session {
         let t0 = std::time::Instant::now();
         self.apply_cells(&req.cells)?;
         let version_before = self.map_version();
-        match &self.world {
+        match &mut self.world {
             World::Simulated(env) => env.observe(&mut self.obs),
             World::External(x) => x.observe(&mut self.obs),
         }

@@ -266,9 +266,6 @@ impl Registry {
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
-    pub fn is_durable(&self) -> bool {
-        self.store.is_some()
-    }
 
     fn insert(self: &Arc<Self>, session: Session, serial: u64) -> Arc<Handle> {
         let simulated = session.is_simulated();

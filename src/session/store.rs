@@ -11,7 +11,7 @@
 use chs_api as api;
 use redb::{Database, ReadableTable, TableDefinition};
 use serde::{Deserialize, Serialize};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use uuid::Uuid;
 
 const SESSIONS: TableDefinition<&str, &[u8]> = TableDefinition::new("sessions");
@@ -78,7 +78,6 @@ pub struct Stored {
 /// The embedded store.
 pub struct Store {
     db: Database,
-    path: PathBuf,
 }
 
 impl Store {
@@ -100,11 +99,7 @@ impl Store {
             tx.open_table(SNAPSHOTS).map_err(|e| err("store")(&e))?;
         }
         tx.commit().map_err(|e| err("store")(&e))?;
-        Ok(Store { db, path })
-    }
-
-    pub fn path(&self) -> &Path {
-        &self.path
+        Ok(Store { db })
     }
 
     /// Records a new session.

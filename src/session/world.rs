@@ -23,6 +23,9 @@ pub struct External {
     pub step: u32,
     /// This step's sensing, `n * side * side`, [`NOT_SENSED`] where nothing was reported.
     pub windows: Vec<u8>,
+    /// Scratch: which agent stands on each cell (reused from step to step).
+    #[serde(skip)]
+    pub occ: Vec<u32>,
 }
 
 impl External {
@@ -62,7 +65,7 @@ impl External {
         out
     }
 
-    pub fn observe(&self, obs: &mut FleetObs) {
+    pub fn observe(&mut self, obs: &mut FleetObs) {
         let dims = self.grid.dims();
         obs.radius = self.radius;
         obs.step = self.step;
@@ -71,13 +74,20 @@ impl External {
         obs.goals.clone_from(&self.goals);
         obs.active.clone_from(&self.active);
         obs.obstacles.clone_from(&self.windows);
-        let mut occ = vec![u32::MAX; dims.len()];
+        self.occ.clear();
+        self.occ.resize(dims.len(), u32::MAX);
         for (i, p) in self.positions.iter().enumerate() {
             if self.active[i] {
-                occ[dims.idx(*p) as usize] = i as u32;
+                self.occ[dims.idx(*p) as usize] = i as u32;
             }
         }
-        agent_windows(dims, &occ, &self.positions, self.radius, &mut obs.agents);
+        agent_windows(
+            dims,
+            &self.occ,
+            &self.positions,
+            self.radius,
+            &mut obs.agents,
+        );
     }
 }
 
@@ -85,7 +95,7 @@ impl External {
 #[derive(Clone)]
 pub enum World {
     Simulated(Box<Env>),
-    External(External),
+    External(Box<External>),
 }
 
 impl World {
