@@ -69,6 +69,7 @@ fn step(c: &mut Criterion) {
         let setup = PolicySetup {
             dims: inst.grid.dims(),
             collision: CollisionSystem::Priority,
+            on_target: chs::sim::OnTarget::Finish,
             agents: 128,
             share: ShareConfig::default(),
             known: Some(&inst.grid),

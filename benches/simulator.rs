@@ -22,6 +22,7 @@ fn warmed(size: u32, density: f64, agents: usize) -> (Env, DStarPolicy, FleetObs
     let setup = PolicySetup {
         dims: inst.grid.dims(),
         collision: CollisionSystem::Priority,
+        on_target: chs::sim::OnTarget::Finish,
         agents,
         share: ShareConfig::default(),
         known: Some(&inst.grid),

@@ -145,6 +145,7 @@ pub fn run_episode(
     let setup = PolicySetup {
         dims: inst.grid.dims(),
         collision: sim.collision,
+        on_target: sim.on_target,
         agents: inst.agents(),
         share,
         known: Some(&inst.grid),

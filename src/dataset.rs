@@ -130,6 +130,7 @@ fn run_episode(spec: &DatasetSpec, seed: u64) -> Result<EpisodeData, String> {
     let setup = PolicySetup {
         dims,
         collision: CollisionSystem::Soft,
+        on_target: OnTarget::Finish,
         agents: inst.agents(),
         share: ShareConfig {
             mode: KnowledgeMode::Shared,

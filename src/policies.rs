@@ -78,6 +78,8 @@ pub struct PolicySetup<'a> {
     /// The executor's collision system: full-information planners propose only moves it
     /// carries out.
     pub collision: crate::sim::CollisionSystem,
+    /// What happens to an arrived agent: full-information planners plan for it.
+    pub on_target: crate::sim::OnTarget,
     pub agents: usize,
     pub share: ShareConfig,
     /// The map known up front: required by `full` knowledge and by `pibt`.
@@ -358,7 +360,11 @@ impl FleetPolicy for AStarReplanPolicy {
 /// `pibt`: full-information PIBT on the true map.
 pub struct PibtPolicy {
     grid: Grid,
-    rule: FollowRule,
+    /// Whether the executor carries out rotations (only `soft` does); PIBT plans none
+    /// where it does not.
+    rotations: bool,
+    /// Arrived agents leave the map (`on_target = finish`).
+    vanish: bool,
     pibt: Option<Pibt>,
     seed: u64,
     pos: Vec<u32>,
@@ -372,7 +378,8 @@ impl PibtPolicy {
             .clone();
         Ok(PibtPolicy {
             grid,
-            rule: FollowRule::Any,
+            rotations: setup.collision == crate::sim::CollisionSystem::Soft,
+            vanish: setup.on_target == crate::sim::OnTarget::Finish,
             pibt: None,
             seed: setup.seed,
             pos: Vec::new(),
@@ -383,9 +390,11 @@ impl PibtPolicy {
     pub fn next_cells(&mut self, obs: &FleetObs) -> Vec<Cell> {
         let d = self.grid.dims();
         let goals: Vec<u32> = obs.goals.iter().map(|c| d.idx(*c)).collect();
-        let pibt = self
-            .pibt
-            .get_or_insert_with(|| Pibt::new(&self.grid, &goals, self.seed).with_rule(self.rule));
+        let pibt = self.pibt.get_or_insert_with(|| {
+            Pibt::new(&self.grid, &goals, self.seed)
+                .with_rotations(self.rotations)
+                .with_vanishing(self.vanish)
+        });
         for (i, &g) in goals.iter().enumerate() {
             if pibt.goal(i) != Some(g) {
                 pibt.set_goal(&self.grid, i, g);
@@ -424,6 +433,7 @@ impl FleetPolicy for PibtPolicy {
 pub struct LacamPolicy {
     grid: Grid,
     rotations: bool,
+    vanish: bool,
     rule: FollowRule,
     pibt: Option<Pibt>,
     seed: u64,
@@ -446,6 +456,7 @@ impl LacamPolicy {
         Ok(LacamPolicy {
             grid,
             rotations: setup.collision == crate::sim::CollisionSystem::Soft,
+            vanish: setup.on_target == crate::sim::OnTarget::Finish,
             rule: FollowRule::Any,
             pibt: None,
             seed: setup.seed,
@@ -481,11 +492,12 @@ impl LacamPolicy {
         let pos: Vec<u32> = obs.positions.iter().map(|c| d.idx(*c)).collect();
         let mut replan = goals != self.goals;
         {
-            let (rotations, rule) = (self.rotations, self.rule);
+            let (rotations, rule, vanish) = (self.rotations, self.rule, self.vanish);
             let pibt = self.pibt.get_or_insert_with(|| {
                 Pibt::new(&self.grid, &goals, self.seed)
                     .with_rotations(rotations)
                     .with_rule(rule)
+                    .with_vanishing(vanish)
             });
             for (i, &g) in goals.iter().enumerate() {
                 if pibt.goal(i) != Some(g) {

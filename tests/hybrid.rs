@@ -45,6 +45,7 @@ fn setup(grid: &Grid, agents: usize) -> PolicySetup<'_> {
     PolicySetup {
         dims: grid.dims(),
         collision: CollisionSystem::Priority,
+        on_target: chs::sim::OnTarget::Finish,
         agents,
         share: ShareConfig {
             mode: KnowledgeMode::Full,

@@ -2,8 +2,15 @@
 //!
 //! Full-information and centralised: one collision-free joint step for the whole fleet,
 //! computed from true distance tables. It is the quality reference of `chs bench` and the
-//! expert that the learned policy imitates. Following and rotations are part of its
-//! output; swaps and vertex conflicts never are.
+//! expert that the learned policy imitates. Following is part of its output, rotations
+//! only where the executor carries them out; swaps and vertex conflicts never are.
+//!
+//! Beyond Okumura's PIBT, for executors that move agents one at a time (POGEMA's
+//! `priority`): a move the executor refused is retried first at the next step; no
+//! rotation is proposed; a fleet without an arrival for [`STALL_STEPS`] steps draws a new
+//! priority order; and where arrived agents leave the map, agents nearer their goals go
+//! first. On 40x40 at 30 % with 128 agents under `priority` this took PIBT from 0.23 to
+//! 0.99 SR (seeds 0-99; 0.96 on seeds 100-399), see `docs/results.md`.
 
 use crate::grid::{Grid, Passability, UNREACHABLE};
 use rand::seq::SliceRandom;
@@ -13,6 +20,11 @@ use rand_chacha::ChaCha8Rng;
 const NONE: u32 = u32::MAX;
 /// Marks a cell kept free for one step (an agent pushed its occupant away to move in later).
 const PHANTOM: u32 = u32::MAX - 1;
+/// Steps without an arrival after which the priorities are drawn again.
+pub const STALL_STEPS: u32 = 16;
+/// Priorities drawn again are uniform in `0..RESHUFFLE_SPREAD`, which is on the scale of
+/// the elapsed-step and distance terms so that the new order dominates for a while.
+const RESHUFFLE_SPREAD: f64 = 100.0;
 
 /// Which moves into a currently occupied cell the executor can carry out, so that PIBT
 /// proposes only joint moves that the collision system will not refuse.
@@ -62,6 +74,17 @@ pub struct Pibt {
     swap: bool,
     rotations: bool,
     phantoms: Vec<u32>,
+    retry: bool,
+    reshuffle: bool,
+    /// Steps since the last arrival, and the active count then.
+    stall: u32,
+    last_active: usize,
+    /// Arrived agents leave the map (`on_target = finish`).
+    vanish: bool,
+    /// The previous step's positions and proposed cells, to see which moves the executor
+    /// refused.
+    last_pos: Vec<u32>,
+    last_next: Vec<u32>,
 }
 
 /// Turns every rotation in the joint move `pos -> next` (a cycle of agents, each moving
@@ -121,7 +144,41 @@ impl Pibt {
             swap: true,
             rotations: true,
             phantoms: Vec::new(),
+            retry: true,
+            reshuffle: true,
+            stall: 0,
+            last_active: 0,
+            vanish: false,
+            last_pos: Vec::new(),
+            last_next: Vec::new(),
         }
+    }
+
+    /// Turns retrying refused moves on or off (on by default). An executor that moves
+    /// agents one at a time (`priority`, `block_both`) refuses a move into a cell that is
+    /// still occupied when the agent's turn comes; the occupant usually left during that
+    /// step. With retry on, such an agent moves into the cell it was refused at the next
+    /// step (planned first, before the priority order) when the cell is free then, so the
+    /// push that the refused move was part of completes one step late instead of being
+    /// planned again and refused again (a livelock under `priority`).
+    /// Tells PIBT that arrived agents leave the map (`on_target = finish`, off by
+    /// default): agents nearer their goals then go first, and the swap technique is not
+    /// used on an agent that reaches its goal along the corridor ahead.
+    pub fn with_vanishing(mut self, vanish: bool) -> Self {
+        self.vanish = vanish;
+        self
+    }
+
+    pub fn with_retry(mut self, retry: bool) -> Self {
+        self.retry = retry;
+        self
+    }
+
+    /// Turns on or off drawing a new priority order after [`STALL_STEPS`] steps without an
+    /// arrival (on by default).
+    pub fn with_reshuffle(mut self, reshuffle: bool) -> Self {
+        self.reshuffle = reshuffle;
+        self
     }
 
     /// Turns the swap technique on or off (on by default).
@@ -179,7 +236,46 @@ impl Pibt {
             self.occ_now[pos[i] as usize] = i as u32;
             self.next[i] = NONE;
         }
-        order.sort_by(|&a, &b| self.priority[b].total_cmp(&self.priority[a]));
+        // Progress is an arrival (an agent left, or stands on its goal). A fleet without
+        // any for STALL_STEPS steps is in a livelock that its fixed priority order keeps
+        // repeating: draw a new order.
+        let arrived = order.iter().any(|&i| pos[i] == self.goals[i]);
+        if order.len() != self.last_active || arrived {
+            self.stall = 0;
+            self.last_active = order.len();
+        } else {
+            self.stall += 1;
+        }
+        if self.reshuffle && self.stall >= STALL_STEPS {
+            self.stall = 0;
+            for &i in &order {
+                self.priority[i] = self.rng.random::<f64>() * RESHUFFLE_SPREAD;
+            }
+        }
+        if self.vanish {
+            // Where arrived agents leave the map, the agent nearer its goal goes first: it
+            // is soon out of everyone's way.
+            let key = |i: usize| self.priority[i] - self.dist[i][pos[i] as usize] as f64;
+            order.sort_by(|&a, &b| key(b).total_cmp(&key(a)));
+        } else {
+            order.sort_by(|&a, &b| self.priority[b].total_cmp(&self.priority[a]));
+        }
+        if self.retry && self.last_pos.len() == n {
+            for &i in &order {
+                let (was, want) = (self.last_pos[i], self.last_next[i]);
+                if was == pos[i]
+                    && want != was
+                    && want != NONE
+                    && !grid.is_blocked(want)
+                    && grid.dims().manhattan(pos[i], want) == 1
+                    && self.occ_now[want as usize] == NONE
+                    && self.occ_next[want as usize] == NONE
+                {
+                    self.occ_next[want as usize] = i as u32;
+                    self.next[i] = want;
+                }
+            }
+        }
         for &i in &order {
             if self.next[i] == NONE {
                 self.plan(grid, pos, i);
@@ -188,6 +284,9 @@ impl Pibt {
         let out: Vec<u32> = (0..n)
             .map(|i| if active[i] { self.next[i] } else { pos[i] })
             .collect();
+        self.last_pos.clear();
+        self.last_pos.extend_from_slice(pos);
+        self.last_next.clone_from(&out);
         for &i in &order {
             self.occ_now[pos[i] as usize] = NONE;
             self.occ_next[self.next[i] as usize] = NONE;
@@ -317,6 +416,9 @@ impl Pibt {
                 if self.next[j as usize] == here {
                     continue; // a swap conflict
                 }
+                if !self.rotations && self.closes_cycle(j as usize, here) {
+                    continue; // a rotation the executor cannot carry out
+                }
                 if !self.rule.allows(i, j as usize) {
                     // The executor would refuse to let i follow j this step. If nobody needs
                     // i's cell, i waits and pushes j away now, keeping c free so that i can
@@ -351,6 +453,28 @@ impl Pibt {
         }
         self.occ_next[here as usize] = i as u32;
         self.next[i] = here;
+        false
+    }
+
+    /// Whether following agent `j` from cell `here` would close a rotation: the chain of
+    /// planned moves that starts at `j` (each agent moving into a cell whose occupant also
+    /// moves) comes back to `here`.
+    fn closes_cycle(&self, j: usize, here: u32) -> bool {
+        let mut k = j;
+        for _ in 0..self.next.len() {
+            let t = self.next[k];
+            if t == NONE || t == PHANTOM {
+                return false;
+            }
+            if t == here {
+                return true;
+            }
+            let o = self.occ_now[t as usize];
+            if o == NONE || o as usize == k {
+                return false;
+            }
+            k = o as usize;
+        }
         false
     }
 
@@ -411,15 +535,19 @@ impl Pibt {
         }
         let j = j as usize;
         let (di, dj) = (&self.dist[i], &self.dist[j]);
-        // Required: along the corridor ahead, j cannot get out of i's way.
+        // Required: along the corridor ahead, j cannot get out of i's way. Where arrived
+        // agents leave the map, j reaching its goal on the way ahead clears the way too.
+        let goal_j = self.goals[j];
+        let mut clears = false;
         let required = {
             let (mut vp, mut vq) = (pos[i], pos[j]);
             let mut last = (vp, vq);
             let r = self.corridor_walk(grid, vp, vq, |a, b| {
                 last = (a, b);
+                clears |= b == goal_j;
                 di[b as usize] < di[a as usize]
             });
-            if r == Some(true) {
+            if r == Some(true) || (self.vanish && clears) {
                 false
             } else {
                 (vp, vq) = last;
@@ -486,6 +614,69 @@ mod tests {
                 active.iter().all(|a| !a),
                 "seed {seed}: PIBT left agents behind"
             );
+        }
+    }
+
+    /// Runs PIBT through the simulator (the executor refuses what it cannot carry out).
+    fn solves(collision: crate::sim::CollisionSystem, seed: u64, agents: usize) -> bool {
+        use crate::policies::{make, PolicyKind, PolicySetup};
+        use crate::sim::{Env, FleetObs, SimConfig};
+        let inst = Instance::random(40, 0.3, agents, seed).unwrap();
+        let sim = SimConfig {
+            collision,
+            max_steps: 320,
+            seed,
+            ..SimConfig::default()
+        };
+        let mut env = Env::new(&inst, sim.clone()).unwrap();
+        let setup = PolicySetup {
+            dims: inst.grid.dims(),
+            collision,
+            on_target: sim.on_target,
+            agents,
+            share: Default::default(),
+            known: Some(&inst.grid),
+            seed,
+            model: None,
+            hybrid: Default::default(),
+        };
+        let mut pol = make(PolicyKind::Pibt, &setup).unwrap();
+        let (mut obs, mut actions) = (FleetObs::default(), Vec::new());
+        while !env.is_done() {
+            env.observe(&mut obs);
+            pol.act(&obs, &mut actions);
+            env.step(&actions);
+        }
+        env.metrics().csr == 1.0
+    }
+
+    #[test]
+    fn clears_dense_maps_under_the_priority_executor() {
+        // Each of these livelocked before PIBT stopped proposing rotations the executor
+        // cannot carry out and retried the moves it refused (0.23 SR in this cell then).
+        let failed: Vec<u64> = (0..8)
+            .filter(|&s| !solves(crate::sim::CollisionSystem::Priority, s, 128))
+            .collect();
+        assert!(failed.is_empty(), "seeds {failed:?} not solved");
+    }
+
+    #[test]
+    fn proposes_no_rotation_when_the_executor_forbids_them() {
+        for seed in 0..6 {
+            let inst = Instance::random(16, 0.1, 120, seed).unwrap();
+            let g = &inst.grid;
+            let mut pos: Vec<u32> = inst.starts.iter().map(|c| g.idx(*c)).collect();
+            let goals: Vec<u32> = inst.goals.iter().map(|c| g.idx(*c)).collect();
+            let active = vec![true; pos.len()];
+            let mut p = Pibt::new(g, &goals, seed).with_rotations(false);
+            for t in 0..40 {
+                let mut next = p.step(g, &pos, &active);
+                assert!(
+                    !break_rotations(&mut next, &pos, &active),
+                    "seed {seed}, step {t}: a rotation"
+                );
+                pos = next;
+            }
         }
     }
 }

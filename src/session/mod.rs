@@ -621,6 +621,7 @@ impl Session {
                 (true, api::Collision::Soft) => CollisionSystem::Soft,
                 _ => CollisionSystem::Priority,
             },
+            on_target,
             agents: n,
             share: ShareConfig {
                 mode: known_mode,
