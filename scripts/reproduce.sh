@@ -25,8 +25,11 @@ abl() { bench "$ABL_SEEDS" "$@"; }
 run chs40 --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs,epom,dstar --compare-paper
 run ref40 --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy pibt,lacam,astar-replan --compare-paper
 run ref40soft --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy pibt,lacam --collision soft --compare-paper
+# The same cells on other instances (seeds 100-199): the defaults were tuned on seeds
+# 1000-1059, and this shows how far the table's numbers carry.
+bench "$SEEDS" heldout40 --first-seed 100 --size 40 --density 0.3 --agents 64,128 --policy chs,pibt,lacam
 # The hybrid without the crowd switch (loops and missing paths still hand over to the
-# policy): the best variant measured.
+# policy).
 run chs40-loops --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs --crowd-threshold 100000 --label "no crowd switch" --compare-paper
 # The paper's 20x20 figure.
 run chs20 --size 20 --density 0,0.15,0.3 --agents 4,8,16,32,64 --policy chs,epom,dstar
@@ -40,10 +43,15 @@ abl upkeep40-all --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --
 abl inherit40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-inherit --label "waits, no inheritance"
 abl shield40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-inherit --no-shield --label "no shield, no inheritance"
 abl planner40 --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --crowd-policy planner --label "planner in crowds"
+abl guide40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --guidance 1 --label "unguided policy, the paper's EPOM"
+abl retry40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-retry --label "no retry of refused moves"
+abl reshuffle40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-reshuffle --label "no reshuffle"
+abl nearer40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-nearer-first --label "no nearer-first"
 abl argmax40 --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs,epom --sampling argmax --label "argmax"
 abl chs40soft --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs,epom,dstar --collision soft --label "soft"
 python3 scripts/results.py docs/results.md \
   "CHS on 40x40 (the paper's table)=$out/chs40.json,docs/charts/chs40" \
+  "Other instances (seeds 100-199), 40x40, 30 %=$out/heldout40.json" \
   "CHS without the crowd switch on 40x40=$out/chs40-loops.json,docs/charts/chs40-loops" \
   "Full-information references on 40x40=$out/ref40.json" \
   "Full-information references on 40x40, soft collisions=$out/ref40soft.json" \
@@ -56,6 +64,10 @@ python3 scripts/results.py docs/results.md \
   "Waits instead of priority inheritance, 40x40, 30 %=$out/inherit40-off.json" \
   "Shield and inheritance off, 40x40, 30 %=$out/shield40-off.json" \
   "The planner instead of the network in crowds, 40x40, 30 %=$out/planner40.json" \
+  "The learned policy without D* Lite's guidance, 40x40, 30 %=$out/guide40-off.json" \
+  "Inheritance without retrying refused moves, 40x40, 30 %=$out/retry40-off.json" \
+  "Inheritance without reshuffling stalled priorities, 40x40, 30 %=$out/reshuffle40-off.json" \
+  "Inheritance without nearer-goal-first, 40x40, 30 %=$out/nearer40-off.json" \
   "Argmax instead of sampled actions, 40x40, 30 %=$out/argmax40.json" \
   "The whole 40x40 grid under soft collisions=$out/chs40soft.json"
 echo "wrote docs/results.md (seeds per cell: $SEEDS, ablations: $ABL_SEEDS)" >&2

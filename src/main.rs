@@ -293,6 +293,20 @@ struct HybridArgs {
     /// Under `priority` collisions, never plan a move into a higher-index agent's cell.
     #[arg(long)]
     follow_lower_only: bool,
+    /// D* Lite's guidance of the learned policy: a move one step nearer the goal on the
+    /// agent's plan gets its probability multiplied by this weight (1: unguided, the
+    /// paper's EPOM).
+    #[arg(long, default_value_t = chs::hybrid::DEFAULT_GUIDANCE)]
+    guidance: f32,
+    /// Inheritance: do not retry first the moves the executor refused.
+    #[arg(long)]
+    no_retry: bool,
+    /// Inheritance: keep the priority order through long stretches without an arrival.
+    #[arg(long)]
+    no_reshuffle: bool,
+    /// Inheritance: order by time since the goal only, not by nearness to it.
+    #[arg(long)]
+    no_nearer_first: bool,
 }
 
 impl HybridArgs {
@@ -309,6 +323,10 @@ impl HybridArgs {
             sampling: self.sampling,
             obstacles: self.policy_obstacles,
             follow_lower_only: self.follow_lower_only,
+            guidance: self.guidance,
+            retry: !self.no_retry,
+            reshuffle: !self.no_reshuffle,
+            nearer_first: !self.no_nearer_first,
         }
     }
 }

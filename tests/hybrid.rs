@@ -207,3 +207,48 @@ fn recurrent_state_is_kept_and_reset() {
     };
     assert_eq!(b.decide(&k, &o2, &[0]).unwrap()[0].1, fresh);
 }
+
+#[test]
+fn guidance_reweights_the_policy_before_it_chooses() {
+    let grid = parse_ascii(&"........\n".repeat(8)).unwrap();
+    let d = grid.dims();
+    let share = ShareConfig {
+        mode: KnowledgeMode::Local,
+        period: 1,
+        range: None,
+    };
+    let mut k = FleetKnowledge::new(share, d, 1, None).unwrap();
+    let o = observe(&grid, &[Cell::new(3, 3)], &[Cell::new(7, 7)], 0);
+    k.observe(&o);
+    let mut plain = Brain::new(model(), ObstacleSource::Memory, Sampling::Sample, 7, 1);
+    let mut guided = Brain::new(model(), ObstacleSource::Memory, Sampling::Sample, 7, 1);
+    let p = plain.decide(&k, &o, &[0]).unwrap()[0].1;
+    // Weights 2 and 1/2 on two moves: the probabilities are the network's times the
+    // weights, renormalised.
+    let w = [1.0, 0.5, 2.0, 1.0, 1.0];
+    let (_, q) = guided.decide_guided(&k, &o, &[0], &[w]).unwrap()[0];
+    let z: f32 = p.iter().zip(&w).map(|(p, w)| p * w).sum();
+    for j in 0..5 {
+        assert!((q[j] - p[j] * w[j] / z).abs() < 1e-5, "{q:?} vs {p:?}");
+    }
+    // A weight of zero on every action but one leaves only that one to draw.
+    let mut only = Brain::new(model(), ObstacleSource::Memory, Sampling::Sample, 7, 1);
+    let (a2, q2) = only
+        .decide_guided(&k, &o, &[0], &[[0.0, 0.0, 0.0, 0.0, 1.0]])
+        .unwrap()[0];
+    assert_eq!(a2, Action::Right);
+    assert!((q2[4] - 1.0).abs() < 1e-6);
+}
+
+#[test]
+fn guidance_must_be_positive() {
+    let grid = parse_ascii(&"....\n".repeat(4)).unwrap();
+    for bad in [0.0, -1.0, f32::NAN, f32::INFINITY] {
+        let cfg = HybridConfig {
+            guidance: bad,
+            ..HybridConfig::default()
+        };
+        let err = Hybrid::new(&setup(&grid, 1), model(), cfg).err().unwrap();
+        assert!(err.contains("guidance"), "{err}");
+    }
+}

@@ -34,6 +34,18 @@ pub struct Inheritance {
     /// `priority`): then an agent can follow only a lower-index agent out of its cell,
     /// and entering a higher-index agent's cell would be refused.
     pub follow_lower_only: bool,
+    /// Arrived agents leave the map (`on_target = finish`): the agent nearer its goal
+    /// decides first, since it is soon out of everyone's way.
+    pub vanish: bool,
+    /// Retry first a move the executor refused at the previous step (see
+    /// [`crate::planners::Pibt::with_retry`]).
+    pub retry: bool,
+    /// Draw new priorities after [`crate::planners::STALL_STEPS`] steps without an arrival.
+    pub reshuffle: bool,
+    last_pos: Vec<u32>,
+    last_next: Vec<u32>,
+    stall: u32,
+    last_active: usize,
 
     /// Agents whose first choice was overridden, over the lifetime.
     pub interventions: u64,
@@ -45,13 +57,16 @@ impl Inheritance {
     pub fn new(rotations: bool) -> Self {
         Inheritance {
             rotations,
+            retry: true,
+            reshuffle: true,
             ..Default::default()
         }
     }
 
     /// Resolves one step. `ranked[i]` lists agent `i`'s options best first (cells it may
-    /// enter, its own cell included; blocked cells already removed). Returns the actions
-    /// and, per agent, whether its first choice was overridden.
+    /// enter, its own cell included; blocked cells already removed); `dist[i]` is its
+    /// estimated distance to its goal (`u32::MAX` when unknown). Returns the actions and,
+    /// per agent, whether its first choice was overridden.
     pub fn resolve(
         &mut self,
         dims: Dims,
@@ -59,6 +74,7 @@ impl Inheritance {
         goals: &[Cell],
         active: &[bool],
         ranked: &[Vec<Cell>],
+        dist: &[u32],
     ) -> (Vec<Action>, Vec<bool>) {
         let n = positions.len();
         if self.occ_now.len() != dims.len() {
@@ -96,8 +112,50 @@ impl Inheritance {
         for &i in &order {
             self.occ_now[pos[i] as usize] = i as u32;
         }
-        let (age, tie) = (&self.age, &self.tie);
-        order.sort_by_key(|&i| std::cmp::Reverse((age[i], tie[i])));
+        // Progress is an arrival; a fleet without one for STALL_STEPS steps repeats a
+        // livelock that its fixed order keeps alive: draw new priorities.
+        let arrived = order.iter().any(|&i| positions[i] == goals[i]);
+        if order.len() != self.last_active || arrived {
+            self.stall = 0;
+            self.last_active = order.len();
+        } else {
+            self.stall += 1;
+        }
+        if self.reshuffle && self.stall >= crate::planners::STALL_STEPS {
+            self.stall = 0;
+            for &i in &order {
+                let mut z = self.tie[i] ^ self.round.wrapping_mul(0x9e37_79b9_7f4a_7c15);
+                z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+                z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+                self.tie[i] = z ^ (z >> 31);
+                self.age[i] = (self.tie[i] % 100) as u32;
+            }
+        }
+        let (age, tie, vanish) = (&self.age, &self.tie, self.vanish);
+        let key = |i: usize| {
+            let d = if vanish && dist[i] != u32::MAX {
+                dist[i] as i64
+            } else {
+                0
+            };
+            (age[i] as i64 - d, tie[i])
+        };
+        order.sort_by_key(|&i| std::cmp::Reverse(key(i)));
+        if self.retry && self.last_pos.len() == n {
+            for &i in &order {
+                let (was, want) = (self.last_pos[i], self.last_next[i]);
+                if was == pos[i]
+                    && want != was
+                    && dims.manhattan(was, want) == 1
+                    && self.occ_now[want as usize] == NONE
+                    && self.occ_next[want as usize] == NONE
+                    && ranked[i].contains(&want)
+                {
+                    self.occ_next[want as usize] = i as u32;
+                    self.next[i] = want;
+                }
+            }
+        }
         for &i in &order {
             if self.next[i] == NONE {
                 self.plan(&pos, &ranked, i);
@@ -120,6 +178,10 @@ impl Inheritance {
                 self.occ_next[self.next[i] as usize] = i as u32;
             }
         }
+        self.last_pos.clone_from(&pos);
+        self.last_next.clear();
+        self.last_next
+            .extend((0..n).map(|i| if active[i] { self.next[i] } else { pos[i] }));
         let mut actions = vec![Action::Wait; n];
         let mut overridden = vec![false; n];
         for &i in &order {
@@ -139,6 +201,27 @@ impl Inheritance {
         (actions, overridden)
     }
 
+    /// Whether following agent `j` from `here` closes a rotation (the chain of planned
+    /// moves from `j` comes back to `here`).
+    fn closes_cycle(&self, pos: &[u32], j: usize, here: u32) -> bool {
+        let mut k = j;
+        for _ in 0..pos.len() {
+            let t = self.next[k];
+            if t == NONE {
+                return false;
+            }
+            if t == here {
+                return true;
+            }
+            let o = self.occ_now[t as usize];
+            if o == NONE || o as usize == k {
+                return false;
+            }
+            k = o as usize;
+        }
+        false
+    }
+
     fn plan(&mut self, pos: &[u32], ranked: &[Vec<u32>], i: usize) -> bool {
         let here = pos[i];
         let mut options = ranked[i].clone();
@@ -155,6 +238,13 @@ impl Inheritance {
             }
             if self.follow_lower_only && j != NONE && j as usize > i {
                 continue;
+            }
+            if !self.rotations
+                && j != NONE
+                && j as usize != i
+                && self.closes_cycle(pos, j as usize, here)
+            {
+                continue; // a rotation the executor cannot carry out
             }
             self.occ_next[c as usize] = i as u32;
             self.next[i] = c;
@@ -200,13 +290,47 @@ mod tests {
             &[Cell::new(0, 0), goals[1]],
             &[true, true],
             &ranked,
+            &[u32::MAX; 2],
         );
-        inh.resolve(d, &pos, &goals, &[true, true], &ranked);
+        inh.resolve(d, &pos, &goals, &[true, true], &ranked, &[u32::MAX; 2]);
         inh.age[0] = 5;
-        let (a, over) = inh.resolve(d, &pos, &goals, &[true, true], &ranked);
+        let (a, over) = inh.resolve(d, &pos, &goals, &[true, true], &ranked, &[u32::MAX; 2]);
         assert_eq!(a[0], Action::Right);
         assert_ne!(a[1], Action::Wait);
         assert_eq!(over, vec![false, true]);
+    }
+
+    #[test]
+    fn a_refused_move_is_retried_first() {
+        // Agent 0 follows agent 1 along a row; a one-at-a-time executor refuses agent 0's
+        // move (agent 1 had not left yet). At the next step agent 0 ranks a move down
+        // first, but the push it was part of completes: it moves into the freed cell.
+        let d = Dims {
+            width: 4,
+            height: 2,
+        };
+        let goals = [Cell::new(0, 3), Cell::new(0, 3)];
+        let ranked = vec![
+            vec![Cell::new(0, 1), Cell::new(0, 0)],
+            vec![Cell::new(0, 2), Cell::new(0, 1)],
+        ];
+        let far = [u32::MAX; 2];
+        let run = |retry: bool| {
+            let mut inh = Inheritance::new(false);
+            inh.retry = retry;
+            let pos = [Cell::new(0, 0), Cell::new(0, 1)];
+            let (a, _) = inh.resolve(d, &pos, &goals, &[true, true], &ranked, &far);
+            assert_eq!(a, vec![Action::Right, Action::Right]);
+            // The executor refused agent 0 and moved agent 1.
+            let pos = [Cell::new(0, 0), Cell::new(0, 2)];
+            let ranked = vec![
+                vec![Cell::new(1, 0), Cell::new(0, 1), Cell::new(0, 0)],
+                vec![Cell::new(0, 3), Cell::new(0, 2)],
+            ];
+            inh.resolve(d, &pos, &goals, &[true, true], &ranked, &far).0[0]
+        };
+        assert_eq!(run(true), Action::Right);
+        assert_eq!(run(false), Action::Down);
     }
 
     #[test]
@@ -236,7 +360,7 @@ mod tests {
                     o
                 })
                 .collect();
-            let (a, _) = inh.resolve(d, &pos, &pos, &vec![true; n], &ranked);
+            let (a, _) = inh.resolve(d, &pos, &pos, &vec![true; n], &ranked, &vec![u32::MAX; n]);
             let next: Vec<u32> = (0..n)
                 .map(|i| d.step(d.idx(pos[i]), a[i]).unwrap())
                 .collect();

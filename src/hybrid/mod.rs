@@ -83,6 +83,31 @@ pub struct HybridConfig {
     /// Under `priority` execution, never plan a move into a higher-index agent's cell (it
     /// would be refused); experimental, off by default.
     pub follow_lower_only: bool,
+    /// D* Lite's guidance of the learned policy (beyond the paper; 1 = none, the paper's
+    /// EPOM): before an action is drawn, the probability of a move that brings the agent
+    /// one step nearer its goal on its D* Lite plan is multiplied by this weight, and one
+    /// that takes it a step away divided by it. The network still decides among the
+    /// options and how to get out of a crowd; the planner keeps it pointed at its goal.
+    #[serde(default = "no_guidance")]
+    pub guidance: f32,
+    /// Inheritance retries first a move the executor refused at the previous step.
+    #[serde(default = "yes")]
+    pub retry: bool,
+    /// Inheritance draws new priorities after a stretch without an arrival.
+    #[serde(default = "yes")]
+    pub reshuffle: bool,
+    /// Inheritance lets the agent nearer its goal decide first (where arrived agents
+    /// leave the map).
+    #[serde(default = "yes")]
+    pub nearer_first: bool,
+}
+
+fn no_guidance() -> f32 {
+    1.0
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// What drives an agent that the switching rules hand to "the policy".
@@ -110,9 +135,16 @@ impl Default for HybridConfig {
             sampling: Sampling::Sample,
             obstacles: ObstacleSource::Memory,
             follow_lower_only: false,
+            guidance: DEFAULT_GUIDANCE,
+            retry: true,
+            reshuffle: true,
+            nearer_first: true,
         }
     }
 }
+
+/// The default [`HybridConfig::guidance`], chosen from `chs bench` (see `docs/results.md`).
+pub const DEFAULT_GUIDANCE: f32 = 2.0;
 
 /// One agent's decision in one step.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -173,6 +205,12 @@ impl Hybrid {
         if cfg.loop_lag == 0 {
             return Err("loop history length must be at least 1".into());
         }
+        if !(cfg.guidance.is_finite() && cfg.guidance > 0.0) {
+            return Err(format!(
+                "guidance must be a positive number (1 = none), got {}",
+                cfg.guidance
+            ));
+        }
         Ok(Hybrid {
             cfg,
             dims: setup.dims,
@@ -184,6 +222,9 @@ impl Hybrid {
                     Inheritance::new(setup.collision == crate::sim::CollisionSystem::Soft);
                 inh.follow_lower_only = cfg.follow_lower_only
                     && setup.collision == crate::sim::CollisionSystem::Priority;
+                inh.vanish = cfg.nearer_first && setup.on_target == crate::sim::OnTarget::Finish;
+                inh.retry = cfg.retry;
+                inh.reshuffle = cfg.reshuffle;
                 inh
             },
             history: vec![VecDeque::new(); setup.agents],
@@ -377,9 +418,14 @@ impl Hybrid {
         }
         let t2 = std::time::Instant::now();
         if !policy_agents.is_empty() {
+            let guide: Vec<[f32; 5]> = if self.cfg.guidance != 1.0 {
+                policy_agents.iter().map(|&i| self.guide(obs, i)).collect()
+            } else {
+                Vec::new()
+            };
             let out = self
                 .brain
-                .decide(&self.fleet.knowledge, obs, &policy_agents)
+                .decide_guided(&self.fleet.knowledge, obs, &policy_agents, &guide)
                 .map_err(|e| e.to_string())?;
             for (k, &i) in policy_agents.iter().enumerate() {
                 if reasons[i].is_policy() {
@@ -405,6 +451,17 @@ impl Hybrid {
                     }
                 })
                 .collect();
+            let dist: Vec<u32> = (0..n)
+                .map(|i| {
+                    if obs.active[i] {
+                        self.fleet
+                            .cost_to_goal(i, obs.positions[i])
+                            .unwrap_or(u32::MAX)
+                    } else {
+                        u32::MAX
+                    }
+                })
+                .collect();
             let before = self.inheritance.interventions;
             let (a, over) = self.inheritance.resolve(
                 self.dims,
@@ -412,6 +469,7 @@ impl Hybrid {
                 &obs.goals,
                 &obs.active,
                 &ranked,
+                &dist,
             );
             *actions = a;
             self.stats.shield_interventions += self.inheritance.interventions - before;
@@ -448,6 +506,25 @@ impl Hybrid {
 }
 
 impl Hybrid {
+    /// Per-action weights of [`HybridConfig::guidance`] for agent `i`: `w^(c(here) -
+    /// c(next))` with `c` the D* Lite cost-to-goal on its knowledge (1 where unknown).
+    fn guide(&self, obs: &FleetObs, i: usize) -> [f32; 5] {
+        let mut g = [1.0f32; 5];
+        let here = self.dims.idx(obs.positions[i]);
+        let Some(c0) = self.fleet.cost_to_goal(i, obs.positions[i]) else {
+            return g;
+        };
+        for a in Action::MOVES {
+            if let Some(c) = self.dims.step(here, a) {
+                if let Some(c1) = self.fleet.cost_to_goal(i, self.dims.cell(c)) {
+                    let d = (c0 as i64 - c1 as i64).clamp(-1, 1) as i32;
+                    g[a.index() as usize] = self.cfg.guidance.powi(d);
+                }
+            }
+        }
+        g
+    }
+
     /// Agent `i`'s options best first: in policy mode the policy's chosen (sampled) action,
     /// then the rest by probability; else the D* Lite move first, then the rest by D* Lite
     /// cost-to-goal. Known-blocked cells and cells off the map are left out.

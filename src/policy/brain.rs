@@ -102,6 +102,19 @@ impl Brain {
         obs: &FleetObs,
         agents: &[usize],
     ) -> Result<Vec<(Action, [f32; 5])>, super::onnx::PolicyError> {
+        self.decide_guided(knowledge, obs, agents, &[])
+    }
+
+    /// [`Brain::decide`] with each agent's probabilities multiplied by `guide[k]` (one
+    /// weight per action, for `agents[k]`) and renormalised before the action is chosen;
+    /// an empty `guide` leaves them as they are.
+    pub fn decide_guided(
+        &mut self,
+        knowledge: &FleetKnowledge,
+        obs: &FleetObs,
+        agents: &[usize],
+        guide: &[[f32; 5]],
+    ) -> Result<Vec<(Action, [f32; 5])>, super::onnx::PolicyError> {
         self.grow(obs.len());
         let (olen, h) = (self.enc.obs_len(), self.model.hidden());
         let b = agents.len();
@@ -147,6 +160,9 @@ impl Brain {
                 if obst[cell] != 0 {
                     p[a.index() as usize] = 0.0;
                 }
+            }
+            if let Some(g) = guide.get(k) {
+                p.iter_mut().zip(g).for_each(|(v, w)| *v *= w);
             }
             let total: f32 = p.iter().sum();
             p.iter_mut().for_each(|v| *v /= total.max(1e-12));
