@@ -63,6 +63,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="metric that picks best.pt: val accuracy overall or on crowded steps")
     p.add_argument("--threads", type=int, default=2, help="CPU threads (ignored on CUDA)")
     p.add_argument("--no-amp", action="store_true", help="train in float32 instead of bf16 autocast")
+    p.add_argument("--init", default=None,
+                   help="start from this checkpoint's weights (a DAgger round); its architecture "
+                        "overrides --channels/--blocks/--reduce/--hidden")
     return p.parse_args(argv)
 
 
@@ -218,10 +221,21 @@ def main(argv=None) -> None:
         keep = np.random.default_rng(args.seed + 1).permutation(len(train_ds))[: args.max_samples]
         train_ds = train_ds.subset(np.sort(keep))
     use_weights = not args.no_weights and train_ds.weights is not None
-    config = PolicyConfig(
-        window=train_ds.window, channels=args.channels, blocks=args.blocks, reduce=args.reduce, hidden=args.hidden
-    )
-    model = EpomPolicy(config).to(device).to(memory_format=torch.channels_last)
+    init = torch.load(args.init, map_location="cpu", weights_only=True) if args.init else None
+    if init is not None:
+        config = PolicyConfig(**init["config"])
+        if config.window != train_ds.window:
+            raise SystemExit(f"--init {args.init}: window {config.window}, the data has {train_ds.window}")
+    else:
+        config = PolicyConfig(
+            window=train_ds.window, channels=args.channels, blocks=args.blocks, reduce=args.reduce,
+            hidden=args.hidden,
+        )
+    model = EpomPolicy(config)
+    if init is not None:
+        model.load_state_dict(init["model"])
+        print(f"init: weights of {args.init} (epoch {init.get('epoch')}, val acc {init.get('val_acc')})")
+    model = model.to(device).to(memory_format=torch.channels_last)
     print(f"model: {config.to_dict()} params={model.param_count()} device={device} amp={not args.no_amp} "
           f"threads={torch.get_num_threads()}")
     print(
