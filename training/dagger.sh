@@ -42,7 +42,7 @@ for f in "$runs/dagger-r$ROUND"/*.npz; do ln -s "$(realpath "$f")" "$agg/r$ROUND
 cd training
 rm -rf "runs/epom-r$ROUND"
 python3 -m chs_train.train --data "runs/agg-r$ROUND" --out "runs/epom-r$ROUND" --epochs "$EPOCHS" \
-    --lr "$LR" --seed "$ROUND" --threads "$THREADS" --init "$repo/$INIT"
+    --lr "$LR" --seed "$ROUND" --threads "$THREADS" --init "../$INIT"
 
 # 4. Export with the parity checks, next to the checkpoint.
 python3 -m chs_train.export --checkpoint "runs/epom-r$ROUND/best.pt" \

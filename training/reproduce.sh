@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Regenerates the shipped policy models/epom.onnx (+ models/epom.json, models/epom_fixture.json)
-# from scratch, with exactly the commands that made it:
+# from scratch, with exactly the commands that made it (behaviour cloning, then one DAgger
+# round):
 #
 #   1. build chs                      cargo build --release
 #   2. expert data (LaCAM, ~1.6 M steps)
@@ -8,10 +9,14 @@
 #   3. behaviour cloning, 1 CPU thread, seed 0 (about 25 min on the 2-core dev VM)
 #        cd training && python3 -m chs_train.train --data runs/data-v1 --out runs/epom-v1 --epochs 6 \
 #            --seed 0 --threads 1 --channels 32 --blocks 0 --reduce 8 --hidden 256
-#   4. ONNX export with the ONNX Runtime parity checks (fails unless within 1e-5)
-#        python3 -m chs_train.export --checkpoint runs/epom-v1/best.pt      (writes <repo>/models/)
-#   5. checks of the result: float32 ONNX accuracy on the held-out shards, and ONNX Runtime
-#      latency at batch 128 on one thread (written to training/runs/epom-v1/)
+#   4. ONNX export of the BC model with the parity checks (the student of the DAgger round)
+#        python3 -m chs_train.export --checkpoint runs/epom-v1/best.pt --out runs/epom-v1/epom.onnx ...
+#   5. one DAgger round (training/dagger.sh, about 11 min): the BC policy drives 100 episodes
+#      (the expert with probability 0.3 per step), LaCAM labels the states, the shards join
+#      data-v1, and 2 epochs continue from the BC weights at lr 3e-4 (2 threads)
+#        bash training/dagger.sh    (ROUND=1 STUDENT=runs/epom-v1/epom.onnx INIT=runs/epom-v1/best.pt)
+#   6. the round's model becomes models/epom.onnx (+ its metadata and fixture), then checks:
+#      the fixture replayed, ONNX Runtime latency at batch 128 on one thread
 #
 # Usage (from anywhere):
 #   bash training/reproduce.sh
@@ -45,9 +50,17 @@ cd "$repo/training"
 rm -rf runs/epom-v1
 python3 -m chs_train.train --data runs/data-v1 --out runs/epom-v1 --epochs 6 \
     --seed 0 --threads 1 --channels 32 --blocks 0 --reduce 8 --hidden 256
-python3 -m chs_train.export --checkpoint runs/epom-v1/best.pt
+python3 -m chs_train.export --checkpoint runs/epom-v1/best.pt \
+    --out runs/epom-v1/epom.onnx --fixture runs/epom-v1/epom_fixture.json
+python3 -m chs_train.evaluate --onnx runs/epom-v1/epom.onnx --data runs/data-v1 --json runs/epom-v1/onnx_eval.json
+
+cd "$repo"
+ROUND=1 STUDENT=training/runs/epom-v1/epom.onnx INIT=training/runs/epom-v1/best.pt \
+    PREV=training/runs/data-v1 bash training/dagger.sh
+cp training/runs/epom-r1/epom.onnx training/runs/epom-r1/epom.json \
+    training/runs/epom-r1/epom_fixture.json models/
+cd "$repo/training"
 python3 -m chs_train.replay "$repo/models/epom_fixture.json"
-python3 -m chs_train.evaluate --onnx "$repo/models/epom.onnx" --data runs/data-v1 --json runs/epom-v1/onnx_eval.json
-python3 -m chs_train.bench --onnx "$repo/models/epom.onnx" --rounds 5 --json runs/epom-v1/latency.jsonl
+python3 -m chs_train.bench --onnx "$repo/models/epom.onnx" --rounds 5 --json runs/epom-r1/latency.jsonl
 
 echo "reproduce: models/epom.onnx rebuilt in $(( $(date +%s) - start )) s"
