@@ -41,6 +41,22 @@ print(f"smoke: crowded path OK (val acc {extras['val_acc']:.3f}, crowded {extras
       f"on {extras['val_crowded_steps']} steps, val shard {run['val_shards']})")
 PY
 
+# A DAgger-style continuation: training resumes from a checkpoint's weights (its
+# architecture wins over the flags), and the first validation of the resumed run equals
+# the checkpoint's last one when the data and split are the same and the lr is zero.
+python3 -m chs_train.train --data "$work/extras" --out "$work/run-init" "${common[@]}" \
+    --channels 8 --lr 0 --init "$work/run-extras/last.pt"
+python3 - "$work" <<'PY'
+import json, sys
+work = sys.argv[1]
+a = json.loads(open(f"{work}/run-extras/train_log.jsonl").readline())
+b = json.loads(open(f"{work}/run-init/train_log.jsonl").readline())
+run = json.load(open(f"{work}/run-init/run.json"))
+assert run["config"]["channels"] == 32, run["config"]
+assert abs(a["val_loss"] - b["val_loss"]) < 1e-6, (a["val_loss"], b["val_loss"])
+print(f"smoke: --init resumes the checkpoint (val loss {b['val_loss']:.5f} both)")
+PY
+
 mkdir "$work/mixed"
 cp "$work/plain/shard-00000.npz" "$work/extras/shard-00001.npz" "$work/mixed/"
 if python3 -m chs_train.train --data "$work/mixed" --out "$work/run-mixed" "${common[@]}" 2> "$work/mixed.err"; then
