@@ -12,6 +12,16 @@
 //! next option). The result has no vertex or swap conflict and never enters a cell that the
 //! mover knows blocked (the learned-policy variant of this is CS-PIBT, Veerapaneni et al.
 //! 2024). Following a leader that moves away is allowed.
+//!
+//! For executors that move agents one at a time (POGEMA's `priority`), the same escapes as
+//! the engine's PIBT, each switchable: no rotation is planned (a move that would close one
+//! is skipped); a move the executor refused is retried first at the next step when its
+//! cell is free (`retry`); after [`crate::planners::STALL_STEPS`] steps without an arrival
+//! the priorities are drawn again (`reshuffle`); and where arrived agents leave the map,
+//! the priority is the time since the goal minus the distance to it (`vanish`), so the
+//! agent nearer its goal decides first. An agent that does not arrive still has a priority
+//! of at least its time since the goal minus the longest distance on the map, which grows
+//! every step, so nobody waits forever.
 
 use crate::grid::{Action, Cell, Dims};
 

@@ -88,7 +88,7 @@ pub struct HybridConfig {
     /// one step nearer its goal on its D* Lite plan is multiplied by this weight, and one
     /// that takes it a step away divided by it. The network still decides among the
     /// options and how to get out of a crowd; the planner keeps it pointed at its goal.
-    #[serde(default = "no_guidance")]
+    #[serde(default = "default_guidance")]
     pub guidance: f32,
     /// Inheritance retries first a move the executor refused at the previous step.
     #[serde(default = "yes")]
@@ -102,8 +102,8 @@ pub struct HybridConfig {
     pub nearer_first: bool,
 }
 
-fn no_guidance() -> f32 {
-    1.0
+fn default_guidance() -> f32 {
+    DEFAULT_GUIDANCE
 }
 
 fn yes() -> bool {
