@@ -174,20 +174,25 @@ fn the_shield_leaves_no_conflicts_in_any_episode() {
     assert!(total > 0, "the ablation must show what the shield removes");
 }
 
-#[test]
-fn recurrent_state_is_kept_and_reset() {
-    let grid = parse_ascii(&"........\n".repeat(8)).unwrap();
-    let d = grid.dims();
+/// One agent at (3, 3) heading to (7, 7) on an empty 8x8 map: its own knowledge after one
+/// observation, and that observation.
+fn lone_agent(grid: &Grid) -> (FleetKnowledge, FleetObs) {
     let share = ShareConfig {
         mode: KnowledgeMode::Local,
         period: 1,
         range: None,
     };
-    let mut k = FleetKnowledge::new(share, d, 1, None).unwrap();
-    let pos = [Cell::new(3, 3)];
-    let goals = [Cell::new(7, 7)];
-    let o = observe(&grid, &pos, &goals, 0);
+    let mut k = FleetKnowledge::new(share, grid.dims(), 1, None).unwrap();
+    let o = observe(grid, &[Cell::new(3, 3)], &[Cell::new(7, 7)], 0);
     k.observe(&o);
+    (k, o)
+}
+
+#[test]
+fn recurrent_state_is_kept_and_reset() {
+    let grid = parse_ascii(&"........\n".repeat(8)).unwrap();
+    let (k, o) = lone_agent(&grid);
+    let pos = [Cell::new(3, 3)];
     let mut b = Brain::new(model(), ObstacleSource::Memory, Sampling::Argmax, 0, 1);
     let first = b.decide(&k, &o, &[0]).unwrap()[0].1;
     let second = b.decide(&k, &o, &[0]).unwrap()[0].1;
@@ -211,15 +216,7 @@ fn recurrent_state_is_kept_and_reset() {
 #[test]
 fn guidance_reweights_the_policy_before_it_chooses() {
     let grid = parse_ascii(&"........\n".repeat(8)).unwrap();
-    let d = grid.dims();
-    let share = ShareConfig {
-        mode: KnowledgeMode::Local,
-        period: 1,
-        range: None,
-    };
-    let mut k = FleetKnowledge::new(share, d, 1, None).unwrap();
-    let o = observe(&grid, &[Cell::new(3, 3)], &[Cell::new(7, 7)], 0);
-    k.observe(&o);
+    let (k, o) = lone_agent(&grid);
     let mut plain = Brain::new(model(), ObstacleSource::Memory, Sampling::Sample, 7, 1);
     let mut guided = Brain::new(model(), ObstacleSource::Memory, Sampling::Sample, 7, 1);
     let p = plain.decide(&k, &o, &[0]).unwrap()[0].1;

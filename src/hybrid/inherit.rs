@@ -211,27 +211,6 @@ impl Inheritance {
         (actions, overridden)
     }
 
-    /// Whether following agent `j` from `here` closes a rotation (the chain of planned
-    /// moves from `j` comes back to `here`).
-    fn closes_cycle(&self, pos: &[u32], j: usize, here: u32) -> bool {
-        let mut k = j;
-        for _ in 0..pos.len() {
-            let t = self.next[k];
-            if t == NONE {
-                return false;
-            }
-            if t == here {
-                return true;
-            }
-            let o = self.occ_now[t as usize];
-            if o == NONE || o as usize == k {
-                return false;
-            }
-            k = o as usize;
-        }
-        false
-    }
-
     fn plan(&mut self, pos: &[u32], ranked: &[Vec<u32>], i: usize) -> bool {
         let here = pos[i];
         let mut options = ranked[i].clone();
@@ -252,7 +231,7 @@ impl Inheritance {
             if !self.rotations
                 && j != NONE
                 && j as usize != i
-                && self.closes_cycle(pos, j as usize, here)
+                && crate::planners::closes_cycle(&self.next, &self.occ_now, j as usize, here)
             {
                 continue; // a rotation the executor cannot carry out
             }

@@ -126,6 +126,28 @@ pub(crate) fn break_rotations(next: &mut [u32], pos: &[u32], live: &[bool]) -> b
     found
 }
 
+/// Whether an agent at `here` following agent `j` would close a rotation: the chain of
+/// planned moves that starts at `j` (each agent moving into a cell whose occupant also
+/// moves; `next` and `occ_now` hold `u32::MAX` for none) comes back to `here`.
+pub(crate) fn closes_cycle(next: &[u32], occ_now: &[u32], j: usize, here: u32) -> bool {
+    let mut k = j;
+    for _ in 0..next.len() {
+        let t = next[k];
+        if t == NONE || t == PHANTOM {
+            return false;
+        }
+        if t == here {
+            return true;
+        }
+        let o = occ_now[t as usize];
+        if o == NONE || o as usize == k {
+            return false;
+        }
+        k = o as usize;
+    }
+    false
+}
+
 impl Pibt {
     /// Builds distance tables (one BFS per goal on the true map).
     pub fn new(grid: &Grid, goals: &[u32], seed: u64) -> Self {
@@ -416,7 +438,7 @@ impl Pibt {
                 if self.next[j as usize] == here {
                     continue; // a swap conflict
                 }
-                if !self.rotations && self.closes_cycle(j as usize, here) {
+                if !self.rotations && closes_cycle(&self.next, &self.occ_now, j as usize, here) {
                     continue; // a rotation the executor cannot carry out
                 }
                 if !self.rule.allows(i, j as usize) {
@@ -453,28 +475,6 @@ impl Pibt {
         }
         self.occ_next[here as usize] = i as u32;
         self.next[i] = here;
-        false
-    }
-
-    /// Whether following agent `j` from cell `here` would close a rotation: the chain of
-    /// planned moves that starts at `j` (each agent moving into a cell whose occupant also
-    /// moves) comes back to `here`.
-    fn closes_cycle(&self, j: usize, here: u32) -> bool {
-        let mut k = j;
-        for _ in 0..self.next.len() {
-            let t = self.next[k];
-            if t == NONE || t == PHANTOM {
-                return false;
-            }
-            if t == here {
-                return true;
-            }
-            let o = self.occ_now[t as usize];
-            if o == NONE || o as usize == k {
-                return false;
-            }
-            k = o as usize;
-        }
         false
     }
 
