@@ -24,6 +24,7 @@
 //! every step, so nobody waits forever.
 
 use crate::grid::{Action, Cell, Dims};
+use crate::planners::{RefusedMoves, StallClock};
 
 const NONE: u32 = u32::MAX;
 
@@ -52,10 +53,8 @@ pub struct Inheritance {
     pub retry: bool,
     /// Draw new priorities after [`crate::planners::STALL_STEPS`] steps without an arrival.
     pub reshuffle: bool,
-    last_pos: Vec<u32>,
-    last_next: Vec<u32>,
-    stall: u32,
-    last_active: usize,
+    refused: RefusedMoves,
+    stall: StallClock,
 
     /// Agents whose first choice was overridden, over the lifetime.
     pub interventions: u64,
@@ -125,14 +124,7 @@ impl Inheritance {
         // Progress is an arrival; a fleet without one for STALL_STEPS steps repeats a
         // livelock that its fixed order keeps alive: draw new priorities.
         let arrived = order.iter().any(|&i| positions[i] == goals[i]);
-        if order.len() != self.last_active || arrived {
-            self.stall = 0;
-            self.last_active = order.len();
-        } else {
-            self.stall += 1;
-        }
-        if self.reshuffle && self.stall >= crate::planners::STALL_STEPS {
-            self.stall = 0;
+        if self.stall.due(order.len(), arrived) && self.reshuffle {
             for &i in &order {
                 let mut z = self.tie[i] ^ self.round.wrapping_mul(0x9e37_79b9_7f4a_7c15);
                 z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
@@ -151,13 +143,12 @@ impl Inheritance {
             (age[i] as i64 - d, tie[i])
         };
         order.sort_by_key(|&i| std::cmp::Reverse(key(i)));
-        if self.retry && self.last_pos.len() == n {
+        if self.retry {
             for &i in &order {
-                let (was, want) = (self.last_pos[i], self.last_next[i]);
-                if was == pos[i]
-                    && want != was
-                    && dims.manhattan(was, want) == 1
-                    && self.occ_now[want as usize] == NONE
+                let Some(want) = self.refused.refused(dims, n, i, pos[i]) else {
+                    continue;
+                };
+                if self.occ_now[want as usize] == NONE
                     && self.occ_next[want as usize] == NONE
                     && ranked[i].contains(&want)
                 {
@@ -188,10 +179,10 @@ impl Inheritance {
                 self.occ_next[self.next[i] as usize] = i as u32;
             }
         }
-        self.last_pos.clone_from(&pos);
-        self.last_next.clear();
-        self.last_next
-            .extend((0..n).map(|i| if active[i] { self.next[i] } else { pos[i] }));
+        let sent: Vec<u32> = (0..n)
+            .map(|i| if active[i] { self.next[i] } else { pos[i] })
+            .collect();
+        self.refused.record(&pos, &sent);
         let mut actions = vec![Action::Wait; n];
         let mut overridden = vec![false; n];
         for &i in &order {

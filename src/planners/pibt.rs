@@ -12,7 +12,7 @@
 //! first. On 40x40 at 30 % with 128 agents under `priority` this took PIBT from 0.23 to
 //! 0.99 SR (seeds 0-99; 0.96 on seeds 100-399), see `docs/results.md`.
 
-use crate::grid::{Grid, Passability, UNREACHABLE};
+use crate::grid::{Dims, Grid, Passability, UNREACHABLE};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -76,15 +76,10 @@ pub struct Pibt {
     phantoms: Vec<u32>,
     retry: bool,
     reshuffle: bool,
-    /// Steps since the last arrival, and the active count then.
-    stall: u32,
-    last_active: usize,
+    stall: StallClock,
     /// Arrived agents leave the map (`on_target = finish`).
     vanish: bool,
-    /// The previous step's positions and proposed cells, to see which moves the executor
-    /// refused.
-    last_pos: Vec<u32>,
-    last_next: Vec<u32>,
+    refused: RefusedMoves,
 }
 
 /// Turns every rotation in the joint move `pos -> next` (a cycle of agents, each moving
@@ -148,6 +143,63 @@ pub(crate) fn closes_cycle(next: &[u32], occ_now: &[u32], j: usize, here: u32) -
     false
 }
 
+/// Counts the steps a fleet goes without an arrival, for drawing new priorities after
+/// [`STALL_STEPS`] of them (PIBT here, the hybrid's inheritance too).
+#[derive(Clone, Debug, Default)]
+pub(crate) struct StallClock {
+    stall: u32,
+    last_active: usize,
+}
+
+impl StallClock {
+    /// One step with `active` agents, `arrived` when one of them stands on its goal (an
+    /// agent that left changes the count). True when [`STALL_STEPS`] steps have gone by
+    /// without an arrival; the count then starts again.
+    pub(crate) fn due(&mut self, active: usize, arrived: bool) -> bool {
+        if active != self.last_active || arrived {
+            self.stall = 0;
+            self.last_active = active;
+            return false;
+        }
+        self.stall += 1;
+        if self.stall >= STALL_STEPS {
+            self.stall = 0;
+            return true;
+        }
+        false
+    }
+}
+
+/// The previous step's positions and proposed cells, to find the moves an executor that
+/// moves agents one at a time refused (PIBT here, the hybrid's inheritance too).
+#[derive(Clone, Debug, Default)]
+pub(crate) struct RefusedMoves {
+    pos: Vec<u32>,
+    next: Vec<u32>,
+}
+
+impl RefusedMoves {
+    /// Remembers a step: where the `n` agents were and where each was sent.
+    pub(crate) fn record(&mut self, pos: &[u32], next: &[u32]) {
+        self.pos.clear();
+        self.pos.extend_from_slice(pos);
+        self.next.clear();
+        self.next.extend_from_slice(next);
+    }
+
+    /// The adjacent cell agent `i` (now at `now`, one of `n` agents) was sent to at the
+    /// previous step and did not reach; `None` when it was not sent anywhere, moved, or
+    /// the fleet changed size since.
+    pub(crate) fn refused(&self, dims: Dims, n: usize, i: usize, now: u32) -> Option<u32> {
+        if self.pos.len() != n {
+            return None;
+        }
+        let (was, want) = (self.pos[i], self.next[i]);
+        (was == now && want != was && want != NONE && dims.manhattan(was, want) == 1)
+            .then_some(want)
+    }
+}
+
 impl Pibt {
     /// Builds distance tables (one BFS per goal on the true map).
     pub fn new(grid: &Grid, goals: &[u32], seed: u64) -> Self {
@@ -168,12 +220,18 @@ impl Pibt {
             phantoms: Vec::new(),
             retry: true,
             reshuffle: true,
-            stall: 0,
-            last_active: 0,
+            stall: StallClock::default(),
             vanish: false,
-            last_pos: Vec::new(),
-            last_next: Vec::new(),
+            refused: RefusedMoves::default(),
         }
+    }
+
+    /// Tells PIBT that arrived agents leave the map (`on_target = finish`, off by
+    /// default): agents nearer their goals then go first, and the swap technique is not
+    /// used on an agent that reaches its goal along the corridor ahead.
+    pub fn with_vanishing(mut self, vanish: bool) -> Self {
+        self.vanish = vanish;
+        self
     }
 
     /// Turns retrying refused moves on or off (on by default). An executor that moves
@@ -183,14 +241,6 @@ impl Pibt {
     /// step (planned first, before the priority order) when the cell is free then, so the
     /// push that the refused move was part of completes one step late instead of being
     /// planned again and refused again (a livelock under `priority`).
-    /// Tells PIBT that arrived agents leave the map (`on_target = finish`, off by
-    /// default): agents nearer their goals then go first, and the swap technique is not
-    /// used on an agent that reaches its goal along the corridor ahead.
-    pub fn with_vanishing(mut self, vanish: bool) -> Self {
-        self.vanish = vanish;
-        self
-    }
-
     pub fn with_retry(mut self, retry: bool) -> Self {
         self.retry = retry;
         self
@@ -262,14 +312,7 @@ impl Pibt {
         // any for STALL_STEPS steps is in a livelock that its fixed priority order keeps
         // repeating: draw a new order.
         let arrived = order.iter().any(|&i| pos[i] == self.goals[i]);
-        if order.len() != self.last_active || arrived {
-            self.stall = 0;
-            self.last_active = order.len();
-        } else {
-            self.stall += 1;
-        }
-        if self.reshuffle && self.stall >= STALL_STEPS {
-            self.stall = 0;
+        if self.stall.due(order.len(), arrived) && self.reshuffle {
             for &i in &order {
                 self.priority[i] = self.rng.random::<f64>() * RESHUFFLE_SPREAD;
             }
@@ -282,14 +325,12 @@ impl Pibt {
         } else {
             order.sort_by(|&a, &b| self.priority[b].total_cmp(&self.priority[a]));
         }
-        if self.retry && self.last_pos.len() == n {
+        if self.retry {
             for &i in &order {
-                let (was, want) = (self.last_pos[i], self.last_next[i]);
-                if was == pos[i]
-                    && want != was
-                    && want != NONE
-                    && !grid.is_blocked(want)
-                    && grid.dims().manhattan(pos[i], want) == 1
+                let Some(want) = self.refused.refused(grid.dims(), n, i, pos[i]) else {
+                    continue;
+                };
+                if !grid.is_blocked(want)
                     && self.occ_now[want as usize] == NONE
                     && self.occ_next[want as usize] == NONE
                 {
@@ -306,9 +347,7 @@ impl Pibt {
         let out: Vec<u32> = (0..n)
             .map(|i| if active[i] { self.next[i] } else { pos[i] })
             .collect();
-        self.last_pos.clear();
-        self.last_pos.extend_from_slice(pos);
-        self.last_next.clone_from(&out);
+        self.refused.record(pos, &out);
         for &i in &order {
             self.occ_now[pos[i] as usize] = NONE;
             self.occ_next[self.next[i] as usize] = NONE;
