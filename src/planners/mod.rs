@@ -10,7 +10,7 @@ mod pibt;
 
 pub use astar::{AStar, AStarResult};
 pub use dstar::DStarLite;
-pub(crate) use pibt::{break_rotations, closes_cycle, RefusedMoves, StallClock};
+pub(crate) use pibt::{break_rotations, closes_cycle, Corridors, RefusedMoves, StallClock};
 pub use pibt::{FollowRule, Pibt, STALL_STEPS};
 
 /// Infinite cost in the planners' unit-cost arithmetic (far from `u32::MAX` so sums cannot wrap).

@@ -200,6 +200,111 @@ impl RefusedMoves {
     }
 }
 
+/// What the swap technique reads: the map, every agent's distance to its goal, where the
+/// agents stand and who has planned already. PIBT reads its true distance tables; the
+/// hybrid's inheritance reads each agent's own knowledge.
+pub(crate) struct Corridors<'a, B, D> {
+    pub dims: Dims,
+    /// Whether a cell is blocked (on the map the pair plans on).
+    pub blocked: B,
+    /// `dist(agent, cell)`: the agent's distance from the cell to its goal.
+    pub dist: D,
+    pub occ_now: &'a [u32],
+    pub next: &'a [u32],
+    pub goals: &'a [u32],
+    /// Arrived agents leave the map.
+    pub vanish: bool,
+}
+
+impl<B: Fn(u32) -> bool, D: Fn(usize, u32) -> u32> Corridors<'_, B, D> {
+    fn degree(&self, v: u32) -> usize {
+        self.dims
+            .neighbors(v)
+            .into_iter()
+            .filter(|&u| !(self.blocked)(u))
+            .count()
+    }
+
+    /// Walks a corridor from `puller` away from `pusher` while it has no branch. Returns
+    /// `Some(true)` when a branch (two or more ways on) is found, `Some(false)` at a dead
+    /// end, and `None` when `keep_going(pusher, puller)` stops the walk first.
+    fn corridor_walk(
+        &self,
+        mut pusher: u32,
+        mut puller: u32,
+        mut keep_going: impl FnMut(u32, u32) -> bool,
+    ) -> Option<bool> {
+        let mut guard = 0;
+        while keep_going(pusher, puller) {
+            guard += 1;
+            if guard > self.dims.len() {
+                return None;
+            }
+            let mut n = 0;
+            let mut tmp = puller;
+            for u in self.dims.neighbors(puller) {
+                if (self.blocked)(u) || u == pusher {
+                    continue;
+                }
+                let k = self.occ_now[u as usize];
+                if k != NONE && self.goals[k as usize] == u && self.degree(u) == 1 {
+                    continue;
+                }
+                n += 1;
+                tmp = u;
+            }
+            if n >= 2 {
+                return Some(true);
+            }
+            if n == 0 {
+                return Some(false);
+            }
+            pusher = puller;
+            puller = tmp;
+        }
+        None
+    }
+
+    /// The swap technique's test (Okumura, LaCAM3): agent `i` wants `best`, where an agent
+    /// `j` that has not planned yet stands; returns `j` when along the corridor ahead `j`
+    /// cannot get out of `i`'s way (swap required) and behind `i` there is a branch where
+    /// the pair can pass (swap possible).
+    pub(crate) fn swap_partner(&self, pos: &[u32], i: usize, best: u32) -> Option<usize> {
+        let j = self.occ_now[best as usize];
+        if j == NONE || j as usize == i || self.next[j as usize] != NONE {
+            return None;
+        }
+        let j = j as usize;
+        let (di, dj) = (|u: u32| (self.dist)(i, u), |u: u32| (self.dist)(j, u));
+        // Required: along the corridor ahead, j cannot get out of i's way. Where arrived
+        // agents leave the map, j reaching its goal on the way ahead clears the way too.
+        let goal_j = self.goals[j];
+        let mut clears = false;
+        let required = {
+            let (mut vp, mut vq) = (pos[i], pos[j]);
+            let mut last = (vp, vq);
+            let r = self.corridor_walk(vp, vq, |a, b| {
+                last = (a, b);
+                clears |= b == goal_j;
+                di(b) < di(a)
+            });
+            if r == Some(true) || (self.vanish && clears) {
+                false
+            } else {
+                (vp, vq) = last;
+                dj(vp) < dj(vq) && (di(vp) == 0 || di(vq) < di(vp))
+            }
+        };
+        if !required {
+            return None;
+        }
+        // Possible: behind i there is a branch where the pair can pass.
+        let origin = pos[i];
+        let possible = self.corridor_walk(pos[j], origin, |_, b| b != pos[j]) == Some(true);
+        possible.then_some(j)
+    }
+}
+
 impl Pibt {
     /// Builds distance tables (one BFS per goal on the true map).
     pub fn new(grid: &Grid, goals: &[u32], seed: u64) -> Self {
@@ -517,90 +622,17 @@ impl Pibt {
         false
     }
 
-    fn degree(grid: &Grid, v: u32) -> usize {
-        grid.dims()
-            .neighbors(v)
-            .into_iter()
-            .filter(|&u| !grid.is_blocked(u))
-            .count()
-    }
-
-    /// Walks a corridor from `puller` away from `pusher` while it has no branch. Returns
-    /// `Some(true)` when a branch (two or more ways on) is found, `Some(false)` at a dead
-    /// end, and `None` when `keep_going(pusher, puller)` stops the walk first.
-    fn corridor_walk(
-        &self,
-        grid: &Grid,
-        mut pusher: u32,
-        mut puller: u32,
-        mut keep_going: impl FnMut(u32, u32) -> bool,
-    ) -> Option<bool> {
-        let dims = grid.dims();
-        let mut guard = 0;
-        while keep_going(pusher, puller) {
-            guard += 1;
-            if guard > dims.len() {
-                return None;
-            }
-            let mut n = 0;
-            let mut tmp = puller;
-            for u in dims.neighbors(puller) {
-                if grid.is_blocked(u) || u == pusher {
-                    continue;
-                }
-                let k = self.occ_now[u as usize];
-                if Self::degree(grid, u) == 1 && k != NONE && self.goals[k as usize] == u {
-                    continue;
-                }
-                n += 1;
-                tmp = u;
-            }
-            if n >= 2 {
-                return Some(true);
-            }
-            if n == 0 {
-                return Some(false);
-            }
-            pusher = puller;
-            puller = tmp;
-        }
-        None
-    }
-
     fn swap_partner(&self, grid: &Grid, pos: &[u32], i: usize, best: u32) -> Option<usize> {
-        let j = self.occ_now[best as usize];
-        if j == NONE || j as usize == i || self.next[j as usize] != NONE {
-            return None;
+        Corridors {
+            dims: grid.dims(),
+            blocked: |u| grid.is_blocked(u),
+            dist: |k: usize, u: u32| self.dist[k][u as usize],
+            occ_now: &self.occ_now,
+            next: &self.next,
+            goals: &self.goals,
+            vanish: self.vanish,
         }
-        let j = j as usize;
-        let (di, dj) = (&self.dist[i], &self.dist[j]);
-        // Required: along the corridor ahead, j cannot get out of i's way. Where arrived
-        // agents leave the map, j reaching its goal on the way ahead clears the way too.
-        let goal_j = self.goals[j];
-        let mut clears = false;
-        let required = {
-            let (mut vp, mut vq) = (pos[i], pos[j]);
-            let mut last = (vp, vq);
-            let r = self.corridor_walk(grid, vp, vq, |a, b| {
-                last = (a, b);
-                clears |= b == goal_j;
-                di[b as usize] < di[a as usize]
-            });
-            if r == Some(true) || (self.vanish && clears) {
-                false
-            } else {
-                (vp, vq) = last;
-                dj[vp as usize] < dj[vq as usize]
-                    && (di[vp as usize] == 0 || di[vq as usize] < di[vp as usize])
-            }
-        };
-        if !required {
-            return None;
-        }
-        // Possible: behind i there is a branch where the pair can pass.
-        let origin = pos[i];
-        let possible = self.corridor_walk(grid, pos[j], origin, |_, b| b != pos[j]) == Some(true);
-        possible.then_some(j)
+        .swap_partner(pos, i, best)
     }
 
     /// Whether any agent's goal is unreachable on the true map (diagnostics).
