@@ -49,9 +49,9 @@ fn step(c: &mut Criterion) {
             },
         ),
         (
-            "learned_inherit",
+            "learned_no_swap",
             HybridConfig {
-                inherit: true,
+                swap: false,
                 ..Default::default()
             },
         ),

@@ -46,6 +46,7 @@ abl planner40 --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --cro
 abl guide40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --guidance 1 --label "unguided policy, the paper's EPOM"
 abl retry40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-retry --label "no retry of refused moves"
 abl reshuffle40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-reshuffle --label "no reshuffle"
+abl swap40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-swap --label "no swap"
 abl nearer40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-nearer-first --label "no nearer-first"
 abl argmax40 --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs,epom --sampling argmax --label "argmax"
 abl chs40soft --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs,epom,dstar --collision soft --label "soft"
@@ -68,6 +69,7 @@ python3 scripts/results.py docs/results.md \
   "Inheritance without retrying refused moves, 40x40, 30 %=$out/retry40-off.json" \
   "Inheritance without reshuffling stalled priorities, 40x40, 30 %=$out/reshuffle40-off.json" \
   "Inheritance without nearer-goal-first, 40x40, 30 %=$out/nearer40-off.json" \
+  "Inheritance without the swap technique, 40x40, 30 %=$out/swap40-off.json" \
   "Argmax instead of sampled actions, 40x40, 30 %=$out/argmax40.json" \
   "The whole 40x40 grid under soft collisions=$out/chs40soft.json"
 echo "wrote docs/results.md (seeds per cell: $SEEDS, ablations: $ABL_SEEDS)" >&2

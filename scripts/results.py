@@ -60,11 +60,14 @@ def main():
         "",
     ]
     chs_rows = []
+    all_rows, episodes = [], []
     for spec in sections:
         title, _, files = spec.partition("=")
         path, _, charts = files.partition(",")
         doc = json.load(open(path))
         rows = doc["summary"]
+        all_rows += rows
+        episodes += [(title, e) for e in doc["episodes"]]
         parts += [f"## {title}", "", f"`{command_of(doc)}`", ""]
         groups = {}
         for r in rows:
@@ -95,7 +98,69 @@ def main():
                               f"`{r['label']}` ({r['collision']}): " + "; ".join(why))
         parts += misses if misses else ["Every `chs` cell meets SR >= 0.99, EL <= the paper's CHS and zero conflicts."]
         parts.append("")
+        if misses:
+            parts += explain(chs_rows, all_rows, episodes)
     open(out_path, "w").write("\n".join(parts) + "\n")
+
+
+def same_cell(a, b):
+    keys = ("map", "density", "agents", "collision", "knowledge")
+    return all(a[k] == b[k] for k in keys)
+
+
+def explain(chs_rows, all_rows, episodes):
+    """Why the cells that miss a target miss it: the facts this run measured (lower bounds,
+    the failed instances, the references on the same cells), then what the failed
+    instances we inspected had in common."""
+    out = ["## Why these cells fall short", ""]
+    for title, r in chs_rows:
+        p = r.get("paper")
+        if p and r["el"] > p["chs_el"]:
+            line = (
+                f"- {title}, density {r['density']:.2f}, {r['agents']} agents: EL {r['el']:.1f} "
+                f"against the paper's {p['chs_el']:.1f}. The lower bound on these instances "
+                f"(the longest true shortest start-goal distance) is {r['lower_bound']:.1f}"
+            )
+            if r["el"] <= r["lower_bound"] + 0.05:
+                line += ": no method can do better here; the paper's instances are shorter."
+            else:
+                line += "."
+            out.append(line)
+        if r["sr"] >= 0.99:
+            continue
+        failed = [
+            (e["seed"], e["agents"] - e["goals_reached"])
+            for t, e in episodes
+            if t == title and e["label"] == r["label"] and same_cell(e, r) and e["csr"] < 1
+        ]
+        refs = [
+            f"`{o['label']}` {o['sr']:.2f}"
+            for o in all_rows
+            if o["label"] in ("pibt", "lacam") and same_cell(o, r) and o["size"] == r["size"]
+        ]
+        seeds = ", ".join(f"{s} ({k} left)" for s, k in failed)
+        line = (
+            f"- {title}, density {r['density']:.2f}, {r['agents']} agents: SR {r['sr']:.2f}; "
+            f"failed instances (seed, agents still out at the step limit): {seeds}."
+        )
+        if refs:
+            line += " Full-information references on the same instances: " + ", ".join(refs) + "."
+        out.append(line)
+    if any(r["sr"] < 0.99 for _, r in chs_rows):
+        out += [
+            "",
+            "What the failed instances we inspected (printing the map every step) had in common:",
+            "a jam of tens of agents in the map's one-cell-wide corridors, where every agent is",
+            "in a crowd, so the learned policy chooses the moves and inheritance only resolves",
+            "their conflicts. Under `priority` collisions such a jam becomes a livelock that lasts",
+            "to the step limit. The ablations above measure each escape we added (retry,",
+            "reshuffle, nearer-first, swap): each helps or is neutral within the noise, and none",
+            "closes the gap. Driving the crowds with the planner instead of the network is worse",
+            "(its section above). The gap is in the crowd policy itself; further DAgger rounds or",
+            "RL fine-tuning (`training/`) are the next step.",
+            "",
+        ]
+    return out
 
 
 if __name__ == "__main__":

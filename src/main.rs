@@ -307,6 +307,10 @@ struct HybridArgs {
     /// Inheritance: order by time since the goal only, not by nearness to it.
     #[arg(long)]
     no_nearer_first: bool,
+    /// Inheritance: no swap technique (an agent does not back off to let another through a
+    /// corridor).
+    #[arg(long)]
+    no_swap: bool,
 }
 
 impl HybridArgs {
@@ -327,6 +331,7 @@ impl HybridArgs {
             retry: !self.no_retry,
             reshuffle: !self.no_reshuffle,
             nearer_first: !self.no_nearer_first,
+            swap: !self.no_swap,
         }
     }
 }

@@ -123,6 +123,8 @@ pub struct DStarFleet {
     dims: Dims,
     pub knowledge: FleetKnowledge,
     planners: Vec<Option<DStarLite>>,
+    /// Per agent: how many times its view changed passability (for caches built on it).
+    epochs: Vec<u64>,
     retired_expansions: u64,
 }
 
@@ -132,6 +134,7 @@ impl DStarFleet {
             dims: setup.dims,
             knowledge: FleetKnowledge::new(setup.share, setup.dims, setup.agents, setup.known)?,
             planners: (0..setup.agents).map(|_| None).collect(),
+            epochs: vec![0; setup.agents],
             retired_expansions: 0,
         })
     }
@@ -141,6 +144,7 @@ impl DStarFleet {
         while self.knowledge.agents() < obs.len() {
             self.knowledge.add_agent();
             self.planners.push(None);
+            self.epochs.push(0);
         }
         self.knowledge.observe(obs);
         self.knowledge.share(obs.step, &obs.positions, &obs.active);
@@ -156,11 +160,21 @@ impl DStarFleet {
         }
         planner.move_to(p);
         let changes = self.knowledge.take_changes(i);
+        if !changes.is_empty() {
+            self.epochs[i] += 1;
+        }
         let view = self.knowledge.view(i);
         planner.notify_changed(view, &changes);
         let next = planner.compute(view).and_then(|_| planner.next_step(view));
         self.knowledge.return_buffer(i, changes);
         next.map(|n| self.dims.cell(n))
+    }
+
+    /// A number that changes whenever a cell of agent `i`'s view flips passability (as
+    /// seen by [`DStarFleet::plan`]): what was computed on the view with the same number
+    /// still holds.
+    pub fn view_epoch(&self, i: usize) -> u64 {
+        self.epochs.get(i).copied().unwrap_or(0)
     }
 
     /// Agent `i`'s D* Lite estimate of the cost from `cell` to its goal (`None` before
@@ -187,6 +201,9 @@ impl DStarFleet {
     /// rebuilt from it at the next step.
     pub fn set_knowledge(&mut self, knowledge: FleetKnowledge) {
         self.planners = (0..knowledge.agents()).map(|_| None).collect();
+        self.epochs = (0..knowledge.agents())
+            .map(|i| self.epochs.get(i).map_or(0, |e| e + 1))
+            .collect();
         self.knowledge = knowledge;
     }
 

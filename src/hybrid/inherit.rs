@@ -22,11 +22,26 @@
 //! agent nearer its goal decides first. An agent that does not arrive still has a priority
 //! of at least its time since the goal minus the longest distance on the map, which grows
 //! every step, so nobody waits forever.
+//!
+//! With a [`Terrain`] (each agent's map and distances), the engine's swap technique too
+//! (`swap`): an agent whose way ahead is a corridor that the agent in it must come out of
+//! backs off to a branch behind and pulls that agent along, instead of pushing it back in
+//! every step (a livelock when, say, the goal is at the end of a dead end that another
+//! agent must leave first).
 
 use crate::grid::{Action, Cell, Dims};
-use crate::planners::{RefusedMoves, StallClock};
+use crate::planners::{Corridors, RefusedMoves, StallClock};
 
 const NONE: u32 = u32::MAX;
+
+/// What the swap technique reads beyond the ranked options: each agent's map and its
+/// distances to its goal on that map.
+pub trait Terrain {
+    /// Whether `cell` is blocked on the map that `agent` plans on.
+    fn blocked(&self, agent: usize, cell: u32) -> bool;
+    /// The agent's distance from `cell` to its goal on its map (`u32::MAX`: unreachable).
+    fn distance(&self, agent: usize, cell: u32) -> u32;
+}
 
 /// Reusable state: occupancy, reservations and how long each agent has been held back.
 #[derive(Clone, Debug, Default)]
@@ -37,6 +52,7 @@ pub struct Inheritance {
     held: Vec<u32>,
     age: Vec<u32>,
     goals: Vec<Cell>,
+    goal_idx: Vec<u32>,
     tie: Vec<u64>,
     round: u64,
     /// Whether the executor carries out rotations (only `soft` does).
@@ -53,6 +69,10 @@ pub struct Inheritance {
     pub retry: bool,
     /// Draw new priorities after [`crate::planners::STALL_STEPS`] steps without an arrival.
     pub reshuffle: bool,
+    /// The swap technique (as in the engine's PIBT, Okumura's LaCAM3): an agent whose way
+    /// ahead is a corridor that the agent in it must come through backs off to a branch
+    /// behind and lets it pass. Needs a [`Terrain`].
+    pub swap: bool,
     refused: RefusedMoves,
     stall: StallClock,
 
@@ -68,14 +88,17 @@ impl Inheritance {
             rotations,
             retry: true,
             reshuffle: true,
+            swap: true,
             ..Default::default()
         }
     }
 
     /// Resolves one step. `ranked[i]` lists agent `i`'s options best first (cells it may
     /// enter, its own cell included; blocked cells already removed); `dist[i]` is its
-    /// estimated distance to its goal (`u32::MAX` when unknown). Returns the actions and,
-    /// per agent, whether its first choice was overridden.
+    /// estimated distance to its goal (`u32::MAX` when unknown); `terrain`, when given,
+    /// enables the swap technique. Returns the actions and, per agent, whether its first
+    /// choice was overridden.
+    #[allow(clippy::too_many_arguments)]
     pub fn resolve(
         &mut self,
         dims: Dims,
@@ -84,6 +107,7 @@ impl Inheritance {
         active: &[bool],
         ranked: &[Vec<Cell>],
         dist: &[u32],
+        terrain: Option<&dyn Terrain>,
     ) -> (Vec<Action>, Vec<bool>) {
         let n = positions.len();
         if self.occ_now.len() != dims.len() {
@@ -101,6 +125,8 @@ impl Inheritance {
             self.age.push(0);
             self.goals.push(goals[self.goals.len()]);
         }
+        self.goal_idx.clear();
+        self.goal_idx.extend(goals.iter().map(|g| dims.idx(*g)));
         for i in 0..n {
             if !active[i] || self.goals[i] != goals[i] {
                 self.age[i] = 0;
@@ -159,7 +185,7 @@ impl Inheritance {
         }
         for &i in &order {
             if self.next[i] == NONE {
-                self.plan(&pos, &ranked, i);
+                self.plan(dims, &pos, &ranked, terrain, i);
             }
         }
         if !self.rotations {
@@ -202,13 +228,40 @@ impl Inheritance {
         (actions, overridden)
     }
 
-    fn plan(&mut self, pos: &[u32], ranked: &[Vec<u32>], i: usize) -> bool {
+    fn plan(
+        &mut self,
+        dims: Dims,
+        pos: &[u32],
+        ranked: &[Vec<u32>],
+        terrain: Option<&dyn Terrain>,
+        i: usize,
+    ) -> bool {
         let here = pos[i];
         let mut options = ranked[i].clone();
         if !options.contains(&here) {
             options.push(here);
         }
-        for c in options {
+        let swap_with = match terrain {
+            Some(t) if self.swap => {
+                let partner = Corridors {
+                    dims,
+                    blocked: |u| t.blocked(i, u),
+                    dist: |k: usize, u: u32| t.distance(k, u),
+                    occ_now: &self.occ_now,
+                    next: &self.next,
+                    goals: &self.goal_idx,
+                    vanish: self.vanish,
+                }
+                .swap_partner(pos, i, options[0]);
+                if partner.is_some() {
+                    // Back off: the farthest from the goal first (unreachable cells last).
+                    options.sort_by_key(|&c| std::cmp::Reverse(t.distance(i, c).wrapping_add(1)));
+                }
+                partner
+            }
+            _ => None,
+        };
+        for (k, &c) in options.iter().enumerate() {
             if self.occ_next[c as usize] != NONE {
                 continue;
             }
@@ -231,9 +284,20 @@ impl Inheritance {
             if j != NONE
                 && j as usize != i
                 && self.next[j as usize] == NONE
-                && !self.plan(pos, ranked, j as usize)
+                && !self.plan(dims, pos, ranked, terrain, j as usize)
             {
                 continue;
+            }
+            if let Some(j) = swap_with {
+                // The agent in the corridor comes through into the cell this one leaves.
+                if k == 0
+                    && c != here
+                    && self.next[j] == NONE
+                    && self.occ_next[here as usize] == NONE
+                {
+                    self.occ_next[here as usize] = j as u32;
+                    self.next[j] = here;
+                }
             }
             return true;
         }
@@ -271,10 +335,27 @@ mod tests {
             &[true, true],
             &ranked,
             &[u32::MAX; 2],
+            None,
         );
-        inh.resolve(d, &pos, &goals, &[true, true], &ranked, &[u32::MAX; 2]);
+        inh.resolve(
+            d,
+            &pos,
+            &goals,
+            &[true, true],
+            &ranked,
+            &[u32::MAX; 2],
+            None,
+        );
         inh.age[0] = 5;
-        let (a, over) = inh.resolve(d, &pos, &goals, &[true, true], &ranked, &[u32::MAX; 2]);
+        let (a, over) = inh.resolve(
+            d,
+            &pos,
+            &goals,
+            &[true, true],
+            &ranked,
+            &[u32::MAX; 2],
+            None,
+        );
         assert_eq!(a[0], Action::Right);
         assert_ne!(a[1], Action::Wait);
         assert_eq!(over, vec![false, true]);
@@ -299,7 +380,7 @@ mod tests {
             let mut inh = Inheritance::new(false);
             inh.retry = retry;
             let pos = [Cell::new(0, 0), Cell::new(0, 1)];
-            let (a, _) = inh.resolve(d, &pos, &goals, &[true, true], &ranked, &far);
+            let (a, _) = inh.resolve(d, &pos, &goals, &[true, true], &ranked, &far, None);
             assert_eq!(a, vec![Action::Right, Action::Right]);
             // The executor refused agent 0 and moved agent 1.
             let pos = [Cell::new(0, 0), Cell::new(0, 2)];
@@ -307,10 +388,81 @@ mod tests {
                 vec![Cell::new(1, 0), Cell::new(0, 1), Cell::new(0, 0)],
                 vec![Cell::new(0, 3), Cell::new(0, 2)],
             ];
-            inh.resolve(d, &pos, &goals, &[true, true], &ranked, &far).0[0]
+            inh.resolve(d, &pos, &goals, &[true, true], &ranked, &far, None)
+                .0[0]
         };
         assert_eq!(run(true), Action::Right);
         assert_eq!(run(false), Action::Down);
+    }
+
+    /// Distances on a known grid, for tests.
+    struct GridTerrain {
+        grid: crate::grid::Grid,
+        dist: Vec<Vec<u32>>,
+    }
+
+    impl Terrain for GridTerrain {
+        fn blocked(&self, _agent: usize, cell: u32) -> bool {
+            crate::grid::Passability::is_blocked(&self.grid, cell)
+        }
+        fn distance(&self, agent: usize, cell: u32) -> u32 {
+            self.dist[agent][cell as usize]
+        }
+    }
+
+    /// Runs agents that rank their options by distance to the goal and leave the map on
+    /// arrival; returns how many arrived within `steps`.
+    fn corridor_run(swap: bool, steps: usize) -> usize {
+        // A dead-end corridor off a junction at (1, 0). Agent 0 is one step from its goal
+        // at the far end, where agent 1 stands, which must come out past agent 0.
+        let grid = crate::maps::parse_ascii(".@@@\n....\n.@@@").unwrap();
+        let d = grid.dims();
+        let goals = [Cell::new(1, 3), Cell::new(0, 0)];
+        let dist: Vec<Vec<u32>> = goals
+            .iter()
+            .map(|g| grid.bfs_distances(d.idx(*g)))
+            .collect();
+        let terrain = GridTerrain { grid, dist };
+        let mut inh = Inheritance::new(true);
+        inh.vanish = true;
+        inh.reshuffle = false;
+        inh.swap = swap;
+        let mut pos = [Cell::new(1, 2), Cell::new(1, 3)];
+        let mut active = [true, true];
+        for _ in 0..steps {
+            let ranked: Vec<Vec<Cell>> = (0..2)
+                .map(|i| {
+                    let here = d.idx(pos[i]);
+                    let mut o: Vec<u32> = std::iter::once(here)
+                        .chain(d.neighbors(here))
+                        .filter(|&c| !terrain.blocked(i, c))
+                        .collect();
+                    o.sort_by_key(|&c| terrain.distance(i, c));
+                    o.into_iter().map(|c| d.cell(c)).collect()
+                })
+                .collect();
+            let dist: Vec<u32> = (0..2).map(|i| terrain.distance(i, d.idx(pos[i]))).collect();
+            let (a, _) = inh.resolve(d, &pos, &goals, &active, &ranked, &dist, Some(&terrain));
+            for i in 0..2 {
+                if active[i] {
+                    pos[i] = d.cell(d.step(d.idx(pos[i]), a[i]).unwrap());
+                }
+            }
+            assert!(
+                !(active[0] && active[1] && pos[0] == pos[1]),
+                "vertex conflict"
+            );
+            for i in 0..2 {
+                active[i] &= pos[i] != goals[i];
+            }
+        }
+        active.iter().filter(|a| !**a).count()
+    }
+
+    #[test]
+    fn the_swap_lets_an_agent_out_of_a_dead_end() {
+        assert_eq!(corridor_run(false, 30), 0, "without the swap: a deadlock");
+        assert_eq!(corridor_run(true, 30), 2, "with the swap both arrive");
     }
 
     #[test]
@@ -340,7 +492,15 @@ mod tests {
                     o
                 })
                 .collect();
-            let (a, _) = inh.resolve(d, &pos, &pos, &vec![true; n], &ranked, &vec![u32::MAX; n]);
+            let (a, _) = inh.resolve(
+                d,
+                &pos,
+                &pos,
+                &vec![true; n],
+                &ranked,
+                &vec![u32::MAX; n],
+                None,
+            );
             let next: Vec<u32> = (0..n)
                 .map(|i| d.step(d.idx(pos[i]), a[i]).unwrap())
                 .collect();

@@ -7,10 +7,12 @@
 //! its mode and reason so a user can see why an agent did what it did. The shield then
 //! makes the joint action conflict-free.
 
+mod distances;
 mod inherit;
 mod shield;
 
-pub use inherit::Inheritance;
+pub use distances::DistanceTables;
+pub use inherit::{Inheritance, Terrain};
 pub use shield::Shield;
 
 use crate::grid::{Action, Cell, Dims, Passability};
@@ -100,6 +102,10 @@ pub struct HybridConfig {
     /// leave the map).
     #[serde(default = "yes")]
     pub nearer_first: bool,
+    /// Inheritance uses the swap technique where a corridor must be passed (distances
+    /// from BFS tables on each agent's knowledge, see `hybrid::distances`).
+    #[serde(default = "yes")]
+    pub swap: bool,
 }
 
 fn default_guidance() -> f32 {
@@ -139,6 +145,7 @@ impl Default for HybridConfig {
             retry: true,
             reshuffle: true,
             nearer_first: true,
+            swap: true,
         }
     }
 }
@@ -190,6 +197,7 @@ pub struct Hybrid {
     brain: Brain,
     shield: Shield,
     inheritance: Inheritance,
+    tables: DistanceTables,
     history: Vec<VecDeque<Cell>>,
     decisions: Vec<Decision>,
     stats: HybridStats,
@@ -225,8 +233,10 @@ impl Hybrid {
                 inh.vanish = cfg.nearer_first && setup.on_target == crate::sim::OnTarget::Finish;
                 inh.retry = cfg.retry;
                 inh.reshuffle = cfg.reshuffle;
+                inh.swap = cfg.swap;
                 inh
             },
+            tables: DistanceTables::default(),
             history: vec![VecDeque::new(); setup.agents],
             decisions: Vec::new(),
             stats: HybridStats::default(),
@@ -310,6 +320,7 @@ impl Hybrid {
             self.fleet.retire(i);
             self.brain.reset(i);
             self.history[i].clear();
+            self.tables.forget(i);
         }
     }
 
@@ -321,6 +332,7 @@ impl Hybrid {
             self.fleet.retire(i);
             self.brain.reset(i);
             self.history[i].clear();
+            self.tables.forget(i);
             return None;
         }
         let lag = self.cfg.loop_lag;
@@ -463,6 +475,12 @@ impl Hybrid {
                 })
                 .collect();
             let before = self.inheritance.interventions;
+            let goals: Vec<u32> = obs.goals.iter().map(|g| self.dims.idx(*g)).collect();
+            let terrain = distances::KnownTerrain {
+                fleet: &self.fleet,
+                goals: &goals,
+                tables: std::cell::RefCell::new(&mut self.tables),
+            };
             let (a, over) = self.inheritance.resolve(
                 self.dims,
                 &obs.positions,
@@ -470,6 +488,7 @@ impl Hybrid {
                 &obs.active,
                 &ranked,
                 &dist,
+                Some(&terrain),
             );
             *actions = a;
             self.stats.shield_interventions += self.inheritance.interventions - before;
