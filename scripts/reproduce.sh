@@ -43,7 +43,8 @@ abl upkeep40-all --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --
 abl inherit40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-inherit --label "waits, no inheritance"
 abl shield40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-inherit --no-shield --label "no shield, no inheritance"
 abl planner40 --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --crowd-policy planner --label "planner in crowds"
-abl guide40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --guidance 1 --label "unguided policy, the paper's EPOM"
+abl choice40 --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --ranking choice --label "own choice first"
+abl guide40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --ranking choice --guidance 1 --label "own choice first, unguided policy (the paper's EPOM)"
 abl retry40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-retry --label "no retry of refused moves"
 abl reshuffle40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-reshuffle --label "no reshuffle"
 abl swap40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-swap --label "no swap"
@@ -65,7 +66,8 @@ python3 scripts/results.py docs/results.md \
   "Waits instead of priority inheritance, 40x40, 30 %=$out/inherit40-off.json" \
   "Shield and inheritance off, 40x40, 30 %=$out/shield40-off.json" \
   "The planner instead of the network in crowds, 40x40, 30 %=$out/planner40.json" \
-  "The learned policy without D* Lite's guidance, 40x40, 30 %=$out/guide40-off.json" \
+  "Inheritance ranking each agent's own choice first, 40x40, 30 %=$out/choice40.json" \
+  "Own choice first, without D* Lite's guidance of the policy, 40x40, 30 %=$out/guide40-off.json" \
   "Inheritance without retrying refused moves, 40x40, 30 %=$out/retry40-off.json" \
   "Inheritance without reshuffling stalled priorities, 40x40, 30 %=$out/reshuffle40-off.json" \
   "Inheritance without nearer-goal-first, 40x40, 30 %=$out/nearer40-off.json" \

@@ -311,6 +311,10 @@ struct HybridArgs {
     /// corridor).
     #[arg(long)]
     no_swap: bool,
+    /// How inheritance ranks each agent's options: by progress on its plan with random
+    /// ties (the network's probabilities in policy mode), or the agent's own choice first.
+    #[arg(long, value_enum, default_value_t = chs::hybrid::Ranking::Progress)]
+    ranking: chs::hybrid::Ranking,
 }
 
 impl HybridArgs {
@@ -332,6 +336,7 @@ impl HybridArgs {
             reshuffle: !self.no_reshuffle,
             nearer_first: !self.no_nearer_first,
             swap: !self.no_swap,
+            ranking: self.ranking,
         }
     }
 }

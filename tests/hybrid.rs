@@ -2,7 +2,7 @@
 //! Runtime and the tiny test model of `tests/fixtures/`.
 
 use chs::grid::{Action, Cell, Grid};
-use chs::hybrid::{Hybrid, HybridConfig, Reason};
+use chs::hybrid::{Hybrid, HybridConfig, Ranking, Reason};
 use chs::knowledge::{FleetKnowledge, KnowledgeMode, ShareConfig};
 use chs::maps::{parse_ascii, Instance};
 use chs::policies::{PolicyKind, PolicySetup};
@@ -79,10 +79,11 @@ fn switching_reasons_follow_the_paper() {
         .unwrap();
     assert_eq!(h.decisions()[0].reason, Reason::Crowded);
     assert_eq!(h.decisions()[6].reason, Reason::Dstar);
-    assert_eq!(
-        h.decisions()[6].action,
-        Action::Down,
-        "D* Lite heads for (9, 6)"
+    // Both moves are a step nearer (9, 6); the default ranking draws between them.
+    assert!(
+        matches!(h.decisions()[6].action, Action::Down | Action::Left),
+        "D* Lite heads for (9, 6), got {:?}",
+        h.decisions()[6].action
     );
     // With a higher threshold, nobody is crowded.
     let cfg = HybridConfig {
@@ -93,6 +94,39 @@ fn switching_reasons_follow_the_paper() {
     h.step(&observe(&grid, &pos, &goals, 0), &mut actions)
         .unwrap();
     assert_eq!(h.decisions()[0].reason, Reason::Dstar);
+}
+
+#[test]
+fn progress_ranking_draws_between_equally_short_moves() {
+    // A lone agent at (0, 9) with its goal at (9, 0): left and down are both a step
+    // nearer. The default ranking draws between them (seeded by the session seed); ranking
+    // by the agent's own choice always takes D* Lite's planned move.
+    let grid = parse_ascii(&"..........\n".repeat(10)).unwrap();
+    let (pos, goals) = (vec![Cell::new(0, 9)], vec![Cell::new(9, 0)]);
+    let first_moves = |ranking: Ranking| {
+        (0..16)
+            .map(|seed| {
+                let cfg = HybridConfig {
+                    ranking,
+                    ..Default::default()
+                };
+                let mut s = setup(&grid, 1);
+                s.seed = seed;
+                let mut h = Hybrid::new(&s, model(), cfg).unwrap();
+                let mut actions = Vec::new();
+                h.step(&observe(&grid, &pos, &goals, 0), &mut actions)
+                    .unwrap();
+                actions[0]
+            })
+            .collect::<std::collections::HashSet<Action>>()
+    };
+    let drawn = first_moves(Ranking::Progress);
+    assert_eq!(drawn, [Action::Left, Action::Down].into_iter().collect());
+    assert_eq!(
+        first_moves(Ranking::Choice).len(),
+        1,
+        "always the planned move"
+    );
 }
 
 #[test]

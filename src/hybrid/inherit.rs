@@ -2,14 +2,15 @@
 //! resolved by PIBT over each agent's own ranking of its five options, instead of turning
 //! every conflicting move into a wait.
 //!
-//! An agent in policy mode ranks its options by the policy's probabilities; an agent on
-//! D* Lite puts its planned move first and the rest by its D* Lite cost-to-goal. Priorities
+//! The rankings come from the caller (the hybrid's [`super::Ranking`]: by default progress
+//! on the agent's plan with the network's or uniform random ties, as PIBT ranks; or the
+//! agent's own choice first). Priorities
 //! are PIBT's: the time since the agent got its current goal, ties broken by a fixed random
 //! draw per agent, so the order is stable from step to step (two agents in a corridor do
 //! not take turns pushing each other back) and an agent's priority only grows until it
-//! reaches its goal, so nobody waits forever. When an agent wants a cell that another occupies, that
-//! agent inherits the priority and must move out of the way (or the first agent tries its
-//! next option). The result has no vertex or swap conflict and never enters a cell that the
+//! reaches its goal, so nobody waits forever. When an agent wants a cell that another
+//! occupies, that agent inherits the priority and must move out of the way (or the first
+//! agent tries its next option). The result has no vertex or swap conflict and never enters a cell that the
 //! mover knows blocked (the learned-policy variant of this is CS-PIBT, Veerapaneni et al.
 //! 2024). Following a leader that moves away is allowed.
 //!
@@ -251,11 +252,14 @@ impl Inheritance {
                     next: &self.next,
                     goals: &self.goal_idx,
                     vanish: self.vanish,
+                    occupied_dead_ends: true,
                 }
                 .swap_partner(pos, i, options[0]);
                 if partner.is_some() {
-                    // Back off: the farthest from the goal first (unreachable cells last).
-                    options.sort_by_key(|&c| std::cmp::Reverse(t.distance(i, c).wrapping_add(1)));
+                    // Back off: the farthest from the goal first (unreachable cells last),
+                    // the reverse of a ranking by distance, as in the engine's PIBT.
+                    options.sort_by_key(|&c| t.distance(i, c).wrapping_add(1));
+                    options.reverse();
                 }
                 partner
             }
@@ -410,8 +414,9 @@ mod tests {
         }
     }
 
-    /// Runs agents that rank their options by distance to the goal and leave the map on
-    /// arrival; returns how many arrived within `steps`.
+    /// Runs agents that rank their options by distance to the goal, ties in random order
+    /// (as the hybrid ranks), and leave the map on arrival; returns how many arrived
+    /// within `steps`.
     fn corridor_run(swap: bool, steps: usize) -> usize {
         // A dead-end corridor off a junction at (1, 0). Agent 0 is one step from its goal
         // at the far end, where agent 1 stands, which must come out past agent 0.
@@ -429,6 +434,9 @@ mod tests {
         inh.swap = swap;
         let mut pos = [Cell::new(1, 2), Cell::new(1, 3)];
         let mut active = [true, true];
+        use rand::seq::SliceRandom;
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         for _ in 0..steps {
             let ranked: Vec<Vec<Cell>> = (0..2)
                 .map(|i| {
@@ -437,6 +445,7 @@ mod tests {
                         .chain(d.neighbors(here))
                         .filter(|&c| !terrain.blocked(i, c))
                         .collect();
+                    o.shuffle(&mut rng);
                     o.sort_by_key(|&c| terrain.distance(i, c));
                     o.into_iter().map(|c| d.cell(c)).collect()
                 })

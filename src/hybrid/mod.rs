@@ -5,7 +5,9 @@
 //! the agent's knowledge; no path -> policy (`policy:no_path`); a loop (`x_t == x_{t-2}`,
 //! which also fires after waiting twice) -> policy (`policy:loop`). Every action carries
 //! its mode and reason so a user can see why an agent did what it did. The shield then
-//! makes the joint action conflict-free.
+//! makes the joint action conflict-free: by default priority inheritance over each agent's
+//! ranked options ([`Ranking`]: progress on its plan first, the network breaking the ties
+//! in policy mode), with the swap technique where a corridor must be passed.
 
 mod distances;
 mod inherit;
@@ -90,6 +92,9 @@ pub struct HybridConfig {
     /// one step nearer its goal on its D* Lite plan is multiplied by this weight, and one
     /// that takes it a step away divided by it. The network still decides among the
     /// options and how to get out of a crowd; the planner keeps it pointed at its goal.
+    /// It shapes the sampled action, which comes first under [`Ranking::Choice`] and is
+    /// what the plain shield gets (inheritance off). Under [`Ranking::Progress`] it changes
+    /// nothing: it scales every option of a progress class alike.
     #[serde(default = "default_guidance")]
     pub guidance: f32,
     /// Inheritance retries first a move the executor refused at the previous step.
@@ -106,6 +111,26 @@ pub struct HybridConfig {
     /// from BFS tables on each agent's knowledge, see `hybrid::distances`).
     #[serde(default = "yes")]
     pub swap: bool,
+    /// How inheritance ranks each agent's options (see [`Ranking`]).
+    #[serde(default)]
+    pub ranking: Ranking,
+}
+
+/// How the inheritance ranks an agent's five options before it resolves the joint action.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Ranking {
+    /// By progress on the agent's D* Lite plan (a step nearer its goal, then waiting, then
+    /// a step away), cells nobody stands on first among equals, and the remaining ties drawn
+    /// at random: for an agent in policy mode from the network's probabilities, otherwise
+    /// uniformly. This is PIBT's ranking with the network as its tie-breaker; that the
+    /// ties are random matters (PIBT itself livelocks more often when a fixed rule breaks
+    /// them).
+    #[default]
+    Progress,
+    /// The agent's own choice first: the policy's sampled action then the rest by its
+    /// probability, or D* Lite's planned move then the rest by cost-to-goal.
+    Choice,
 }
 
 fn default_guidance() -> f32 {
@@ -146,6 +171,7 @@ impl Default for HybridConfig {
             reshuffle: true,
             nearer_first: true,
             swap: true,
+            ranking: Ranking::Progress,
         }
     }
 }
@@ -202,6 +228,8 @@ pub struct Hybrid {
     decisions: Vec<Decision>,
     stats: HybridStats,
     occ: Vec<u32>,
+    /// Draws the random ties of [`Ranking::Progress`] (seeded: episodes replay exactly).
+    rng: rand_chacha::ChaCha8Rng,
 }
 
 impl Hybrid {
@@ -241,6 +269,7 @@ impl Hybrid {
             decisions: Vec::new(),
             stats: HybridStats::default(),
             occ: vec![u32::MAX; setup.dims.len()],
+            rng: rand::SeedableRng::seed_from_u64(setup.seed ^ 0x7a4e),
         })
     }
 
@@ -447,11 +476,6 @@ impl Hybrid {
             }
             self.stats.policy_inferences += policy_agents.len() as u64;
         }
-        for i in 0..n {
-            if obs.active[i] {
-                self.occ[self.dims.idx(obs.positions[i]) as usize] = u32::MAX;
-            }
-        }
         let t3 = std::time::Instant::now();
         let shielded = if self.cfg.inherit {
             let ranked: Vec<Vec<Cell>> = (0..n)
@@ -506,6 +530,11 @@ impl Hybrid {
         } else {
             vec![false; n]
         };
+        for i in 0..n {
+            if obs.active[i] {
+                self.occ[self.dims.idx(obs.positions[i]) as usize] = u32::MAX;
+            }
+        }
         let t4 = std::time::Instant::now();
         let ms = |a: std::time::Instant, b: std::time::Instant| (b - a).as_secs_f64() * 1e3;
         self.stats.fuse_ms += ms(t0, t1);
@@ -544,16 +573,16 @@ impl Hybrid {
         g
     }
 
-    /// Agent `i`'s options best first: in policy mode the policy's chosen (sampled) action,
-    /// then the rest by probability; else the D* Lite move first, then the rest by D* Lite
-    /// cost-to-goal. Known-blocked cells and cells off the map are left out.
+    /// Agent `i`'s options best first, by [`HybridConfig::ranking`]. Known-blocked cells
+    /// and cells off the map are left out; `self.occ` must hold this step's positions.
     fn ranked_options(
-        &self,
+        &mut self,
         obs: &FleetObs,
         i: usize,
         planned: Option<Cell>,
         policy: Option<(Action, [f32; 5])>,
     ) -> Vec<Cell> {
+        use rand::Rng;
         let here = self.dims.idx(obs.positions[i]);
         let view = self.fleet.knowledge.view(i);
         let mut opts: Vec<(Action, u32)> = Action::ALL
@@ -561,27 +590,48 @@ impl Hybrid {
             .filter_map(|&a| self.dims.step(here, a).map(|c| (a, c)))
             .filter(|&(a, c)| a == Action::Wait || !view.is_blocked(c))
             .collect();
-        match policy {
-            Some((chosen, p)) => {
-                opts.retain(|&(a, _)| a == Action::Wait || p[a.index() as usize] > 0.0);
+        if let Some((_, p)) = policy {
+            opts.retain(|&(a, _)| a == Action::Wait || p[a.index() as usize] > 0.0);
+        }
+        let cost = |c: u32| self.fleet.cost_to_goal(i, self.dims.cell(c));
+        match (self.cfg.ranking, policy) {
+            (Ranking::Progress, _) => {
+                let c0 = cost(here);
+                let mut keyed: Vec<(i32, bool, f32, u32)> = opts
+                    .iter()
+                    .map(|&(a, c)| {
+                        // -1 a step nearer the goal, 0 staying, 1 a step away (or unknown).
+                        let progress = match (c == here, c0, cost(c)) {
+                            (true, _, _) | (_, None, _) => 0,
+                            (false, Some(a), Some(b)) => (b as i64 - a as i64).clamp(-1, 1) as i32,
+                            (false, Some(_), None) => 1,
+                        };
+                        let taken = c != here && self.occ[c as usize] != u32::MAX;
+                        let u: f32 = self.rng.random::<f32>().max(f32::MIN_POSITIVE);
+                        // Gumbel-max: sorting by ln p + Gumbel noise draws the order from p.
+                        let w = policy.map_or(0.0, |(_, p)| {
+                            p[a.index() as usize].max(f32::MIN_POSITIVE).ln()
+                        });
+                        (progress, taken, -(w - (-u.ln()).ln()), c)
+                    })
+                    .collect();
+                keyed.sort_by(|x, y| (x.0, x.1).cmp(&(y.0, y.1)).then(x.2.total_cmp(&y.2)));
+                keyed.into_iter().map(|k| self.dims.cell(k.3)).collect()
+            }
+            (Ranking::Choice, Some((chosen, p))) => {
                 opts.sort_by(|x, y| {
                     (y.0 == chosen)
                         .cmp(&(x.0 == chosen))
                         .then(p[y.0.index() as usize].total_cmp(&p[x.0.index() as usize]))
                 });
+                opts.into_iter().map(|(_, c)| self.dims.cell(c)).collect()
             }
-            None => {
+            (Ranking::Choice, None) => {
                 let first = planned.map(|c| self.dims.idx(c));
-                opts.sort_by_key(|&(_, c)| {
-                    let cost = self
-                        .fleet
-                        .cost_to_goal(i, self.dims.cell(c))
-                        .unwrap_or(u32::MAX);
-                    (Some(c) != first, cost)
-                });
+                opts.sort_by_key(|&(_, c)| (Some(c) != first, cost(c).unwrap_or(u32::MAX)));
+                opts.into_iter().map(|(_, c)| self.dims.cell(c)).collect()
             }
         }
-        opts.into_iter().map(|(_, c)| self.dims.cell(c)).collect()
     }
 }
 

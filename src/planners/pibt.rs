@@ -214,6 +214,10 @@ pub(crate) struct Corridors<'a, B, D> {
     pub goals: &'a [u32],
     /// Arrived agents leave the map.
     pub vanish: bool,
+    /// A dead end with anybody in it is no passing place (its occupant can only come out
+    /// through the corridor); otherwise only one whose occupant is parked on its goal is
+    /// left out (Okumura's rule, which the engine's PIBT and so the training expert keep).
+    pub occupied_dead_ends: bool,
 }
 
 impl<B: Fn(u32) -> bool, D: Fn(usize, u32) -> u32> Corridors<'_, B, D> {
@@ -247,7 +251,10 @@ impl<B: Fn(u32) -> bool, D: Fn(usize, u32) -> u32> Corridors<'_, B, D> {
                     continue;
                 }
                 let k = self.occ_now[u as usize];
-                if k != NONE && self.goals[k as usize] == u && self.degree(u) == 1 {
+                if k != NONE
+                    && (self.goals[k as usize] == u || self.occupied_dead_ends)
+                    && self.degree(u) == 1
+                {
                     continue;
                 }
                 n += 1;
@@ -631,6 +638,7 @@ impl Pibt {
             next: &self.next,
             goals: &self.goals,
             vanish: self.vanish,
+            occupied_dead_ends: false,
         }
         .swap_partner(pos, i, best)
     }
