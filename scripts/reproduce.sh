@@ -28,6 +28,9 @@ run ref40soft --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy pi
 # The same cells on other instances (seeds 100-199): the defaults were tuned on seeds
 # 1000-1059, and this shows how far the table's numbers carry.
 bench "$SEEDS" heldout40 --first-seed 100 --size 40 --density 0.3 --agents 64,128 --policy chs,pibt,lacam
+# The hardest cell again with a longer step limit (not the paper's protocol): do the
+# failures there clear slowly or lock for good?
+run long40 --size 40 --density 0.3 --agents 128 --policy chs,pibt --max-steps 1000 --label "1000-step limit"
 # The hybrid without the crowd switch (loops and missing paths still hand over to the
 # policy).
 run chs40-loops --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs --crowd-threshold 100000 --label "no crowd switch" --compare-paper
@@ -54,6 +57,7 @@ abl chs40soft --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy ch
 python3 scripts/results.py docs/results.md \
   "CHS on 40x40 (the paper's table)=$out/chs40.json,docs/charts/chs40" \
   "Other instances (seeds 100-199), 40x40, 30 %=$out/heldout40.json" \
+  "The 30 % cell with a 1000-step limit (not the paper's protocol)=$out/long40.json" \
   "CHS without the crowd switch on 40x40=$out/chs40-loops.json,docs/charts/chs40-loops" \
   "Full-information references on 40x40=$out/ref40.json" \
   "Full-information references on 40x40, soft collisions=$out/ref40soft.json" \

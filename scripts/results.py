@@ -99,19 +99,65 @@ def main():
         parts += misses if misses else ["Every `chs` cell meets SR >= 0.99, EL <= the paper's CHS and zero conflicts."]
         parts.append("")
         if misses:
-            parts += explain(chs_rows, all_rows, episodes)
+            parts += explain(chs_rows, episodes)
+        parts += ablations(chs_rows, runs(episodes))
     open(out_path, "w").write("\n".join(parts) + "\n")
 
 
+CELL = ("map", "density", "agents", "collision", "knowledge")
+
+
 def same_cell(a, b):
-    keys = ("map", "density", "agents", "collision", "knowledge")
-    return all(a[k] == b[k] for k in keys)
+    return all(a[k] == b[k] for k in CELL)
 
 
-def explain(chs_rows, all_rows, episodes):
+def runs(episodes):
+    """Episodes grouped by (section, variant, cell): {key: {seed: episode}}."""
+    out = {}
+    for t, e in episodes:
+        out.setdefault((t, e["label"]) + tuple(e[k] for k in CELL), {})[e["seed"]] = e
+    return out
+
+
+def score(eps):
+    """SR and mean EL over a set of episodes."""
+    n = max(len(eps), 1)
+    return sum(e["csr"] >= 1 for e in eps) / n, sum(e["el"] for e in eps) / n
+
+
+def ablations(chs_rows, groups):
+    """Every `chs` variant of the 40x40 30 % sections beside the default `chs` on the same
+    seeds (the default's section has more seeds than an ablation's)."""
+    default = {k[2:]: v for k, v in groups.items() if k[1] == "chs" and k[0] == chs_rows[0][0]}
+    out = []
+    for key, eps in sorted(groups.items(), key=lambda kv: (kv[0][0] != chs_rows[0][0], kv[0])):
+        label, cell = key[1], key[2:]
+        m, dens, agents = cell[0], cell[1], cell[2]
+        if not label.startswith("chs (") or "step limit" in label:
+            continue
+        if m != "random-40" or dens != 0.3 or agents < 64:
+            continue
+        base = default.get(cell)
+        if not base or not set(eps) <= set(base):
+            continue
+        sr, el = score(list(eps.values()))
+        bsr, bel = score([base[s] for s in eps])
+        out.append(f"| {label[5:-1]} | {agents} | {len(eps)} | {sr:.2f} | {el:.1f} | {bsr:.2f} | {bel:.1f} |")
+    if not out:
+        return []
+    return [
+        "## Each ablation beside the default on the same instances (40x40, 30 %)",
+        "",
+        "| variant | agents | instances | SR | EL | default `chs` SR | default `chs` EL |",
+        "|---|---|---|---|---|---|---|",
+    ] + out + [""]
+
+
+def explain(chs_rows, episodes):
     """Why the cells that miss a target miss it: the facts this run measured (lower bounds,
-    the failed instances, the references on the same cells), then what the failed
-    instances we inspected had in common."""
+    the failed instances, the references on the same instances, a longer step limit), then
+    what the failed instances we inspected had in common."""
+    groups = runs(episodes)
     out = ["## Why these cells fall short", ""]
     for title, r in chs_rows:
         p = r.get("paper")
@@ -128,36 +174,38 @@ def explain(chs_rows, all_rows, episodes):
             out.append(line)
         if r["sr"] >= 0.99:
             continue
-        failed = [
-            (e["seed"], e["agents"] - e["goals_reached"])
-            for t, e in episodes
-            if t == title and e["label"] == r["label"] and same_cell(e, r) and e["csr"] < 1
-        ]
-        refs = [
-            f"`{o['label']}` {o['sr']:.2f}"
-            for o in all_rows
-            if o["label"] in ("pibt", "lacam") and same_cell(o, r) and o["size"] == r["size"]
-        ]
+        cell = tuple(r[k] for k in CELL)
+        mine = groups.get((title, r["label"]) + cell, {})
+        failed = [(s, e["agents"] - e["goals_reached"]) for s, e in sorted(mine.items()) if e["csr"] < 1]
         seeds = ", ".join(f"{s} ({k} left)" for s, k in failed)
         line = (
             f"- {title}, density {r['density']:.2f}, {r['agents']} agents: SR {r['sr']:.2f}; "
             f"failed instances (seed, agents still out at the step limit): {seeds}."
         )
-        if refs:
-            line += " Full-information references on the same instances: " + ", ".join(refs) + "."
+        others = []
+        for key, eps in sorted(groups.items()):
+            t, label, c = key[0], key[1], key[2:]
+            if c != cell or set(eps) != set(mine) or (t, label) == (title, r["label"]):
+                continue
+            if label in ("pibt", "lacam") or "step limit" in label:
+                sr, el = score(list(eps.values()))
+                others.append(f"`{label}` SR {sr:.2f}")
+        if others:
+            line += " On the same instances: " + ", ".join(others) + "."
         out.append(line)
     if any(r["sr"] < 0.99 for _, r in chs_rows):
         out += [
             "",
             "What the failed instances we inspected (printing the map every step) had in common:",
-            "a jam of tens of agents in the map's one-cell-wide corridors, where every agent is",
-            "in a crowd, so the learned policy chooses the moves and inheritance only resolves",
-            "their conflicts. Under `priority` collisions such a jam becomes a livelock that lasts",
-            "to the step limit. The ablations above measure each escape we added (retry,",
-            "reshuffle, nearer-first, swap): each helps or is neutral within the noise, and none",
-            "closes the gap. Driving the crowds with the planner instead of the network is worse",
-            "(its section above). The gap is in the crowd policy itself; further DAgger rounds or",
-            "RL fine-tuning (`training/`) are the next step.",
+            "tens of agents crossing between parts of the map through a few one-cell-wide",
+            "corridors, in both directions. Such a jam can clear slowly rather than lock for",
+            "good: the `step limit` figures above, where this run has them, say how many of the",
+            "instances finish when an episode may run longer than the paper's limit, and the",
+            "`pibt` figures how the full-information reference fares on the same instances.",
+            "The next section measures what each escape contributes.",
+            "What would close the gap is moving more agents per step through the bottlenecks",
+            "(routing around congestion, one-way lanes), not a better move per agent inside",
+            "the jam.",
             "",
         ]
     return out

@@ -294,7 +294,9 @@ pub struct ListParams {
 pub enum Mode {
     /// Following its D* Lite plan.
     Dstar,
-    /// Driven by the learned policy.
+    /// Crowded, looping or without a path: the learned policy's probabilities order the
+    /// agent's moves (by default among those that bring it equally near its goal, which
+    /// come first), and priority inheritance resolves the fleet's conflicts.
     Policy,
 }
 
