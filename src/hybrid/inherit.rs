@@ -332,34 +332,13 @@ mod tests {
         let mut inh = Inheritance::default();
         let goals = [Cell::new(1, 3), Cell::new(1, 2)];
         // Agent 0 has had its goal longer, so it decides first.
-        inh.resolve(
-            d,
-            &pos,
-            &[Cell::new(0, 0), goals[1]],
-            &[true, true],
-            &ranked,
-            &[u32::MAX; 2],
-            None,
-        );
-        inh.resolve(
-            d,
-            &pos,
-            &goals,
-            &[true, true],
-            &ranked,
-            &[u32::MAX; 2],
-            None,
-        );
+        let step = |inh: &mut Inheritance, goals: &[Cell]| {
+            inh.resolve(d, &pos, goals, &[true, true], &ranked, &[u32::MAX; 2], None)
+        };
+        step(&mut inh, &[Cell::new(0, 0), goals[1]]);
+        step(&mut inh, &goals);
         inh.age[0] = 5;
-        let (a, over) = inh.resolve(
-            d,
-            &pos,
-            &goals,
-            &[true, true],
-            &ranked,
-            &[u32::MAX; 2],
-            None,
-        );
+        let (a, over) = step(&mut inh, &goals);
         assert_eq!(a[0], Action::Right);
         assert_ne!(a[1], Action::Wait);
         assert_eq!(over, vec![false, true]);
