@@ -228,7 +228,8 @@ pub struct Hybrid {
     decisions: Vec<Decision>,
     stats: HybridStats,
     occ: Vec<u32>,
-    /// Draws the random ties of [`Ranking::Progress`] (seeded: episodes replay exactly).
+    /// Draws the random ties of [`Ranking::Progress`] (seeded by the setup, so a run with
+    /// the same seed repeats exactly).
     rng: rand_chacha::ChaCha8Rng,
 }
 
@@ -603,7 +604,9 @@ impl Hybrid {
                         // -1 a step nearer the goal, 0 staying, 1 a step away (or unknown).
                         let progress = match (c == here, c0, cost(c)) {
                             (true, _, _) | (_, None, _) => 0,
-                            (false, Some(a), Some(b)) => (b as i64 - a as i64).clamp(-1, 1) as i32,
+                            (false, Some(from), Some(to)) => {
+                                (to as i64 - from as i64).clamp(-1, 1) as i32
+                            }
                             (false, Some(_), None) => 1,
                         };
                         let taken = c != here && self.occ[c as usize] != u32::MAX;
