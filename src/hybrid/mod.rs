@@ -121,7 +121,8 @@ pub struct HybridConfig {
 #[serde(rename_all = "snake_case")]
 pub enum Ranking {
     /// By progress on the agent's D* Lite plan (a step nearer its goal, then waiting, then
-    /// a step away), cells nobody stands on first among equals, and the remaining ties drawn
+    /// a step away), free cells first among equals (under `priority` a cell counts as free
+    /// too when its occupant has a lower index: it moves first), and the remaining ties drawn
     /// at random: for an agent in policy mode from the network's probabilities, otherwise
     /// uniformly. This is PIBT's ranking with the network as its tie-breaker; that the
     /// ties are random matters (PIBT itself livelocks more often when a fixed rule breaks
@@ -228,6 +229,8 @@ pub struct Hybrid {
     decisions: Vec<Decision>,
     stats: HybridStats,
     occ: Vec<u32>,
+    /// The executor moves agents one at a time in index order (`priority`).
+    index_order: bool,
     /// Draws the random ties of [`Ranking::Progress`] (seeded by the setup, so a run with
     /// the same seed repeats exactly).
     rng: rand_chacha::ChaCha8Rng,
@@ -270,6 +273,7 @@ impl Hybrid {
             decisions: Vec::new(),
             stats: HybridStats::default(),
             occ: vec![u32::MAX; setup.dims.len()],
+            index_order: setup.collision == crate::sim::CollisionSystem::Priority,
             rng: rand::SeedableRng::seed_from_u64(setup.seed ^ 0x7a4e),
         })
     }
@@ -609,7 +613,12 @@ impl Hybrid {
                             }
                             (false, Some(_), None) => 1,
                         };
-                        let taken = c != here && self.occ[c as usize] != u32::MAX;
+                        // Taken: someone stands there who will still be there when this
+                        // agent moves. Under `priority` an agent of lower index moves
+                        // first, so following it works and its cell counts as free.
+                        let o = self.occ[c as usize];
+                        let taken =
+                            c != here && o != u32::MAX && !(self.index_order && (o as usize) < i);
                         let u: f32 = self.rng.random::<f32>().max(f32::MIN_POSITIVE);
                         // Gumbel-max: sorting by ln p + Gumbel noise draws the order from p.
                         let w = policy.map_or(0.0, |(_, p)| {
