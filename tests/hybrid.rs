@@ -130,6 +130,39 @@ fn progress_ranking_draws_between_equally_short_moves() {
 }
 
 #[test]
+fn under_priority_a_lower_index_occupant_counts_as_moving_away() {
+    // Agent 1 at (5, 5) heads for (9, 9): down and right are both a step nearer. Down
+    // stands agent 0, right agent 2, both leaving. POGEMA's `priority` executor moves agent 0
+    // before agent 1, so following it works; agent 2 moves after, so following it would be
+    // refused: agent 1 always takes down. Under `soft` both work and it draws.
+    let grid = parse_ascii(&"..........\n".repeat(10)).unwrap();
+    let pos = vec![Cell::new(6, 5), Cell::new(5, 5), Cell::new(5, 6)];
+    let goals = vec![Cell::new(9, 5), Cell::new(9, 9), Cell::new(5, 9)];
+    let moves = |collision: CollisionSystem| {
+        (0..16)
+            .map(|seed| {
+                let mut s = setup(&grid, 3);
+                s.seed = seed;
+                s.collision = collision;
+                let mut h = Hybrid::new(&s, model(), HybridConfig::default()).unwrap();
+                let mut actions = Vec::new();
+                h.step(&observe(&grid, &pos, &goals, 0), &mut actions)
+                    .unwrap();
+                actions[1]
+            })
+            .collect::<std::collections::HashSet<Action>>()
+    };
+    assert_eq!(
+        moves(CollisionSystem::Priority),
+        [Action::Down].into_iter().collect()
+    );
+    assert_eq!(
+        moves(CollisionSystem::Soft),
+        [Action::Down, Action::Right].into_iter().collect()
+    );
+}
+
+#[test]
 fn a_loop_and_a_missing_path_hand_over_to_the_policy() {
     // Agent 0 walled in at (0,0) with its goal outside: no path. Agent 1 stays at the same
     // cell: x_t == x_{t-2} at the third step is a loop.
