@@ -8,7 +8,7 @@
 //! swap test asks for it and kept until the view flips a cell or the goal changes.
 
 use super::inherit::Terrain;
-use crate::grid::{bfs_distances, Dims, Passability};
+use crate::grid::{bfs_distances, Cell, Dims, Passability};
 use crate::policies::DStarFleet;
 use std::cell::RefCell;
 use std::collections::VecDeque;
@@ -30,8 +30,8 @@ struct Table {
 pub struct DistanceTables {
     tables: Vec<Option<Table>>,
     built: VecDeque<usize>,
-    /// Tables built over the lifetime (a cost counter for benchmarks).
-    pub builds: u64,
+    /// Tables built over the lifetime (the tests count them).
+    builds: u64,
 }
 
 impl DistanceTables {
@@ -83,8 +83,9 @@ impl DistanceTables {
 
 /// The [`Terrain`] of one step: every agent's view and goal, tables built on demand.
 pub struct KnownTerrain<'a> {
+    pub dims: Dims,
     pub fleet: &'a DStarFleet,
-    pub goals: &'a [u32],
+    pub goals: &'a [Cell],
     pub tables: RefCell<&'a mut DistanceTables>,
 }
 
@@ -93,16 +94,16 @@ impl Terrain for KnownTerrain<'_> {
         self.fleet.knowledge.view(agent).is_blocked(cell)
     }
     fn distance(&self, agent: usize, cell: u32) -> u32 {
+        let goal = self.dims.idx(self.goals[agent]);
         self.tables
             .borrow_mut()
-            .distance(self.fleet, agent, self.goals[agent], cell)
+            .distance(self.fleet, agent, goal, cell)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::grid::Cell;
     use crate::maps::{parse_ascii, Instance};
     use crate::policies::PolicySetup;
     use crate::sim::{Env, FleetObs, SimConfig};

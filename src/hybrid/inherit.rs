@@ -4,15 +4,15 @@
 //!
 //! The rankings come from the caller (the hybrid's [`super::Ranking`]: by default progress
 //! on the agent's plan with the network's or uniform random ties, as PIBT ranks; or the
-//! agent's own choice first). Priorities
-//! are PIBT's: the time since the agent got its current goal, ties broken by a fixed random
-//! draw per agent, so the order is stable from step to step (two agents in a corridor do
-//! not take turns pushing each other back) and an agent's priority only grows until it
-//! reaches its goal, so nobody waits forever. When an agent wants a cell that another
-//! occupies, that agent inherits the priority and must move out of the way (or the first
-//! agent tries its next option). The result has no vertex or swap conflict and never enters a cell that the
-//! mover knows blocked (the learned-policy variant of this is CS-PIBT, Veerapaneni et al.
-//! 2024). Following a leader that moves away is allowed.
+//! agent's own choice first). Priorities are PIBT's: the time since the agent got its
+//! current goal, ties broken by a fixed random draw per agent, so the order is stable from
+//! step to step (two agents in a corridor do not take turns pushing each other back) and
+//! an agent's priority only grows until it reaches its goal, so nobody waits forever. When
+//! an agent wants a cell that another occupies, that agent inherits the priority and must
+//! move out of the way (or the first agent tries its next option). The result has no
+//! vertex or swap conflict and never enters a cell that the mover knows blocked (the
+//! learned-policy variant of this is CS-PIBT, Veerapaneni et al. 2024). Following a leader
+//! that moves away is allowed.
 //!
 //! For executors that move agents one at a time (POGEMA's `priority`), the same escapes as
 //! the engine's PIBT, each switchable: no rotation is planned (a move that would close one

@@ -13,7 +13,7 @@ mod distances;
 mod inherit;
 mod shield;
 
-pub use distances::DistanceTables;
+use distances::DistanceTables;
 pub use inherit::{Inheritance, Terrain};
 pub use shield::Shield;
 
@@ -93,8 +93,9 @@ pub struct HybridConfig {
     /// that takes it a step away divided by it. The network still decides among the
     /// options and how to get out of a crowd; the planner keeps it pointed at its goal.
     /// It shapes the sampled action, which comes first under [`Ranking::Choice`] and is
-    /// what the plain shield gets (inheritance off). Under [`Ranking::Progress`] it changes
-    /// nothing: it scales every option of a progress class alike.
+    /// what the plain shield gets (inheritance off). Under [`Ranking::Progress`] it hardly
+    /// matters: it scales the options of a progress class alike, except a neighbour whose
+    /// cost is unknown, which it leaves at 1 where the ranking counts it a step away.
     #[serde(default = "default_guidance")]
     pub guidance: f32,
     /// Inheritance retries first a move the executor refused at the previous step.
@@ -504,10 +505,10 @@ impl Hybrid {
                 })
                 .collect();
             let before = self.inheritance.interventions;
-            let goals: Vec<u32> = obs.goals.iter().map(|g| self.dims.idx(*g)).collect();
             let terrain = distances::KnownTerrain {
+                dims: self.dims,
                 fleet: &self.fleet,
-                goals: &goals,
+                goals: &obs.goals,
                 tables: std::cell::RefCell::new(&mut self.tables),
             };
             let (a, over) = self.inheritance.resolve(
