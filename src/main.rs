@@ -311,10 +311,21 @@ struct HybridArgs {
     /// corridor).
     #[arg(long)]
     no_swap: bool,
-    /// How inheritance ranks each agent's options: by progress on its plan with random
+    /// How inheritance ranks each agent's options: by progress towards its goal with random
     /// ties (the network's probabilities in policy mode), or the agent's own choice first.
     #[arg(long, value_enum, default_value_t = chs::hybrid::Ranking::Progress)]
     ranking: chs::hybrid::Ranking,
+    /// Contraflow weight of the progress ranking: a move costs 1 + this weight times the
+    /// recent moves the opposite way, so oncoming streams take different lanes (0: rank by
+    /// D* Lite's costs).
+    #[arg(long, default_value_t = chs::hybrid::DEFAULT_FLOW)]
+    flow: f32,
+    /// How much of the traffic record survives each step, in [0, 1).
+    #[arg(long, default_value_t = chs::hybrid::DEFAULT_FLOW_DECAY)]
+    flow_decay: f32,
+    /// Rebuild each agent's contraflow distances at least every this many steps.
+    #[arg(long, default_value_t = chs::hybrid::DEFAULT_FLOW_REFRESH)]
+    flow_refresh: u32,
 }
 
 impl HybridArgs {
@@ -337,6 +348,9 @@ impl HybridArgs {
             nearer_first: !self.no_nearer_first,
             swap: !self.no_swap,
             ranking: self.ranking,
+            flow: self.flow,
+            flow_decay: self.flow_decay,
+            flow_refresh: self.flow_refresh,
         }
     }
 }

@@ -163,6 +163,87 @@ fn under_priority_a_lower_index_occupant_counts_as_moving_away() {
 }
 
 #[test]
+fn contraflow_sends_an_agent_down_the_other_lane() {
+    // Two lanes. Agent 1 walks left along the top lane for six steps while agent 0 is not
+    // yet on the map; then agent 0 appears at (1, 0) heading for (0, 9). Up and right are
+    // both a step nearer; with the contraflow weight on, the top lane's oncoming traffic
+    // makes right the only step nearer, every time. With it off the ranking draws.
+    let grid = parse_ascii(&"..........\n".repeat(2)).unwrap();
+    let goals = vec![Cell::new(0, 9), Cell::new(0, 0)];
+    let first_moves = |flow: f32| {
+        (0..16)
+            .map(|seed| {
+                let cfg = HybridConfig {
+                    flow,
+                    ..Default::default()
+                };
+                let mut s = setup(&grid, 2);
+                s.seed = seed;
+                let mut h = Hybrid::new(&s, model(), cfg).unwrap();
+                let mut actions = Vec::new();
+                let mut pos = vec![Cell::new(1, 0), Cell::new(0, 8)];
+                for t in 0..6 {
+                    let mut o = observe(&grid, &pos, &goals, t);
+                    o.active[0] = false;
+                    h.step(&o, &mut actions).unwrap();
+                    assert_eq!(actions[1], Action::Left, "agent 1 walks the top lane");
+                    pos[1].col -= 1;
+                }
+                h.step(&observe(&grid, &pos, &goals, 6), &mut actions)
+                    .unwrap();
+                actions[0]
+            })
+            .collect::<std::collections::HashSet<Action>>()
+    };
+    assert_eq!(first_moves(1.0), [Action::Right].into_iter().collect());
+    assert_eq!(
+        first_moves(0.0),
+        [Action::Up, Action::Right].into_iter().collect()
+    );
+}
+
+#[test]
+fn bad_flow_settings_are_refused_by_name() {
+    let grid = parse_ascii("....").unwrap();
+    let bad = [
+        (
+            HybridConfig {
+                flow: -1.0,
+                ..Default::default()
+            },
+            "flow weight",
+        ),
+        (
+            HybridConfig {
+                flow: f32::NAN,
+                ..Default::default()
+            },
+            "flow weight",
+        ),
+        (
+            HybridConfig {
+                flow_decay: 1.0,
+                ..Default::default()
+            },
+            "flow decay",
+        ),
+        (
+            HybridConfig {
+                flow_refresh: 0,
+                ..Default::default()
+            },
+            "flow refresh",
+        ),
+    ];
+    for (cfg, what) in bad {
+        let err = Hybrid::new(&setup(&grid, 1), model(), cfg)
+            .err()
+            .expect("refused");
+        assert!(err.contains(what), "{err:?} should name {what}");
+    }
+}
+
+#[test]
 fn a_loop_and_a_missing_path_hand_over_to_the_policy() {
     // Agent 0 walled in at (0,0) with its goal outside: no path. Agent 1 stays at the same
     // cell: x_t == x_{t-2} at the third step is a loop.

@@ -292,7 +292,9 @@ pub struct ListParams {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Mode {
-    /// Following its D* Lite plan.
+    /// Planning on its own: each move a step nearer its goal on what it knows, on its D* Lite
+    /// plan or, where oncoming traffic makes a parallel lane cheaper, on that lane; priority
+    /// inheritance resolves the fleet's conflicts.
     Dstar,
     /// Crowded, looping or without a path: the learned policy's probabilities order the
     /// agent's moves (by default among those that bring it equally near its goal, which
@@ -328,7 +330,9 @@ pub struct AgentState {
     /// The mode of its last decision (absent before the first step).
     pub mode: Option<Mode>,
     pub reason: Option<Reason>,
-    /// The planned path from its position, at most 32 cells (its D* Lite plan).
+    /// The planned path from its position, at most 32 cells: its D* Lite plan, the
+    /// shortest path on what it knows (agents ignored; a step may leave it for a lane with
+    /// less oncoming traffic).
     pub path: Vec<Pos>,
 }
 

@@ -1,83 +1,203 @@
-//! Exact distance tables on each agent's own knowledge, for the inheritance's swap
-//! technique.
+//! Per-agent distance tables on each agent's own knowledge: exact BFS distances for the
+//! inheritance's swap technique, and contraflow-aware distances for its ranking.
 //!
 //! D* Lite knows the cost to the goal only of the cells its search expanded, which are
 //! those between the agent and its goal; the swap test also asks about the cells behind
-//! an agent and along another agent's corridor. A table is one BFS from the agent's goal
-//! on its view (unknown cells count as free, as D* Lite plans), built the first time a
-//! swap test asks for it and kept until the view flips a cell or the goal changes.
+//! an agent and along another agent's corridor. A BFS table is one search from the agent's
+//! goal on its view (unknown cells count as free, as D* Lite plans), built the first time a
+//! swap test asks for it and kept until the view flips a cell or the goal changes. A flow
+//! table ([`super::flow`]) is rebuilt when it is `refresh` steps old or the goal changes,
+//! since the traffic it weighs changes every step, and is not used while the view is newer
+//! than it (rebuilding every agent's table whenever its view flipped a cell, at every step
+//! while the map is being discovered, made the step 7x slower on 80x80).
 
+use super::flow::{ContraflowSearch, FlowField};
 use super::inherit::Terrain;
 use crate::grid::{bfs_distances, Cell, Dims, Passability};
 use crate::policies::DStarFleet;
 use std::cell::RefCell;
 use std::collections::VecDeque;
 
-/// The most table cells kept at once (4 bytes each: 64 MiB). Beyond it the oldest table
-/// is dropped and rebuilt when asked for again.
-const MAX_CELLS: usize = 16 << 20;
+/// The most table cells each kind keeps at once (4 bytes each: 32 MiB per kind, 64 MiB
+/// for both). Beyond it the oldest table is dropped and rebuilt when asked for again.
+const MAX_CELLS: usize = 8 << 20;
 
-/// One table: for which goal and which view epoch it was built.
+/// The most cells of flow tables rebuilt in one step. On a 40x40 map this never binds; on a
+/// 256x256 map it allows 16 tables a step, so a table is refreshed less often than asked,
+/// and an agent without a current table ranks by D* Lite's costs until its turn comes.
+const STEP_FLOW_CELLS: usize = 1 << 20;
+
+/// One table: for which goal, view epoch and step it was built.
 #[derive(Clone, Debug)]
-struct Table {
+struct Table<V> {
     goal: u32,
     epoch: u64,
-    dist: Vec<u32>,
+    built: u64,
+    values: Vec<V>,
 }
 
-/// The cached tables, one slot per agent, with the build order for eviction.
+/// One slot per agent, with the build order for eviction.
+#[derive(Clone, Debug)]
+struct Cache<V> {
+    tables: Vec<Option<Table<V>>>,
+    order: VecDeque<usize>,
+}
+
+impl<V> Default for Cache<V> {
+    fn default() -> Self {
+        Cache {
+            tables: Vec::new(),
+            order: VecDeque::new(),
+        }
+    }
+}
+
+impl<V> Cache<V> {
+    fn capacity(dims: Dims) -> usize {
+        (MAX_CELLS / dims.len().max(1)).max(2)
+    }
+
+    /// Agent `i`'s table if it was built for `goal` on view `epoch`.
+    fn current(&self, i: usize, goal: u32, epoch: u64) -> Option<&Table<V>> {
+        self.tables
+            .get(i)?
+            .as_ref()
+            .filter(|t| t.goal == goal && t.epoch == epoch)
+    }
+
+    /// Agent `i`'s table if it was built for `goal`, on whatever view.
+    fn for_goal(&self, i: usize, goal: u32) -> Option<&Table<V>> {
+        self.tables.get(i)?.as_ref().filter(|t| t.goal == goal)
+    }
+
+    fn store(&mut self, i: usize, dims: Dims, table: Table<V>) {
+        if self.tables.len() <= i {
+            self.tables.resize_with(i + 1, || None);
+        }
+        if self.tables[i].is_none() {
+            while self.order.len() >= Self::capacity(dims) {
+                if let Some(old) = self.order.pop_front() {
+                    self.tables[old] = None;
+                }
+            }
+            self.order.push_back(i);
+        }
+        self.tables[i] = Some(table);
+    }
+
+    /// Removes agent `i`'s table, handing back its memory for reuse.
+    fn take(&mut self, i: usize) -> Option<Vec<V>> {
+        let table = self.tables.get_mut(i)?.take()?;
+        self.order.retain(|&k| k != i);
+        Some(table.values)
+    }
+
+    fn forget(&mut self, i: usize) {
+        self.take(i);
+    }
+}
+
+fn view_dims(fleet: &DStarFleet, i: usize) -> Dims {
+    let view = fleet.knowledge.view(i);
+    Dims {
+        width: view.width(),
+        height: view.height(),
+    }
+}
+
+/// The cached BFS tables of the swap technique.
 #[derive(Clone, Debug, Default)]
 pub struct DistanceTables {
-    tables: Vec<Option<Table>>,
-    built: VecDeque<usize>,
+    cache: Cache<u32>,
     /// Tables built over the lifetime (the tests count them).
     builds: u64,
 }
 
 impl DistanceTables {
-    fn capacity(dims: Dims) -> usize {
-        (MAX_CELLS / dims.len().max(1)).max(2)
-    }
-
     /// Agent `i`'s distance from `cell` to `goal` on its view.
     fn distance(&mut self, fleet: &DStarFleet, i: usize, goal: u32, cell: u32) -> u32 {
-        if self.tables.len() <= i {
-            self.tables.resize(i + 1, None);
-        }
         let epoch = fleet.view_epoch(i);
-        let fresh = matches!(&self.tables[i], Some(t) if t.goal == goal && t.epoch == epoch);
-        if !fresh {
-            let view = fleet.knowledge.view(i);
-            let dims = Dims {
-                width: view.width(),
-                height: view.height(),
-            };
-            if self.tables[i].is_none() {
-                while self.built.len() >= Self::capacity(dims) {
-                    if let Some(old) = self.built.pop_front() {
-                        self.tables[old] = None;
-                    }
-                }
-                self.built.push_back(i);
-            }
-            self.tables[i] = Some(Table {
+        if self.cache.current(i, goal, epoch).is_none() {
+            let values = bfs_distances(fleet.knowledge.view(i), goal);
+            let table = Table {
                 goal,
                 epoch,
-                dist: bfs_distances(view, goal),
-            });
+                built: 0,
+                values,
+            };
+            self.cache.store(i, view_dims(fleet, i), table);
             self.builds += 1;
         }
-        let t = self.tables[i].as_ref().expect("built above");
-        t.dist[cell as usize]
+        let t = self.cache.current(i, goal, epoch).expect("built above");
+        t.values[cell as usize]
     }
 
     /// Forgets agent `i`'s table (it left or got a new goal).
     pub fn forget(&mut self, i: usize) {
-        if let Some(slot) = self.tables.get_mut(i) {
-            if slot.take().is_some() {
-                self.built.retain(|&k| k != i);
-            }
+        self.cache.forget(i);
+    }
+}
+
+/// The cached contraflow tables of the ranking, with this step's rebuild budget.
+#[derive(Clone, Debug, Default)]
+pub struct FlowTables {
+    cache: Cache<u32>,
+    search: ContraflowSearch,
+    step: u64,
+    budget: usize,
+    /// Tables built over the lifetime.
+    pub builds: u64,
+}
+
+impl FlowTables {
+    /// Starts step `step`: the rebuild budget is full again.
+    pub fn begin_step(&mut self, step: u64) {
+        self.step = step;
+        self.budget = STEP_FLOW_CELLS;
+    }
+
+    /// Agent `i`'s contraflow distances to `goal` on its view: rebuilt when the goal
+    /// changed or the table is `refresh` steps old, budget permitting, but not when the
+    /// view flips a cell. `None` while the table is older than the agent's view (or there
+    /// is none and the budget is spent): the caller then ranks by D* Lite's costs, which
+    /// are current, until the next rebuild.
+    pub fn table(
+        &mut self,
+        fleet: &DStarFleet,
+        flow: &FlowField,
+        refresh: u64,
+        i: usize,
+        goal: u32,
+    ) -> Option<&[u32]> {
+        let step = self.step;
+        let fresh = self
+            .cache
+            .for_goal(i, goal)
+            .is_some_and(|t| step < t.built + refresh);
+        let dims = view_dims(fleet, i);
+        if !fresh && self.budget >= dims.len() {
+            self.budget -= dims.len();
+            let mut values = self.cache.take(i).unwrap_or_default();
+            let view = fleet.knowledge.view(i);
+            self.search.run(view, goal, flow, &mut values);
+            let table = Table {
+                goal,
+                epoch: fleet.view_epoch(i),
+                built: step,
+                values,
+            };
+            self.cache.store(i, dims, table);
+            self.builds += 1;
         }
+        let epoch = fleet.view_epoch(i);
+        self.cache
+            .current(i, goal, epoch)
+            .map(|t| t.values.as_slice())
+    }
+
+    /// Forgets agent `i`'s table (it left or got a new goal).
+    pub fn forget(&mut self, i: usize) {
+        self.cache.forget(i);
     }
 }
 
@@ -108,10 +228,10 @@ mod tests {
     use crate::policies::PolicySetup;
     use crate::sim::{Env, FleetObs, SimConfig};
 
-    #[test]
-    fn tables_are_reused_until_the_view_flips_a_cell() {
-        // A wall between the agent (top left) and its goal (bottom left), open on the right;
-        // the agent's sensor (radius 1) has not seen it at the start.
+    /// A wall between the agent (top left) and its goal (bottom left), open on the right;
+    /// the agent's sensor (radius 1) has not seen it at the start. Returns the world, the
+    /// fleet after its first observation and plan, the goal and the start.
+    fn walled() -> (Env, DStarFleet, u32, u32) {
         let grid = parse_ascii(".......\n.......\n@@@@@@.\n.......").unwrap();
         let dims = grid.dims();
         let inst = Instance {
@@ -123,7 +243,7 @@ mod tests {
             obs_radius: 1,
             ..SimConfig::default()
         };
-        let mut env = Env::new(&inst, sim.clone()).unwrap();
+        let env = Env::new(&inst, sim.clone()).unwrap();
         let setup = PolicySetup {
             dims,
             collision: sim.collision,
@@ -136,13 +256,23 @@ mod tests {
             hybrid: Default::default(),
         };
         let mut fleet = DStarFleet::new(&setup).unwrap();
-        let mut tables = DistanceTables::default();
-        let goal = dims.idx(inst.goals[0]);
-        let start = dims.idx(inst.starts[0]);
+        let (goal, start) = (dims.idx(inst.goals[0]), dims.idx(inst.starts[0]));
+        step_and_observe(&env, &mut fleet);
+        (env, fleet, goal, start)
+    }
+
+    /// The fleet observes the world and plans.
+    fn step_and_observe(env: &Env, fleet: &mut DStarFleet) {
         let mut obs = FleetObs::default();
         env.observe(&mut obs);
         fleet.observe(&obs);
         fleet.plan(0, obs.positions[0], obs.goals[0]);
+    }
+
+    #[test]
+    fn tables_are_reused_until_the_view_flips_a_cell() {
+        let (mut env, mut fleet, goal, start) = walled();
+        let mut tables = DistanceTables::default();
         // The wall is unknown: straight down.
         assert_eq!(tables.distance(&fleet, 0, goal, start), 3);
         assert_eq!(tables.distance(&fleet, 0, goal, start), 3);
@@ -153,13 +283,39 @@ mod tests {
         // One step down: the sensor sees two cells of the wall, the view flips them, and the
         // table follows: round the known part of the wall through (2, 2).
         env.step(&[crate::grid::Action::Down]);
-        env.observe(&mut obs);
-        fleet.observe(&obs);
-        fleet.plan(0, obs.positions[0], obs.goals[0]);
+        step_and_observe(&env, &mut fleet);
         assert_eq!(tables.distance(&fleet, 0, goal, start), 7);
         assert_eq!(tables.builds, 2);
         tables.forget(0);
         assert_eq!(tables.distance(&fleet, 0, goal, start), 7);
+        assert_eq!(tables.builds, 3);
+    }
+
+    #[test]
+    fn flow_tables_follow_the_refresh_and_the_goal_not_the_view() {
+        let (mut env, mut fleet, goal, start) = walled();
+        let flow = FlowField::new(1.0, 0.95);
+        let mut tables = FlowTables::default();
+        let k = super::super::flow::FLOW_SCALE;
+        let at_start = |tables: &mut FlowTables, fleet: &DStarFleet, step, goal| {
+            tables.begin_step(step);
+            tables
+                .table(fleet, &flow, 4, 0, goal)
+                .expect("within budget")[start as usize]
+        };
+        assert_eq!(at_start(&mut tables, &fleet, 0, goal), 3 * k);
+        // The view flips two wall cells: the table is not rebuilt before it is 4 steps old,
+        // and until then it is not used either (the caller falls back to D* Lite).
+        env.step(&[crate::grid::Action::Down]);
+        step_and_observe(&env, &mut fleet);
+        tables.begin_step(1);
+        assert!(tables.table(&fleet, &flow, 4, 0, goal).is_none());
+        assert_eq!(tables.builds, 1);
+        assert_eq!(at_start(&mut tables, &fleet, 4, goal), 7 * k);
+        assert_eq!(tables.builds, 2);
+        // A new goal is searched for at once.
+        let other = fleet.knowledge.view(0).dims().idx(Cell::new(0, 6));
+        assert_eq!(at_start(&mut tables, &fleet, 5, other), 6 * k);
         assert_eq!(tables.builds, 3);
     }
 
@@ -169,11 +325,11 @@ mod tests {
             width: 4096,
             height: 4096,
         };
-        assert_eq!(DistanceTables::capacity(big), 2);
+        assert_eq!(Cache::<u32>::capacity(big), 2);
         let small = Dims {
             width: 40,
             height: 40,
         };
-        assert!(DistanceTables::capacity(small) >= 128 * 40);
+        assert!(Cache::<u32>::capacity(small) >= 128 * 40);
     }
 }

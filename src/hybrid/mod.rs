@@ -6,14 +6,17 @@
 //! which also fires after waiting twice) -> policy (`policy:loop`). Every action carries
 //! its mode and reason so a user can see why an agent did what it did. The shield then
 //! makes the joint action conflict-free: by default priority inheritance over each agent's
-//! ranked options ([`Ranking`]: progress on its plan first, the network breaking the ties
-//! in policy mode), with the swap technique where a corridor must be passed.
+//! ranked options ([`Ranking`]: progress towards its goal first, measured on a distance
+//! that charges for oncoming traffic (`flow`), the network breaking the ties in policy
+//! mode), with the swap technique where a corridor must be passed.
 
 mod distances;
+mod flow;
 mod inherit;
 mod shield;
 
-use distances::DistanceTables;
+use distances::{DistanceTables, FlowTables};
+pub use flow::{contraflow_distances, ContraflowSearch, FlowField, FLOW_SCALE};
 pub use inherit::{Inheritance, Terrain};
 pub use shield::Shield;
 
@@ -115,19 +118,33 @@ pub struct HybridConfig {
     /// How inheritance ranks each agent's options (see [`Ranking`]).
     #[serde(default)]
     pub ranking: Ranking,
+    /// Contraflow weight of the progress ranking (beyond the paper, see [`FlowField`]):
+    /// progress is measured on a distance where a move costs `1 + flow * (recent moves the
+    /// opposite way)`, so oncoming streams take different lanes and go round a jammed
+    /// passage where a detour exists. 0: D* Lite's costs. Each agent's table is one search
+    /// on its knowledge, rebuilt every `flow_refresh` steps and when its goal changes.
+    #[serde(default = "default_flow")]
+    pub flow: f32,
+    /// How much of the traffic record survives each step (in `[0, 1)`).
+    #[serde(default = "default_flow_decay")]
+    pub flow_decay: f32,
+    /// An agent's contraflow distances are rebuilt at least every this many steps.
+    #[serde(default = "default_flow_refresh")]
+    pub flow_refresh: u32,
 }
 
 /// How the inheritance ranks an agent's five options before it resolves the joint action.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum Ranking {
-    /// By progress on the agent's D* Lite plan (a step nearer its goal, then waiting, then
-    /// a step away), free cells first among equals (under `priority` a cell counts as free
-    /// too when its occupant has a lower index: it moves first), and the remaining ties drawn
-    /// at random: for an agent in policy mode from the network's probabilities, otherwise
-    /// uniformly. This is PIBT's ranking with the network as its tie-breaker; that the
-    /// ties are random matters (PIBT itself livelocks more often when a fixed rule breaks
-    /// them).
+    /// By progress towards the goal (a step nearer, then waiting, then a step away),
+    /// measured on the agent's contraflow-aware distance ([`HybridConfig::flow`]; D* Lite's
+    /// cost-to-goal with the weight at 0), free cells first among equals (under `priority` a
+    /// cell counts as free too when its occupant has a lower index: it moves first), and the
+    /// remaining ties drawn at random: for an agent in policy mode from the network's
+    /// probabilities, otherwise uniformly. This is PIBT's ranking with the network as its
+    /// tie-breaker; that the ties are random matters (PIBT itself livelocks more often when
+    /// a fixed rule breaks them).
     #[default]
     Progress,
     /// The agent's own choice first: the policy's sampled action then the rest by its
@@ -137,6 +154,18 @@ pub enum Ranking {
 
 fn default_guidance() -> f32 {
     DEFAULT_GUIDANCE
+}
+
+fn default_flow() -> f32 {
+    DEFAULT_FLOW
+}
+
+fn default_flow_decay() -> f32 {
+    DEFAULT_FLOW_DECAY
+}
+
+fn default_flow_refresh() -> u32 {
+    DEFAULT_FLOW_REFRESH
 }
 
 fn yes() -> bool {
@@ -174,12 +203,21 @@ impl Default for HybridConfig {
             nearer_first: true,
             swap: true,
             ranking: Ranking::Progress,
+            flow: DEFAULT_FLOW,
+            flow_decay: DEFAULT_FLOW_DECAY,
+            flow_refresh: DEFAULT_FLOW_REFRESH,
         }
     }
 }
 
 /// The default [`HybridConfig::guidance`], chosen from `chs bench` (see `docs/results.md`).
 pub const DEFAULT_GUIDANCE: f32 = 2.0;
+
+/// The defaults of [`HybridConfig::flow`], [`HybridConfig::flow_decay`] and
+/// [`HybridConfig::flow_refresh`], chosen on tuning seeds (see `docs/results.md`).
+pub const DEFAULT_FLOW: f32 = 1.0;
+pub const DEFAULT_FLOW_DECAY: f32 = 0.95;
+pub const DEFAULT_FLOW_REFRESH: u32 = 4;
 
 /// One agent's decision in one step.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -235,6 +273,9 @@ pub struct Hybrid {
     /// Draws the random ties of [`Ranking::Progress`] (seeded by the setup, so a run with
     /// the same seed repeats exactly).
     rng: rand_chacha::ChaCha8Rng,
+    /// The fleet's recent moves, for [`HybridConfig::flow`].
+    flow: FlowField,
+    flow_tables: FlowTables,
 }
 
 impl Hybrid {
@@ -251,6 +292,21 @@ impl Hybrid {
                 "guidance must be a positive number (1 = none), got {}",
                 cfg.guidance
             ));
+        }
+        if !(cfg.flow.is_finite() && cfg.flow >= 0.0) {
+            return Err(format!(
+                "flow weight must be a number >= 0 (0 = off), got {}",
+                cfg.flow
+            ));
+        }
+        if !(0.0..1.0).contains(&cfg.flow_decay) {
+            return Err(format!(
+                "flow decay must be in [0, 1), got {}",
+                cfg.flow_decay
+            ));
+        }
+        if cfg.flow_refresh == 0 {
+            return Err("flow refresh must be at least 1 step".into());
         }
         Ok(Hybrid {
             cfg,
@@ -276,6 +332,8 @@ impl Hybrid {
             occ: vec![u32::MAX; setup.dims.len()],
             index_order: setup.collision == crate::sim::CollisionSystem::Priority,
             rng: rand::SeedableRng::seed_from_u64(setup.seed ^ 0x7a4e),
+            flow: FlowField::new(cfg.flow, cfg.flow_decay),
+            flow_tables: FlowTables::default(),
         })
     }
 
@@ -328,7 +386,8 @@ impl Hybrid {
     }
 
     /// The controller's durable state: knowledge, loop history, counters, last decisions.
-    /// Plans and the policy's recurrent state are not part of it: they are rebuilt.
+    /// Plans, distance tables and the policy's recurrent state are not part of it: they are
+    /// rebuilt. The traffic record of [`HybridConfig::flow`] starts empty again.
     pub fn state(&self) -> HybridState {
         HybridState {
             knowledge: self.fleet.knowledge.clone(),
@@ -347,6 +406,10 @@ impl Hybrid {
         for i in 0..self.history.len() {
             self.brain.reset(i);
         }
+        // Tables were built on the knowledge and at the step counts just replaced.
+        self.tables = DistanceTables::default();
+        self.flow_tables = FlowTables::default();
+        self.flow = FlowField::new(self.cfg.flow, self.cfg.flow_decay);
     }
 
     /// Forgets agent `i`'s plan, recurrent state and history (new goal, removal).
@@ -356,6 +419,7 @@ impl Hybrid {
             self.brain.reset(i);
             self.history[i].clear();
             self.tables.forget(i);
+            self.flow_tables.forget(i);
         }
     }
 
@@ -368,6 +432,7 @@ impl Hybrid {
             self.brain.reset(i);
             self.history[i].clear();
             self.tables.forget(i);
+            self.flow_tables.forget(i);
             return None;
         }
         let lag = self.cfg.loop_lag;
@@ -484,6 +549,7 @@ impl Hybrid {
         }
         let t3 = std::time::Instant::now();
         let shielded = if self.cfg.inherit {
+            self.flow_tables.begin_step(self.stats.steps);
             let ranked: Vec<Vec<Cell>> = (0..n)
                 .map(|i| {
                     if obs.active[i] {
@@ -536,6 +602,16 @@ impl Hybrid {
         } else {
             vec![false; n]
         };
+        // The traffic record only feeds the progress ranking.
+        if self.cfg.flow > 0.0 && self.cfg.inherit && self.cfg.ranking == Ranking::Progress {
+            let from: Vec<u32> = (0..n)
+                .map(|i| match obs.active[i] {
+                    true => self.dims.idx(obs.positions[i]),
+                    false => u32::MAX,
+                })
+                .collect();
+            self.flow.record(self.dims, &from, actions);
+        }
         for i in 0..n {
             if obs.active[i] {
                 self.occ[self.dims.idx(obs.positions[i]) as usize] = u32::MAX;
@@ -602,17 +678,41 @@ impl Hybrid {
         let cost = |c: u32| self.fleet.cost_to_goal(i, self.dims.cell(c));
         match (self.cfg.ranking, policy) {
             (Ranking::Progress, _) => {
-                let c0 = cost(here);
+                let goal = self.dims.idx(obs.goals[i]);
+                let table = if self.cfg.flow > 0.0 {
+                    self.flow_tables.table(
+                        &self.fleet,
+                        &self.flow,
+                        self.cfg.flow_refresh as u64,
+                        i,
+                        goal,
+                    )
+                } else {
+                    None
+                };
+                // The contraflow distance when there is a table, else D* Lite's cost (in
+                // the same units, so that either compares exactly).
+                let fleet = &self.fleet;
+                let dims = self.dims;
+                let distance = |c: u32| -> Option<u64> {
+                    match table {
+                        Some(t) => Some(t[c as usize])
+                            .filter(|&d| d != u32::MAX)
+                            .map(u64::from),
+                        None => fleet
+                            .cost_to_goal(i, dims.cell(c))
+                            .map(|d| d as u64 * FLOW_SCALE as u64),
+                    }
+                };
+                let d0 = distance(here);
                 let mut keyed: Vec<(i32, bool, f32, u32)> = opts
                     .iter()
                     .map(|&(a, c)| {
                         // -1 a step nearer the goal, 0 staying, 1 a step away (or unknown).
-                        let progress = match (c == here, c0, cost(c)) {
+                        let progress = match (c == here, d0, distance(c)) {
                             (true, _, _) | (_, None, _) => 0,
-                            (false, Some(from), Some(to)) => {
-                                (to as i64 - from as i64).clamp(-1, 1) as i32
-                            }
                             (false, Some(_), None) => 1,
+                            (false, Some(from), Some(to)) => to.cmp(&from) as i32,
                         };
                         // Taken: someone stands there who will still be there when this
                         // agent moves. Under `priority` an agent of lower index moves
