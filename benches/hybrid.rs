@@ -56,6 +56,13 @@ fn step(c: &mut Criterion) {
             },
         ),
         (
+            "learned_no_flow",
+            HybridConfig {
+                flow: 0.0,
+                ..Default::default()
+            },
+        ),
+        (
             "planner_inherit",
             HybridConfig {
                 inherit: true,

@@ -1,5 +1,6 @@
 //! D* Lite repair after k changed cells against A* from scratch, on 40x40, 128x128 and
-//! 512x512 random maps (20 % obstacles). Run: `cargo bench --bench planners`.
+//! 512x512 random maps (20 % obstacles); and one whole-map distance table, BFS against the
+//! hybrid's contraflow search, on 40x40 and 256x256. Run: `cargo bench --bench planners`.
 
 use chs::grid::{Grid, UNREACHABLE};
 use chs::planners::{AStar, DStarLite};
@@ -86,5 +87,46 @@ fn replan(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, replan);
+/// One table from the goal over the whole map: the swap technique's BFS and the ranking's
+/// contraflow search, the latter with an empty traffic record and with a busy one (every
+/// cell left in a random direction by several agents recently).
+fn tables(c: &mut Criterion) {
+    use chs::grid::Action;
+    use chs::hybrid::{ContraflowSearch, FlowField};
+    let mut group = c.benchmark_group("distance_table");
+    group
+        .sample_size(30)
+        .measurement_time(Duration::from_secs(3))
+        .warm_up_time(Duration::from_millis(300));
+    for size in [40u32, 256] {
+        let (grid, _, goal, _) = setup(size);
+        let d = grid.dims();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        let mut busy = FlowField::new(1.0, 0.95);
+        for _ in 0..8 {
+            let from: Vec<u32> = (0..d.len() as u32).collect();
+            let moves: Vec<Action> = from
+                .iter()
+                .map(|_| Action::MOVES[rng.random_range(0..4)])
+                .collect();
+            busy.record(d, &from, &moves);
+        }
+        group.bench_with_input(BenchmarkId::new("bfs", size), &size, |b, _| {
+            b.iter(|| grid.bfs_distances(goal))
+        });
+        for (name, flow) in [
+            ("contraflow_empty", FlowField::new(1.0, 0.95)),
+            ("contraflow_busy", busy),
+        ] {
+            let mut search = ContraflowSearch::default();
+            let mut out = Vec::new();
+            group.bench_with_input(BenchmarkId::new(name, size), &size, |b, _| {
+                b.iter(|| search.run(&grid, goal, &flow, &mut out))
+            });
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, replan, tables);
 criterion_main!(benches);
