@@ -26,7 +26,8 @@ run chs40 --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs,ep
 run ref40 --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy pibt,lacam,astar-replan --compare-paper
 run ref40soft --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy pibt,lacam --collision soft --compare-paper
 # The same cells on other instances (seeds 100-199): the defaults were tuned on seeds
-# 1000-1059, and this shows how far the table's numbers carry.
+# from 1000 on (1000-1299, checked on 2000-2299), and this shows how far the table's
+# numbers carry.
 bench "$SEEDS" heldout40 --first-seed 100 --size 40 --density 0.3 --agents 64,128 --policy chs,pibt,lacam
 # The hardest cell again with a longer step limit (not the paper's protocol): do the
 # failures there clear slowly or lock for good?
@@ -51,6 +52,7 @@ abl guide40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --r
 abl retry40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-retry --label "no retry of refused moves"
 abl reshuffle40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-reshuffle --label "no reshuffle"
 abl swap40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-swap --label "no swap"
+abl flow40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --flow 0 --label "no contraflow"
 abl nearer40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-nearer-first --label "no nearer-first"
 abl argmax40 --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs,epom --sampling argmax --label "argmax"
 abl chs40soft --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs,epom,dstar --collision soft --label "soft"
@@ -76,6 +78,7 @@ python3 scripts/results.py docs/results.md \
   "Inheritance without reshuffling stalled priorities, 40x40, 30 %=$out/reshuffle40-off.json" \
   "Inheritance without nearer-goal-first, 40x40, 30 %=$out/nearer40-off.json" \
   "Inheritance without the swap technique, 40x40, 30 %=$out/swap40-off.json" \
+  "Progress ranked by D* Lite's costs instead of contraflow-aware distances, 40x40, 30 %=$out/flow40-off.json" \
   "Argmax instead of sampled actions, 40x40, 30 %=$out/argmax40.json" \
   "The whole 40x40 grid under soft collisions=$out/chs40soft.json"
 echo "wrote docs/results.md (seeds per cell: $SEEDS, ablations: $ABL_SEEDS)" >&2

@@ -193,19 +193,20 @@ def explain(chs_rows, episodes):
         if others:
             line += " On the same instances: " + ", ".join(others) + "."
         out.append(line)
+    out.append("")
     if any(r["sr"] < 0.99 for _, r in chs_rows):
         out += [
-            "",
             "What the failed instances we inspected (printing the map every step) had in common:",
-            "tens of agents crossing between parts of the map through a few one-cell-wide",
-            "corridors, in both directions. Such a jam can clear slowly rather than lock for",
-            "good: the `step limit` figures above, where this run has them, say how many of the",
-            "instances finish when an episode may run longer than the paper's limit, and the",
-            "`pibt` figures how the full-information reference fares on the same instances.",
-            "The next section measures what each escape contributes.",
-            "What would close the gap is moving more agents per step through the bottlenecks",
-            "(routing around congestion, one-way lanes), not a better move per agent inside",
-            "the jam.",
+            "tens of agents crossing between parts of the map through a few narrow passages in",
+            "both directions, on maps whose longest shortest path is a large share of the step",
+            "limit. The contraflow-aware ranking (`--flow`, on by default) moves the two",
+            "directions of a stream into different lanes and round a jammed passage where a",
+            "detour exists; where a passage is one cell wide and has no detour it cannot, and",
+            "such a jam clears slowly rather than locking for good: the `step limit` figures",
+            "above, where this run has them, say how many of the instances finish when an",
+            "episode may run longer than the paper's limit, and the `pibt` figures how the",
+            "full-information reference fares on the same instances. The next section measures",
+            "what each part contributes.",
             "",
         ]
     return out
