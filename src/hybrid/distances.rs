@@ -97,14 +97,6 @@ impl<V> Cache<V> {
     }
 }
 
-fn view_dims(fleet: &DStarFleet, i: usize) -> Dims {
-    let view = fleet.knowledge.view(i);
-    Dims {
-        width: view.width(),
-        height: view.height(),
-    }
-}
-
 /// The cached BFS tables of the swap technique.
 #[derive(Clone, Debug, Default)]
 pub struct DistanceTables {
@@ -125,7 +117,7 @@ impl DistanceTables {
                 built: 0,
                 values,
             };
-            self.cache.store(i, view_dims(fleet, i), table);
+            self.cache.store(i, fleet.knowledge.view(i).dims(), table);
             self.builds += 1;
         }
         let t = self.cache.current(i, goal, epoch).expect("built above");
@@ -174,7 +166,7 @@ impl FlowTables {
             .cache
             .for_goal(i, goal)
             .is_some_and(|t| step < t.built + refresh);
-        let dims = view_dims(fleet, i);
+        let dims = fleet.knowledge.view(i).dims();
         if !fresh && self.budget >= dims.len() {
             self.budget -= dims.len();
             let mut values = self.cache.take(i).unwrap_or_default();

@@ -692,16 +692,12 @@ impl Hybrid {
                 };
                 // The contraflow distance when there is a table, else D* Lite's cost (in
                 // the same units, so that either compares exactly).
-                let fleet = &self.fleet;
-                let dims = self.dims;
                 let distance = |c: u32| -> Option<u64> {
                     match table {
                         Some(t) => Some(t[c as usize])
                             .filter(|&d| d != u32::MAX)
                             .map(u64::from),
-                        None => fleet
-                            .cost_to_goal(i, dims.cell(c))
-                            .map(|d| d as u64 * FLOW_SCALE as u64),
+                        None => cost(c).map(|d| d as u64 * FLOW_SCALE as u64),
                     }
                 };
                 let d0 = distance(here);
