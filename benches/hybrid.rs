@@ -3,12 +3,12 @@
 //! upkeep options. Uses `models/epom.onnx` (the tiny test model when it is missing).
 //! Run: `cargo bench --bench hybrid`.
 
+use chs::fleet::PolicySetup;
 use chs::grid::Action;
 use chs::hybrid::{CrowdPolicy, HiddenUpkeep, Hybrid, HybridConfig};
 use chs::knowledge::ShareConfig;
+use chs::learned::onnx::{LoadOptions, PolicyModel};
 use chs::maps::Instance;
-use chs::policies::PolicySetup;
-use chs::policy::onnx::{LoadOptions, PolicyModel};
 use chs::sim::{CollisionSystem, Env, FleetObs, SimConfig};
 use criterion::{criterion_group, criterion_main, Criterion};
 use std::sync::Arc;
@@ -81,8 +81,6 @@ fn step(c: &mut Criterion) {
             share: ShareConfig::default(),
             known: Some(&inst.grid),
             seed: 5,
-            model: Some(m.clone()),
-            hybrid: cfg,
         };
         let mut env = Env::new(
             &inst,

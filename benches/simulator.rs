@@ -1,10 +1,10 @@
 //! One simulator step (observe + step) and one `dstar` fleet step with 128 agents on
 //! 40x40 (30 %) and 1,024 agents on 128x128 (20 %). Run: `cargo bench --bench simulator`.
 
+use chs::fleet::{DStarPolicy, FleetPolicy, PolicySetup};
 use chs::grid::Action;
 use chs::knowledge::ShareConfig;
 use chs::maps::Instance;
-use chs::policies::{DStarPolicy, FleetPolicy, PolicySetup};
 use chs::sim::{CollisionSystem, Env, FleetObs, SimConfig};
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use std::time::Duration;
@@ -27,8 +27,6 @@ fn warmed(size: u32, density: f64, agents: usize) -> (Env, DStarPolicy, FleetObs
         share: ShareConfig::default(),
         known: Some(&inst.grid),
         seed: 3,
-        model: None,
-        hybrid: Default::default(),
     };
     let mut pol = DStarPolicy::new(&setup).unwrap();
     let mut obs = FleetObs::default();

@@ -11,8 +11,8 @@
 //! ```
 //! The server runs in this process on its own runtime; clients on another.
 
+use chs::learned::onnx::{LoadOptions, PolicyModel};
 use chs::maps::Instance;
-use chs::policy::onnx::{LoadOptions, PolicyModel};
 use chs::sim::{Env, FleetObs, SimConfig};
 use chs_api::limits::Limits;
 use futures_util::{SinkExt, StreamExt};

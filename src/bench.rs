@@ -1,10 +1,11 @@
 //! The paper's experimental grid, as `chs bench` runs it: instances by (size, density,
 //! agents, seed), one episode each, summarised per cell with a 95 % interval on SR.
 
+use crate::catalog::{self, Learned, PolicyKind};
+use crate::fleet::{PolicySetup, PolicyStats};
 use crate::grid::{Action, Grid};
 use crate::knowledge::{ShareConfig, Traffic};
 use crate::maps::{place_agents, Instance, ScenEntry};
-use crate::policies::{self, PolicyKind, PolicySetup};
 use crate::sim::{
     default_max_steps, CollisionSystem, DynamicEvent, Env, EpisodeMetrics, FleetObs, OnTarget,
     SimConfig,
@@ -47,7 +48,7 @@ pub struct BenchSpec {
     /// Random dynamic obstacles: this many cells toggled per step (0 = static maps).
     pub dynamic_per_step: u32,
     /// The learned policy, loaded once and shared by every episode (`epom`, `chs`).
-    pub model: Option<std::sync::Arc<crate::policy::onnx::PolicyModel>>,
+    pub model: Option<std::sync::Arc<dyn crate::learned::PolicyNet>>,
     pub hybrid: crate::hybrid::HybridConfig,
     /// A name for this run's variant (an ablation), kept in every row.
     pub label: Option<String>,
@@ -137,9 +138,9 @@ pub fn run_episode(
     policy: PolicyKind,
     share: ShareConfig,
     events: Vec<DynamicEvent>,
-    model: Option<std::sync::Arc<crate::policy::onnx::PolicyModel>>,
+    model: Option<std::sync::Arc<dyn crate::learned::PolicyNet>>,
     hybrid: crate::hybrid::HybridConfig,
-) -> Result<(EpisodeMetrics, u32, f64, f64, policies::PolicyStats), String> {
+) -> Result<(EpisodeMetrics, u32, f64, f64, PolicyStats), String> {
     let mut env = Env::new(inst, sim.clone())?;
     env.schedule(events)?;
     let setup = PolicySetup {
@@ -150,10 +151,9 @@ pub fn run_episode(
         share,
         known: Some(&inst.grid),
         seed: sim.seed,
-        model,
-        hybrid,
     };
-    let mut pol = policies::make(policy, &setup)?;
+    let learned = Learned { net: model, hybrid };
+    let mut pol = catalog::build(policy, &setup, &learned)?;
     let mut obs = FleetObs::default();
     let mut actions: Vec<Action> = Vec::with_capacity(inst.agents());
     let mut total = 0.0f64;
@@ -834,7 +834,7 @@ pub struct InferenceLatency {
 
 /// Times `iterations` inferences at `batch` after 10 warm-up calls.
 pub fn inference_latency(
-    model: &crate::policy::onnx::PolicyModel,
+    model: &dyn crate::learned::PolicyNet,
     batch: usize,
     iterations: usize,
 ) -> Result<InferenceLatency, String> {
@@ -852,7 +852,7 @@ pub fn inference_latency(
         .map(|_| rng.random_range(-1.0..1.0))
         .collect();
     let mut hidden = vec![0f32; batch * h];
-    let mut out = crate::policy::onnx::Inference::default();
+    let mut out = crate::learned::Inference::default();
     let mut times = Vec::with_capacity(iterations);
     for k in 0..iterations + 10 {
         let t = Instant::now();

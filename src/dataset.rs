@@ -3,16 +3,16 @@
 //! Episodes on the paper's training distribution (64x64 random maps, 15-45 % obstacles, 64
 //! agents, 512 steps) plus mazes and warehouse floors. The expert is full-information and
 //! collision-free (LaCAM, executed atomically); each agent's steps are encoded with
-//! [`crate::policy::encode`] exactly as the served policy will see them and written as
+//! [`crate::learned::encode`] exactly as the served policy will see them and written as
 //! sequences to `.npz` shards with a `manifest.json` (format in `training/README.md`).
 //! Steps where the agent sees more than 4 other agents, where CHS hands control to the
 //! policy, are marked in `crowded` and up-weighted in `weights`.
 
+use crate::fleet::{LacamPolicy, PolicySetup};
 use crate::grid::Action;
 use crate::knowledge::{FleetKnowledge, KnowledgeMode, ShareConfig};
+use crate::learned::encode::{encode_agent, EncodeConfig, SCALARS};
 use crate::maps::{maze, place_agents, random_grid, warehouse, Instance, WarehouseSpec};
-use crate::policies::{LacamPolicy, PolicySetup};
-use crate::policy::encode::{encode_agent, EncodeConfig, SCALARS};
 use crate::sim::{CollisionSystem, Env, FleetObs, OnTarget, SimConfig};
 use ndarray::{Array2, Array3, Array5};
 use rand::{Rng, SeedableRng};
@@ -46,7 +46,7 @@ pub struct DatasetSpec {
     /// DAgger: when set, the student (this learned policy) drives and the expert labels
     /// what it should have done from wherever the student took the fleet.
     #[serde(skip)]
-    pub student: Option<std::sync::Arc<crate::policy::onnx::PolicyModel>>,
+    pub student: Option<std::sync::Arc<dyn crate::learned::PolicyNet>>,
     /// Path of the student model, for the manifest.
     pub student_path: Option<PathBuf>,
     /// DAgger's beta: the probability, per step, that the expert drives instead.
@@ -139,18 +139,16 @@ fn run_episode(spec: &DatasetSpec, seed: u64) -> Result<EpisodeData, String> {
         },
         known: Some(&inst.grid),
         seed,
-        model: None,
-        hybrid: Default::default(),
     };
     let mut expert = LacamPolicy::new(&setup)?;
     let mut knowledge = FleetKnowledge::new(setup.share, dims, inst.agents(), None)?;
     let mut obs = FleetObs::default();
     let n = inst.agents();
     let mut student = spec.student.as_ref().map(|m| {
-        crate::policy::brain::Brain::new(
+        crate::learned::brain::Brain::new(
             m.clone(),
             spec.encode.obstacles,
-            crate::policy::brain::Sampling::Argmax,
+            crate::learned::brain::Sampling::Argmax,
             seed,
             n,
         )

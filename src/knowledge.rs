@@ -204,7 +204,8 @@ impl SharedMap {
 pub const NOT_SENSED: u8 = 2;
 
 /// Where an agent's planning knowledge comes from (the paper's ablation).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum KnowledgeMode {
     /// The true map is known from the start.

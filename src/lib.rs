@@ -1,29 +1,61 @@
 //! # chs: cooperative hybrid multi-agent pathfinding on shared exploration maps
 //!
-//! The engine and the server of the CHS planning service. Dependencies point one way:
-//! `http -> session -> hybrid -> planners / policy -> knowledge -> grid`; the engine below
-//! `session` knows nothing of HTTP.
+//! The engine and the server of the CHS planning service.
 //!
 //! - [`grid`]: the 4-connected grid, cells and POGEMA's actions.
 //! - [`maps`]: MovingAI and ASCII formats, generators, instances.
 //! - [`sim`]: the POGEMA-compatible simulator and its metrics.
-//! - [`planners`]: A*, incremental D* Lite, PIBT.
 //! - [`knowledge`]: the shared exploration map (versioned deltas) and per-agent grid memory.
-//! - [`policies`]: fleet policies behind one trait (`dstar`, `astar-replan`, `pibt`).
-//! - [`bench`]: the paper's experimental grid, as run by `chs bench`.
-//! - [`session`]: sessions of the service (a world, a shared map, a hybrid fleet).
-//! - [`http`]: the REST and WebSocket layer (axum), OpenAPI, metrics, the viewer.
+//! - [`planners`]: A*, incremental D* Lite, PIBT, LaCAM.
+//! - [`fleet`]: fleet policies behind one trait (`dstar`, `astar-replan`, `pibt`, `lacam`).
+//! - [`learned`]: the learned policy: encoding, the `PolicyNet` seam, ONNX Runtime, `epom`.
+//! - [`hybrid`]: the CHS controller (D* Lite, the learned policy, the shield).
+//! - [`catalog`]: the one place that names every policy kind and builds it.
+//! - [`bench`], [`dataset`], [`plot`]: the paper's experiments, training data, charts.
+//! - `session`: sessions of the service (a world, a shared map, a hybrid fleet).
+//! - `http`: the REST and WebSocket layer (axum), OpenAPI, metrics, the viewer.
+//!
+//! ## Layers
+//!
+//! Dependencies point one way: a module imports only from its own module and from layers
+//! below its own. `tests/layers.rs` reads every `crate::` path in `src/` and fails on an
+//! import against this table (bottom first):
+//!
+//! ```text
+//! layer 0: grid
+//! layer 1: maps
+//! layer 2: sim
+//! layer 3: knowledge
+//! layer 4: planners
+//! layer 5: fleet
+//! layer 6: learned
+//! layer 7: hybrid
+//! layer 8: catalog
+//! layer 9: bench dataset
+//! layer 10: plot
+//! layer 11: session
+//! layer 12: http
+//! ```
+//!
+//! The engine (layers 0 to 10) builds without the server's crates: the `server` feature
+//! brings `session` and `http` (axum, tokio, redb), `onnx` brings ONNX Runtime
+//! (`learned::onnx`), and `clap` the command line's derives on the engine's enums. The
+//! binary (`src/main.rs`, `src/cli/`) sits on top of everything.
 
 pub mod bench;
+pub mod catalog;
 pub mod dataset;
+pub mod fleet;
 pub mod grid;
-pub mod http;
 pub mod hybrid;
 pub mod knowledge;
+pub mod learned;
 pub mod maps;
 pub mod planners;
 pub mod plot;
-pub mod policies;
-pub mod policy;
-pub mod session;
 pub mod sim;
+
+#[cfg(feature = "server")]
+pub mod http;
+#[cfg(feature = "server")]
+pub mod session;

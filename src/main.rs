@@ -2,11 +2,11 @@
 //! `chs bench-replan` (D* Lite repair against A* from scratch).
 
 use chs::bench::{self, BenchSpec, MapSource};
+use chs::catalog::PolicyKind;
 use chs::hybrid::{CrowdPolicy, HiddenUpkeep, HybridConfig};
 use chs::knowledge::{KnowledgeMode, ShareConfig};
-use chs::policies::PolicyKind;
-use chs::policy::brain::Sampling;
-use chs::policy::encode::ObstacleSource;
+use chs::learned::brain::Sampling;
+use chs::learned::encode::ObstacleSource;
 use chs::sim::{CollisionSystem, OnTarget};
 use chs_api::limits::Limits;
 use clap::{Args, Parser, Subcommand};
@@ -426,12 +426,13 @@ fn run_bench(a: BenchArgs) -> Result<(), String> {
         },
     };
     let model = if a.policy.iter().any(|p| p.needs_model()) {
-        let opts = chs::policy::onnx::LoadOptions {
+        let opts = chs::learned::onnx::LoadOptions {
             intra_threads: a.ort_threads,
             ort_library: ort_library(),
         };
-        let m = chs::policy::onnx::PolicyModel::load(&a.model, &opts).map_err(|e| e.to_string())?;
-        Some(std::sync::Arc::new(m))
+        let m =
+            chs::learned::onnx::PolicyModel::load(&a.model, &opts).map_err(|e| e.to_string())?;
+        Some(std::sync::Arc::new(m) as std::sync::Arc<dyn chs::learned::PolicyNet>)
     } else {
         None
     };
@@ -555,11 +556,11 @@ fn run_dataset(a: DatasetArgs) -> Result<(), String> {
     }
     let student = match &a.student {
         Some(p) => {
-            let opts = chs::policy::onnx::LoadOptions {
+            let opts = chs::learned::onnx::LoadOptions {
                 intra_threads: 1,
                 ort_library: ort_library(),
             };
-            let m = chs::policy::onnx::PolicyModel::load(p, &opts).map_err(|e| e.to_string())?;
+            let m = chs::learned::onnx::PolicyModel::load(p, &opts).map_err(|e| e.to_string())?;
             if m.window() != a.window {
                 return Err(format!(
                     "the student reads a {0}x{0} window but --window is {1}",
@@ -567,7 +568,7 @@ fn run_dataset(a: DatasetArgs) -> Result<(), String> {
                     a.window
                 ));
             }
-            Some(std::sync::Arc::new(m))
+            Some(std::sync::Arc::new(m) as std::sync::Arc<dyn chs::learned::PolicyNet>)
         }
         None => None,
     };
@@ -581,7 +582,7 @@ fn run_dataset(a: DatasetArgs) -> Result<(), String> {
         agents: a.agents,
         max_steps: a.max_steps,
         seq_len: a.seq_len,
-        encode: chs::policy::encode::EncodeConfig {
+        encode: chs::learned::encode::EncodeConfig {
             window: a.window,
             obstacles: a.obstacles,
         },
@@ -630,11 +631,12 @@ fn run_inference(a: InferenceArgs) -> Result<(), String> {
     if a.iterations == 0 || a.batch.contains(&0) {
         return Err("--iterations and every --batch must be positive".into());
     }
-    let opts = chs::policy::onnx::LoadOptions {
+    let opts = chs::learned::onnx::LoadOptions {
         intra_threads: a.ort_threads,
         ort_library: ort_library(),
     };
-    let model = chs::policy::onnx::PolicyModel::load(&a.model, &opts).map_err(|e| e.to_string())?;
+    let model =
+        chs::learned::onnx::PolicyModel::load(&a.model, &opts).map_err(|e| e.to_string())?;
     println!(
         "model {} (window {}, hidden {}), {} intra-op thread(s)",
         a.model.display(),
@@ -706,11 +708,11 @@ fn run_serve(a: ServeArgs) -> Result<(), String> {
     if a.tokens.iter().any(|t| t.trim().is_empty()) {
         return Err("--token / CHS_TOKENS: empty token".into());
     }
-    let opts = chs::policy::onnx::LoadOptions {
+    let opts = chs::learned::onnx::LoadOptions {
         intra_threads: a.ort_threads,
         ort_library: ort_library(),
     };
-    let model = chs::policy::onnx::PolicyModel::load(&a.model, &opts)
+    let model = chs::learned::onnx::PolicyModel::load(&a.model, &opts)
         .map_err(|e| format!("cannot serve without the policy: {e}"))?;
     let model_name = a.model.display().to_string();
     let rt = tokio::runtime::Builder::new_multi_thread()

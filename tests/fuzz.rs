@@ -98,11 +98,11 @@ fn mutate(mut v: Vec<u8>, edits: &[Edit]) -> Vec<u8> {
     v
 }
 
-fn model() -> Arc<chs::policy::onnx::PolicyModel> {
-    static M: OnceLock<Arc<chs::policy::onnx::PolicyModel>> = OnceLock::new();
+fn model() -> Arc<chs::learned::onnx::PolicyModel> {
+    static M: OnceLock<Arc<chs::learned::onnx::PolicyModel>> = OnceLock::new();
     M.get_or_init(|| {
         let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/epom.onnx");
-        Arc::new(chs::policy::onnx::PolicyModel::load(&p, &Default::default()).unwrap())
+        Arc::new(chs::learned::onnx::PolicyModel::load(&p, &Default::default()).unwrap())
     })
     .clone()
 }

@@ -1,14 +1,15 @@
 //! The hybrid controller and the learned policy's run-time state, with the real ONNX
 //! Runtime and the tiny test model of `tests/fixtures/`.
 
+use chs::catalog::PolicyKind;
+use chs::fleet::PolicySetup;
 use chs::grid::{Action, Cell, Grid};
 use chs::hybrid::{Hybrid, HybridConfig, Ranking, Reason};
 use chs::knowledge::{FleetKnowledge, KnowledgeMode, ShareConfig};
+use chs::learned::brain::{Brain, Sampling};
+use chs::learned::encode::ObstacleSource;
+use chs::learned::onnx::{LoadOptions, PolicyModel};
 use chs::maps::{parse_ascii, Instance};
-use chs::policies::{PolicyKind, PolicySetup};
-use chs::policy::brain::{Brain, Sampling};
-use chs::policy::encode::ObstacleSource;
-use chs::policy::onnx::{LoadOptions, PolicyModel};
 use chs::sim::{agent_windows, obstacle_windows, CollisionSystem, FleetObs, OnTarget, SimConfig};
 use std::sync::Arc;
 
@@ -54,8 +55,6 @@ fn setup(grid: &Grid, agents: usize) -> PolicySetup<'_> {
         },
         known: Some(grid),
         seed: 1,
-        model: Some(model()),
-        hybrid: HybridConfig::default(),
     }
 }
 

@@ -15,7 +15,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::Arc;
 
-use chs::policy::onnx::{Inference, LoadOptions, PolicyError, PolicyModel, TensorRole};
+use chs::learned::onnx::{LoadOptions, PolicyModel};
+use chs::learned::{Inference, PolicyError, TensorRole};
 use serde_json::Value;
 
 const TOLERANCE: f32 = 1e-5;

@@ -13,8 +13,8 @@
 
 use super::flow::{ContraflowSearch, FlowField};
 use super::inherit::Terrain;
+use crate::fleet::DStarFleet;
 use crate::grid::{bfs_distances, Cell, Dims, Passability};
-use crate::policies::DStarFleet;
 use std::cell::RefCell;
 use std::collections::VecDeque;
 
@@ -216,8 +216,8 @@ impl Terrain for KnownTerrain<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::fleet::PolicySetup;
     use crate::maps::{parse_ascii, Instance};
-    use crate::policies::PolicySetup;
     use crate::sim::{Env, FleetObs, SimConfig};
 
     /// A wall between the agent (top left) and its goal (bottom left), open on the right;
@@ -244,8 +244,6 @@ mod tests {
             share: Default::default(),
             known: None,
             seed: 0,
-            model: None,
-            hybrid: Default::default(),
         };
         let mut fleet = DStarFleet::new(&setup).unwrap();
         let (goal, start) = (dims.idx(inst.goals[0]), dims.idx(inst.starts[0]));

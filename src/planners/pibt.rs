@@ -41,15 +41,6 @@ pub enum FollowRule {
 }
 
 impl FollowRule {
-    /// The rule that matches a collision system.
-    pub fn for_collision(c: crate::sim::CollisionSystem) -> Self {
-        match c {
-            crate::sim::CollisionSystem::Soft => FollowRule::Any,
-            crate::sim::CollisionSystem::Priority => FollowRule::LowerIndexOnly,
-            crate::sim::CollisionSystem::BlockBoth => FollowRule::Never,
-        }
-    }
-
     #[inline]
     fn allows(self, mover: usize, occupant: usize) -> bool {
         match self {
@@ -694,49 +685,6 @@ mod tests {
                 "seed {seed}: PIBT left agents behind"
             );
         }
-    }
-
-    /// Runs PIBT through the simulator (the executor refuses what it cannot carry out).
-    fn solves(collision: crate::sim::CollisionSystem, seed: u64, agents: usize) -> bool {
-        use crate::policies::{make, PolicyKind, PolicySetup};
-        use crate::sim::{Env, FleetObs, SimConfig};
-        let inst = Instance::random(40, 0.3, agents, seed).unwrap();
-        let sim = SimConfig {
-            collision,
-            max_steps: 320,
-            seed,
-            ..SimConfig::default()
-        };
-        let mut env = Env::new(&inst, sim.clone()).unwrap();
-        let setup = PolicySetup {
-            dims: inst.grid.dims(),
-            collision,
-            on_target: sim.on_target,
-            agents,
-            share: Default::default(),
-            known: Some(&inst.grid),
-            seed,
-            model: None,
-            hybrid: Default::default(),
-        };
-        let mut pol = make(PolicyKind::Pibt, &setup).unwrap();
-        let (mut obs, mut actions) = (FleetObs::default(), Vec::new());
-        while !env.is_done() {
-            env.observe(&mut obs);
-            pol.act(&obs, &mut actions);
-            env.step(&actions);
-        }
-        env.metrics().csr == 1.0
-    }
-
-    #[test]
-    fn clears_dense_maps_under_the_priority_executor() {
-        // Each of these livelocked before PIBT stopped proposing rotations the executor
-        // cannot carry out and retried the moves it refused (0.23 SR in this cell then).
-        let failed: Vec<u64> = (0..8)
-            .filter(|&s| !solves(crate::sim::CollisionSystem::Priority, s, 128))
-            .collect();
-        assert!(failed.is_empty(), "seeds {failed:?} not solved");
     }
 
     #[test]

@@ -15,13 +15,13 @@ mod world;
 pub mod registry;
 pub mod store;
 
+use crate::fleet::PolicySetup;
 use crate::grid::{Action, Cell, Grid};
 use crate::hybrid::{Decision, Hybrid, HybridConfig, Reason as HReason};
 use crate::knowledge::{CellState, Delta, KnowledgeMode as KMode, ShareConfig, NOT_SENSED};
+use crate::learned::brain::Sampling as PSampling;
+use crate::learned::PolicyNet;
 use crate::maps::{self, place_agents};
-use crate::policies::PolicySetup;
-use crate::policy::brain::Sampling as PSampling;
-use crate::policy::onnx::PolicyModel;
 use crate::sim::{CollisionSystem, Env, FleetObs, OnTarget as SOnTarget, SimConfig};
 use chs_api as api;
 use chs_api::limits::Limits;
@@ -417,7 +417,7 @@ impl Session {
     /// A new session. `owner` is the creating token (kept for authorization).
     pub fn create(
         req: api::CreateSession,
-        model: Arc<PolicyModel>,
+        model: Arc<dyn PolicyNet>,
         limits: &Limits,
         owner: Option<String>,
     ) -> Result<Session> {
@@ -427,7 +427,7 @@ impl Session {
     /// [`Session::create`] with a given id and creation time (recovery).
     pub fn create_as(
         req: api::CreateSession,
-        model: Arc<PolicyModel>,
+        model: Arc<dyn PolicyNet>,
         limits: &Limits,
         owner: Option<String>,
         id: Uuid,
@@ -630,8 +630,6 @@ impl Session {
             },
             known: Some(&grid),
             seed: cfg.seed,
-            model: Some(model.clone()),
-            hybrid: hcfg,
         };
         let mut hybrid =
             Hybrid::new(&setup, model, hcfg).map_err(|e| SessionError::field("config", e))?;
@@ -1181,7 +1179,7 @@ impl Session {
             None => {
                 self.hybrid
                     .step(&self.obs, &mut actions)
-                    .map_err(SessionError::Internal)?;
+                    .map_err(|e| SessionError::Internal(e.to_string()))?;
                 self.hybrid.decisions().to_vec()
             }
             Some((logged, response)) => {

@@ -12,7 +12,7 @@
 
 use super::store::{Entry, Record, Store, SNAPSHOT_EVERY};
 use super::{Session, SessionError};
-use crate::policy::onnx::PolicyModel;
+use crate::learned::PolicyNet;
 use chs_api as api;
 use chs_api::limits::Limits;
 use std::collections::HashMap;
@@ -219,7 +219,7 @@ pub struct Registry {
     sessions: RwLock<HashMap<Uuid, Arc<Handle>>>,
     serial: AtomicU64,
     pub limits: Limits,
-    pub model: Arc<PolicyModel>,
+    pub model: Arc<dyn PolicyNet>,
     /// Steps taken by all sessions (for `/metrics`).
     pub steps: AtomicU64,
     store: Option<Arc<Store>>,
@@ -239,16 +239,16 @@ pub enum Created {
 
 impl Registry {
     /// Sessions in memory only.
-    pub fn new(model: Arc<PolicyModel>, limits: Limits) -> Arc<Registry> {
+    pub fn new(model: Arc<dyn PolicyNet>, limits: Limits) -> Arc<Registry> {
         Registry::build(model, limits, None)
     }
 
     /// Durable sessions in `store`; call [`Registry::recover`] before serving.
-    pub fn with_store(model: Arc<PolicyModel>, limits: Limits, store: Store) -> Arc<Registry> {
+    pub fn with_store(model: Arc<dyn PolicyNet>, limits: Limits, store: Store) -> Arc<Registry> {
         Registry::build(model, limits, Some(Arc::new(store)))
     }
 
-    fn build(model: Arc<PolicyModel>, limits: Limits, store: Option<Arc<Store>>) -> Arc<Self> {
+    fn build(model: Arc<dyn PolicyNet>, limits: Limits, store: Option<Arc<Store>>) -> Arc<Self> {
         Arc::new(Registry {
             sessions: RwLock::new(HashMap::new()),
             serial: AtomicU64::new(0),

@@ -6,7 +6,8 @@
 use serde::{Deserialize, Serialize};
 
 /// How conflicting moves are resolved.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum CollisionSystem {
     /// Agents move one by one in index order; a move succeeds only if the target cell is

@@ -2,7 +2,7 @@
 #![allow(dead_code)]
 
 use chs::http::AppState;
-use chs::policy::onnx::{LoadOptions, PolicyModel};
+use chs::learned::onnx::{LoadOptions, PolicyModel};
 use chs::session::registry::Registry;
 use chs_api::limits::Limits;
 use serde_json::{json, Value};

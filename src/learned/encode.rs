@@ -23,7 +23,8 @@ pub const SCALARS: usize = 4;
 pub const CHANNELS: usize = 3;
 
 /// Which knowledge the obstacle channel reads.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum ObstacleSource {
     /// The agent's own grid memory.

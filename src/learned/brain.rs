@@ -2,7 +2,7 @@
 //! agents that need the policy in a step, and the action choice.
 
 use super::encode::{encode_agent, EncodeConfig, ObstacleSource, SCALARS};
-use super::onnx::{Inference, PolicyModel};
+use super::{Inference, PolicyError, PolicyNet};
 use crate::grid::{Action, Cell};
 use crate::knowledge::FleetKnowledge;
 use crate::sim::FleetObs;
@@ -12,7 +12,8 @@ use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
 /// How an action is chosen from the policy's logits.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Sampling {
     /// The most likely action (deterministic; a behaviour-cloned policy then tends to
@@ -27,7 +28,7 @@ pub enum Sampling {
 /// One loaded model plus every agent's GRU state. The model itself is shared (an `Arc`)
 /// by all sessions; the state belongs to one fleet.
 pub struct Brain {
-    model: Arc<PolicyModel>,
+    model: Arc<dyn PolicyNet>,
     enc: EncodeConfig,
     sampling: Sampling,
     rng: ChaCha8Rng,
@@ -48,7 +49,7 @@ pub struct Brain {
 impl Brain {
     /// A brain for `agents` agents; `obstacles` picks the obstacle channel's source.
     pub fn new(
-        model: Arc<PolicyModel>,
+        model: Arc<dyn PolicyNet>,
         obstacles: ObstacleSource,
         sampling: Sampling,
         seed: u64,
@@ -101,7 +102,7 @@ impl Brain {
         knowledge: &FleetKnowledge,
         obs: &FleetObs,
         agents: &[usize],
-    ) -> Result<Vec<(Action, [f32; 5])>, super::onnx::PolicyError> {
+    ) -> Result<Vec<(Action, [f32; 5])>, PolicyError> {
         self.decide_guided(knowledge, obs, agents, &[])
     }
 
@@ -114,7 +115,7 @@ impl Brain {
         obs: &FleetObs,
         agents: &[usize],
         guide: &[[f32; 5]],
-    ) -> Result<Vec<(Action, [f32; 5])>, super::onnx::PolicyError> {
+    ) -> Result<Vec<(Action, [f32; 5])>, PolicyError> {
         self.grow(obs.len());
         let (olen, h) = (self.enc.obs_len(), self.model.hidden());
         let b = agents.len();

@@ -1,17 +1,13 @@
-//! The learned policy (EPOM-style): observation encoding shared by training data and
-//! serving, and inference through ONNX Runtime.
+//! `epom`: the learned policy alone drives every agent at every step (the ablation that
+//! shows what the network can do without D* Lite).
 
-pub mod brain;
-pub mod encode;
-pub mod onnx;
-
+use super::brain::{Brain, Sampling};
+use super::encode::ObstacleSource;
+use super::PolicyNet;
+use crate::fleet::{FleetPolicy, PolicySetup, PolicyStats};
 use crate::grid::Action;
 use crate::knowledge::FleetKnowledge;
-use crate::policies::{FleetPolicy, PolicySetup, PolicyStats};
 use crate::sim::FleetObs;
-use brain::{Brain, Sampling};
-use encode::ObstacleSource;
-use onnx::PolicyModel;
 use std::sync::Arc;
 
 /// `epom`: the learned policy alone drives every agent at every step (the ablation that
@@ -25,7 +21,7 @@ pub struct EpomPolicy {
 impl EpomPolicy {
     pub fn new(
         setup: &PolicySetup,
-        model: Arc<PolicyModel>,
+        model: Arc<dyn PolicyNet>,
         obstacles: ObstacleSource,
         sampling: Sampling,
     ) -> Result<Self, String> {
@@ -64,7 +60,7 @@ impl FleetPolicy for EpomPolicy {
                     actions[i] = out[k].0;
                 }
             }
-            Err(e) => eprintln!("epom: policy inference failed, all agents wait: {e}"),
+            Err(e) => tracing::error!("epom: policy inference failed, all agents wait: {e}"),
         }
     }
     fn stats(&self) -> PolicyStats {

@@ -1,0 +1,162 @@
+//! `dstar`: every agent follows its own incremental D* Lite plan on its knowledge.
+//! [`DStarFleet`] holds the per-agent planners and is also the D* Lite half of the hybrid.
+
+use super::{action_towards, report_if_full, FleetPolicy, PolicySetup, PolicyStats};
+use crate::grid::{Action, Cell, Dims};
+use crate::knowledge::FleetKnowledge;
+use crate::planners::DStarLite;
+use crate::sim::FleetObs;
+
+/// Per-agent D* Lite over the fleet's knowledge. Also the D* Lite half of the hybrid.
+#[derive(Clone)]
+pub struct DStarFleet {
+    dims: Dims,
+    pub knowledge: FleetKnowledge,
+    planners: Vec<Option<DStarLite>>,
+    /// Per agent: how many times its view changed passability (for caches built on it).
+    epochs: Vec<u64>,
+    retired_expansions: u64,
+}
+
+impl DStarFleet {
+    pub fn new(setup: &PolicySetup) -> Result<Self, String> {
+        Ok(DStarFleet {
+            dims: setup.dims,
+            knowledge: FleetKnowledge::new(setup.share, setup.dims, setup.agents, setup.known)?,
+            planners: (0..setup.agents).map(|_| None).collect(),
+            epochs: vec![0; setup.agents],
+            retired_expansions: 0,
+        })
+    }
+
+    /// Fuses this step's observations (own sensing, then the share round).
+    pub fn observe(&mut self, obs: &FleetObs) {
+        while self.knowledge.agents() < obs.len() {
+            self.knowledge.add_agent();
+            self.planners.push(None);
+            self.epochs.push(0);
+        }
+        self.knowledge.observe(obs);
+        self.knowledge.share(obs.step, &obs.positions, &obs.active);
+    }
+
+    /// Brings agent `i`'s plan up to date and returns its next cell, or `None` when its
+    /// goal is unreachable on its knowledge.
+    pub fn plan(&mut self, i: usize, pos: Cell, goal: Cell) -> Option<Cell> {
+        let (p, g) = (self.dims.idx(pos), self.dims.idx(goal));
+        let planner = self.planners[i].get_or_insert_with(|| DStarLite::new(self.dims, p, g));
+        if planner.goal() != g {
+            planner.set_goal(g);
+        }
+        planner.move_to(p);
+        let changes = self.knowledge.take_changes(i);
+        if !changes.is_empty() {
+            self.epochs[i] += 1;
+        }
+        let view = self.knowledge.view(i);
+        planner.notify_changed(view, &changes);
+        let next = planner.compute(view).and_then(|_| planner.next_step(view));
+        self.knowledge.return_buffer(i, changes);
+        next.map(|n| self.dims.cell(n))
+    }
+
+    /// A number that changes whenever a cell of agent `i`'s view flips passability (as
+    /// seen by [`DStarFleet::plan`]): what was computed on the view with the same number
+    /// still holds.
+    pub fn view_epoch(&self, i: usize) -> u64 {
+        self.epochs.get(i).copied().unwrap_or(0)
+    }
+
+    /// Agent `i`'s D* Lite estimate of the cost from `cell` to its goal (`None` before
+    /// its first plan or when unknown).
+    pub fn cost_to_goal(&self, i: usize, cell: Cell) -> Option<u32> {
+        let p = self.planners.get(i)?.as_ref()?;
+        let c = p.cost_to_goal(self.dims.idx(cell));
+        (c < crate::planners::INF).then_some(c)
+    }
+
+    /// The current planned path of agent `i` (for display), at most `max_len` cells.
+    pub fn path(&self, i: usize, max_len: usize) -> Vec<Cell> {
+        match &self.planners[i] {
+            Some(p) => p
+                .path(self.knowledge.view(i), max_len)
+                .into_iter()
+                .map(|c| self.dims.cell(c))
+                .collect(),
+            None => Vec::new(),
+        }
+    }
+
+    /// Replaces the knowledge (a durable session restored from a snapshot); plans are
+    /// rebuilt from it at the next step.
+    pub fn set_knowledge(&mut self, knowledge: FleetKnowledge) {
+        self.planners = (0..knowledge.agents()).map(|_| None).collect();
+        self.epochs = (0..knowledge.agents())
+            .map(|i| self.epochs.get(i).map_or(0, |e| e + 1))
+            .collect();
+        self.knowledge = knowledge;
+    }
+
+    /// Frees agent `i`'s planner (it arrived or left).
+    pub fn retire(&mut self, i: usize) {
+        if let Some(p) = self.planners[i].take() {
+            self.retired_expansions += p.expansions();
+        }
+    }
+
+    pub fn stats(&self) -> PolicyStats {
+        let live = self.planners.iter().flatten();
+        PolicyStats {
+            expansions: self.retired_expansions + live.clone().map(|p| p.expansions()).sum::<u64>(),
+            traffic: self.knowledge.traffic(),
+            memory_bytes: (self.knowledge.bytes() + live.map(|p| p.memory_bytes()).sum::<usize>())
+                as u64,
+        }
+    }
+
+    fn map_changed(&mut self, step: u32, changes: &[(Cell, bool)]) {
+        report_if_full(&mut self.knowledge, self.dims, step, changes);
+    }
+}
+
+/// `dstar`: every agent follows its own incremental D* Lite plan.
+#[derive(Clone)]
+pub struct DStarPolicy {
+    fleet: DStarFleet,
+    step: u32,
+}
+
+impl DStarPolicy {
+    pub fn new(setup: &PolicySetup) -> Result<Self, String> {
+        Ok(DStarPolicy {
+            fleet: DStarFleet::new(setup)?,
+            step: 0,
+        })
+    }
+}
+
+impl FleetPolicy for DStarPolicy {
+    fn name(&self) -> &'static str {
+        "dstar"
+    }
+    fn act(&mut self, obs: &FleetObs, actions: &mut Vec<Action>) {
+        self.step = obs.step;
+        self.fleet.observe(obs);
+        actions.clear();
+        for i in 0..obs.len() {
+            if !obs.active[i] {
+                self.fleet.retire(i);
+                actions.push(Action::Wait);
+                continue;
+            }
+            let next = self.fleet.plan(i, obs.positions[i], obs.goals[i]);
+            actions.push(action_towards(obs, i, next));
+        }
+    }
+    fn map_changed(&mut self, changes: &[(Cell, bool)]) {
+        self.fleet.map_changed(self.step, changes);
+    }
+    fn stats(&self) -> PolicyStats {
+        self.fleet.stats()
+    }
+}

@@ -1,0 +1,199 @@
+//! The hybrid controller's settings and labels: what each switch of `chs bench --policy
+//! chs` (and a session's `config`) turns, with the defaults chosen on tuning seeds, and the
+//! reason each action is reported with.
+
+use crate::learned::brain::Sampling;
+use crate::learned::encode::ObstacleSource;
+use serde::{Deserialize, Serialize};
+
+/// Why an agent's action was chosen.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Reason {
+    #[serde(rename = "dstar")]
+    Dstar,
+    #[serde(rename = "policy:crowded")]
+    Crowded,
+    #[serde(rename = "policy:loop")]
+    Loop,
+    #[serde(rename = "policy:no_path")]
+    NoPath,
+}
+
+impl Reason {
+    pub fn name(self) -> &'static str {
+        match self {
+            Reason::Dstar => "dstar",
+            Reason::Crowded => "policy:crowded",
+            Reason::Loop => "policy:loop",
+            Reason::NoPath => "policy:no_path",
+        }
+    }
+    pub fn is_policy(self) -> bool {
+        self != Reason::Dstar
+    }
+}
+
+/// Whose GRU state is advanced each step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "snake_case")]
+pub enum HiddenUpkeep {
+    /// Only the agents that use the policy this step (the state of the others goes stale).
+    #[default]
+    OnDemand,
+    /// Every active agent every step, as EPOM did (costs a full batch each step).
+    All,
+}
+
+/// The controller's switches (each an ablation flag of `chs bench --policy chs`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HybridConfig {
+    pub crowd_range: u32,
+    /// Policy when more than this many other agents are within range.
+    pub crowd_threshold: usize,
+    pub loop_detection: bool,
+    /// Loop when `x_t == x_{t-lag}` (the paper: 2).
+    pub loop_lag: usize,
+    pub upkeep: HiddenUpkeep,
+    pub shield: bool,
+    /// Resolve the joint action by priority inheritance among neighbours (each agent's
+    /// options ranked by its planner or policy) instead of turning conflicts into waits.
+    /// Implies a conflict-free result, like the shield.
+    pub inherit: bool,
+    /// What drives an agent in policy mode.
+    pub crowd_policy: CrowdPolicy,
+    pub sampling: Sampling,
+    pub obstacles: ObstacleSource,
+    /// Under `priority` execution, never plan a move into a higher-index agent's cell (it
+    /// would be refused); experimental, off by default.
+    pub follow_lower_only: bool,
+    /// D* Lite's guidance of the learned policy (beyond the paper; 1 = none, the paper's
+    /// EPOM): before an action is drawn, the probability of a move that brings the agent
+    /// one step nearer its goal on its D* Lite plan is multiplied by this weight, and one
+    /// that takes it a step away divided by it. The network still decides among the
+    /// options and how to get out of a crowd; the planner keeps it pointed at its goal.
+    /// It shapes the sampled action, which comes first under [`Ranking::Choice`] and is
+    /// what the plain shield gets (inheritance off). Under [`Ranking::Progress`] it hardly
+    /// matters: it scales the options of a progress class alike, except a neighbour whose
+    /// cost is unknown, which it leaves at 1 where the ranking counts it a step away.
+    #[serde(default = "default_guidance")]
+    pub guidance: f32,
+    /// Inheritance retries first a move the executor refused at the previous step.
+    #[serde(default = "yes")]
+    pub retry: bool,
+    /// Inheritance draws new priorities after a stretch without an arrival.
+    #[serde(default = "yes")]
+    pub reshuffle: bool,
+    /// Inheritance lets the agent nearer its goal decide first (where arrived agents
+    /// leave the map).
+    #[serde(default = "yes")]
+    pub nearer_first: bool,
+    /// Inheritance uses the swap technique where a corridor must be passed (distances
+    /// from BFS tables on each agent's knowledge, see `hybrid::distances`).
+    #[serde(default = "yes")]
+    pub swap: bool,
+    /// How inheritance ranks each agent's options (see [`Ranking`]).
+    #[serde(default)]
+    pub ranking: Ranking,
+    /// Contraflow weight of the progress ranking (beyond the paper, see [`FlowField`]):
+    /// progress is measured on a distance where a move costs `1 + flow * (recent moves the
+    /// opposite way)`, so oncoming streams take different lanes and go round a jammed
+    /// passage where a detour exists. 0: D* Lite's costs. Each agent's table is one search
+    /// on its knowledge, rebuilt every `flow_refresh` steps and when its goal changes.
+    #[serde(default = "default_flow")]
+    pub flow: f32,
+    /// How much of the traffic record survives each step (in `[0, 1)`).
+    #[serde(default = "default_flow_decay")]
+    pub flow_decay: f32,
+    /// An agent's contraflow distances are rebuilt at least every this many steps.
+    #[serde(default = "default_flow_refresh")]
+    pub flow_refresh: u32,
+}
+
+/// How the inheritance ranks an agent's five options before it resolves the joint action.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "snake_case")]
+pub enum Ranking {
+    /// By progress towards the goal (a step nearer, then waiting, then a step away),
+    /// measured on the agent's contraflow-aware distance ([`HybridConfig::flow`]; D* Lite's
+    /// cost-to-goal with the weight at 0), free cells first among equals (under `priority` a
+    /// cell counts as free too when its occupant has a lower index: it moves first), and the
+    /// remaining ties drawn at random: for an agent in policy mode from the network's
+    /// probabilities, otherwise uniformly. This is PIBT's ranking with the network as its
+    /// tie-breaker; that the ties are random matters (PIBT itself livelocks more often when
+    /// a fixed rule breaks them).
+    #[default]
+    Progress,
+    /// The agent's own choice first: the policy's sampled action then the rest by its
+    /// probability, or D* Lite's planned move then the rest by cost-to-goal.
+    Choice,
+}
+
+fn default_guidance() -> f32 {
+    DEFAULT_GUIDANCE
+}
+
+fn default_flow() -> f32 {
+    DEFAULT_FLOW
+}
+
+fn default_flow_decay() -> f32 {
+    DEFAULT_FLOW_DECAY
+}
+
+fn default_flow_refresh() -> u32 {
+    DEFAULT_FLOW_REFRESH
+}
+
+fn yes() -> bool {
+    true
+}
+
+/// What drives an agent that the switching rules hand to "the policy".
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "snake_case")]
+pub enum CrowdPolicy {
+    /// The learned recurrent policy (the paper's EPOM).
+    #[default]
+    Learned,
+    /// No network: D* Lite's move, with the conflict resolved by inheritance (or waits).
+    Planner,
+}
+
+impl Default for HybridConfig {
+    fn default() -> Self {
+        HybridConfig {
+            crowd_range: 4,
+            crowd_threshold: 4,
+            loop_detection: true,
+            loop_lag: 2,
+            upkeep: HiddenUpkeep::OnDemand,
+            shield: true,
+            inherit: true,
+            crowd_policy: CrowdPolicy::Learned,
+            sampling: Sampling::Sample,
+            obstacles: ObstacleSource::Memory,
+            follow_lower_only: false,
+            guidance: DEFAULT_GUIDANCE,
+            retry: true,
+            reshuffle: true,
+            nearer_first: true,
+            swap: true,
+            ranking: Ranking::Progress,
+            flow: DEFAULT_FLOW,
+            flow_decay: DEFAULT_FLOW_DECAY,
+            flow_refresh: DEFAULT_FLOW_REFRESH,
+        }
+    }
+}
+
+/// The default [`HybridConfig::guidance`], chosen from `chs bench` (see `docs/results.md`).
+pub const DEFAULT_GUIDANCE: f32 = 2.0;
+
+/// The defaults of [`HybridConfig::flow`], [`HybridConfig::flow_decay`] and
+/// [`HybridConfig::flow_refresh`], chosen on tuning seeds (see `docs/results.md`).
+pub const DEFAULT_FLOW: f32 = 1.0;
+pub const DEFAULT_FLOW_DECAY: f32 = 0.95;
+pub const DEFAULT_FLOW_REFRESH: u32 = 4;
