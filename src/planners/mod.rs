@@ -5,12 +5,13 @@
 
 mod astar;
 mod dstar;
+mod escape;
 pub mod lacam;
 mod pibt;
 
 pub use astar::{AStar, AStarResult};
 pub use dstar::DStarLite;
-pub(crate) use pibt::{break_rotations, closes_cycle, Corridors, RefusedMoves, StallClock};
+pub(crate) use escape::{break_rotations, closes_cycle, Corridors, RefusedMoves, StallClock};
 pub use pibt::{FollowRule, Pibt, STALL_STEPS};
 
 /// Infinite cost in the planners' unit-cost arithmetic (far from `u32::MAX` so sums cannot wrap).

@@ -6,9 +6,13 @@
 //! explicitly).
 
 mod collision;
+mod config;
+mod metrics;
 mod obs;
 
 pub use collision::{CollisionSystem, Resolver};
+pub use config::{default_max_steps, DynamicEvent, OnTarget, SimConfig};
+pub use metrics::EpisodeMetrics;
 pub use obs::{agent_windows, goal_in_window, obstacle_windows, window_offset, FleetObs};
 
 use crate::grid::{Action, Cell, Dims, Grid};
@@ -16,100 +20,6 @@ use crate::maps::Instance;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-
-/// What happens when an agent reaches its goal.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
-#[serde(rename_all = "snake_case")]
-pub enum OnTarget {
-    /// The agent leaves the map and never blocks anyone again (the paper's setting).
-    #[default]
-    Finish,
-    /// The agent stays and may move on; success means all agents on their goals at once.
-    Nothing,
-    /// Lifelong: a new goal is drawn in the same connected component.
-    Restart,
-}
-
-/// Simulator settings.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct SimConfig {
-    pub obs_radius: u32,
-    pub on_target: OnTarget,
-    pub collision: CollisionSystem,
-    pub max_steps: u32,
-    /// Seeds the goals drawn in `restart` mode.
-    pub seed: u64,
-}
-
-impl Default for SimConfig {
-    fn default() -> Self {
-        SimConfig {
-            obs_radius: 4,
-            on_target: OnTarget::Finish,
-            collision: CollisionSystem::Priority,
-            max_steps: 320,
-            seed: 0,
-        }
-    }
-}
-
-/// The paper's step limit for a map side: 20 -> 256, 40 -> 320, 80 -> 480; other sizes take
-/// the limit of the next listed size, and 6 steps per cell of side beyond 80.
-pub fn default_max_steps(side: u32) -> u32 {
-    match side {
-        0..=20 => 256,
-        21..=40 => 320,
-        41..=80 => 480,
-        s => s.saturating_mul(6),
-    }
-}
-
-/// A scripted change of the true map, applied just before step `step` is planned.
-///
-/// Blocking a cell that an agent stands on is deferred until the cell is free, so that an
-/// obstacle never appears under a robot.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct DynamicEvent {
-    pub step: u32,
-    pub cell: Cell,
-    pub blocked: bool,
-}
-
-/// Per-episode results. Field names match the JSON that `chs bench` writes.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct EpisodeMetrics {
-    pub agents: usize,
-    /// 1 when every agent reached its goal (all at once for `nothing`).
-    pub csr: f64,
-    /// Fraction of agents that reached their goal.
-    pub isr: f64,
-    /// Steps until every agent arrived, or the step limit when not all did (the paper's EL).
-    pub el: u32,
-    /// Mean per-agent arrival step, non-arrived agents counted at the episode's end
-    /// (POGEMA's `ep_length` in `finish` mode).
-    pub mean_arrival: f64,
-    /// Latest arrival step among the agents that arrived.
-    pub makespan: u32,
-    /// Sum of arrival steps (non-arrived agents counted at the episode's end).
-    pub sum_of_costs: u64,
-    /// Vertex conflicts in the joint actions asked for (pairs of agents), before resolution.
-    pub vertex_conflicts: u64,
-    /// Swap conflicts in the joint actions asked for (pairs of agents), before resolution.
-    pub swap_conflicts: u64,
-    /// `vertex_conflicts + swap_conflicts`.
-    pub conflicts: u64,
-    /// Moves refused by the collision system.
-    pub blocked_moves: u64,
-    /// Moves into an obstacle or off the map (turned into waits).
-    pub obstacle_bumps: u64,
-    /// The longest true shortest start-goal distance, agents ignored.
-    pub lower_bound: u32,
-    /// Goals reached (more than `agents` in `restart` mode).
-    pub goals_reached: u64,
-    /// `goals_reached / el` (the lifelong metric).
-    pub throughput: f64,
-}
 
 /// What one step did.
 #[derive(Clone, Debug, Default)]
@@ -632,45 +542,6 @@ impl Env {
         }
     }
 
-    /// The episode's metrics so far (final once [`Env::is_done`]).
-    pub fn metrics(&self) -> EpisodeMetrics {
-        let mut m = self.m.clone();
-        let n = self.pos.len();
-        let arrived = self.arrival.iter().filter(|a| a.is_some()).count();
-        m.isr = if n == 0 {
-            1.0
-        } else {
-            arrived as f64 / n as f64
-        };
-        m.csr = if self.all_arrived() { 1.0 } else { 0.0 };
-        m.el = if self.all_arrived() {
-            self.arrival.iter().flatten().copied().max().unwrap_or(0)
-        } else {
-            self.step
-        };
-        if self.cfg.on_target == OnTarget::Restart {
-            m.csr = 0.0;
-            m.el = self.step;
-        }
-        m.makespan = self.arrival.iter().flatten().copied().max().unwrap_or(0);
-        m.sum_of_costs = self
-            .arrival
-            .iter()
-            .map(|a| a.unwrap_or(self.step) as u64)
-            .sum();
-        m.mean_arrival = if n == 0 {
-            0.0
-        } else {
-            m.sum_of_costs as f64 / n as f64
-        };
-        m.throughput = if self.step == 0 {
-            0.0
-        } else {
-            m.goals_reached as f64 / self.step as f64
-        };
-        m
-    }
-
     /// True shortest distance from each agent's position to its goal (diagnostics, PIBT).
     pub fn true_distance(&self, i: usize) -> u32 {
         let d = self.grid.bfs_distances(self.goals[i]);
@@ -694,142 +565,4 @@ pub fn no_shared_cells(env: &Env) -> bool {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::maps::parse_ascii;
-
-    fn inst(map: &str, starts: &[(u32, u32)], goals: &[(u32, u32)]) -> Instance {
-        Instance {
-            grid: parse_ascii(map).unwrap(),
-            starts: starts.iter().map(|&(r, c)| Cell::new(r, c)).collect(),
-            goals: goals.iter().map(|&(r, c)| Cell::new(r, c)).collect(),
-        }
-    }
-
-    fn cfg(on_target: OnTarget, collision: CollisionSystem) -> SimConfig {
-        SimConfig {
-            obs_radius: 1,
-            on_target,
-            collision,
-            max_steps: 10,
-            seed: 1,
-        }
-    }
-
-    #[test]
-    fn finish_removes_arrived_agents() {
-        let i = inst(".....\n", &[(0, 0), (0, 2)], &[(0, 1), (0, 4)]);
-        let mut env = Env::new(&i, cfg(OnTarget::Finish, CollisionSystem::Priority)).unwrap();
-        env.step(&[Action::Right, Action::Right]);
-        assert!(!env.is_active(0), "agent 0 arrived and left");
-        // Agent 1 now at 3; agent 0's goal cell is free for anyone.
-        let out = env.step(&[Action::Wait, Action::Right]);
-        assert_eq!(out.arrived, vec![1]);
-        assert!(env.is_done());
-        let m = env.metrics();
-        assert_eq!(
-            (m.csr, m.isr, m.el, m.makespan, m.sum_of_costs),
-            (1.0, 1.0, 2, 2, 3)
-        );
-        assert_eq!(m.mean_arrival, 1.5);
-        assert_eq!(m.lower_bound, 2);
-    }
-
-    #[test]
-    fn nothing_keeps_agents_and_needs_all_on_goal() {
-        let i = inst("....\n", &[(0, 0), (0, 3)], &[(0, 1), (0, 2)]);
-        let mut env = Env::new(&i, cfg(OnTarget::Nothing, CollisionSystem::Priority)).unwrap();
-        env.step(&[Action::Right, Action::Wait]);
-        assert!(env.is_active(0));
-        assert!(!env.is_done());
-        env.step(&[Action::Right, Action::Left]);
-        // Agent 0 moved off its goal into 2 first (lower index); agent 1 is blocked.
-        assert_eq!(env.position(0), Cell::new(0, 2));
-        assert_eq!(env.metrics().blocked_moves, 1);
-        assert_eq!(env.metrics().isr, 0.0);
-        env.step(&[Action::Left, Action::Wait]);
-        env.step(&[Action::Wait, Action::Left]);
-        assert!(env.is_done());
-        assert_eq!(env.metrics().csr, 1.0);
-    }
-
-    #[test]
-    fn restart_draws_new_goals_in_the_component() {
-        let i = inst("...@.\n", &[(0, 0)], &[(0, 1)]);
-        let mut env = Env::new(&i, cfg(OnTarget::Restart, CollisionSystem::Priority)).unwrap();
-        let out = env.step(&[Action::Right]);
-        assert_eq!(out.new_goals, vec![0]);
-        let g = env.goal(0);
-        assert!(g == Cell::new(0, 0) || g == Cell::new(0, 2), "{g}");
-        assert!(env.is_active(0));
-        assert_eq!(env.metrics().goals_reached, 1);
-    }
-
-    #[test]
-    fn conflicts_are_counted_before_resolution() {
-        // 0 and 1 swap; 2 and 3 both want cell (1,2).
-        let i = inst(
-            "....\n....\n",
-            &[(0, 0), (0, 1), (1, 1), (1, 3)],
-            &[(0, 3), (1, 0), (0, 2), (0, 0)],
-        );
-        let mut env = Env::new(&i, cfg(OnTarget::Finish, CollisionSystem::Soft)).unwrap();
-        env.step(&[Action::Right, Action::Left, Action::Right, Action::Left]);
-        let m = env.metrics();
-        assert_eq!(m.swap_conflicts, 1);
-        assert_eq!(m.vertex_conflicts, 1);
-        assert_eq!(m.blocked_moves, 4);
-        assert!(no_shared_cells(&env));
-    }
-
-    #[test]
-    fn obstacle_bumps_become_waits() {
-        let i = inst(".@\n..\n", &[(0, 0)], &[(1, 1)]);
-        let mut env = Env::new(&i, cfg(OnTarget::Finish, CollisionSystem::Priority)).unwrap();
-        env.step(&[Action::Right]);
-        env.step(&[Action::Up]);
-        assert_eq!(env.position(0), Cell::new(0, 0));
-        assert_eq!(env.metrics().obstacle_bumps, 2);
-    }
-
-    #[test]
-    fn observation_windows_at_the_border() {
-        let i = inst("..@\n...\n", &[(0, 0), (1, 1)], &[(1, 2), (0, 0)]);
-        let env = Env::new(&i, cfg(OnTarget::Finish, CollisionSystem::Priority)).unwrap();
-        let mut o = FleetObs::default();
-        env.observe(&mut o);
-        assert_eq!(o.side(), 3);
-        // Agent 0 at the top-left corner: the top row and left column are outside.
-        assert_eq!(o.obstacle_window(0), &[1, 1, 1, 1, 0, 0, 1, 0, 0]);
-        assert_eq!(o.agent_window(0), &[0, 0, 0, 0, 1, 0, 0, 0, 1]);
-        assert_eq!(o.obstacle_window(1), &[0, 0, 1, 0, 0, 0, 1, 1, 1]);
-        assert_eq!(o.goal_in_window(0), (2, 2));
-        assert!(o.sees_agent_at(0, Cell::new(1, 1)));
-    }
-
-    #[test]
-    fn dynamic_obstacles_wait_for_the_cell_to_clear() {
-        let i = inst("...\n", &[(0, 0)], &[(0, 2)]);
-        let mut env = Env::new(&i, cfg(OnTarget::Finish, CollisionSystem::Priority)).unwrap();
-        env.schedule(vec![
-            DynamicEvent {
-                step: 1,
-                cell: Cell::new(0, 1),
-                blocked: true,
-            },
-            DynamicEvent {
-                step: 1,
-                cell: Cell::new(0, 0),
-                blocked: true,
-            },
-        ])
-        .unwrap();
-        // The agent moves to (0,1): that block is deferred, (0,0) is blocked behind it.
-        let out = env.step(&[Action::Right]);
-        assert_eq!(out.map_changes, vec![(Cell::new(0, 0), true)]);
-        let out = env.step(&[Action::Right]);
-        assert_eq!(out.map_changes, vec![(Cell::new(0, 1), true)]);
-        assert!(env.grid().blocked_at(Cell::new(0, 1)));
-        assert!(env.is_done());
-    }
-}
+mod tests;
