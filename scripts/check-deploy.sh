@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
-# Checks the deployment files without a Docker engine:
+# Checks the deployment files without a Docker engine (scripts/compose-test.sh runs them
+# on one):
 # 1. docker/docker-compose.yml through a real Compose parser (docker-compose 1.29's
-#    `config`, from PyPI into .tools/venv), and the service's port, volume, restart policy
-#    and healthcheck in what it resolved;
+#    `config`, from PyPI into .tools/venv), and the service's port, volume, restart policy,
+#    healthcheck and required token in what it resolved;
 # 2. docker/Dockerfile's build stage runs the same set-up and build commands as the
-#    README's run command (scripts/run.sh), and those commands produce every file the
-#    runtime stage copies.
+#    README's run command (scripts/run.sh), those commands produce every file the runtime
+#    stage copies, and the `prebuilt` target copies the same files from the checkout.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=.tools/venv
@@ -18,7 +19,11 @@ if [ ! -x "$VENV/bin/docker-compose" ]; then
       docker dockerpty distro websocket-client requests \
     || die "cannot install docker-compose from PyPI (network?)"
 fi
-resolved=$("$VENV/bin/docker-compose" -f docker/docker-compose.yml config) \
+# Without a token compose must refuse to start.
+if CHS_TOKENS= "$VENV/bin/docker-compose" -f docker/docker-compose.yml config >/dev/null 2>&1; then
+  die "docker/docker-compose.yml starts without CHS_TOKENS"
+fi
+resolved=$(CHS_TOKENS=check-deploy "$VENV/bin/docker-compose" -f docker/docker-compose.yml config) \
   || die "docker/docker-compose.yml is not a valid Compose file"
 "$VENV/bin/python" - "$resolved" <<'PY' || die "the compose file lacks something the service needs"
 import sys, yaml
@@ -30,7 +35,9 @@ assert any(v.startswith("chs-data:/var/lib/chs") for v in svc["volumes"]), svc["
 assert "chs-data" in doc["volumes"]
 assert svc["restart"] == "unless-stopped"
 assert svc["healthcheck"]["test"] == ["CMD", "chs", "healthcheck"]
-print("check-deploy: compose file valid (service chs, port 8080, volume chs-data, healthcheck)")
+assert svc["environment"]["CHS_TOKENS"] == "check-deploy", "the token is not taken from CHS_TOKENS"
+assert svc["build"].get("target") == "runtime", svc["build"]
+print("check-deploy: compose file valid (service chs, port 8080, volume chs-data, healthcheck, token required)")
 PY
 # The build stage's commands, in order, must be the README's.
 build_cmds=$(awk '/^FROM .* AS build/{b=1;next} /^FROM /{b=0} b' docker/Dockerfile \
@@ -48,5 +55,26 @@ cargo build --release --locked --bin chs --quiet
 for src in $(grep -o 'COPY --from=build /src/[^ ]*' docker/Dockerfile | sed 's|COPY --from=build /src/||'); do
   [ -e "$src" ] || die "the runtime stage copies $src, which the build commands did not produce"
 done
+# The prebuilt target copies the same files to the same places, from the checkout.
+stage_copies() {
+  awk -v s="$1" '$0 ~ "^FROM .* AS "s"$"{b=1;next} /^FROM /{b=0} b && /^COPY /{print $(NF-1), $NF}' docker/Dockerfile
+}
+runtime=$(stage_copies runtime | sed 's|^--from=build /src/||;s|^/src/||')
+prebuilt=$(stage_copies prebuilt | sed 's|^\${CHS_BINARY}|target/release/chs|')
+[ -n "$runtime" ] && [ "$(echo "$runtime" | awk '{print $2}')" = "$(echo "$prebuilt" | awk '{print $2}')" ] \
+  || die "the prebuilt and runtime targets install different files: $prebuilt vs $runtime"
+for src in $(echo "$prebuilt" | awk '{print $1}'); do
+  [ -e "$src" ] || die "the prebuilt target copies $src, which the build commands did not produce"
+done
+# ... and .dockerignore (read by docker-py's own matcher) keeps them in the build context.
+"$VENV/bin/python" - $(echo "$prebuilt" | awk '{print $1}') <<'PY' || die ".dockerignore leaves out what the prebuilt target copies"
+import sys
+from docker.utils.build import exclude_paths
+patterns = [l.strip() for l in open(".dockerignore") if l.strip() and not l.startswith("#")]
+included = exclude_paths(".", patterns)
+missing = [src for src in sys.argv[1:] if src not in included]
+assert not missing, missing
+assert not any(p.startswith((".git/", "target/debug/")) for p in included), "the context holds .git or target/debug"
+PY
 ./target/release/chs healthcheck --help >/dev/null || die "the binary has no healthcheck command"
 echo "check-deploy: the Dockerfile's build commands are the README's and produce what it copies"
