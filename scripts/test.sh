@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The whole test suite, as the README and CI run it: set-up, then every Rust test
 # (unit, property, integration with the real server, doc tests), the benchmarks built but
-# not run, schemathesis against the live server, and the deployment checks.
+# not run, schemathesis against the live server, the deployment checks, and the compose
+# deployment on the real Docker Engine (skipped, saying so, when none answers).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -12,5 +13,8 @@ cargo bench --no-run --quiet
 bash scripts/schemathesis.sh
 # The compose file through a real parser; the Dockerfile's build commands are the README's.
 bash scripts/check-deploy.sh
+# The compose deployment for real: build, up, health, 50 steps streamed, restart, kill,
+# 401 without the token, down -v.
+bash scripts/compose-test.sh
 # The viewer in a real headless Chromium: live, the step counter advances, agents move.
 bash scripts/viewer-test.sh
