@@ -100,7 +100,7 @@ trap cleanup EXIT
 trap 'exit 130' INT TERM
 
 container() { "${COMPOSE[@]}" -p "$PROJECT" -f docker/docker-compose.yml ps -q chs 2>/dev/null; }
-# Waits until the service's container $1 (default: the current one) is healthy.
+# Waits until the service's container (whichever runs now) is healthy.
 healthy() {
   local cid s until=$(( $(date +%s) + 90 ))
   while [ "$(date +%s)" -lt "$until" ] && [ "$(date +%s)" -lt "$DEADLINE" ]; do
