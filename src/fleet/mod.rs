@@ -26,7 +26,7 @@ pub use pibt::PibtPolicy;
 
 use crate::grid::{Action, Cell, Dims, Grid};
 use crate::knowledge::{Delta, FleetKnowledge, KnowledgeMode, ShareConfig, Traffic};
-use crate::planners::Pibt;
+use crate::planners::{FollowRule, Pibt};
 use crate::sim::{CollisionSystem, FleetObs, OnTarget};
 use serde::{Deserialize, Serialize};
 
@@ -84,6 +84,18 @@ pub(crate) fn report_if_full(
             })
             .collect();
         knowledge.report(step, &deltas);
+    }
+}
+
+/// The moves into occupied cells a full-information planner proposes under an executor:
+/// none under `block_both`, which refuses them all; otherwise any (under `priority` only
+/// those behind a lower index are carried out, and PIBT retries the refused ones first at
+/// the next step, which measured better than not proposing them; under `simultaneous`
+/// each waits for its occupant to leave).
+pub(crate) fn follow_rule(c: CollisionSystem) -> FollowRule {
+    match c {
+        CollisionSystem::BlockBoth => FollowRule::Never,
+        _ => FollowRule::Any,
     }
 }
 

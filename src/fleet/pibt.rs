@@ -1,9 +1,9 @@
 //! `pibt`: full-information PIBT on the true map, collision-free by construction: the
 //! quality reference and the expert the learned policy imitates.
 
-use super::{apply_to_truth, moves_to, FleetPolicy, PolicySetup, PolicyStats};
+use super::{apply_to_truth, follow_rule, moves_to, FleetPolicy, PolicySetup, PolicyStats};
 use crate::grid::{Action, Cell, Grid};
-use crate::planners::Pibt;
+use crate::planners::{FollowRule, Pibt};
 use crate::sim::{CollisionSystem, FleetObs, OnTarget};
 
 /// `pibt`: full-information PIBT on the true map.
@@ -12,6 +12,8 @@ pub struct PibtPolicy {
     /// Whether the executor carries out rotations (only `soft` does); PIBT plans none
     /// where it does not.
     rotations: bool,
+    /// Which occupied cells PIBT may plan into (see [`follow_rule`]).
+    rule: FollowRule,
     /// Arrived agents leave the map (`on_target = finish`).
     vanish: bool,
     pibt: Option<Pibt>,
@@ -28,6 +30,7 @@ impl PibtPolicy {
         Ok(PibtPolicy {
             grid,
             rotations: setup.collision == CollisionSystem::Soft,
+            rule: follow_rule(setup.collision),
             vanish: setup.on_target == OnTarget::Finish,
             pibt: None,
             seed: setup.seed,
@@ -42,6 +45,7 @@ impl PibtPolicy {
         let pibt = self.pibt.get_or_insert_with(|| {
             Pibt::new(&self.grid, &goals, self.seed)
                 .with_rotations(self.rotations)
+                .with_rule(self.rule)
                 .with_vanishing(self.vanish)
         });
         for (i, &g) in goals.iter().enumerate() {

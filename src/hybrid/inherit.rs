@@ -62,6 +62,9 @@ pub struct Inheritance {
     /// `priority`): then an agent can follow only a lower-index agent out of its cell,
     /// and entering a higher-index agent's cell would be refused.
     pub follow_lower_only: bool,
+    /// Whether the executor refuses every move into a cell occupied at the start of the
+    /// step (`block_both`): then no agent is planned into one.
+    pub never_follow: bool,
     /// Arrived agents leave the map (`on_target = finish`): the agent nearer its goal
     /// decides first, since it is soon out of everyone's way.
     pub vanish: bool,
@@ -83,7 +86,7 @@ pub struct Inheritance {
 
 impl Inheritance {
     /// A resolver for an executor that does (`soft`) or does not (`priority`,
-    /// `block_both`: agents move one at a time) carry out rotations.
+    /// `block_both`, `simultaneous`) carry out rotations.
     pub fn new(rotations: bool) -> Self {
         Inheritance {
             rotations,
@@ -276,6 +279,9 @@ impl Inheritance {
             if self.follow_lower_only && j != NONE && j as usize > i {
                 continue;
             }
+            if self.never_follow && j != NONE && j as usize != i {
+                continue; // the executor refuses every move into an occupied cell
+            }
             if !self.rotations
                 && j != NONE
                 && j as usize != i
@@ -298,6 +304,7 @@ impl Inheritance {
                     && c != here
                     && self.next[j] == NONE
                     && self.occ_next[here as usize] == NONE
+                    && !self.never_follow
                 {
                     self.occ_next[here as usize] = j as u32;
                     self.next[j] = here;

@@ -378,7 +378,11 @@ impl Pibt {
                 continue;
             }
             if let Some(j) = swap_with {
-                if k == 0 && self.next[j] == NONE && self.occ_next[here as usize] == NONE {
+                if k == 0
+                    && self.next[j] == NONE
+                    && self.occ_next[here as usize] == NONE
+                    && self.rule.allows(j, i)
+                {
                     self.occ_next[here as usize] = j as u32;
                     self.next[j] = here;
                 }

@@ -1,7 +1,9 @@
-//! POGEMA's three collision systems, applied to the moves the agents asked for.
+//! How a joint move is carried out: POGEMA's three collision systems, and the
+//! simultaneous execution of real robots, applied to the moves the agents asked for.
 //!
 //! Input: current cells and intended cells of the active agents (moves into obstacles or
-//! off the map are already turned into waits). Output: the cells they end up in.
+//! off the map, and the moves of agents that failed to move this step, are already turned
+//! into waits). Output: the cells they end up in.
 
 use serde::{Deserialize, Serialize};
 
@@ -21,6 +23,14 @@ pub enum CollisionSystem {
     /// Following and rotations are allowed; vertex and swap conflicts revert the movers to
     /// waits, repeated until no conflict is left.
     Soft,
+    /// Real robots: all move at once, and any of them may fail to move in a step. A move
+    /// into a cell occupied at the start of the step carries an action dependency on its
+    /// occupant (Hönig et al. 2019): it is carried out only when the occupant leaves, so a
+    /// robot that fails to move holds up the train behind it instead of being driven into.
+    /// Swaps and rotations never execute (their dependencies form a cycle). Two robots
+    /// moving into one cell collide: they are counted (a planner for this system must never
+    /// propose it) and both stay.
+    Simultaneous,
 }
 
 const NONE: u32 = u32::MAX;
@@ -31,6 +41,10 @@ pub struct Resolver {
     occ: Vec<u32>,
     claims: Vec<u32>,
     touched: Vec<u32>,
+    /// `simultaneous`: per agent, 0 undecided, 1 on the current dependency walk, 2 moves,
+    /// 3 stays; 4 marks a mover pulled back from a collision.
+    state: Vec<u8>,
+    walk: Vec<u32>,
 }
 
 impl Resolver {
@@ -39,11 +53,15 @@ impl Resolver {
             occ: vec![NONE; cells],
             claims: vec![0; cells],
             touched: Vec::new(),
+            state: Vec::new(),
+            walk: Vec::new(),
         }
     }
 
     /// Resolves the joint move. `pos[i]` and `want[i]` are flat cell indices for the agents
-    /// listed in `agents` (the active ones); `out[i]` receives the resulting cell.
+    /// listed in `agents` (the active ones); `out[i]` receives the resulting cell. Returns
+    /// the collisions (pairs of agents that moved into one cell): always 0 but under
+    /// `simultaneous`, where the others' rules stop the movers first.
     pub fn resolve(
         &mut self,
         system: CollisionSystem,
@@ -51,7 +69,7 @@ impl Resolver {
         pos: &[u32],
         want: &[u32],
         out: &mut [u32],
-    ) {
+    ) -> u64 {
         for &a in agents {
             out[a as usize] = pos[a as usize];
         }
@@ -59,6 +77,97 @@ impl Resolver {
             CollisionSystem::Priority => self.priority(agents, pos, want, out),
             CollisionSystem::BlockBoth => self.block_both(agents, pos, want, out),
             CollisionSystem::Soft => self.soft(agents, pos, want, out),
+            CollisionSystem::Simultaneous => return self.simultaneous(agents, pos, want, out),
+        }
+        0
+    }
+
+    fn simultaneous(&mut self, agents: &[u32], pos: &[u32], want: &[u32], out: &mut [u32]) -> u64 {
+        let n = agents.iter().map(|&a| a as usize + 1).max().unwrap_or(0);
+        if self.state.len() < n {
+            self.state.resize(n, 0);
+        }
+        for &a in agents {
+            self.occ[pos[a as usize] as usize] = a;
+            self.state[a as usize] = 0;
+        }
+        let mut collisions = 0;
+        loop {
+            for &a in agents {
+                self.decide(a, pos, want);
+            }
+            // Movers that would meet in one cell collide, and stay.
+            for &a in agents {
+                if self.state[a as usize] == 2 {
+                    let t = want[a as usize] as usize;
+                    if self.claims[t] == 0 {
+                        self.touched.push(t as u32);
+                    }
+                    self.claims[t] += 1;
+                }
+            }
+            let mut pulled = false;
+            for &a in agents {
+                let t = want[a as usize] as usize;
+                if self.state[a as usize] == 2 && self.claims[t] > 1 {
+                    self.state[a as usize] = 4;
+                    pulled = true;
+                }
+            }
+            for &t in &self.touched {
+                let k = self.claims[t as usize] as u64;
+                collisions += k * k.saturating_sub(1) / 2;
+                self.claims[t as usize] = 0;
+            }
+            self.touched.clear();
+            if !pulled {
+                break;
+            }
+            // Whoever queued behind a pulled-back mover now stays too: decide again.
+            for &a in agents {
+                if self.state[a as usize] != 4 {
+                    self.state[a as usize] = 0;
+                }
+            }
+        }
+        for &a in agents {
+            let a = a as usize;
+            if self.state[a] == 2 {
+                out[a] = want[a];
+            }
+            self.occ[pos[a] as usize] = NONE;
+        }
+        collisions
+    }
+
+    /// Whether agent `a` moves under `simultaneous`: it wants another cell, was not pulled
+    /// back, and that cell is free at the start of the step or its occupant moves. Walks
+    /// the chain of dependencies once (no recursion: a train can be as long as the fleet);
+    /// a chain that comes back on itself (a swap or a rotation) stays.
+    fn decide(&mut self, a: u32, pos: &[u32], want: &[u32]) {
+        self.walk.clear();
+        let mut k = a as usize;
+        let moves = loop {
+            match self.state[k] {
+                2 => break true,
+                3 | 4 => break false,
+                1 => break false,
+                _ => {}
+            }
+            if want[k] == pos[k] {
+                self.state[k] = 3;
+                break false;
+            }
+            self.state[k] = 1;
+            self.walk.push(k as u32);
+            let o = self.occ[want[k] as usize];
+            if o == NONE {
+                break true;
+            }
+            k = o as usize;
+        };
+        for &w in &self.walk {
+            self.state[w as usize] = if moves { 2 } else { 3 };
         }
     }
 
@@ -224,6 +333,43 @@ mod tests {
             vec![0, 1, 6, 5],
             "priority: every target occupied when its turn comes"
         );
+    }
+
+    fn collisions(pos: &[u32], want: &[u32]) -> (Vec<u32>, u64) {
+        let agents: Vec<u32> = (0..pos.len() as u32).collect();
+        let mut out = vec![0; pos.len()];
+        let c = Resolver::new(10).resolve(Simultaneous, &agents, pos, want, &mut out);
+        (out, c)
+    }
+
+    #[test]
+    fn simultaneous_trains_move_behind_their_leader_in_any_index_order() {
+        // 0 at 1 follows 1 at 2 follows 2 at 3 into the free cell 4.
+        assert_eq!(collisions(&[1, 2, 3], &[2, 3, 4]), (vec![2, 3, 4], 0));
+        assert_eq!(collisions(&[3, 2, 1], &[4, 3, 2]), (vec![4, 3, 2], 0));
+    }
+
+    #[test]
+    fn simultaneous_a_robot_that_stays_holds_up_its_train() {
+        // The leader (agent 2) waits: nobody behind it moves, and nobody collides.
+        assert_eq!(collisions(&[1, 2, 3], &[2, 3, 3]), (vec![1, 2, 3], 0));
+    }
+
+    #[test]
+    fn simultaneous_swaps_and_rotations_never_execute() {
+        assert_eq!(collisions(&[1, 2], &[2, 1]), (vec![1, 2], 0));
+        assert_eq!(
+            collisions(&[0, 1, 6, 5], &[1, 6, 5, 0]),
+            (vec![0, 1, 6, 5], 0)
+        );
+    }
+
+    #[test]
+    fn simultaneous_counts_movers_that_meet_and_holds_them_and_their_trains() {
+        // 0 and 1 both move into the free cell 2; 2 at 0 follows 0.
+        let (out, c) = collisions(&[1, 3, 0], &[2, 2, 1]);
+        assert_eq!(c, 1);
+        assert_eq!(out, vec![1, 3, 0]);
     }
 
     #[test]

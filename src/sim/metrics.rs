@@ -29,6 +29,15 @@ pub struct EpisodeMetrics {
     pub conflicts: u64,
     /// Moves refused by the collision system.
     pub blocked_moves: u64,
+    /// Pairs of agents that moved into one cell: only under `simultaneous` execution,
+    /// where the joint action meets the robots' failures to move (the other systems stop
+    /// the movers first).
+    #[serde(default)]
+    pub collisions: u64,
+    /// Moves that were not carried out because the agent failed to move (a delay or a
+    /// freeze, see [`crate::sim::Delays`]).
+    #[serde(default)]
+    pub failed_moves: u64,
     /// Moves into an obstacle or off the map (turned into waits).
     pub obstacle_bumps: u64,
     /// The longest true shortest start-goal distance, agents ignored.

@@ -7,11 +7,13 @@
 
 mod collision;
 mod config;
+mod delays;
 mod metrics;
 mod obs;
 
 pub use collision::{CollisionSystem, Resolver};
 pub use config::{default_max_steps, DynamicEvent, OnTarget, SimConfig};
+pub use delays::{Delays, FREEZE_STEPS};
 pub use metrics::EpisodeMetrics;
 pub use obs::{agent_windows, goal_in_window, obstacle_windows, window_offset, FleetObs};
 
@@ -390,6 +392,13 @@ impl Env {
     // Agent indices address several parallel arrays here; iterators would obscure that.
     #[allow(clippy::needless_range_loop)]
     pub fn step(&mut self, actions: &[Action]) -> StepOutcome {
+        self.step_failing(actions, &[])
+    }
+
+    /// [`Env::step`] where the agents marked in `failed` (a robot's late start, a blocked
+    /// sensor, an e-stop; shorter than the fleet means the rest did not fail) do not move
+    /// whatever they were asked. The conflicts are counted on the actions asked for.
+    pub fn step_failing(&mut self, actions: &[Action], failed: &[bool]) -> StepOutcome {
         assert_eq!(actions.len(), self.pos.len(), "one action per agent");
         let mut outcome = StepOutcome::default();
         if self.is_done() {
@@ -413,7 +422,14 @@ impl Env {
             self.want[i] = t;
         }
         self.count_conflicts();
-        self.resolver.resolve(
+        for &a in &self.active_ids {
+            let a = a as usize;
+            if failed.get(a).copied().unwrap_or(false) && self.want[a] != self.pos[a] {
+                self.m.failed_moves += 1;
+                self.want[a] = self.pos[a];
+            }
+        }
+        self.m.collisions += self.resolver.resolve(
             self.cfg.collision,
             &self.active_ids,
             &self.pos,
