@@ -10,12 +10,13 @@
 //! stored. The log order is the order of application, because both happen under the
 //! session's lock.
 
-use super::store::{Entry, Record, Store, SNAPSHOT_EVERY};
+use super::store::{Entry, Record, Store, StoreError, SNAPSHOT_EVERY};
 use super::{Session, SessionError};
 use crate::learned::PolicyNet;
 use chs_api as api;
 use chs_api::limits::Limits;
 use std::collections::HashMap;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, RwLock, Weak};
 use std::time::Duration;
@@ -214,6 +215,37 @@ pub struct Recovery {
     pub broken: Vec<(String, String)>,
 }
 
+/// Why [`Registry::open`] could not give a registry to serve from.
+#[derive(Debug, thiserror::Error)]
+pub enum OpenError {
+    /// The store cannot be opened or read.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// Stored sessions cannot be recovered, and broken ones are not to be skipped.
+    #[error(
+        "{} stored session(s) in {} cannot be recovered:\n{}\nfix or move the data \
+         directory, or start with --skip-broken to serve the others (the broken ones \
+         stay in the store)",
+        .broken.len(),
+        .dir.display(),
+        broken_list(.broken)
+    )]
+    Broken {
+        dir: PathBuf,
+        /// `(session id, why)`, as [`Recovery::broken`].
+        broken: Vec<(String, String)>,
+    },
+}
+
+/// One line per broken session, for [`OpenError::Broken`].
+fn broken_list(broken: &[(String, String)]) -> String {
+    let lines: Vec<String> = broken
+        .iter()
+        .map(|(id, why)| format!("  session {id}: {why}"))
+        .collect();
+    lines.join("\n")
+}
+
 /// The server's sessions.
 pub struct Registry {
     sessions: RwLock<HashMap<Uuid, Arc<Handle>>>,
@@ -246,6 +278,43 @@ impl Registry {
     /// Durable sessions in `store`; call [`Registry::recover`] before serving.
     pub fn with_store(model: Arc<dyn PolicyNet>, limits: Limits, store: Store) -> Arc<Registry> {
         Registry::build(model, limits, Some(Arc::new(store)))
+    }
+
+    /// The registry a server starts with: in memory only when `data_dir` is `None`, else
+    /// durable in `data_dir/chs.redb` with every stored session recovered (logged, with
+    /// the time it took). Stored sessions that cannot be recovered are logged one by one;
+    /// they stop the start ([`OpenError::Broken`]) unless `skip_broken`, and stay in the
+    /// store either way. Call it inside a tokio runtime, so that recovered simulated
+    /// sessions restart their clocks.
+    pub fn open(
+        model: Arc<dyn PolicyNet>,
+        limits: Limits,
+        data_dir: Option<&Path>,
+        skip_broken: bool,
+    ) -> std::result::Result<(Arc<Registry>, Recovery), OpenError> {
+        let Some(dir) = data_dir else {
+            return Ok((Registry::new(model, limits), Recovery::default()));
+        };
+        let registry = Registry::with_store(model, limits, Store::open(dir)?);
+        let t = std::time::Instant::now();
+        let report = registry.recover().map_err(StoreError)?;
+        for (id, why) in &report.broken {
+            tracing::error!(session = %id, reason = %why, "stored session cannot be recovered");
+        }
+        if !report.broken.is_empty() && !skip_broken {
+            return Err(OpenError::Broken {
+                dir: dir.to_path_buf(),
+                broken: report.broken,
+            });
+        }
+        tracing::info!(
+            sessions = report.sessions,
+            replayed = report.replayed,
+            ms = t.elapsed().as_millis() as u64,
+            dir = %dir.display(),
+            "sessions recovered"
+        );
+        Ok((registry, report))
     }
 
     fn build(model: Arc<dyn PolicyNet>, limits: Limits, store: Option<Arc<Store>>) -> Arc<Self> {

@@ -1,0 +1,287 @@
+//! `chs bench`: the flags of the paper's experimental grid (the hybrid's switches among
+//! them), turned into a [`BenchSpec`] that the engine's `chs::bench` runs; this file prints
+//! the table and writes the JSON and the charts.
+
+use super::{load_model, read, threads, write_json};
+use chs::bench::{self, BenchSpec, MapSource};
+use chs::catalog::PolicyKind;
+use chs::hybrid::{CrowdPolicy, HiddenUpkeep, HybridConfig};
+use chs::knowledge::{KnowledgeMode, ShareConfig};
+use chs::learned::brain::Sampling;
+use chs::learned::encode::ObstacleSource;
+use chs::sim::{CollisionSystem, OnTarget};
+use clap::Args;
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
+#[derive(Args)]
+pub struct BenchArgs {
+    /// Map sides of random maps (comma-separated).
+    #[arg(long, value_delimiter = ',', default_value = "40")]
+    size: Vec<u32>,
+    /// Obstacle densities of random maps, each in [0, 1).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "0.3",
+        allow_negative_numbers = true
+    )]
+    density: Vec<f64>,
+    /// Agent counts (instances are nested: the first k agents of the largest).
+    #[arg(long, value_delimiter = ',', default_value = "8,16,32,64,128")]
+    agents: Vec<usize>,
+    /// Instances per cell (seeds first-seed .. first-seed + N).
+    #[arg(long, default_value_t = 100)]
+    seeds: u64,
+    #[arg(long, default_value_t = 0)]
+    first_seed: u64,
+    /// Step limit (default by size: 20 -> 256, 40 -> 320, 80 -> 480).
+    #[arg(long)]
+    max_steps: Option<u32>,
+    /// Policies (comma-separated).
+    #[arg(long, value_delimiter = ',', default_value = "dstar")]
+    policy: Vec<PolicyKind>,
+    /// Where planning knowledge comes from.
+    #[arg(long, value_enum, default_value_t = KnowledgeMode::Shared)]
+    knowledge: KnowledgeMode,
+    /// Share deltas every N steps.
+    #[arg(long, default_value_t = 1)]
+    share_period: u32,
+    /// Agents hear only teammates within this Chebyshev distance (default: everyone).
+    #[arg(long)]
+    comm_range: Option<u32>,
+    #[arg(long, value_enum, default_value_t = CollisionSystem::Priority)]
+    collision: CollisionSystem,
+    #[arg(long, default_value_t = 4)]
+    obs_radius: u32,
+    #[arg(long, value_enum, default_value_t = OnTarget::Finish)]
+    on_target: OnTarget,
+    /// Dynamic obstacles: cells toggled per step at random (not starts or goals).
+    #[arg(long, default_value_t = 0)]
+    dynamic: u32,
+    /// A MovingAI .map file (or ASCII map) instead of random maps.
+    #[arg(long)]
+    map: Option<PathBuf>,
+    /// A MovingAI .scen file for --map: agents in file order.
+    #[arg(long, requires = "map")]
+    scen: Option<PathBuf>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Write every episode and every summary row as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Put the paper's CHS, SCRIMP and DHC numbers beside each 40x40 cell.
+    #[arg(long)]
+    compare_paper: bool,
+    /// Write SVG charts of SR and EL against agent count into this folder.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// The learned policy (ONNX) for `epom` and `chs`.
+    #[arg(long, default_value = "models/epom.onnx")]
+    model: PathBuf,
+    /// ONNX Runtime intra-op threads.
+    #[arg(long, default_value_t = 1)]
+    ort_threads: usize,
+    #[command(flatten)]
+    hybrid: HybridArgs,
+    /// A name for this run's variant, kept in every JSON row (for ablations).
+    #[arg(long)]
+    label: Option<String>,
+}
+
+/// The hybrid controller's switches (the ablations of `--policy chs`).
+#[derive(Args)]
+pub struct HybridArgs {
+    /// Chebyshev range in which other agents count as a crowd.
+    #[arg(long, default_value_t = 4)]
+    crowd_range: u32,
+    /// Switch to the policy when more than this many other agents are in range.
+    #[arg(long, default_value_t = 4)]
+    crowd_threshold: usize,
+    /// Turn off loop detection (x_t == x_{t-lag} -> policy).
+    #[arg(long)]
+    no_loop_detection: bool,
+    #[arg(long, default_value_t = 2)]
+    loop_lag: usize,
+    /// Whose GRU state advances each step.
+    #[arg(long, value_enum, default_value_t = HiddenUpkeep::OnDemand)]
+    upkeep: HiddenUpkeep,
+    /// Turn off the collision shield.
+    #[arg(long)]
+    no_shield: bool,
+    /// Resolve conflicts with waits only (the plain shield) instead of priority
+    /// inheritance among neighbours.
+    #[arg(long)]
+    no_inherit: bool,
+    /// What drives an agent in policy mode: the learned policy or D* Lite (no network).
+    #[arg(long, value_enum, default_value_t = CrowdPolicy::Learned)]
+    crowd_policy: CrowdPolicy,
+    #[arg(long, value_enum, default_value_t = Sampling::Sample)]
+    sampling: Sampling,
+    /// What the policy's obstacle channel reads.
+    #[arg(long, value_enum, default_value_t = ObstacleSource::Memory)]
+    policy_obstacles: ObstacleSource,
+    /// Under `priority` collisions, never plan a move into a higher-index agent's cell.
+    #[arg(long)]
+    follow_lower_only: bool,
+    /// D* Lite's guidance of the learned policy: a move one step nearer the goal on the
+    /// agent's plan gets its probability multiplied by this weight (1: unguided, the
+    /// paper's EPOM).
+    #[arg(long, default_value_t = chs::hybrid::DEFAULT_GUIDANCE)]
+    guidance: f32,
+    /// Inheritance: do not retry first the moves the executor refused.
+    #[arg(long)]
+    no_retry: bool,
+    /// Inheritance: keep the priority order through long stretches without an arrival.
+    #[arg(long)]
+    no_reshuffle: bool,
+    /// Inheritance: order by time since the goal only, not by nearness to it.
+    #[arg(long)]
+    no_nearer_first: bool,
+    /// Inheritance: no swap technique (an agent does not back off to let another through a
+    /// corridor).
+    #[arg(long)]
+    no_swap: bool,
+    /// How inheritance ranks each agent's options: by progress towards its goal with random
+    /// ties (the network's probabilities in policy mode), or the agent's own choice first.
+    #[arg(long, value_enum, default_value_t = chs::hybrid::Ranking::Progress)]
+    ranking: chs::hybrid::Ranking,
+    /// Contraflow weight of the progress ranking: a move costs 1 + this weight times the
+    /// recent moves the opposite way, so oncoming streams take different lanes (0: rank by
+    /// D* Lite's costs).
+    #[arg(long, default_value_t = chs::hybrid::DEFAULT_FLOW)]
+    flow: f32,
+    /// How much of the traffic record survives each step, in [0, 1).
+    #[arg(long, default_value_t = chs::hybrid::DEFAULT_FLOW_DECAY)]
+    flow_decay: f32,
+    /// Rebuild each agent's contraflow distances at least every this many steps.
+    #[arg(long, default_value_t = chs::hybrid::DEFAULT_FLOW_REFRESH)]
+    flow_refresh: u32,
+}
+
+impl HybridArgs {
+    pub fn config(&self) -> HybridConfig {
+        HybridConfig {
+            crowd_range: self.crowd_range,
+            crowd_threshold: self.crowd_threshold,
+            loop_detection: !self.no_loop_detection,
+            loop_lag: self.loop_lag,
+            upkeep: self.upkeep,
+            shield: !self.no_shield,
+            inherit: !self.no_inherit,
+            crowd_policy: self.crowd_policy,
+            sampling: self.sampling,
+            obstacles: self.policy_obstacles,
+            follow_lower_only: self.follow_lower_only,
+            guidance: self.guidance,
+            retry: !self.no_retry,
+            reshuffle: !self.no_reshuffle,
+            nearer_first: !self.no_nearer_first,
+            swap: !self.no_swap,
+            ranking: self.ranking,
+            flow: self.flow,
+            flow_decay: self.flow_decay,
+            flow_refresh: self.flow_refresh,
+        }
+    }
+}
+
+pub fn run(a: BenchArgs) -> Result<(), String> {
+    let source = match &a.map {
+        Some(path) => {
+            let grid = chs::maps::parse_any(&read(path, "map")?)
+                .map_err(|e| format!("{}: {e}", path.display()))?;
+            let scen = match &a.scen {
+                Some(p) => Some(
+                    chs::maps::parse_scen(&read(p, "scenario")?, Some(&grid))
+                        .map_err(|e| format!("{}: {e}", p.display()))?,
+                ),
+                None => None,
+            };
+            let name = path
+                .file_stem()
+                .map_or("map".into(), |s| s.to_string_lossy().into_owned());
+            MapSource::File { name, grid, scen }
+        }
+        None => MapSource::Random {
+            sizes: a.size.clone(),
+            densities: a.density.clone(),
+        },
+    };
+    let model = if a.policy.iter().any(|p| p.needs_model()) {
+        let m = load_model(&a.model, a.ort_threads).map_err(|e| e.to_string())?;
+        Some(std::sync::Arc::new(m) as std::sync::Arc<dyn chs::learned::PolicyNet>)
+    } else {
+        None
+    };
+    let threads = threads(a.threads);
+    let spec = BenchSpec {
+        source,
+        agents: a.agents.clone(),
+        seeds: a.seeds,
+        first_seed: a.first_seed,
+        max_steps: a.max_steps,
+        policies: a.policy.clone(),
+        share: ShareConfig {
+            mode: a.knowledge,
+            period: a.share_period,
+            range: a.comm_range,
+        },
+        collision: a.collision,
+        obs_radius: a.obs_radius,
+        on_target: a.on_target,
+        threads,
+        dynamic_per_step: a.dynamic,
+        model,
+        hybrid: a.hybrid.config(),
+        label: a.label.clone(),
+    };
+    if a.share_period == 0 {
+        return Err("--share-period must be at least 1".into());
+    }
+    bench::validate(&spec)?;
+    let bar = std::io::stderr().is_terminal().then(|| {
+        let b = indicatif::ProgressBar::new(0);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{bar:40} {pos}/{len} episodes, {elapsed} elapsed, eta {eta}",
+            )
+            .expect("valid template"),
+        );
+        b
+    });
+    let started = std::time::Instant::now();
+    let (episodes, rows) = bench::run(&spec, &|done, total| {
+        if let Some(b) = &bar {
+            b.set_length(total as u64);
+            b.set_position(done as u64);
+        }
+    })?;
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    print!("{}", bench::format_table(&rows, a.compare_paper));
+    eprintln!(
+        "{} episodes in {:.1} s on {threads} threads",
+        episodes.len(),
+        started.elapsed().as_secs_f64()
+    );
+    if let Some(path) = &a.json {
+        let doc = serde_json::json!({
+            "command": std::env::args().collect::<Vec<_>>().join(" "),
+            "episodes": episodes,
+            "summary": rows,
+        });
+        write_json(path, &doc)?;
+    }
+    if let Some(dir) = &a.plot {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+        for (name, svg) in chs::plot::bench_charts(&rows) {
+            let p = dir.join(name);
+            std::fs::write(&p, svg).map_err(|e| format!("cannot write {}: {e}", p.display()))?;
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,223 @@
+//! `chs serve`: the service's flags and environment variables (`ServeArgs`), checked once
+//! into a `ServeConfig` (the log filter parsed, the limits built and checked, the tokens
+//! checked, ephemeral or a data directory), and the wiring of a server from it: logging,
+//! the model, the registry (opened and recovered by `Registry::open`), the listener, the
+//! optional demo session.
+
+use chs::session::registry::Registry;
+use chs_api::limits::Limits;
+use clap::Args;
+use std::path::PathBuf;
+use std::sync::Arc;
+use tracing_subscriber::EnvFilter;
+
+/// `chs serve`. Every flag can also be set by the environment variable named beside it.
+#[derive(Args)]
+pub struct ServeArgs {
+    /// Address to listen on.
+    #[arg(long, env = "CHS_BIND", default_value = "127.0.0.1")]
+    bind: String,
+    /// Port (0: any free port; the one chosen is printed).
+    #[arg(long, env = "CHS_PORT", default_value_t = 8080)]
+    port: u16,
+    /// The learned policy. The server refuses to start without a loadable model.
+    #[arg(long, env = "CHS_MODEL", default_value = "models/epom.onnx")]
+    model: PathBuf,
+    /// ONNX Runtime intra-op threads per inference (sessions already run in parallel).
+    #[arg(long, env = "CHS_ORT_THREADS", default_value_t = 1)]
+    ort_threads: usize,
+    /// Create a simulated demo session at start (lifelong, stepping by itself), unless one
+    /// was recovered from the data directory.
+    #[arg(long, env = "CHS_DEMO")]
+    demo: bool,
+    /// Where sessions are stored (an embedded redb database, `chs.redb`); every accepted
+    /// change is committed there before it is acknowledged, and recovered at start.
+    #[arg(long, env = "CHS_DATA_DIR", default_value = "data")]
+    data_dir: PathBuf,
+    /// Keep sessions in memory only (nothing survives a restart).
+    #[arg(long, env = "CHS_EPHEMERAL")]
+    ephemeral: bool,
+    /// Start even when some stored sessions cannot be recovered (they are reported and
+    /// left in the store untouched); without it such a store stops the start-up.
+    #[arg(long, env = "CHS_SKIP_BROKEN")]
+    skip_broken: bool,
+    /// Accepted bearer tokens, comma separated (none: authentication off). Never logged.
+    #[arg(
+        long = "token",
+        env = "CHS_TOKENS",
+        value_delimiter = ',',
+        hide_env_values = true
+    )]
+    tokens: Vec<String>,
+    /// Log filter (`info`, `debug`, `chs=debug,tower_http=info`, ...).
+    #[arg(long, env = "CHS_LOG", default_value = "info")]
+    log_level: String,
+    /// Log lines as JSON objects instead of text.
+    #[arg(long, env = "CHS_LOG_JSON")]
+    log_json: bool,
+    #[arg(long, env = "CHS_MAX_BODY_BYTES", default_value_t = Limits::default().max_body_bytes)]
+    max_body_bytes: u64,
+    #[arg(long, env = "CHS_MAX_CELLS", default_value_t = Limits::default().max_cells)]
+    max_cells: u64,
+    #[arg(long, env = "CHS_MAX_AGENTS", default_value_t = Limits::default().max_agents)]
+    max_agents: u64,
+    #[arg(long, env = "CHS_MAX_AGENT_CELLS", default_value_t = Limits::default().max_agent_cells)]
+    max_agent_cells: u64,
+    #[arg(long, env = "CHS_MAX_SESSIONS", default_value_t = Limits::default().max_sessions)]
+    max_sessions: u64,
+    #[arg(long, env = "CHS_MAX_CONCURRENCY", default_value_t = Limits::default().max_concurrency)]
+    max_concurrency: u64,
+    #[arg(long, env = "CHS_REQUEST_TIMEOUT_MS", default_value_t = Limits::default().request_timeout_ms)]
+    request_timeout_ms: u64,
+    #[arg(long, env = "CHS_WS_BUFFER", default_value_t = Limits::default().ws_buffer)]
+    ws_buffer: u64,
+    #[arg(long, env = "CHS_HEADER_TIMEOUT_MS", default_value_t = Limits::default().header_timeout_ms)]
+    header_timeout_ms: u64,
+}
+
+/// A `chs serve` that passed its checks: what the server is built from.
+pub struct ServeConfig {
+    /// Host and port to listen on (resolved when the listener binds).
+    bind: String,
+    port: u16,
+    model: PathBuf,
+    ort_threads: usize,
+    demo: bool,
+    /// Where sessions are stored; `None`: in memory only (`--ephemeral`).
+    data_dir: Option<PathBuf>,
+    skip_broken: bool,
+    tokens: Vec<String>,
+    log_filter: EnvFilter,
+    log_json: bool,
+    limits: Limits,
+}
+
+impl TryFrom<ServeArgs> for ServeConfig {
+    type Error = String;
+
+    fn try_from(a: ServeArgs) -> Result<Self, String> {
+        let log_filter = EnvFilter::try_new(&a.log_level)
+            .map_err(|e| format!("--log-level {:?}: {e}", a.log_level))?;
+        let limits = Limits {
+            max_body_bytes: a.max_body_bytes,
+            max_cells: a.max_cells,
+            max_agents: a.max_agents,
+            max_agent_cells: a.max_agent_cells,
+            max_sessions: a.max_sessions,
+            max_concurrency: a.max_concurrency,
+            request_timeout_ms: a.request_timeout_ms,
+            ws_buffer: a.ws_buffer,
+            header_timeout_ms: a.header_timeout_ms,
+        };
+        for (name, v) in [
+            ("--max-body-bytes", limits.max_body_bytes),
+            ("--max-cells", limits.max_cells),
+            ("--max-agents", limits.max_agents),
+            ("--max-sessions", limits.max_sessions),
+            ("--max-concurrency", limits.max_concurrency),
+            ("--request-timeout-ms", limits.request_timeout_ms),
+            ("--ws-buffer", limits.ws_buffer),
+            ("--max-agent-cells", limits.max_agent_cells),
+            ("--header-timeout-ms", limits.header_timeout_ms),
+        ] {
+            if v == 0 {
+                return Err(format!("{name} must be positive"));
+            }
+        }
+        if a.tokens.iter().any(|t| t.trim().is_empty()) {
+            return Err("--token / CHS_TOKENS: empty token".into());
+        }
+        Ok(ServeConfig {
+            bind: a.bind,
+            port: a.port,
+            model: a.model,
+            ort_threads: a.ort_threads,
+            demo: a.demo,
+            data_dir: (!a.ephemeral).then_some(a.data_dir),
+            skip_broken: a.skip_broken,
+            tokens: a.tokens,
+            log_filter,
+            log_json: a.log_json,
+            limits,
+        })
+    }
+}
+
+/// Serves until SIGINT / SIGTERM.
+pub fn run(c: ServeConfig) -> Result<(), String> {
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(c.log_filter)
+        .with_target(false);
+    if c.log_json {
+        builder.json().init();
+    } else {
+        builder.init();
+    }
+    let model = super::load_model(&c.model, c.ort_threads)
+        .map_err(|e| format!("cannot serve without the policy: {e}"))?;
+    let model_name = c.model.display().to_string();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| format!("cannot start the async runtime: {e}"))?;
+    if c.data_dir.is_none() {
+        tracing::warn!("--ephemeral: sessions are kept in memory only");
+    }
+    // Inside the runtime: recovered simulated sessions restart their clocks.
+    let (registry, _recovered) = rt
+        .block_on(async {
+            Registry::open(
+                Arc::new(model),
+                c.limits,
+                c.data_dir.as_deref(),
+                c.skip_broken,
+            )
+        })
+        .map_err(|e| e.to_string())?;
+    rt.block_on(async move {
+        let state = chs::http::AppState::new(registry.clone(), c.tokens.clone(), model_name);
+        let listener = tokio::net::TcpListener::bind((c.bind.as_str(), c.port))
+            .await
+            .map_err(|e| format!("cannot listen on {}:{}: {e}", c.bind, c.port))?;
+        let addr = listener
+            .local_addr()
+            .map_err(|e| format!("no local address: {e}"))?;
+        let host = if addr.ip().is_unspecified() {
+            format!("127.0.0.1:{}", addr.port())
+        } else {
+            addr.to_string()
+        };
+        println!(
+            "chs {} listening on http://{host}",
+            env!("CARGO_PKG_VERSION")
+        );
+        if c.demo && registry.is_empty() {
+            let owner = c.tokens.first().map(|t| chs::session::store::owner_key(t));
+            let reg = registry.clone();
+            let h =
+                tokio::task::spawn_blocking(move || reg.create(chs::http::demo_session(), owner))
+                    .await
+                    .map_err(|e| format!("demo session: {e}"))?
+                    .map_err(|e| format!("demo session: {e}"))?;
+            let token = if c.tokens.is_empty() {
+                String::new()
+            } else {
+                "?token=<your token>".into()
+            };
+            println!("demo session: http://{host}/sessions/{}{token}", h.id);
+        } else if !registry.is_empty() {
+            println!(
+                "{} session(s) recovered; viewer: http://{host}/",
+                registry.len()
+            );
+        }
+        println!("API: http://{host}/openapi.json   health: http://{host}/healthz");
+        use std::io::Write;
+        let _ = std::io::stdout().flush();
+        chs::http::serve(listener, state, chs::http::shutdown_signal())
+            .await
+            .map_err(|e| format!("server failed: {e}"))?;
+        tracing::info!("stopped");
+        Ok::<(), String>(())
+    })
+}
