@@ -1,0 +1,410 @@
+//! The paper's experimental grid, as `chs bench` runs it: instances by (size, density,
+//! agents, seed), one episode each, summarised per cell with a 95 % interval on SR.
+//!
+//! This file builds the jobs and runs them on worker threads; beside it, `summary` turns
+//! episodes into the table's rows (with the paper's numbers), `replan` is `chs
+//! bench-replan`'s experiment and `inference` `chs bench-inference`'s timing. Their items
+//! are re-exported here, so every path stays `chs::bench::...`.
+
+mod inference;
+mod replan;
+mod summary;
+
+pub use inference::{inference_latency, InferenceLatency};
+pub use replan::{replan_experiment, ReplanResult};
+pub use summary::{format_table, paper_cell, summarise, wilson95, PaperCell, SummaryRow};
+
+use crate::catalog::{self, Learned, PolicyKind};
+use crate::fleet::{PolicySetup, PolicyStats};
+use crate::grid::{Action, Grid};
+use crate::knowledge::{ShareConfig, Traffic};
+use crate::maps::{place_agents, Instance, ScenEntry};
+use crate::sim::{
+    default_max_steps, CollisionSystem, DynamicEvent, Env, EpisodeMetrics, FleetObs, OnTarget,
+    SimConfig,
+};
+use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+use std::time::Instant;
+
+/// Where the instances come from.
+#[derive(Clone, Debug)]
+pub enum MapSource {
+    /// POGEMA-style random maps of every listed side and density.
+    Random {
+        sizes: Vec<u32>,
+        densities: Vec<f64>,
+    },
+    /// One map file; agents from a scenario (in file order) or placed by seed.
+    File {
+        name: String,
+        grid: Grid,
+        scen: Option<Vec<ScenEntry>>,
+    },
+}
+
+/// Everything that defines a benchmark run.
+#[derive(Clone, Debug)]
+pub struct BenchSpec {
+    pub source: MapSource,
+    pub agents: Vec<usize>,
+    pub seeds: u64,
+    pub first_seed: u64,
+    pub max_steps: Option<u32>,
+    pub policies: Vec<PolicyKind>,
+    pub share: ShareConfig,
+    pub collision: CollisionSystem,
+    pub obs_radius: u32,
+    pub on_target: OnTarget,
+    pub threads: usize,
+    /// Random dynamic obstacles: this many cells toggled per step (0 = static maps).
+    pub dynamic_per_step: u32,
+    /// The learned policy, loaded once and shared by every episode (`epom`, `chs`).
+    pub model: Option<std::sync::Arc<dyn crate::learned::PolicyNet>>,
+    pub hybrid: crate::hybrid::HybridConfig,
+    /// A name for this run's variant (an ablation), kept in every row.
+    pub label: Option<String>,
+}
+
+/// One episode's record in `--json` output.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct EpisodeRecord {
+    pub map: String,
+    pub size: u32,
+    pub density: f64,
+    pub agents: usize,
+    pub seed: u64,
+    pub policy: String,
+    /// The run's variant label (`--label`), or the policy name.
+    pub label: String,
+    pub knowledge: String,
+    pub collision: String,
+    pub max_steps: u32,
+    #[serde(flatten)]
+    pub metrics: EpisodeMetrics,
+    pub steps: u32,
+    pub plan_ms_per_step: f64,
+    pub plan_ms_max_step: f64,
+    pub expansions: u64,
+    pub traffic: Traffic,
+    pub memory_bytes: u64,
+}
+
+/// One unit of work: an instance and a policy.
+#[derive(Clone, Debug)]
+struct Job {
+    map: String,
+    size: u32,
+    density: f64,
+    agents: usize,
+    seed: u64,
+    policy: PolicyKind,
+}
+
+/// Runs one episode to the end and records it.
+pub fn run_episode(
+    inst: &Instance,
+    sim: SimConfig,
+    policy: PolicyKind,
+    share: ShareConfig,
+    events: Vec<DynamicEvent>,
+    model: Option<std::sync::Arc<dyn crate::learned::PolicyNet>>,
+    hybrid: crate::hybrid::HybridConfig,
+) -> Result<(EpisodeMetrics, u32, f64, f64, PolicyStats), String> {
+    let mut env = Env::new(inst, sim.clone())?;
+    env.schedule(events)?;
+    let setup = PolicySetup {
+        dims: inst.grid.dims(),
+        collision: sim.collision,
+        on_target: sim.on_target,
+        agents: inst.agents(),
+        share,
+        known: Some(&inst.grid),
+        seed: sim.seed,
+    };
+    let learned = Learned { net: model, hybrid };
+    let mut pol = catalog::build(policy, &setup, &learned)?;
+    let mut obs = FleetObs::default();
+    let mut actions: Vec<Action> = Vec::with_capacity(inst.agents());
+    let mut total = 0.0f64;
+    let mut worst = 0.0f64;
+    let mut mem = 0;
+    while !env.is_done() {
+        env.observe(&mut obs);
+        let t = Instant::now();
+        pol.act(&obs, &mut actions);
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        total += ms;
+        worst = worst.max(ms);
+        let out = env.step(&actions);
+        if !out.map_changes.is_empty() {
+            pol.map_changed(&out.map_changes);
+        }
+        if env.step_count() == 1 || env.step_count() % 64 == 0 {
+            mem = mem.max(pol.stats().memory_bytes);
+        }
+    }
+    let steps = env.step_count();
+    let mut stats = pol.stats();
+    stats.memory_bytes = stats.memory_bytes.max(mem);
+    Ok((
+        env.metrics(),
+        steps,
+        total / steps.max(1) as f64,
+        worst,
+        stats,
+    ))
+}
+
+/// Random dynamic obstacles for one episode: `per_step` free cells (not starts or goals)
+/// toggled at each step, reproducible from the seed.
+pub fn random_events(inst: &Instance, per_step: u32, steps: u32, seed: u64) -> Vec<DynamicEvent> {
+    use rand::{Rng, SeedableRng};
+    if per_step == 0 {
+        return Vec::new();
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xd1ce);
+    let d = inst.grid.dims();
+    let reserved: std::collections::HashSet<_> = inst.starts.iter().chain(&inst.goals).collect();
+    let mut blocked: Vec<bool> = (0..d.len() as u32)
+        .map(|i| crate::grid::Passability::is_blocked(&inst.grid, i))
+        .collect();
+    let mut events = Vec::new();
+    for step in 1..steps {
+        for _ in 0..per_step {
+            let c = d.cell(rng.random_range(0..d.len() as u32));
+            if reserved.contains(&c) {
+                continue;
+            }
+            let i = d.idx(c) as usize;
+            blocked[i] = !blocked[i];
+            events.push(DynamicEvent {
+                step,
+                cell: c,
+                blocked: blocked[i],
+            });
+        }
+    }
+    events
+}
+
+fn jobs(spec: &BenchSpec) -> Vec<Job> {
+    let mut jobs = Vec::new();
+    for &policy in &spec.policies {
+        match &spec.source {
+            MapSource::Random { sizes, densities } => {
+                for &size in sizes {
+                    for &density in densities {
+                        for &agents in &spec.agents {
+                            for s in 0..spec.seeds {
+                                jobs.push(Job {
+                                    map: format!("random-{size}"),
+                                    size,
+                                    density,
+                                    agents,
+                                    seed: spec.first_seed + s,
+                                    policy,
+                                });
+                            }
+                        }
+                    }
+                }
+            }
+            MapSource::File { name, grid, scen } => {
+                let seeds = if scen.is_some() { 1 } else { spec.seeds };
+                for &agents in &spec.agents {
+                    for s in 0..seeds {
+                        jobs.push(Job {
+                            map: name.clone(),
+                            size: grid.dims().width.max(grid.dims().height),
+                            density: grid.density(),
+                            agents,
+                            seed: spec.first_seed + s,
+                            policy,
+                        });
+                    }
+                }
+            }
+        }
+    }
+    jobs
+}
+
+fn instance(spec: &BenchSpec, job: &Job) -> Result<Instance, String> {
+    match &spec.source {
+        MapSource::Random { .. } => Instance::random(job.size, job.density, job.agents, job.seed),
+        MapSource::File { grid, scen, .. } => {
+            let (starts, goals) = match scen {
+                Some(entries) => {
+                    if entries.len() < job.agents {
+                        return Err(format!(
+                            "the scenario has {} agents, {} asked for",
+                            entries.len(),
+                            job.agents
+                        ));
+                    }
+                    entries[..job.agents]
+                        .iter()
+                        .map(|e| (e.start, e.goal))
+                        .unzip()
+                }
+                None => place_agents(grid, job.agents, job.seed)?,
+            };
+            Ok(Instance {
+                grid: grid.clone(),
+                starts,
+                goals,
+            })
+        }
+    }
+}
+
+/// Checks a spec before any work starts, so that bad input fails fast and clearly.
+pub fn validate(spec: &BenchSpec) -> Result<(), String> {
+    if spec.agents.is_empty() || spec.agents.contains(&0) {
+        return Err("--agents needs positive agent counts".into());
+    }
+    if spec.seeds == 0 {
+        return Err("--seeds must be at least 1".into());
+    }
+    if spec.policies.is_empty() {
+        return Err("--policy needs at least one policy".into());
+    }
+    if spec.policies.iter().any(|p| p.needs_model()) && spec.model.is_none() {
+        return Err("policies epom and chs need the learned model (--model)".into());
+    }
+    if spec.obs_radius == 0 || spec.obs_radius > 32 {
+        return Err("--obs-radius must be in 1..=32".into());
+    }
+    if let MapSource::Random { sizes, densities } = &spec.source {
+        if let Some(d) = densities.iter().find(|d| !(0.0..1.0).contains(*d)) {
+            return Err(format!("--density must be in [0, 1), got {d}"));
+        }
+        if let Some(s) = sizes.iter().find(|s| **s < 2 || **s > 4096) {
+            return Err(format!("--size must be in 2..=4096, got {s}"));
+        }
+    }
+    Ok(())
+}
+
+/// Runs every episode of `spec` on `spec.threads` threads; `progress(done, total)` is
+/// called after each episode.
+pub fn run(
+    spec: &BenchSpec,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<(Vec<EpisodeRecord>, Vec<SummaryRow>), String> {
+    validate(spec)?;
+    let jobs = jobs(spec);
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<Result<EpisodeRecord, String>>>> =
+        Mutex::new(vec![None; jobs.len()]);
+    std::thread::scope(|scope| {
+        for _ in 0..spec.threads.max(1) {
+            scope.spawn(|| loop {
+                let k = next.fetch_add(1, Ordering::Relaxed);
+                let Some(job) = jobs.get(k) else { break };
+                let r = run_job(spec, job);
+                let failed = r.is_err();
+                results.lock().expect("no panics while holding the lock")[k] = Some(r);
+                progress(done.fetch_add(1, Ordering::Relaxed) + 1, jobs.len());
+                if failed {
+                    next.store(jobs.len(), Ordering::Relaxed);
+                }
+            });
+        }
+    });
+    let mut records = Vec::with_capacity(jobs.len());
+    for r in results
+        .into_inner()
+        .expect("threads joined")
+        .into_iter()
+        .flatten()
+    {
+        records.push(r?);
+    }
+    let summary = summarise(&records);
+    Ok((records, summary))
+}
+
+fn run_job(spec: &BenchSpec, job: &Job) -> Result<EpisodeRecord, String> {
+    let inst = instance(spec, job)?;
+    let max_steps = spec
+        .max_steps
+        .unwrap_or_else(|| default_max_steps(job.size));
+    let sim = SimConfig {
+        obs_radius: spec.obs_radius,
+        on_target: spec.on_target,
+        collision: spec.collision,
+        max_steps,
+        seed: job.seed,
+    };
+    let events = random_events(&inst, spec.dynamic_per_step, max_steps, job.seed);
+    let (metrics, steps, plan_ms, worst, stats) = run_episode(
+        &inst,
+        sim,
+        job.policy,
+        spec.share,
+        events,
+        spec.model.clone(),
+        spec.hybrid,
+    )?;
+    Ok(EpisodeRecord {
+        map: job.map.clone(),
+        size: job.size,
+        density: job.density,
+        agents: job.agents,
+        seed: job.seed,
+        policy: job.policy.name().into(),
+        label: match &spec.label {
+            Some(l) => format!("{} ({l})", job.policy.name()),
+            None => job.policy.name().into(),
+        },
+        knowledge: format!("{:?}", spec.share.mode).to_lowercase(),
+        collision: format!("{:?}", spec.collision).to_lowercase(),
+        max_steps,
+        metrics,
+        steps,
+        plan_ms_per_step: plan_ms,
+        plan_ms_max_step: worst,
+        expansions: stats.expansions,
+        traffic: stats.traffic,
+        memory_bytes: stats.memory_bytes,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn small_run_produces_rows() {
+        let spec = BenchSpec {
+            source: MapSource::Random {
+                sizes: vec![12],
+                densities: vec![0.1],
+            },
+            agents: vec![2, 4],
+            seeds: 3,
+            first_seed: 0,
+            max_steps: Some(64),
+            policies: vec![PolicyKind::Dstar, PolicyKind::Pibt],
+            share: ShareConfig::default(),
+            collision: CollisionSystem::Priority,
+            obs_radius: 2,
+            on_target: OnTarget::Finish,
+            threads: 2,
+            dynamic_per_step: 0,
+            model: None,
+            hybrid: Default::default(),
+            label: None,
+        };
+        let (eps, rows) = run(&spec, &|_, _| {}).unwrap();
+        assert_eq!(eps.len(), 12);
+        assert_eq!(rows.len(), 4);
+        assert!(rows.iter().all(|r| r.episodes == 3 && r.lower_bound > 0.0));
+        let t = format_table(&rows, true);
+        assert!(t.contains("pibt") && t.contains("dstar"));
+    }
+}
