@@ -228,22 +228,13 @@ pub enum OpenError {
          stay in the store)",
         .broken.len(),
         .dir.display(),
-        broken_list(.broken)
+        .broken.iter().map(|(id, why)| format!("  session {id}: {why}")).collect::<Vec<_>>().join("\n")
     )]
     Broken {
         dir: PathBuf,
         /// `(session id, why)`, as [`Recovery::broken`].
         broken: Vec<(String, String)>,
     },
-}
-
-/// One line per broken session, for [`OpenError::Broken`].
-fn broken_list(broken: &[(String, String)]) -> String {
-    let lines: Vec<String> = broken
-        .iter()
-        .map(|(id, why)| format!("  session {id}: {why}"))
-        .collect();
-    lines.join("\n")
 }
 
 /// The server's sessions.
@@ -601,3 +592,6 @@ async fn clock(handle: Weak<Handle>, registry: Weak<Registry>) {
         }
     }
 }
+
+#[cfg(test)]
+mod tests;
