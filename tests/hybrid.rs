@@ -291,7 +291,7 @@ fn episode(seed: u64, model: &Arc<PolicyModel>, cfg: HybridConfig) -> chs::sim::
         sim,
         PolicyKind::Chs,
         share,
-        Vec::new(),
+        Default::default(),
         Some(model.clone()),
         cfg,
     )

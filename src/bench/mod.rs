@@ -20,8 +20,8 @@ use crate::grid::{Action, Grid};
 use crate::knowledge::{ShareConfig, Traffic};
 use crate::maps::{place_agents, Instance, ScenEntry};
 use crate::sim::{
-    default_max_steps, CollisionSystem, DynamicEvent, Env, EpisodeMetrics, FleetObs, OnTarget,
-    SimConfig,
+    default_max_steps, CollisionSystem, Delays, DynamicEvent, Env, EpisodeMetrics, FleetObs,
+    OnTarget, SimConfig,
 };
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -60,6 +60,11 @@ pub struct BenchSpec {
     pub threads: usize,
     /// Random dynamic obstacles: this many cells toggled per step (0 = static maps).
     pub dynamic_per_step: u32,
+    /// Each step, every robot fails to move with this probability (`--delay`).
+    pub delay: f64,
+    /// This many robots stand still for [`crate::sim::FREEZE_STEPS`] steps at a random
+    /// time (`--freeze`).
+    pub freeze: usize,
     /// The learned policy, loaded once and shared by every episode (`epom`, `chs`).
     pub model: Option<std::sync::Arc<dyn crate::learned::PolicyNet>>,
     pub hybrid: crate::hybrid::HybridConfig,
@@ -80,6 +85,12 @@ pub struct EpisodeRecord {
     pub label: String,
     pub knowledge: String,
     pub collision: String,
+    /// `--delay` (left out when 0).
+    #[serde(default, skip_serializing_if = "is_zero_f64")]
+    pub delay: f64,
+    /// `--freeze` (left out when 0).
+    #[serde(default, skip_serializing_if = "is_zero_usize")]
+    pub freeze: usize,
     pub max_steps: u32,
     #[serde(flatten)]
     pub metrics: EpisodeMetrics,
@@ -102,18 +113,38 @@ struct Job {
     policy: PolicyKind,
 }
 
+/// What an episode's world does besides executing the joint actions.
+#[derive(Clone, Debug, Default)]
+pub struct Disturbances {
+    /// Scripted map changes (dynamic obstacles).
+    pub events: Vec<DynamicEvent>,
+    /// Each step, every robot fails to move with this probability.
+    pub delay: f64,
+    /// Robots frozen for [`crate::sim::FREEZE_STEPS`] steps at a random time.
+    pub freeze: usize,
+}
+
+fn is_zero_f64(v: &f64) -> bool {
+    *v == 0.0
+}
+
+fn is_zero_usize(v: &usize) -> bool {
+    *v == 0
+}
+
 /// Runs one episode to the end and records it.
 pub fn run_episode(
     inst: &Instance,
     sim: SimConfig,
     policy: PolicyKind,
     share: ShareConfig,
-    events: Vec<DynamicEvent>,
+    world: Disturbances,
     model: Option<std::sync::Arc<dyn crate::learned::PolicyNet>>,
     hybrid: crate::hybrid::HybridConfig,
 ) -> Result<(EpisodeMetrics, u32, f64, f64, PolicyStats), String> {
     let mut env = Env::new(inst, sim.clone())?;
-    env.schedule(events)?;
+    env.schedule(world.events)?;
+    let mut delays = Delays::new(world.delay, world.freeze, inst.agents(), sim.max_steps, sim.seed)?;
     let setup = PolicySetup {
         dims: inst.grid.dims(),
         collision: sim.collision,
@@ -137,7 +168,12 @@ pub fn run_episode(
         let ms = t.elapsed().as_secs_f64() * 1e3;
         total += ms;
         worst = worst.max(ms);
-        let out = env.step(&actions);
+        let out = if delays.is_none() {
+            env.step(&actions)
+        } else {
+            let failed = delays.draw(env.step_count(), actions.len());
+            env.step_failing(&actions, failed)
+        };
         if !out.map_changes.is_empty() {
             pol.map_changed(&out.map_changes);
         }
@@ -274,6 +310,12 @@ pub fn validate(spec: &BenchSpec) -> Result<(), String> {
     if spec.policies.iter().any(|p| p.needs_model()) && spec.model.is_none() {
         return Err("policies epom and chs need the learned model (--model)".into());
     }
+    if !(0.0..1.0).contains(&spec.delay) {
+        return Err(format!("--delay must be in [0, 1), got {}", spec.delay));
+    }
+    if let Some(&n) = spec.agents.iter().min().filter(|&&n| spec.freeze > n) {
+        return Err(format!("--freeze {} is more robots than --agents {n}", spec.freeze));
+    }
     if spec.obs_radius == 0 || spec.obs_radius > 32 {
         return Err("--obs-radius must be in 1..=32".into());
     }
@@ -340,13 +382,17 @@ fn run_job(spec: &BenchSpec, job: &Job) -> Result<EpisodeRecord, String> {
         max_steps,
         seed: job.seed,
     };
-    let events = random_events(&inst, spec.dynamic_per_step, max_steps, job.seed);
+    let world = Disturbances {
+        events: random_events(&inst, spec.dynamic_per_step, max_steps, job.seed),
+        delay: spec.delay,
+        freeze: spec.freeze,
+    };
     let (metrics, steps, plan_ms, worst, stats) = run_episode(
         &inst,
         sim,
         job.policy,
         spec.share,
-        events,
+        world,
         spec.model.clone(),
         spec.hybrid,
     )?;
@@ -363,6 +409,8 @@ fn run_job(spec: &BenchSpec, job: &Job) -> Result<EpisodeRecord, String> {
         },
         knowledge: format!("{:?}", spec.share.mode).to_lowercase(),
         collision: format!("{:?}", spec.collision).to_lowercase(),
+        delay: spec.delay,
+        freeze: spec.freeze,
         max_steps,
         metrics,
         steps,
@@ -396,6 +444,8 @@ mod tests {
             on_target: OnTarget::Finish,
             threads: 2,
             dynamic_per_step: 0,
+            delay: 0.0,
+            freeze: 0,
             model: None,
             hybrid: Default::default(),
             label: None,

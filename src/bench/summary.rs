@@ -36,6 +36,12 @@ pub struct SummaryRow {
     pub makespan: f64,
     pub lower_bound: f64,
     pub conflicts: f64,
+    /// Mean pairs of robots that moved into one cell (`simultaneous` execution only).
+    #[serde(default)]
+    pub collisions: f64,
+    /// Mean goals reached per step (the lifelong metric).
+    #[serde(default)]
+    pub throughput: f64,
     pub blocked_moves: f64,
     pub obstacle_bumps: f64,
     pub traffic_cells: f64,
@@ -103,6 +109,8 @@ pub fn summarise(records: &[EpisodeRecord]) -> Vec<SummaryRow> {
             makespan: mean(&|r| r.metrics.makespan as f64),
             lower_bound: mean(&|r| r.metrics.lower_bound as f64),
             conflicts: mean(&|r| r.metrics.conflicts as f64),
+            collisions: mean(&|r| r.metrics.collisions as f64),
+            throughput: mean(&|r| r.metrics.throughput),
             blocked_moves: mean(&|r| r.metrics.blocked_moves as f64),
             obstacle_bumps: mean(&|r| r.metrics.obstacle_bumps as f64),
             traffic_cells: mean(&|r| r.traffic.cells_sent as f64),

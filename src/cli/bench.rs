@@ -59,6 +59,13 @@ pub struct BenchArgs {
     /// Dynamic obstacles: cells toggled per step at random (not starts or goals).
     #[arg(long, default_value_t = 0)]
     dynamic: u32,
+    /// Each step, every robot fails to move with probability P (a late start, a blocked
+    /// sensor); try it with `--collision simultaneous`.
+    #[arg(long, default_value_t = 0.0, value_name = "P")]
+    delay: f64,
+    /// K robots stand still for 20 steps each, from a random step.
+    #[arg(long, default_value_t = 0, value_name = "K")]
+    freeze: usize,
     /// A MovingAI .map file (or ASCII map) instead of random maps.
     #[arg(long)]
     map: Option<PathBuf>,
@@ -233,6 +240,8 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
         on_target: a.on_target,
         threads,
         dynamic_per_step: a.dynamic,
+        delay: a.delay,
+        freeze: a.freeze,
         model,
         hybrid: a.hybrid.config(),
         label: a.label.clone(),
