@@ -1,0 +1,109 @@
+//! What a session tells its subscribers. This file exists because events have rules of
+//! their own: they go out on a bounded broadcast channel (a slow subscriber loses events,
+//! it never slows the session down), each kind is built in one place, and the last step
+//! results are held so that a client that reconnects with `since_seq` misses nothing.
+
+use super::{Session, REPLAY_STEPS};
+use chs_api as api;
+use std::sync::Arc;
+use tokio::sync::broadcast;
+
+impl Session {
+    /// Sends an event to whoever is subscribed.
+    pub(super) fn emit(&self, m: api::ServerMessage) {
+        // No receivers is fine: nobody is watching.
+        let _ = self.events.send(Arc::new(m));
+    }
+
+    /// The shared map's changes after `before`, when there are any.
+    pub(super) fn emit_map_delta(&self, before: u64) {
+        if self.map_version() > before {
+            if let Ok(d) = self.deltas_since(before) {
+                self.emit(api::ServerMessage::MapDelta(d));
+            }
+        }
+    }
+
+    /// The fleet as it is now (after agents, goals or their states changed).
+    pub(super) fn emit_fleet(&self) {
+        self.emit(api::ServerMessage::FleetChanged {
+            agents: self.agent_states(),
+        });
+    }
+
+    /// The clock as it is now.
+    pub(super) fn emit_clock(&self) {
+        self.emit(api::ServerMessage::ClockChanged {
+            running: self.running,
+            interval_ms: self.interval_ms,
+        });
+    }
+
+    /// The `step_result` of step `seq` with every agent, held for reconnecting clients
+    /// (the previous `seq` beside it, to tell whether a gap is covered).
+    pub(super) fn emit_result(&mut self, seq: u64, response: api::StepResponse) {
+        let result = Arc::new(api::ServerMessage::StepResult {
+            result: response,
+            agents: self.agent_states(),
+        });
+        self.recent.push_back((self.seq(), seq, result.clone()));
+        while self.recent.len() > REPLAY_STEPS {
+            self.recent.pop_front();
+        }
+        let _ = self.events.send(result);
+    }
+
+    /// Step results after `seq` still held (for reconnecting clients), oldest first, or
+    /// `None` when some of them are gone (the client must take a snapshot instead).
+    pub fn replay_since(&self, seq: u64) -> Option<Vec<Arc<api::ServerMessage>>> {
+        match self.recent.iter().position(|(_, s, _)| *s > seq) {
+            None => Some(Vec::new()),
+            Some(k) if self.recent[k].0 <= seq => Some(
+                self.recent
+                    .iter()
+                    .skip(k)
+                    .map(|(_, _, m)| m.clone())
+                    .collect(),
+            ),
+            Some(_) => None,
+        }
+    }
+
+    /// The `step_result` event of step `seq`, when still held.
+    pub fn result_for(&self, seq: u64) -> Option<Arc<api::ServerMessage>> {
+        self.recent
+            .iter()
+            .find(|(_, s, _)| *s == seq)
+            .map(|(_, _, m)| m.clone())
+    }
+
+    /// A subscription that misses nothing: the receiver, then either the held results
+    /// after `since_seq` or a snapshot, taken under one lock.
+    pub fn subscribe_from(
+        &self,
+        since_seq: Option<u64>,
+    ) -> (
+        broadcast::Receiver<Arc<api::ServerMessage>>,
+        Vec<Arc<api::ServerMessage>>,
+    ) {
+        let rx = self.events.subscribe();
+        let backlog = match since_seq.and_then(|s| self.replay_since(s)) {
+            Some(held) => held,
+            None => vec![Arc::new(self.snapshot_message())],
+        };
+        (rx, backlog)
+    }
+
+    /// The `snapshot` message: state and map.
+    pub fn snapshot_message(&self) -> api::ServerMessage {
+        api::ServerMessage::Snapshot {
+            state: self.state(),
+            map: self.snapshot(),
+        }
+    }
+
+    /// Tells subscribers the session is gone.
+    pub fn close(&self) {
+        self.emit(api::ServerMessage::SessionClosed);
+    }
+}

@@ -1,0 +1,153 @@
+//! The checks of what an outside controller reports in a step: each robot's position and
+//! sensed window. This file exists beside `validate.rs` because these checks read the
+//! external world as it stands (last positions, who has finished) and, like those, are
+//! pure: a step's reports are checked whole before the world changes at all.
+
+use super::error::{Result, SessionError};
+use super::world::External;
+use crate::grid::{Action, Cell};
+use crate::knowledge::NOT_SENSED;
+use chs_api as api;
+use std::collections::HashMap;
+
+/// Parses one reported window into `out` (one byte a cell).
+pub(super) fn parse_window(
+    rows: &[String],
+    side: usize,
+    field: &str,
+    id: &str,
+    out: &mut [u8],
+) -> Result<()> {
+    if rows.len() != side {
+        return Err(SessionError::agent(
+            field,
+            id,
+            format!(
+                "the window has {} rows; with obs_radius {} it must have {side}",
+                rows.len(),
+                (side - 1) / 2
+            ),
+        ));
+    }
+    for (r, row) in rows.iter().enumerate() {
+        if row.chars().count() != side {
+            return Err(SessionError::agent(
+                format!("{field}[{r}]"),
+                id,
+                format!(
+                    "window row {r} has {} cells; it must have {side}",
+                    row.chars().count()
+                ),
+            ));
+        }
+        for (c, ch) in row.chars().enumerate() {
+            out[r * side + c] = match ch {
+                '.' => 0,
+                '#' | '@' | 'T' => 1,
+                '?' => NOT_SENSED,
+                _ => {
+                    return Err(SessionError::agent(
+                        format!("{field}[{r}]"),
+                        id,
+                        format!("window row {r}, column {c}: {ch:?} is not '.', '#' or '?'"),
+                    ))
+                }
+            };
+        }
+    }
+    Ok(())
+}
+
+/// An external world after a step's reports: every position and this step's sensing.
+pub(super) struct Reports {
+    pub positions: Vec<Cell>,
+    pub windows: Vec<u8>,
+}
+
+/// Checks a step's reports against the external world `x` as a whole (each agent reported
+/// once, moves of one cell at most, no two agents on a cell) and returns what they say.
+/// `index` holds the live agents' slots, `ids` every slot's id.
+pub(super) fn check_reports(
+    x: &External,
+    reports: &[api::AgentReport],
+    index: &HashMap<String, usize>,
+    ids: &[String],
+) -> Result<Reports> {
+    let side = x.side();
+    let mut next = x.positions.clone();
+    let mut windows = x.windows.clone();
+    windows.fill(NOT_SENSED);
+    let mut seen = vec![false; next.len()];
+    let dims = x.grid.dims();
+    for (k, a) in reports.iter().enumerate() {
+        let field = format!("agents[{k}]");
+        let i = *index.get(&a.id).ok_or_else(|| {
+            SessionError::agent(
+                format!("{field}.id"),
+                &a.id,
+                format!("agent {:?} is not in this session", a.id),
+            )
+        })?;
+        if seen[i] {
+            return Err(SessionError::agent(
+                format!("{field}.id"),
+                &a.id,
+                format!("agent {:?} is reported twice", a.id),
+            ));
+        }
+        seen[i] = true;
+        let p = Cell::from(a.position);
+        let fail = |detail: String| {
+            Err(SessionError::agent(
+                format!("{field}.position"),
+                &a.id,
+                detail,
+            ))
+        };
+        if !dims.contains(p) {
+            return fail(format!(
+                "position (row {}, col {}) is outside the {} x {} map",
+                p.row, p.col, dims.height, dims.width
+            ));
+        }
+        let last = x.positions[i];
+        if Action::between(last, p).is_none() {
+            return fail(format!(
+                "position (row {}, col {}) is neither the last position (row {}, col {}) \
+                 nor next to it",
+                p.row, p.col, last.row, last.col
+            ));
+        }
+        if !x.active[i] && p != last {
+            return fail(format!(
+                "agent {:?} has finished; give it a new goal before it moves",
+                a.id
+            ));
+        }
+        next[i] = p;
+        if let Some(rows) = &a.window {
+            let out = &mut windows[i * side * side..(i + 1) * side * side];
+            parse_window(rows, side, &format!("{field}.window"), &a.id, out)?;
+        }
+    }
+    let mut at: HashMap<Cell, usize> = HashMap::new();
+    for (i, &cell) in next.iter().enumerate() {
+        if !x.active[i] {
+            continue;
+        }
+        if let Some(j) = at.insert(cell, i) {
+            return Err(SessionError::agent(
+                "agents",
+                &ids[i],
+                format!(
+                    "agents {:?} and {:?} are both at (row {}, col {})",
+                    ids[j], ids[i], cell.row, cell.col
+                ),
+            ));
+        }
+    }
+    Ok(Reports {
+        positions: next,
+        windows,
+    })
+}

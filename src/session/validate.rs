@@ -1,0 +1,239 @@
+//! The checks of requests, as pure functions of the request and what they are checked
+//! against (a map, the fleet's ids, a world). This file exists so that every refusal a
+//! session can give is written once, tested here without a session, and run before
+//! anything changes: a refused request leaves the session as it was.
+
+use super::error::{Result, SessionError};
+use crate::grid::{Cell, Dims, Grid};
+use crate::maps;
+use chs_api as api;
+use chs_api::limits::Limits;
+use std::collections::HashMap;
+
+/// Whether `id` can name an agent: 1 to 64 letters, digits, '-', '_', '.' or ':'.
+pub(super) fn valid_id(id: &str) -> bool {
+    (1..=64).contains(&id.len())
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b"-_.:".contains(&b))
+}
+
+/// Refuses a value outside `lo..=hi`, naming the field `{prefix}{name}`.
+pub(super) fn in_range(prefix: &str, name: &str, v: u64, lo: u64, hi: u64) -> Result<()> {
+    if (lo..=hi).contains(&v) {
+        return Ok(());
+    }
+    Err(SessionError::field(
+        format!("{prefix}{name}"),
+        format!("{name} must be in {lo}..={hi}, got {v}"),
+    ))
+}
+
+/// Builds the map a request names, within `limits`.
+pub fn build_map(src: &api::MapSource, limits: &Limits) -> Result<Grid> {
+    let check_dims = |h: u64, w: u64, field: &str| {
+        if h == 0 || w == 0 {
+            return Err(SessionError::field(
+                field,
+                "the map must have at least one cell",
+            ));
+        }
+        if h * w > limits.max_cells {
+            return Err(SessionError::limit(
+                field,
+                format!(
+                    "a {h} x {w} map has {} cells; this server allows at most {}",
+                    h * w,
+                    limits.max_cells
+                ),
+            ));
+        }
+        Ok(())
+    };
+    let grid = match src {
+        api::MapSource::Rows { rows } => {
+            let w = rows.first().map(|r| r.chars().count()).unwrap_or(0) as u64;
+            check_dims(rows.len() as u64, w, "map.rows")?;
+            let mut bools = Vec::with_capacity(rows.len());
+            for (r, row) in rows.iter().enumerate() {
+                if row.chars().count() as u64 != w {
+                    return Err(SessionError::field(
+                        format!("map.rows[{r}]"),
+                        format!("row {r} has {} cells, row 0 has {w}", row.chars().count()),
+                    ));
+                }
+                let mut out = Vec::with_capacity(w as usize);
+                for (c, ch) in row.chars().enumerate() {
+                    out.push(match ch {
+                        '.' | 'G' | 'S' => false,
+                        '#' | '@' | 'T' | 'O' => true,
+                        _ => {
+                            return Err(SessionError::field(
+                                format!("map.rows[{r}]"),
+                                format!(
+                                    "row {r}, column {c}: {ch:?} is not a map cell \
+                                     (use '.' for free, '#' for blocked)"
+                                ),
+                            ))
+                        }
+                    });
+                }
+                bools.push(out);
+            }
+            Grid::from_bool_rows(&bools).map_err(|e| SessionError::field("map.rows", e))?
+        }
+        api::MapSource::Movingai { text } => {
+            if text.len() as u64 > limits.max_cells * 2 + 1024 {
+                return Err(SessionError::limit(
+                    "map.text",
+                    format!("the map text is larger than {} cells", limits.max_cells),
+                ));
+            }
+            let g = maps::parse_map(text)
+                .map_err(|e| SessionError::field("map.text", format!("MovingAI map: {e}")))?;
+            check_dims(g.dims().height as u64, g.dims().width as u64, "map.text")?;
+            g
+        }
+        api::MapSource::Generate(g) => {
+            check_dims(g.height as u64, g.width as u64, "map")?;
+            if !(0.0..=0.9).contains(&g.density) {
+                return Err(SessionError::field(
+                    "map.density",
+                    format!("density must be in [0, 0.9], got {}", g.density),
+                ));
+            }
+            let built = match g.generator {
+                api::Generator::Random => maps::random_grid(g.height, g.width, g.density, g.seed),
+                api::Generator::Maze => maps::maze(g.height, g.width, 2, 1, g.seed),
+                api::Generator::Warehouse => maps::warehouse_fitting(g.height, g.width),
+            };
+            built.map_err(|e| SessionError::field("map", e))?
+        }
+    };
+    Ok(grid)
+}
+
+/// Refuses a session name longer than 100 characters.
+pub(super) fn check_name(name: Option<&str>) -> Result<()> {
+    match name {
+        Some(n) if n.chars().count() > 100 => Err(SessionError::field(
+            "name",
+            "the name is longer than 100 characters",
+        )),
+        _ => Ok(()),
+    }
+}
+
+/// Checks a session's settings, and those that only one kind of world has.
+pub(super) fn check_config(c: &api::SessionConfig, world: api::World) -> Result<()> {
+    in_range("config.", "obs_radius", c.obs_radius as u64, 1, 10)?;
+    in_range("config.", "crowd_range", c.crowd_range as u64, 1, 10)?;
+    in_range("config.", "share_period", c.share_period as u64, 1, 10_000)?;
+    if let Some(r) = c.share_range {
+        in_range("config.", "share_range", r as u64, 1, 100_000)?;
+    }
+    if let Some(ms) = c.step_interval_ms {
+        in_range("config.", "step_interval_ms", ms, 10, 60_000)?;
+        if world == api::World::External {
+            return Err(SessionError::field(
+                "config.step_interval_ms",
+                "only simulated worlds step by themselves",
+            ));
+        }
+    }
+    if world == api::World::External && c.on_target == api::OnTarget::Restart {
+        return Err(SessionError::field(
+            "config.on_target",
+            "restart draws goals in a simulated world; give external agents new goals with \
+             PUT /v1/sessions/{id}/agents/{agent}/goal",
+        ));
+    }
+    Ok(())
+}
+
+/// Refuses a cell outside the map or blocked on it, naming the agent and the field.
+pub(super) fn free_cell(
+    grid: &Grid,
+    p: api::Pos,
+    what: &str,
+    field: &str,
+    agent: &str,
+) -> Result<()> {
+    let c = Cell::from(p);
+    if !grid.contains(c) {
+        let d = grid.dims();
+        return Err(SessionError::agent(
+            field,
+            agent,
+            format!(
+                "{what} (row {}, col {}) is outside the {} x {} map",
+                p.row, p.col, d.height, d.width
+            ),
+        ));
+    }
+    if grid.blocked_at(c) {
+        return Err(SessionError::agent(
+            field,
+            agent,
+            format!("{what} (row {}, col {}) is a blocked cell", p.row, p.col),
+        ));
+    }
+    Ok(())
+}
+
+/// Checks a new agent against the map and the fleet (`index`: the ids in use, `taken`:
+/// cells of active agents).
+pub(super) fn check_agent(
+    grid: &Grid,
+    spec: &api::AgentSpec,
+    field: &str,
+    index: &HashMap<String, usize>,
+    taken: &HashMap<Cell, String>,
+) -> Result<()> {
+    if !valid_id(&spec.id) {
+        return Err(SessionError::field(
+            format!("{field}.id"),
+            format!(
+                "agent id {:?} must be 1 to 64 letters, digits, '-', '_', '.' or ':'",
+                spec.id
+            ),
+        ));
+    }
+    if index.contains_key(&spec.id) {
+        return Err(SessionError::agent(
+            format!("{field}.id"),
+            &spec.id,
+            format!("agent id {:?} is already in the session", spec.id),
+        ));
+    }
+    for (what, p) in [("start", spec.start), ("goal", spec.goal)] {
+        free_cell(grid, p, what, &format!("{field}.{what}"), &spec.id)?;
+    }
+    if let Some(other) = taken.get(&Cell::from(spec.start)) {
+        return Err(SessionError::agent(
+            format!("{field}.start"),
+            &spec.id,
+            format!(
+                "start (row {}, col {}) is where agent {other:?} stands",
+                spec.start.row, spec.start.col
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Refuses cell changes outside the map.
+pub(super) fn check_cells(dims: Dims, cells: &[api::CellUpdate], field: &str) -> Result<()> {
+    for (k, c) in cells.iter().enumerate() {
+        if !dims.contains(Cell::from(c)) {
+            return Err(SessionError::field(
+                format!("{field}[{k}]"),
+                format!(
+                    "cell (row {}, col {}) is outside the {} x {} map",
+                    c.row, c.col, dims.height, dims.width
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
