@@ -36,6 +36,9 @@ mod world;
 pub mod registry;
 pub mod store;
 
+#[cfg(test)]
+mod tests;
+
 use crate::grid::Action;
 use crate::hybrid::{Decision, Hybrid};
 use crate::sim::{Env, FleetObs};

@@ -151,3 +151,110 @@ pub(super) fn check_reports(
         windows,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grid::Grid;
+
+    /// A 3 x 3 open floor with agents `a` at (0, 0) and `b` at (2, 2), radius 1.
+    fn world() -> (External, HashMap<String, usize>, Vec<String>) {
+        let mut x = External {
+            grid: Grid::from_bool_rows(&[vec![false; 3], vec![false; 3], vec![false; 3]]).unwrap(),
+            radius: 1,
+            positions: Vec::new(),
+            goals: Vec::new(),
+            active: Vec::new(),
+            removed: Vec::new(),
+            arrived: Vec::new(),
+            finish: true,
+            step: 0,
+            windows: Vec::new(),
+            occ: Vec::new(),
+        };
+        x.add(Cell::new(0, 0), Cell::new(2, 0));
+        x.add(Cell::new(2, 2), Cell::new(0, 2));
+        let ids = vec!["a".to_string(), "b".to_string()];
+        let index = ids.iter().cloned().zip(0..).collect();
+        (x, index, ids)
+    }
+
+    fn at(id: &str, row: u32, col: u32, window: Option<&[&str]>) -> api::AgentReport {
+        api::AgentReport {
+            id: id.into(),
+            position: api::Pos::new(row, col),
+            window: window.map(|w| w.iter().map(|r| r.to_string()).collect()),
+        }
+    }
+
+    fn refusal(r: Result<Reports>) -> (String, String) {
+        match r.err().expect("refused") {
+            SessionError::Invalid {
+                field: Some(f),
+                agent: Some(a),
+                ..
+            } => (f, a),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn reports_say_where_agents_are_and_what_they_sense() {
+        let (x, index, ids) = world();
+        let window: &[&str] = &["?#.", "...", "..."];
+        let r = check_reports(&x, &[at("a", 1, 0, Some(window))], &index, &ids).unwrap();
+        assert_eq!(r.positions, vec![Cell::new(1, 0), Cell::new(2, 2)]);
+        assert_eq!(&r.windows[..9], &[NOT_SENSED, 1, 0, 0, 0, 0, 0, 0, 0]);
+        assert!(
+            r.windows[9..].iter().all(|&c| c == NOT_SENSED),
+            "b sent no window"
+        );
+    }
+
+    #[test]
+    fn reports_are_refused_naming_field_and_agent() {
+        let (mut x, index, ids) = world();
+        let check = |x: &External, reports: &[api::AgentReport]| {
+            refusal(check_reports(x, reports, &index, &ids))
+        };
+        let f = |f: &str, a: &str| (f.to_string(), a.to_string());
+        assert_eq!(check(&x, &[at("c", 0, 0, None)]), f("agents[0].id", "c"));
+        assert_eq!(
+            check(&x, &[at("a", 0, 0, None), at("a", 0, 0, None)]),
+            f("agents[1].id", "a")
+        );
+        assert_eq!(
+            check(&x, &[at("a", 0, 3, None)]),
+            f("agents[0].position", "a")
+        );
+        assert_eq!(
+            check(&x, &[at("a", 1, 1, None)]),
+            f("agents[0].position", "a")
+        );
+        assert_eq!(
+            check(&x, &[at("b", 2, 2, Some(&["..."]))]),
+            f("agents[0].window", "b")
+        );
+        assert_eq!(
+            check(&x, &[at("b", 2, 2, Some(&["...", "..", "..."]))]),
+            f("agents[0].window[1]", "b")
+        );
+        assert_eq!(
+            check(&x, &[at("b", 2, 2, Some(&["...", "..x", "..."]))]),
+            f("agents[0].window[1]", "b")
+        );
+        x.positions[1] = Cell::new(1, 1);
+        assert_eq!(
+            check(&x, &[at("a", 1, 0, None), at("b", 1, 0, None)]),
+            f("agents", "b")
+        );
+        x.active[0] = false;
+        let e = check_reports(&x, &[at("a", 0, 1, None)], &index, &ids)
+            .err()
+            .unwrap();
+        assert_eq!(
+            e.to_string(),
+            "agent \"a\" has finished; give it a new goal before it moves"
+        );
+    }
+}

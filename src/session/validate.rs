@@ -237,3 +237,128 @@ pub(super) fn check_cells(dims: Dims, cells: &[api::CellUpdate], field: &str) ->
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rows(rows: &[&str]) -> api::MapSource {
+        api::MapSource::Rows {
+            rows: rows.iter().map(|r| r.to_string()).collect(),
+        }
+    }
+
+    fn field(r: Result<impl std::fmt::Debug>) -> String {
+        match r.unwrap_err() {
+            SessionError::Invalid { field, .. } => field.unwrap_or_default(),
+            SessionError::Limit { field, .. } => format!("limit:{field}"),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn ids_are_short_and_plain() {
+        assert!(valid_id("robot-7_a.b:c"));
+        assert!(!valid_id(""));
+        assert!(!valid_id(&"x".repeat(65)));
+        assert!(!valid_id("r 1"));
+        assert!(check_name(Some(&"n".repeat(100))).is_ok());
+        assert_eq!(field(check_name(Some(&"n".repeat(101)))), "name");
+    }
+
+    #[test]
+    fn maps_are_checked_cell_by_cell_and_against_the_limits() {
+        let limits = Limits::default();
+        let g = build_map(&rows(&[".#", "S."]), &limits).unwrap();
+        assert!(g.blocked_at(Cell::new(0, 1)) && !g.blocked_at(Cell::new(1, 0)));
+        assert_eq!(
+            field(build_map(&rows(&["..", "."]), &limits)),
+            "map.rows[1]"
+        );
+        assert_eq!(field(build_map(&rows(&[".x"]), &limits)), "map.rows[0]");
+        assert_eq!(field(build_map(&rows(&[""]), &limits)), "map.rows");
+        let small = Limits {
+            max_cells: 3,
+            ..limits
+        };
+        assert_eq!(
+            field(build_map(&rows(&[".."; 2]), &small)),
+            "limit:map.rows"
+        );
+        let mut gen = api::GeneratorSpec {
+            generator: api::Generator::Random,
+            width: 8,
+            height: 8,
+            density: 0.95,
+            seed: 1,
+        };
+        assert_eq!(
+            field(build_map(&api::MapSource::Generate(gen.clone()), &limits)),
+            "map.density"
+        );
+        gen.density = 0.2;
+        assert!(build_map(&api::MapSource::Generate(gen), &limits).is_ok());
+        let text = api::MapSource::Movingai {
+            text: "not a map".into(),
+        };
+        assert_eq!(field(build_map(&text, &limits)), "map.text");
+    }
+
+    #[test]
+    fn settings_are_checked_for_their_world() {
+        let ok = api::SessionConfig::default();
+        assert!(check_config(&ok, api::World::External).is_ok());
+        let clocked = api::SessionConfig {
+            step_interval_ms: Some(100),
+            ..ok.clone()
+        };
+        assert!(check_config(&clocked, api::World::Simulated).is_ok());
+        assert_eq!(
+            field(check_config(&clocked, api::World::External)),
+            "config.step_interval_ms"
+        );
+        let wide = api::SessionConfig {
+            share_range: Some(0),
+            ..ok
+        };
+        let e = check_config(&wide, api::World::Simulated).unwrap_err();
+        assert_eq!(e.to_string(), "share_range must be in 1..=100000, got 0");
+        assert_eq!(
+            field(in_range("", "interval_ms", 9, 10, 60_000)),
+            "interval_ms"
+        );
+    }
+
+    #[test]
+    fn agents_and_cells_are_checked_against_map_and_fleet() {
+        let grid = build_map(&rows(&["...", ".#."]), &Limits::default()).unwrap();
+        let spec = |id: &str, start: (u32, u32), goal: (u32, u32)| api::AgentSpec {
+            id: id.into(),
+            start: api::Pos::new(start.0, start.1),
+            goal: api::Pos::new(goal.0, goal.1),
+        };
+        let index: HashMap<String, usize> = [("a".to_string(), 0)].into();
+        let taken: HashMap<Cell, String> = [(Cell::new(0, 0), "a".to_string())].into();
+        let check = |s: api::AgentSpec| check_agent(&grid, &s, "agents[3]", &index, &taken);
+        assert!(check(spec("b", (0, 1), (1, 2))).is_ok());
+        assert_eq!(field(check(spec("no id", (0, 1), (1, 2)))), "agents[3].id");
+        assert_eq!(field(check(spec("a", (0, 1), (1, 2)))), "agents[3].id");
+        assert_eq!(field(check(spec("b", (0, 9), (1, 2)))), "agents[3].start");
+        assert_eq!(field(check(spec("b", (0, 1), (1, 1)))), "agents[3].goal");
+        let e = check(spec("b", (0, 0), (1, 2))).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "start (row 0, col 0) is where agent \"a\" stands"
+        );
+        let cell = |row, col| api::CellUpdate {
+            row,
+            col,
+            blocked: true,
+        };
+        assert!(check_cells(grid.dims(), &[cell(1, 2)], "cells").is_ok());
+        assert_eq!(
+            field(check_cells(grid.dims(), &[cell(1, 2), cell(2, 0)], "cells")),
+            "cells[1]"
+        );
+    }
+}
