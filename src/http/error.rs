@@ -259,3 +259,181 @@ where
 /// the extractor can enforce and name them.
 #[derive(Clone, Copy, Debug)]
 pub struct BodyLimit(pub u64, pub u64);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Status, type and (field, agent) of an error's problem document.
+    fn doc(e: ApiError) -> (u16, String, Option<String>, Option<String>, String) {
+        let p = e.problem();
+        (p.status, p.kind, p.field, p.agent, p.detail)
+    }
+
+    #[test]
+    fn every_api_error_has_its_status_and_type() {
+        let s = |v: &str| v.to_string();
+        let cases = [
+            (
+                ApiError::BadRequest {
+                    detail: s("d"),
+                    field: Some(s("f")),
+                },
+                400,
+                "urn:chs:malformed",
+            ),
+            (
+                ApiError::Unprocessable {
+                    detail: s("d"),
+                    field: None,
+                    agent: None,
+                },
+                422,
+                "urn:chs:invalid",
+            ),
+            (ApiError::Limit(s("d"), None), 422, "urn:chs:limit"),
+            (ApiError::NotFound(s("d")), 404, "urn:chs:not-found"),
+            (ApiError::Conflict(s("d")), 409, "urn:chs:conflict"),
+            (ApiError::TooLarge(10), 413, "urn:chs:too-large"),
+            (
+                ApiError::UnsupportedMedia(s("d")),
+                415,
+                "urn:chs:media-type",
+            ),
+            (ApiError::TooMany(s("d")), 429, "urn:chs:too-many"),
+            (ApiError::Unauthorized, 401, "urn:chs:unauthorized"),
+            (ApiError::BodyTimeout(5), 408, "urn:chs:timeout"),
+            (ApiError::Unavailable(s("d")), 503, "urn:chs:unavailable"),
+            (ApiError::Internal(s("secret")), 500, "urn:chs:internal"),
+        ];
+        for (e, status, kind) in cases {
+            let (got, k, ..) = doc(e);
+            assert_eq!((got, k.as_str()), (status, kind));
+        }
+        assert_eq!(
+            doc(ApiError::BadRequest {
+                detail: s("d"),
+                field: Some(s("f"))
+            })
+            .2,
+            Some(s("f"))
+        );
+        assert_eq!(
+            doc(ApiError::Limit(s("d"), Some(s("map")))).2,
+            Some(s("map"))
+        );
+        assert_eq!(
+            doc(ApiError::TooLarge(10)).4,
+            "the request body is larger than 10 bytes"
+        );
+        assert_eq!(
+            doc(ApiError::BodyTimeout(5)).4,
+            "the request body did not arrive within 5 ms"
+        );
+    }
+
+    #[test]
+    fn every_session_error_maps_to_its_problem() {
+        let invalid = SessionError::Invalid {
+            field: Some("agents[0].goal".into()),
+            agent: Some("r1".into()),
+            detail: "blocked".into(),
+        };
+        let (status, kind, field, agent, detail) = doc(invalid.into());
+        assert_eq!(
+            (status, kind.as_str(), detail.as_str()),
+            (422, "urn:chs:invalid", "blocked")
+        );
+        assert_eq!(
+            (field.as_deref(), agent.as_deref()),
+            (Some("agents[0].goal"), Some("r1"))
+        );
+        let limit = SessionError::Limit {
+            field: "agents".into(),
+            detail: "too many".into(),
+        };
+        let (status, kind, field, agent, _) = doc(limit.into());
+        assert_eq!(
+            (status, kind.as_str(), field.as_deref(), agent),
+            (422, "urn:chs:limit", Some("agents"), None)
+        );
+        let conflict = SessionError::Conflict {
+            detail: "seq".into(),
+        };
+        assert_eq!(doc(conflict.into()).0, 409);
+        let missing = SessionError::NotFound {
+            detail: "no agent".into(),
+        };
+        assert_eq!(doc(missing.into()).0, 404);
+    }
+
+    #[test]
+    fn internal_and_storage_failures_say_nothing_of_the_insides() {
+        let (status, _, _, _, detail) =
+            doc(SessionError::Internal("a panic at x.rs".into()).into());
+        assert_eq!(status, 500);
+        assert_eq!(
+            detail,
+            "the server failed to handle this request; it has been logged"
+        );
+        let (status, _, _, _, detail) =
+            doc(SessionError::Unavailable("redb: disk full".into()).into());
+        assert_eq!(status, 503);
+        assert!(
+            !detail.contains("redb") && detail.contains("not acknowledged"),
+            "{detail}"
+        );
+    }
+
+    #[test]
+    fn create_errors_are_429_or_the_session_error() {
+        let (status, kind, _, _, detail) = doc(CreateError::Full(3).into());
+        assert_eq!((status, kind.as_str()), (429, "urn:chs:too-many"));
+        assert_eq!(
+            detail,
+            "this server holds 3 sessions, its limit; delete one first"
+        );
+        let inner = SessionError::Conflict { detail: "x".into() };
+        assert_eq!(
+            doc(CreateError::Session(inner.clone()).into()),
+            doc(inner.into())
+        );
+    }
+
+    #[test]
+    fn a_problem_response_carries_its_media_type_and_challenge() {
+        let r = ApiError::Unauthorized.into_response();
+        assert_eq!(r.status(), StatusCode::UNAUTHORIZED);
+        assert_eq!(
+            r.headers()[header::CONTENT_TYPE],
+            "application/problem+json"
+        );
+        assert_eq!(r.headers()[header::WWW_AUTHENTICATE], "Bearer");
+        let r = ApiError::Conflict("c".into()).into_response();
+        assert_eq!(r.status(), StatusCode::CONFLICT);
+        assert!(!r.headers().contains_key(header::WWW_AUTHENTICATE));
+    }
+
+    #[test]
+    fn decoding_names_the_field_and_takes_integral_floats() {
+        #[derive(serde::Deserialize, Debug)]
+        #[serde(deny_unknown_fields)]
+        struct Body {
+            #[allow(dead_code)]
+            n: u32,
+        }
+        assert!(decode::<Body>(br#"{"n": 3.0}"#).is_ok());
+        match decode::<Body>(br#"{"n": 3.5}"#).unwrap_err() {
+            ApiError::Unprocessable { field, .. } => assert_eq!(field.as_deref(), Some("n")),
+            other => panic!("{other:?}"),
+        }
+        assert!(matches!(
+            decode::<Body>(b"{"),
+            Err(ApiError::BadRequest { .. })
+        ));
+        assert!(matches!(
+            decode::<Body>(br#"{"m": 1}"#),
+            Err(ApiError::Unprocessable { .. })
+        ));
+    }
+}

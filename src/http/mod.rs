@@ -7,6 +7,8 @@ pub mod error;
 pub mod metrics;
 pub mod openapi;
 mod routes;
+#[cfg(test)]
+mod tests;
 mod viewer;
 mod ws;
 
