@@ -70,6 +70,11 @@ fn two_robots() -> Value {
     })
 }
 
+/// `POST /v1/sessions` of [`two_robots`], without a token.
+fn create_two_robots() -> Request<Body> {
+    request(Method::POST, "/v1/sessions", Some(&two_robots()), None)
+}
+
 async fn create(app: &axum::Router, body: &Value, token: Option<&str>) -> String {
     let (status, res) = send(
         app,
@@ -164,11 +169,7 @@ async fn beyond_a_limit_is_422_with_its_own_type() {
         ..Limits::default()
     };
     let app = app(limits, &[]);
-    let p = problem(
-        &app,
-        request(Method::POST, "/v1/sessions", Some(&two_robots()), None),
-    )
-    .await;
+    let p = problem(&app, create_two_robots()).await;
     assert_eq!((p.status, p.kind.as_str()), (422, "urn:chs:limit"));
     assert_eq!(p.field.as_deref(), Some("map.rows"));
     assert_eq!(
@@ -234,11 +235,7 @@ async fn a_body_beyond_the_limit_is_413() {
         ..Limits::default()
     };
     let app = app(limits, &[]);
-    let p = problem(
-        &app,
-        request(Method::POST, "/v1/sessions", Some(&two_robots()), None),
-    )
-    .await;
+    let p = problem(&app, create_two_robots()).await;
     assert_eq!((p.status, p.kind.as_str()), (413, "urn:chs:too-large"));
     assert_eq!(p.detail, "the request body is larger than 64 bytes");
 }
@@ -278,11 +275,7 @@ async fn a_full_server_is_429() {
     };
     let app = app(limits, &[]);
     create(&app, &two_robots(), None).await;
-    let p = problem(
-        &app,
-        request(Method::POST, "/v1/sessions", Some(&two_robots()), None),
-    )
-    .await;
+    let p = problem(&app, create_two_robots()).await;
     assert_eq!((p.status, p.kind.as_str()), (429, "urn:chs:too-many"));
     assert_eq!(
         p.detail,

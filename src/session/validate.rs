@@ -271,20 +271,21 @@ mod tests {
         let limits = Limits::default();
         let g = build_map(&rows(&[".#", "S."]), &limits).unwrap();
         assert!(g.blocked_at(Cell::new(0, 1)) && !g.blocked_at(Cell::new(1, 0)));
-        assert_eq!(
-            field(build_map(&rows(&["..", "."]), &limits)),
-            "map.rows[1]"
-        );
-        assert_eq!(field(build_map(&rows(&[".x"]), &limits)), "map.rows[0]");
-        assert_eq!(field(build_map(&rows(&[""]), &limits)), "map.rows");
-        let small = Limits {
-            max_cells: 3,
-            ..limits
+        let refused = |src: api::MapSource, max_cells| {
+            field(build_map(
+                &src,
+                &Limits {
+                    max_cells,
+                    ..limits
+                },
+            ))
         };
-        assert_eq!(
-            field(build_map(&rows(&[".."; 2]), &small)),
-            "limit:map.rows"
-        );
+        assert_eq!(refused(rows(&["..", "."]), 64), "map.rows[1]");
+        assert_eq!(refused(rows(&[".x"]), 64), "map.rows[0]");
+        assert_eq!(refused(rows(&[""]), 64), "map.rows");
+        assert_eq!(refused(rows(&[".."; 2]), 3), "limit:map.rows");
+        let text = api::MapSource::Movingai { text: "no".into() };
+        assert_eq!(refused(text, 64), "map.text");
         let mut gen = api::GeneratorSpec {
             generator: api::Generator::Random,
             width: 8,
@@ -293,15 +294,11 @@ mod tests {
             seed: 1,
         };
         assert_eq!(
-            field(build_map(&api::MapSource::Generate(gen.clone()), &limits)),
+            refused(api::MapSource::Generate(gen.clone()), 64),
             "map.density"
         );
         gen.density = 0.2;
         assert!(build_map(&api::MapSource::Generate(gen), &limits).is_ok());
-        let text = api::MapSource::Movingai {
-            text: "not a map".into(),
-        };
-        assert_eq!(field(build_map(&text, &limits)), "map.text");
     }
 
     #[test]
