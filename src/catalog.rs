@@ -4,9 +4,9 @@
 //! sessions build their policies here).
 
 use crate::fleet::{
-    AStarReplanPolicy, DStarPolicy, FleetPolicy, LacamPolicy, PibtPolicy, PolicySetup,
+    AStarReplanPolicy, DStarPolicy, FleetError, FleetPolicy, LacamPolicy, PibtPolicy, PolicySetup,
 };
-use crate::hybrid::{Hybrid, HybridConfig};
+use crate::hybrid::{Hybrid, HybridConfig, HybridError};
 use crate::learned::{EpomPolicy, PolicyNet};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
@@ -53,22 +53,30 @@ pub struct Learned {
     pub hybrid: HybridConfig,
 }
 
+/// Why a policy cannot be built.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum BuildError {
+    #[error("this policy needs the learned model (--model)")]
+    NeedsModel,
+    #[error(transparent)]
+    Fleet(#[from] FleetError),
+    #[error(transparent)]
+    Hybrid(#[from] HybridError),
+}
+
 /// Builds the policy `kind`.
 pub fn build(
     kind: PolicyKind,
     setup: &PolicySetup,
     learned: &Learned,
-) -> Result<Box<dyn FleetPolicy>, String> {
+) -> Result<Box<dyn FleetPolicy>, BuildError> {
     Ok(match kind {
         PolicyKind::Dstar => Box::new(DStarPolicy::new(setup)?),
         PolicyKind::AstarReplan => Box::new(AStarReplanPolicy::new(setup)?),
         PolicyKind::Pibt => Box::new(PibtPolicy::new(setup)?),
         PolicyKind::Lacam => Box::new(LacamPolicy::new(setup)?),
         PolicyKind::Epom | PolicyKind::Chs => {
-            let net = learned
-                .net
-                .clone()
-                .ok_or("this policy needs the learned model (--model)")?;
+            let net = learned.net.clone().ok_or(BuildError::NeedsModel)?;
             let cfg = learned.hybrid;
             if kind == PolicyKind::Epom {
                 Box::new(EpomPolicy::new(setup, net, cfg.obstacles, cfg.sampling)?)

@@ -82,8 +82,42 @@ struct EpisodeData {
     kind: usize,
 }
 
+/// Why a dataset cannot be written: a setting out of its range, the engine refusing an
+/// instance or the expert, the student's inference, or the file system.
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    /// A setting (a flag) out of its range, or a file that cannot be written; the message
+    /// names it.
+    #[error("{0}")]
+    Setting(String),
+    #[error(transparent)]
+    Map(#[from] crate::maps::MapError),
+    #[error(transparent)]
+    Sim(#[from] crate::sim::SimError),
+    #[error(transparent)]
+    Fleet(#[from] crate::fleet::FleetError),
+    #[error(transparent)]
+    Knowledge(#[from] crate::knowledge::KnowledgeError),
+    #[error(transparent)]
+    Policy(#[from] crate::learned::PolicyError),
+    #[error(transparent)]
+    Window(#[from] crate::learned::encode::BadWindow),
+}
+
+impl From<String> for DatasetError {
+    fn from(s: String) -> Self {
+        DatasetError::Setting(s)
+    }
+}
+
+impl From<&str> for DatasetError {
+    fn from(s: &str) -> Self {
+        DatasetError::Setting(s.to_string())
+    }
+}
+
 /// The map of episode `seed`: a random map, a maze or a warehouse floor.
-fn episode_instance(spec: &DatasetSpec, seed: u64) -> Result<(Instance, usize), String> {
+fn episode_instance(spec: &DatasetSpec, seed: u64) -> Result<(Instance, usize), DatasetError> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xda7a);
     let pick = rng.random_range(0..100);
     let (grid, kind) = if pick < spec.maze_percent {
@@ -116,7 +150,7 @@ fn episode_instance(spec: &DatasetSpec, seed: u64) -> Result<(Instance, usize), 
     ))
 }
 
-fn run_episode(spec: &DatasetSpec, seed: u64) -> Result<EpisodeData, String> {
+fn run_episode(spec: &DatasetSpec, seed: u64) -> Result<EpisodeData, DatasetError> {
     let (inst, kind) = episode_instance(spec, seed)?;
     let dims = inst.grid.dims();
     let sim = SimConfig {
@@ -215,7 +249,7 @@ fn run_episode(spec: &DatasetSpec, seed: u64) -> Result<EpisodeData, String> {
     })
 }
 
-fn write_shard(spec: &DatasetSpec, index: usize, eps: &[EpisodeData]) -> Result<(), String> {
+fn write_shard(spec: &DatasetSpec, index: usize, eps: &[EpisodeData]) -> Result<(), DatasetError> {
     let seqs: Vec<&Seq> = eps
         .iter()
         .flat_map(|e| e.seqs.iter())
@@ -270,7 +304,7 @@ fn write_shard(spec: &DatasetSpec, index: usize, eps: &[EpisodeData]) -> Result<
 pub fn generate(
     spec: &DatasetSpec,
     progress: &(dyn Fn(usize, usize) + Sync),
-) -> Result<DatasetStats, String> {
+) -> Result<DatasetStats, DatasetError> {
     spec.encode.validate()?;
     if !(0.0..1.0).contains(&spec.density_min)
         || !(spec.density_min..1.0).contains(&spec.density_max)
@@ -278,7 +312,8 @@ pub fn generate(
         return Err(format!(
             "densities must satisfy 0 <= min <= max < 1, got {}..{}",
             spec.density_min, spec.density_max
-        ));
+        )
+        .into());
     }
     if spec.episodes == 0 || spec.agents == 0 || spec.seq_len == 0 || spec.episodes_per_shard == 0 {
         return Err(
@@ -299,7 +334,7 @@ pub fn generate(
         // Draw seeds for this shard; instances that cannot hold the fleet are skipped.
         let seeds: Vec<u64> = (seed..seed + want as u64 * 2).collect();
         seed += want as u64 * 2;
-        let results: Mutex<Vec<Option<Result<EpisodeData, String>>>> =
+        let results: Mutex<Vec<Option<Result<EpisodeData, DatasetError>>>> =
             Mutex::new((0..seeds.len()).map(|_| None).collect());
         let next = AtomicUsize::new(0);
         std::thread::scope(|scope| {

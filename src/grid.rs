@@ -218,6 +218,15 @@ impl IntoIterator for Neighbors {
 /// Marks "unreachable" in distance tables.
 pub const UNREACHABLE: u32 = u32::MAX;
 
+/// Rows of different lengths given to [`Grid::from_bool_rows`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("row {row} has {len} cells, expected {expected}")]
+pub struct RaggedRows {
+    pub row: usize,
+    pub len: usize,
+    pub expected: usize,
+}
+
 /// The true map: a rectangle of free and blocked cells.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Grid {
@@ -236,18 +245,17 @@ impl Grid {
     }
 
     /// Builds a grid from rows of booleans (`true` = blocked). All rows must have one length.
-    pub fn from_bool_rows(rows: &[Vec<bool>]) -> Result<Self, String> {
+    pub fn from_bool_rows(rows: &[Vec<bool>]) -> Result<Self, RaggedRows> {
         let height = rows.len() as u32;
         let width = rows.first().map_or(0, |r| r.len()) as u32;
         let mut g = Grid::new(height, width);
         for (r, row) in rows.iter().enumerate() {
             if row.len() as u32 != width {
-                return Err(format!(
-                    "row {} has {} cells, expected {}",
-                    r,
-                    row.len(),
-                    width
-                ));
+                return Err(RaggedRows {
+                    row: r,
+                    len: row.len(),
+                    expected: width as usize,
+                });
             }
             for (c, &b) in row.iter().enumerate() {
                 g.blocked[r * width as usize + c] = b;

@@ -238,7 +238,7 @@ fn bad_flow_settings_are_refused_by_name() {
         let err = Hybrid::new(&setup(&grid, 1), model(), cfg)
             .err()
             .expect("refused");
-        assert!(err.contains(what), "{err:?} should name {what}");
+        assert!(err.to_string().contains(what), "{err:?} should name {what}");
     }
 }
 
@@ -393,6 +393,6 @@ fn guidance_must_be_positive() {
             ..HybridConfig::default()
         };
         let err = Hybrid::new(&setup(&grid, 1), model(), cfg).err().unwrap();
-        assert!(err.contains("guidance"), "{err}");
+        assert!(err.to_string().contains("guidance"), "{err}");
     }
 }

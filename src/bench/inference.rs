@@ -1,6 +1,7 @@
 //! `chs bench-inference`'s timing: the latency of batched inference of a learned policy
 //! (any [`PolicyNet`](crate::learned::PolicyNet)).
 
+use super::BenchError;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
@@ -22,7 +23,7 @@ pub fn inference_latency(
     model: &dyn crate::learned::PolicyNet,
     batch: usize,
     iterations: usize,
-) -> Result<InferenceLatency, String> {
+) -> Result<InferenceLatency, BenchError> {
     use rand::{Rng, SeedableRng};
     let (w, h) = (model.window(), model.hidden());
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(batch as u64);
@@ -41,9 +42,7 @@ pub fn inference_latency(
     let mut times = Vec::with_capacity(iterations);
     for k in 0..iterations + 10 {
         let t = Instant::now();
-        model
-            .infer(batch, &obs, &scalars, &hidden, &mut out)
-            .map_err(|e| e.to_string())?;
+        model.infer(batch, &obs, &scalars, &hidden, &mut out)?;
         let ms = t.elapsed().as_secs_f64() * 1e3;
         hidden.copy_from_slice(&out.hidden);
         if k >= 10 {

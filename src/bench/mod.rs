@@ -6,10 +6,12 @@
 //! bench-replan`'s experiment and `inference` `chs bench-inference`'s timing. Their items
 //! are re-exported here, so every path stays `chs::bench::...`.
 
+mod error;
 mod inference;
 mod replan;
 mod summary;
 
+pub use error::BenchError;
 pub use inference::{inference_latency, InferenceLatency};
 pub use replan::{replan_experiment, ReplanResult};
 pub use summary::{format_table, paper_cell, summarise, wilson95, PaperCell, SummaryRow};
@@ -141,10 +143,16 @@ pub fn run_episode(
     world: Disturbances,
     model: Option<std::sync::Arc<dyn crate::learned::PolicyNet>>,
     hybrid: crate::hybrid::HybridConfig,
-) -> Result<(EpisodeMetrics, u32, f64, f64, PolicyStats), String> {
+) -> Result<(EpisodeMetrics, u32, f64, f64, PolicyStats), BenchError> {
     let mut env = Env::new(inst, sim.clone())?;
     env.schedule(world.events)?;
-    let mut delays = Delays::new(world.delay, world.freeze, inst.agents(), sim.max_steps, sim.seed)?;
+    let mut delays = Delays::new(
+        world.delay,
+        world.freeze,
+        inst.agents(),
+        sim.max_steps,
+        sim.seed,
+    )?;
     let setup = PolicySetup {
         dims: inst.grid.dims(),
         collision: sim.collision,
@@ -267,18 +275,23 @@ fn jobs(spec: &BenchSpec) -> Vec<Job> {
     jobs
 }
 
-fn instance(spec: &BenchSpec, job: &Job) -> Result<Instance, String> {
+fn instance(spec: &BenchSpec, job: &Job) -> Result<Instance, BenchError> {
     match &spec.source {
-        MapSource::Random { .. } => Instance::random(job.size, job.density, job.agents, job.seed),
+        MapSource::Random { .. } => Ok(Instance::random(
+            job.size,
+            job.density,
+            job.agents,
+            job.seed,
+        )?),
         MapSource::File { grid, scen, .. } => {
             let (starts, goals) = match scen {
                 Some(entries) => {
                     if entries.len() < job.agents {
-                        return Err(format!(
+                        return Err(BenchError::Setting(format!(
                             "the scenario has {} agents, {} asked for",
                             entries.len(),
                             job.agents
-                        ));
+                        )));
                     }
                     entries[..job.agents]
                         .iter()
@@ -297,7 +310,7 @@ fn instance(spec: &BenchSpec, job: &Job) -> Result<Instance, String> {
 }
 
 /// Checks a spec before any work starts, so that bad input fails fast and clearly.
-pub fn validate(spec: &BenchSpec) -> Result<(), String> {
+pub fn validate(spec: &BenchSpec) -> Result<(), BenchError> {
     if spec.agents.is_empty() || spec.agents.contains(&0) {
         return Err("--agents needs positive agent counts".into());
     }
@@ -311,20 +324,30 @@ pub fn validate(spec: &BenchSpec) -> Result<(), String> {
         return Err("policies epom and chs need the learned model (--model)".into());
     }
     if !(0.0..1.0).contains(&spec.delay) {
-        return Err(format!("--delay must be in [0, 1), got {}", spec.delay));
+        return Err(BenchError::Setting(format!(
+            "--delay must be in [0, 1), got {}",
+            spec.delay
+        )));
     }
     if let Some(&n) = spec.agents.iter().min().filter(|&&n| spec.freeze > n) {
-        return Err(format!("--freeze {} is more robots than --agents {n}", spec.freeze));
+        return Err(BenchError::Setting(format!(
+            "--freeze {} is more robots than --agents {n}",
+            spec.freeze
+        )));
     }
     if spec.obs_radius == 0 || spec.obs_radius > 32 {
         return Err("--obs-radius must be in 1..=32".into());
     }
     if let MapSource::Random { sizes, densities } = &spec.source {
         if let Some(d) = densities.iter().find(|d| !(0.0..1.0).contains(*d)) {
-            return Err(format!("--density must be in [0, 1), got {d}"));
+            return Err(BenchError::Setting(format!(
+                "--density must be in [0, 1), got {d}"
+            )));
         }
         if let Some(s) = sizes.iter().find(|s| **s < 2 || **s > 4096) {
-            return Err(format!("--size must be in 2..=4096, got {s}"));
+            return Err(BenchError::Setting(format!(
+                "--size must be in 2..=4096, got {s}"
+            )));
         }
     }
     Ok(())
@@ -335,13 +358,13 @@ pub fn validate(spec: &BenchSpec) -> Result<(), String> {
 pub fn run(
     spec: &BenchSpec,
     progress: &(dyn Fn(usize, usize) + Sync),
-) -> Result<(Vec<EpisodeRecord>, Vec<SummaryRow>), String> {
+) -> Result<(Vec<EpisodeRecord>, Vec<SummaryRow>), BenchError> {
     validate(spec)?;
     let jobs = jobs(spec);
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<Result<EpisodeRecord, String>>>> =
-        Mutex::new(vec![None; jobs.len()]);
+    let results: Mutex<Vec<Option<Result<EpisodeRecord, BenchError>>>> =
+        Mutex::new((0..jobs.len()).map(|_| None).collect());
     std::thread::scope(|scope| {
         for _ in 0..spec.threads.max(1) {
             scope.spawn(|| loop {
@@ -370,7 +393,7 @@ pub fn run(
     Ok((records, summary))
 }
 
-fn run_job(spec: &BenchSpec, job: &Job) -> Result<EpisodeRecord, String> {
+fn run_job(spec: &BenchSpec, job: &Job) -> Result<EpisodeRecord, BenchError> {
     let inst = instance(spec, job)?;
     let max_steps = spec
         .max_steps

@@ -1,6 +1,7 @@
 //! `chs bench-replan`'s experiment: D* Lite's incremental repair against A* from scratch
 //! on the same changing map.
 
+use super::BenchError;
 use serde::{Deserialize, Serialize};
 
 /// Result of [`replan_experiment`]: mean expansions per replanning call.
@@ -34,7 +35,7 @@ pub fn replan_experiment(
     trials: usize,
     seed: u64,
     on_path: bool,
-) -> Result<ReplanResult, String> {
+) -> Result<ReplanResult, BenchError> {
     use crate::grid::{Passability, UNREACHABLE};
     use crate::planners::{AStar, DStarLite};
     use rand::{Rng, SeedableRng};
@@ -109,7 +110,9 @@ pub fn replan_experiment(
         ds += dstar.expansions() - before;
         as_ += astar_cost;
         if cost != want {
-            return Err(format!("D* Lite cost {cost:?} differs from A* {want:?}"));
+            return Err(BenchError::Oracle(format!(
+                "D* Lite cost {cost:?} differs from A* {want:?}"
+            )));
         }
         done += 1;
         // Walk a few steps along the repaired plan.

@@ -249,7 +249,7 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
     if a.share_period == 0 {
         return Err("--share-period must be at least 1".into());
     }
-    bench::validate(&spec)?;
+    bench::validate(&spec).map_err(|e| e.to_string())?;
     let bar = std::io::stderr().is_terminal().then(|| {
         let b = indicatif::ProgressBar::new(0);
         b.set_style(
@@ -266,7 +266,8 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
             b.set_length(total as u64);
             b.set_position(done as u64);
         }
-    })?;
+    })
+    .map_err(|e| e.to_string())?;
     if let Some(b) = bar {
         b.finish_and_clear();
     }

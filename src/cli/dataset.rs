@@ -100,7 +100,7 @@ pub fn run(a: DatasetArgs) -> Result<(), String> {
         threads: threads(a.threads),
     };
     let started = std::time::Instant::now();
-    let stats = chs::dataset::generate(&spec, &|_, _| {})?;
+    let stats = chs::dataset::generate(&spec, &|_, _| {}).map_err(|e| e.to_string())?;
     eprintln!(
         "{} episodes ({} random, {} maze, {} warehouse), {} sequences, {} steps ({} crowded), expert arrived {}/{}, {} shards in {:.1} s",
         stats.episodes,

@@ -39,7 +39,7 @@ pub fn run(a: InferenceArgs) -> Result<(), String> {
     );
     let mut rows = Vec::new();
     for &b in &a.batch {
-        let r = bench::inference_latency(&model, b, a.iterations)?;
+        let r = bench::inference_latency(&model, b, a.iterations).map_err(|e| e.to_string())?;
         println!(
             "{:>6} {:>10.3} {:>10.3} {:>10.3} {:>14.2}",
             r.batch, r.p50_ms, r.p99_ms, r.mean_ms, r.p50_us_per_agent

@@ -38,7 +38,8 @@ pub fn run(a: ReplanArgs) -> Result<(), String> {
     );
     for &size in &a.size {
         for &k in &a.changes {
-            let r = bench::replan_experiment(size, a.density, k, a.trials, a.seed, a.on_path)?;
+            let r = bench::replan_experiment(size, a.density, k, a.trials, a.seed, a.on_path)
+                .map_err(|e| e.to_string())?;
             println!(
                 "{:>6} {:>5.2} {:>7} {:>6} {:>7} {:>12} {:>12.1} {:>12.1} {:>8.1}",
                 r.size,

@@ -1,7 +1,7 @@
 //! `astar-replan`: A* from scratch for every agent at every step (what the CHS authors'
 //! Python code does in effect), the baseline that shows what D* Lite's reuse buys.
 
-use super::{action_towards, report_if_full, FleetPolicy, PolicySetup, PolicyStats};
+use super::{action_towards, report_if_full, FleetError, FleetPolicy, PolicySetup, PolicyStats};
 use crate::grid::{Action, Cell, Dims};
 use crate::knowledge::FleetKnowledge;
 use crate::planners::AStar;
@@ -16,7 +16,7 @@ pub struct AStarReplanPolicy {
 }
 
 impl AStarReplanPolicy {
-    pub fn new(setup: &PolicySetup) -> Result<Self, String> {
+    pub fn new(setup: &PolicySetup) -> Result<Self, FleetError> {
         Ok(AStarReplanPolicy {
             dims: setup.dims,
             knowledge: FleetKnowledge::new(setup.share, setup.dims, setup.agents, setup.known)?,

@@ -1,7 +1,7 @@
 //! `dstar`: every agent follows its own incremental D* Lite plan on its knowledge.
 //! [`DStarFleet`] holds the per-agent planners and is also the D* Lite half of the hybrid.
 
-use super::{action_towards, report_if_full, FleetPolicy, PolicySetup, PolicyStats};
+use super::{action_towards, report_if_full, FleetError, FleetPolicy, PolicySetup, PolicyStats};
 use crate::grid::{Action, Cell, Dims};
 use crate::knowledge::FleetKnowledge;
 use crate::planners::DStarLite;
@@ -19,7 +19,7 @@ pub struct DStarFleet {
 }
 
 impl DStarFleet {
-    pub fn new(setup: &PolicySetup) -> Result<Self, String> {
+    pub fn new(setup: &PolicySetup) -> Result<Self, FleetError> {
         Ok(DStarFleet {
             dims: setup.dims,
             knowledge: FleetKnowledge::new(setup.share, setup.dims, setup.agents, setup.known)?,
@@ -127,7 +127,7 @@ pub struct DStarPolicy {
 }
 
 impl DStarPolicy {
-    pub fn new(setup: &PolicySetup) -> Result<Self, String> {
+    pub fn new(setup: &PolicySetup) -> Result<Self, FleetError> {
         Ok(DStarPolicy {
             fleet: DStarFleet::new(setup)?,
             step: 0,

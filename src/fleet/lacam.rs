@@ -1,7 +1,7 @@
 //! `lacam`: full-information LaCAM, planned once and executed one configuration a step,
 //! replanned when the world deviates.
 
-use super::{apply_to_truth, moves_to, FleetPolicy, PolicySetup, PolicyStats};
+use super::{apply_to_truth, moves_to, FleetError, FleetPolicy, PolicySetup, PolicyStats};
 use crate::grid::{Action, Cell, Grid};
 use crate::planners::{lacam, FollowRule, Pibt};
 use crate::sim::{CollisionSystem, FleetObs, OnTarget};
@@ -29,10 +29,10 @@ pub struct LacamPolicy {
 }
 
 impl LacamPolicy {
-    pub fn new(setup: &PolicySetup) -> Result<Self, String> {
+    pub fn new(setup: &PolicySetup) -> Result<Self, FleetError> {
         let grid = setup
             .known
-            .ok_or("lacam is a full-information policy: it needs the true map")?
+            .ok_or(FleetError::NeedsTrueMap("lacam"))?
             .clone();
         Ok(LacamPolicy {
             grid,

@@ -25,7 +25,9 @@ pub use lacam::LacamPolicy;
 pub use pibt::PibtPolicy;
 
 use crate::grid::{Action, Cell, Dims, Grid};
-use crate::knowledge::{Delta, FleetKnowledge, KnowledgeMode, ShareConfig, Traffic};
+use crate::knowledge::{
+    Delta, FleetKnowledge, KnowledgeError, KnowledgeMode, ShareConfig, Traffic,
+};
 use crate::planners::{FollowRule, Pibt};
 use crate::sim::{CollisionSystem, FleetObs, OnTarget};
 use serde::{Deserialize, Serialize};
@@ -39,6 +41,16 @@ pub struct PolicyStats {
     pub traffic: Traffic,
     /// Bytes of planner and knowledge state at the time of the call.
     pub memory_bytes: u64,
+}
+
+/// Why a fleet policy cannot be built.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum FleetError {
+    #[error(transparent)]
+    Knowledge(#[from] KnowledgeError),
+    /// A full-information policy (`pibt`, `lacam`) was given no true map.
+    #[error("{0} is a full-information policy: it needs the true map")]
+    NeedsTrueMap(&'static str),
 }
 
 /// A policy for a whole fleet.

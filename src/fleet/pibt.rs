@@ -1,7 +1,9 @@
 //! `pibt`: full-information PIBT on the true map, collision-free by construction: the
 //! quality reference and the expert the learned policy imitates.
 
-use super::{apply_to_truth, follow_rule, moves_to, FleetPolicy, PolicySetup, PolicyStats};
+use super::{
+    apply_to_truth, follow_rule, moves_to, FleetError, FleetPolicy, PolicySetup, PolicyStats,
+};
 use crate::grid::{Action, Cell, Grid};
 use crate::planners::{FollowRule, Pibt};
 use crate::sim::{CollisionSystem, FleetObs, OnTarget};
@@ -22,11 +24,8 @@ pub struct PibtPolicy {
 }
 
 impl PibtPolicy {
-    pub fn new(setup: &PolicySetup) -> Result<Self, String> {
-        let grid = setup
-            .known
-            .ok_or("pibt is a full-information policy: it needs the true map")?
-            .clone();
+    pub fn new(setup: &PolicySetup) -> Result<Self, FleetError> {
+        let grid = setup.known.ok_or(FleetError::NeedsTrueMap("pibt"))?.clone();
         Ok(PibtPolicy {
             grid,
             rotations: setup.collision == CollisionSystem::Soft,

@@ -2,6 +2,7 @@
 //! chs` (and a session's `config`) turns, with the defaults chosen on tuning seeds, and the
 //! reason each action is reported with.
 
+use crate::fleet::FleetError;
 use crate::learned::brain::Sampling;
 use crate::learned::encode::ObstacleSource;
 use serde::{Deserialize, Serialize};
@@ -186,6 +187,45 @@ impl Default for HybridConfig {
             flow_decay: DEFAULT_FLOW_DECAY,
             flow_refresh: DEFAULT_FLOW_REFRESH,
         }
+    }
+}
+
+/// A hybrid that cannot be built: a setting out of its range, or its D* Lite fleet.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum HybridError {
+    #[error("loop history length must be at least 1")]
+    LoopLag,
+    #[error("guidance must be a positive number (1 = none), got {0}")]
+    Guidance(f32),
+    #[error("flow weight must be a number >= 0 (0 = off), got {0}")]
+    FlowWeight(f32),
+    #[error("flow decay must be in [0, 1), got {0}")]
+    FlowDecay(f32),
+    #[error("flow refresh must be at least 1 step")]
+    FlowRefresh,
+    #[error(transparent)]
+    Fleet(#[from] FleetError),
+}
+
+impl HybridConfig {
+    /// Checks every setting's range (what [`crate::hybrid::Hybrid::new`] refuses).
+    pub fn validate(&self) -> Result<(), HybridError> {
+        if self.loop_lag == 0 {
+            return Err(HybridError::LoopLag);
+        }
+        if !(self.guidance.is_finite() && self.guidance > 0.0) {
+            return Err(HybridError::Guidance(self.guidance));
+        }
+        if !(self.flow.is_finite() && self.flow >= 0.0) {
+            return Err(HybridError::FlowWeight(self.flow));
+        }
+        if !(0.0..1.0).contains(&self.flow_decay) {
+            return Err(HybridError::FlowDecay(self.flow_decay));
+        }
+        if self.flow_refresh == 0 {
+            return Err(HybridError::FlowRefresh);
+        }
+        Ok(())
     }
 }
 

@@ -22,8 +22,8 @@ pub use inherit::{Inheritance, Terrain};
 pub use shield::Shield;
 
 pub use config::{
-    CrowdPolicy, HiddenUpkeep, HybridConfig, Ranking, Reason, DEFAULT_FLOW, DEFAULT_FLOW_DECAY,
-    DEFAULT_FLOW_REFRESH, DEFAULT_GUIDANCE,
+    CrowdPolicy, HiddenUpkeep, HybridConfig, HybridError, Ranking, Reason, DEFAULT_FLOW,
+    DEFAULT_FLOW_DECAY, DEFAULT_FLOW_REFRESH, DEFAULT_GUIDANCE,
 };
 
 use crate::fleet::{DStarFleet, FleetPolicy, PolicySetup, PolicyStats};
@@ -99,31 +99,8 @@ impl Hybrid {
         setup: &PolicySetup,
         model: Arc<dyn PolicyNet>,
         cfg: HybridConfig,
-    ) -> Result<Self, String> {
-        if cfg.loop_lag == 0 {
-            return Err("loop history length must be at least 1".into());
-        }
-        if !(cfg.guidance.is_finite() && cfg.guidance > 0.0) {
-            return Err(format!(
-                "guidance must be a positive number (1 = none), got {}",
-                cfg.guidance
-            ));
-        }
-        if !(cfg.flow.is_finite() && cfg.flow >= 0.0) {
-            return Err(format!(
-                "flow weight must be a number >= 0 (0 = off), got {}",
-                cfg.flow
-            ));
-        }
-        if !(0.0..1.0).contains(&cfg.flow_decay) {
-            return Err(format!(
-                "flow decay must be in [0, 1), got {}",
-                cfg.flow_decay
-            ));
-        }
-        if cfg.flow_refresh == 0 {
-            return Err("flow refresh must be at least 1 step".into());
-        }
+    ) -> Result<Self, HybridError> {
+        cfg.validate()?;
         Ok(Hybrid {
             cfg,
             dims: setup.dims,

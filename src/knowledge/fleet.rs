@@ -3,8 +3,8 @@
 //! each agent's planner has yet to repair.
 
 use super::{
-    Delta, Knowledge, KnowledgeMode, Learned, ShareConfig, SharedMap, Traffic, DELTA_BYTES,
-    NOT_SENSED,
+    Delta, Knowledge, KnowledgeError, KnowledgeMode, Learned, ShareConfig, SharedMap, Traffic,
+    DELTA_BYTES, NOT_SENSED,
 };
 use crate::grid::{Cell, Dims, Grid};
 use crate::sim::FleetObs;
@@ -36,13 +36,13 @@ impl FleetKnowledge {
         dims: Dims,
         agents: usize,
         known: Option<&Grid>,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, KnowledgeError> {
         if cfg.period == 0 {
-            return Err("share period must be at least 1".into());
+            return Err(KnowledgeError::ZeroSharePeriod);
         }
         let truth = match cfg.mode {
             KnowledgeMode::Full => Some(Knowledge::from_grid(
-                known.ok_or("full knowledge mode needs the map")?,
+                known.ok_or(KnowledgeError::FullNeedsMap)?,
             )),
             _ => None,
         };

@@ -132,6 +132,16 @@ impl Passability for Knowledge {
 /// outside controllers may be partial; the simulator always senses everything).
 pub const NOT_SENSED: u8 = 2;
 
+/// A knowledge set-up that cannot work.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum KnowledgeError {
+    #[error("share period must be at least 1")]
+    ZeroSharePeriod,
+    /// `full` mode plans on the true map, which was not given.
+    #[error("full knowledge mode needs the map")]
+    FullNeedsMap,
+}
+
 /// Where an agent's planning knowledge comes from (the paper's ablation).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[cfg_attr(feature = "clap", derive(clap::ValueEnum))]

@@ -34,6 +34,11 @@ pub enum ObstacleSource {
     View,
 }
 
+/// A window side the encoding cannot have.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("window must be odd and in 3..=63, got {0}")]
+pub struct BadWindow(pub usize);
+
 /// Encoding settings; the model's input shape follows from `window`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct EncodeConfig {
@@ -52,12 +57,9 @@ impl Default for EncodeConfig {
 
 impl EncodeConfig {
     /// Checks the window size.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), BadWindow> {
         if self.window % 2 == 0 || self.window < 3 || self.window > 63 {
-            return Err(format!(
-                "window must be odd and in 3..=63, got {}",
-                self.window
-            ));
+            return Err(BadWindow(self.window));
         }
         Ok(())
     }

@@ -4,7 +4,7 @@
 use super::brain::{Brain, Sampling};
 use super::encode::ObstacleSource;
 use super::PolicyNet;
-use crate::fleet::{FleetPolicy, PolicySetup, PolicyStats};
+use crate::fleet::{FleetError, FleetPolicy, PolicySetup, PolicyStats};
 use crate::grid::Action;
 use crate::knowledge::FleetKnowledge;
 use crate::sim::FleetObs;
@@ -24,7 +24,7 @@ impl EpomPolicy {
         model: Arc<dyn PolicyNet>,
         obstacles: ObstacleSource,
         sampling: Sampling,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, FleetError> {
         Ok(EpomPolicy {
             knowledge: FleetKnowledge::new(setup.share, setup.dims, setup.agents, setup.known)?,
             brain: Brain::new(model, obstacles, sampling, setup.seed, setup.agents),

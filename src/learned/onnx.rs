@@ -5,7 +5,7 @@
 //! policy for a batch of agents,
 //!
 //! ```text
-//! inputs   obs     float32 [batch, 3, W, W]   (W odd; the encoding of `policy::encode`)
+//! inputs   obs     float32 [batch, 3, W, W]   (W odd; the encoding of `learned::encode`)
 //!          scalars float32 [batch, 4]
 //!          hidden  float32 [batch, H]         (zeros for a new episode)
 //! outputs  logits     float32 [batch, 5]      (POGEMA's actions: wait, up, down, left, right)

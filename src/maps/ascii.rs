@@ -34,7 +34,7 @@ pub fn parse_ascii(text: &str) -> Result<Grid, MapError> {
         check_width(&mut width, row.len(), line_no)?;
         rows.push(row);
     }
-    Grid::from_bool_rows(&rows).map_err(|m| MapError::new(0, m))
+    Grid::from_bool_rows(&rows).map_err(|m| MapError::new(0, m.to_string()))
 }
 
 /// Renders a grid in the ASCII format (`.` and `@`), one row per line.

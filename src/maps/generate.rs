@@ -3,6 +3,7 @@
 //! All generators are deterministic in their seed (ChaCha8), so an instance is named by
 //! its parameters alone.
 
+use super::MapError;
 use crate::grid::{Cell, Grid};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -17,11 +18,13 @@ pub const MAX_SIDE: u32 = 4096;
 /// let g = chs::maps::random_grid(40, 40, 0.3, 7).unwrap();
 /// assert!((g.density() - 0.3).abs() < 0.05);
 /// ```
-pub fn random_grid(height: u32, width: u32, density: f64, seed: u64) -> Result<Grid, String> {
+pub fn random_grid(height: u32, width: u32, density: f64, seed: u64) -> Result<Grid, MapError> {
     check_side("height", height)?;
     check_side("width", width)?;
     if !(0.0..1.0).contains(&density) || density.is_nan() {
-        return Err(format!("density must be in [0, 1), got {density}"));
+        return Err(MapError::whole(format!(
+            "density must be in [0, 1), got {density}"
+        )));
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut g = Grid::new(height, width);
@@ -34,19 +37,27 @@ pub fn random_grid(height: u32, width: u32, density: f64, seed: u64) -> Result<G
 
 /// A perfect maze (one path between any two corridor cells) carved by a randomized
 /// depth-first search on a lattice of `corridor`-wide cells separated by `wall`-wide walls.
-pub fn maze(height: u32, width: u32, corridor: u32, wall: u32, seed: u64) -> Result<Grid, String> {
+pub fn maze(
+    height: u32,
+    width: u32,
+    corridor: u32,
+    wall: u32,
+    seed: u64,
+) -> Result<Grid, MapError> {
     check_side("height", height)?;
     check_side("width", width)?;
     if corridor == 0 || wall == 0 {
-        return Err("maze corridor and wall widths must be at least 1".into());
+        return Err(MapError::whole(
+            "maze corridor and wall widths must be at least 1",
+        ));
     }
     let unit = corridor + wall;
     let nr = (height + wall) / unit;
     let nc = (width + wall) / unit;
     if nr == 0 || nc == 0 {
-        return Err(format!(
+        return Err(MapError::whole(format!(
             "a {height}x{width} map cannot hold one maze cell of corridor {corridor}"
-        ));
+        )));
     }
     let mut g = Grid::new(height, width);
     for i in 0..g.len() as u32 {
@@ -150,7 +161,7 @@ impl WarehouseSpec {
 /// assert_eq!((g.dims().height, g.dims().width), (40, 60));
 /// assert!(g.density() > 0.2);
 /// ```
-pub fn warehouse_fitting(height: u32, width: u32) -> Result<Grid, String> {
+pub fn warehouse_fitting(height: u32, width: u32) -> Result<Grid, MapError> {
     check_side("height", height)?;
     check_side("width", width)?;
     let (margin, aisle, shelf_height) = (2, 2, 2);
@@ -182,16 +193,20 @@ pub fn warehouse_fitting(height: u32, width: u32) -> Result<Grid, String> {
 }
 
 /// Builds the warehouse floor described by `spec`.
-pub fn warehouse(spec: &WarehouseSpec) -> Result<Grid, String> {
+pub fn warehouse(spec: &WarehouseSpec) -> Result<Grid, MapError> {
     if spec.block_rows == 0
         || spec.block_cols == 0
         || spec.shelf_width == 0
         || spec.shelf_height == 0
     {
-        return Err("warehouse needs at least one shelf block of at least one cell".into());
+        return Err(MapError::whole(
+            "warehouse needs at least one shelf block of at least one cell",
+        ));
     }
     if spec.aisle == 0 {
-        return Err("warehouse aisles must be at least 1 cell wide".into());
+        return Err(MapError::whole(
+            "warehouse aisles must be at least 1 cell wide",
+        ));
     }
     let (h, w) = spec.dims();
     check_side("height", h)?;
@@ -242,7 +257,7 @@ fn default_wall() -> u32 {
 }
 
 impl MapSpec {
-    pub fn build(&self) -> Result<Grid, String> {
+    pub fn build(&self) -> Result<Grid, MapError> {
         match *self {
             MapSpec::Random {
                 height,
@@ -262,9 +277,11 @@ impl MapSpec {
     }
 }
 
-fn check_side(name: &str, v: u32) -> Result<(), String> {
+fn check_side(name: &str, v: u32) -> Result<(), MapError> {
     if v == 0 || v > MAX_SIDE {
-        Err(format!("map {name} must be in 1..={MAX_SIDE}, got {v}"))
+        Err(MapError::whole(format!(
+            "map {name} must be in 1..={MAX_SIDE}, got {v}"
+        )))
     } else {
         Ok(())
     }

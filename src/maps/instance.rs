@@ -1,5 +1,6 @@
 //! Instances: a map plus a start and a goal per agent, placed the way POGEMA does.
 
+use super::MapError;
 use crate::grid::{Cell, Grid, UNREACHABLE};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -19,7 +20,7 @@ impl Instance {
 
     /// A random POGEMA-style instance: map from `(size, density, seed)`, agents placed by
     /// [`place_agents`] on the same seed.
-    pub fn random(size: u32, density: f64, agents: usize, seed: u64) -> Result<Instance, String> {
+    pub fn random(size: u32, density: f64, agents: usize, seed: u64) -> Result<Instance, MapError> {
         let grid = super::random_grid(size, size, density, seed)?;
         let (starts, goals) = place_agents(&grid, agents, seed)?;
         Ok(Instance {
@@ -40,11 +41,11 @@ impl Instance {
 
     /// Checks that starts and goals are free, in bounds, pairwise distinct and that each
     /// goal is reachable from its start on the true map.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), MapError> {
         match self.problem() {
             None => Ok(()),
-            Some((Some(i), m)) => Err(format!("agent {i}: {m}")),
-            Some((None, m)) => Err(m),
+            Some((Some(i), m)) => Err(MapError::whole(format!("agent {i}: {m}"))),
+            Some((None, m)) => Err(MapError::whole(m)),
         }
     }
 
@@ -109,7 +110,7 @@ impl Instance {
 /// assert_eq!(&s16[..8], &s8[..]);
 /// assert_eq!(&g16[..8], &g8[..]);
 /// ```
-pub fn place_agents(grid: &Grid, n: usize, seed: u64) -> Result<(Vec<Cell>, Vec<Cell>), String> {
+pub fn place_agents(grid: &Grid, n: usize, seed: u64) -> Result<(Vec<Cell>, Vec<Cell>), MapError> {
     let labels = grid.components();
     let mut sizes: Vec<usize> = Vec::new();
     for l in labels.iter().filter(|l| **l != UNREACHABLE) {
@@ -121,16 +122,18 @@ pub fn place_agents(grid: &Grid, n: usize, seed: u64) -> Result<(Vec<Cell>, Vec<
     }
     // The largest component; `max_by_key` keeps the last maximum, so scan in reverse.
     let Some(big) = (0..sizes.len()).rev().max_by_key(|&l| sizes[l]) else {
-        return Err("cannot place agents: the map has no free cell".into());
+        return Err(MapError::whole(
+            "cannot place agents: the map has no free cell",
+        ));
     };
     let cells: Vec<u32> = (0..grid.len() as u32)
         .filter(|&i| labels[i as usize] == big as u32)
         .collect();
     if n > 0 && (cells.len() < 2 || n > cells.len()) {
-        return Err(format!(
+        return Err(MapError::whole(format!(
             "cannot place {n} agents: the largest connected area has {} free cells, and each agent needs a distinct start and a distinct goal",
             cells.len()
-        ));
+        )));
     }
     let mut used_start = vec![false; grid.len()];
     let mut used_goal = vec![false; grid.len()];
@@ -148,9 +151,9 @@ pub fn place_agents(grid: &Grid, n: usize, seed: u64) -> Result<(Vec<Cell>, Vec<
         // unless all other cells are goals already.
         let free_goals = cells.len() - agent - usize::from(!used_goal[s as usize]);
         if free_goals == 0 {
-            return Err(format!(
+            return Err(MapError::whole(format!(
                 "cannot place agent {agent}: no free goal cell left in the connected area"
-            ));
+            )));
         }
         let g = loop {
             let g = cells[rng.random_range(0..cells.len())];
@@ -201,7 +204,7 @@ mod tests {
         let g = crate::maps::parse_ascii("..@\n@@@\n").unwrap();
         assert!(place_agents(&g, 1, 0).is_ok());
         let e = place_agents(&g, 3, 0).unwrap_err();
-        assert!(e.contains("has 2 free cells"), "{e}");
+        assert!(e.to_string().contains("has 2 free cells"), "{e}");
         assert!(place_agents(&crate::maps::parse_ascii("@@\n").unwrap(), 1, 0).is_err());
     }
 }

@@ -2,7 +2,8 @@
 //! (random, maze, warehouse), plus the placement of agents that makes an instance.
 //!
 //! Every parser reports errors as [`MapError`], which names the line (1-based) and what
-//! is wrong with it, so that a user who brings a broken file can fix it.
+//! is wrong with it, so that a user who brings a broken file can fix it; generators and
+//! agent placement report theirs the same way, without a line.
 
 mod ascii;
 mod generate;
@@ -31,6 +32,11 @@ impl MapError {
             line,
             message: message.into(),
         }
+    }
+
+    /// A problem of the whole map or instance (a generator's settings, agent placement).
+    pub fn whole(message: impl Into<String>) -> Self {
+        Self::new(0, message)
     }
 }
 

@@ -97,7 +97,7 @@ pub fn parse_map(text: &str) -> Result<Grid, MapError> {
             ),
         ));
     }
-    Grid::from_bool_rows(&rows).map_err(|m| MapError::new(0, m))
+    Grid::from_bool_rows(&rows).map_err(|m| MapError::new(0, m.to_string()))
 }
 
 /// Writes a grid as a MovingAI `.map` (`.` free, `@` blocked).

@@ -33,20 +33,24 @@ pub enum SessionError {
 
 impl SessionError {
     /// An invalid request, naming the offending field.
-    pub(crate) fn field(field: impl Into<String>, detail: impl Into<String>) -> Self {
+    pub(crate) fn field(field: impl Into<String>, detail: impl std::fmt::Display) -> Self {
         SessionError::Invalid {
             field: Some(field.into()),
             agent: None,
-            detail: detail.into(),
+            detail: detail.to_string(),
         }
     }
 
     /// An invalid request, naming the offending field and the agent it is about.
-    pub(crate) fn agent(field: impl Into<String>, agent: &str, detail: impl Into<String>) -> Self {
+    pub(crate) fn agent(
+        field: impl Into<String>,
+        agent: &str,
+        detail: impl std::fmt::Display,
+    ) -> Self {
         SessionError::Invalid {
             field: Some(field.into()),
             agent: Some(agent.to_string()),
-            detail: detail.into(),
+            detail: detail.to_string(),
         }
     }
 

@@ -18,9 +18,9 @@ impl Session {
         for a in req.agents {
             let (start, goal) = (Cell::from(a.start), Cell::from(a.goal));
             let i = match &mut self.world {
-                World::Simulated(env) => {
-                    env.add_agent(start, goal).map_err(SessionError::Internal)?
-                }
+                World::Simulated(env) => env
+                    .add_agent(start, goal)
+                    .map_err(|e| SessionError::Internal(e.to_string()))?,
                 World::External(x) => {
                     let i = x.add(start, goal);
                     x.settle();
@@ -127,7 +127,9 @@ impl Session {
         let arrived = match &mut self.world {
             World::Simulated(env) => {
                 env.set_goal(i, g)
-                    .map_err(|e| SessionError::Conflict { detail: e })?
+                    .map_err(|e| SessionError::Conflict {
+                        detail: e.to_string(),
+                    })?
                     .arrived
             }
             World::External(x) => {
@@ -199,7 +201,7 @@ impl Session {
             World::Simulated(env) => {
                 for c in cells {
                     env.set_cell(c.into(), c.blocked)
-                        .map_err(SessionError::Internal)?;
+                        .map_err(|e| SessionError::Internal(e.to_string()))?;
                 }
             }
             World::External(_) => {

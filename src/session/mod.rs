@@ -155,7 +155,7 @@ impl Session {
         let n = snap.ids.len();
         self.world = match snap.world {
             WorldState::Simulated(st) => World::Simulated(Box::new(
-                Env::from_state(*st).map_err(SessionError::Internal)?,
+                Env::from_state(*st).map_err(|e| SessionError::Internal(e.to_string()))?,
             )),
             WorldState::External(x) => World::External(x),
         };

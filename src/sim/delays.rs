@@ -3,6 +3,7 @@
 //! them (`chs bench --delay P --freeze K`). Drawn from a stream of its own, so that adding
 //! delays changes nothing else of an episode (goals drawn in `restart` mode stay the same).
 
+use super::SimError;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -29,12 +30,12 @@ impl Delays {
         agents: usize,
         max_steps: u32,
         seed: u64,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, SimError> {
         if !(0.0..1.0).contains(&p) {
-            return Err(format!("the delay probability must be in [0, 1), got {p}"));
+            return Err(SimError::DelayOutOfRange(p));
         }
         if freeze > agents {
-            return Err(format!("cannot freeze {freeze} robots of {agents}"));
+            return Err(SimError::TooManyFrozen { freeze, agents });
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xde1a_75);
         let mut robots: Vec<usize> = (0..agents).collect();
@@ -105,12 +106,12 @@ mod tests {
 
     #[test]
     fn refuses_what_cannot_be() {
-        assert!(Delays::new(1.0, 0, 4, 10, 0)
-            .unwrap_err()
-            .contains("[0, 1)"));
-        assert!(Delays::new(0.1, 5, 4, 10, 0)
-            .unwrap_err()
-            .contains("cannot freeze 5"));
+        assert_eq!(
+            Delays::new(1.0, 0, 4, 10, 0).unwrap_err(),
+            SimError::DelayOutOfRange(1.0)
+        );
+        let err = Delays::new(0.1, 5, 4, 10, 0).unwrap_err();
+        assert_eq!(err.to_string(), "cannot freeze 5 robots of 4");
         assert!(Delays::new(0.0, 0, 4, 10, 0).unwrap().is_none());
     }
 }

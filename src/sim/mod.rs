@@ -8,12 +8,14 @@
 mod collision;
 mod config;
 mod delays;
+mod error;
 mod metrics;
 mod obs;
 
 pub use collision::{CollisionSystem, Resolver};
 pub use config::{default_max_steps, DynamicEvent, OnTarget, SimConfig};
 pub use delays::{Delays, FREEZE_STEPS};
+pub use error::SimError;
 pub use metrics::EpisodeMetrics;
 pub use obs::{agent_windows, goal_in_window, obstacle_windows, window_offset, FleetObs};
 
@@ -100,7 +102,7 @@ impl Env {
     }
 
     /// The world again from [`Env::state`]; refuses a state that does not hold together.
-    pub fn from_state(st: EnvState) -> Result<Env, String> {
+    pub fn from_state(st: EnvState) -> Result<Env, SimError> {
         let n = st.pos.len();
         let cells = st.grid.len();
         if [
@@ -113,13 +115,13 @@ impl Env {
         .any(|&l| l != n)
             || st.pos.iter().chain(&st.goals).any(|&c| c as usize >= cells)
         {
-            return Err("inconsistent world state".into());
+            return Err(SimError::Inconsistent);
         }
         let mut occ = vec![NONE; cells];
         for i in 0..n {
             if st.active[i] {
                 if occ[st.pos[i] as usize] != NONE {
-                    return Err("two active agents share a cell".into());
+                    return Err(SimError::SharedCell);
                 }
                 occ[st.pos[i] as usize] = i as u32;
             }
@@ -154,7 +156,7 @@ const NONE: u32 = u32::MAX;
 
 impl Env {
     /// Starts an episode. The instance must be valid (see [`Instance::validate`]).
-    pub fn new(inst: &Instance, cfg: SimConfig) -> Result<Env, String> {
+    pub fn new(inst: &Instance, cfg: SimConfig) -> Result<Env, SimError> {
         inst.validate()?;
         let grid = inst.grid.clone();
         let n = inst.agents();
@@ -204,13 +206,13 @@ impl Env {
     }
 
     /// Scripts dynamic obstacles. Events for steps already past are applied at the next step.
-    pub fn schedule(&mut self, mut events: Vec<DynamicEvent>) -> Result<(), String> {
+    pub fn schedule(&mut self, mut events: Vec<DynamicEvent>) -> Result<(), SimError> {
         for e in &events {
             if !self.grid.contains(e.cell) {
-                return Err(format!(
-                    "dynamic event at step {}: cell {} is outside the map",
-                    e.step, e.cell
-                ));
+                return Err(SimError::EventOutside {
+                    step: e.step,
+                    cell: e.cell,
+                });
             }
         }
         events.sort_by_key(|e| e.step);
@@ -221,18 +223,18 @@ impl Env {
 
     /// Adds an agent at `start` heading for `goal` (fleet changes while running). The
     /// start must be a free cell no active agent stands on; the goal a free cell.
-    pub fn add_agent(&mut self, start: Cell, goal: Cell) -> Result<usize, String> {
+    pub fn add_agent(&mut self, start: Cell, goal: Cell) -> Result<usize, SimError> {
         for (what, c) in [("start", start), ("goal", goal)] {
             if !self.grid.contains(c) {
-                return Err(format!("{what} {c} is outside the map"));
+                return Err(SimError::Outside { what, cell: c });
             }
             if self.grid.blocked_at(c) {
-                return Err(format!("{what} {c} is a blocked cell"));
+                return Err(SimError::Blocked { what, cell: c });
             }
         }
         let s = self.grid.idx(start);
         if self.occ[s as usize] != NONE {
-            return Err(format!("start {start} is taken by another agent"));
+            return Err(SimError::StartTaken(start));
         }
         let i = self.pos.len();
         self.pos.push(s);
@@ -265,23 +267,26 @@ impl Env {
 
     /// Gives agent `i` a new goal (lifelong operation). An agent that finished comes back
     /// at the cell where it arrived, which must be free of other agents.
-    pub fn set_goal(&mut self, i: usize, goal: Cell) -> Result<StepOutcome, String> {
+    pub fn set_goal(&mut self, i: usize, goal: Cell) -> Result<StepOutcome, SimError> {
         if self.removed[i] {
-            return Err("the agent was removed".into());
+            return Err(SimError::Removed);
         }
         if !self.grid.contains(goal) {
-            return Err(format!("goal {goal} is outside the map"));
+            return Err(SimError::Outside {
+                what: "goal",
+                cell: goal,
+            });
         }
         if self.grid.blocked_at(goal) {
-            return Err(format!("goal {goal} is a blocked cell"));
+            return Err(SimError::Blocked {
+                what: "goal",
+                cell: goal,
+            });
         }
         if !self.active[i] {
             let p = self.pos[i] as usize;
             if self.occ[p] != NONE {
-                return Err(format!(
-                    "the agent finished at {} and another agent stands there now",
-                    self.grid.cell(p as u32)
-                ));
+                return Err(SimError::FinishedCellTaken(self.grid.cell(p as u32)));
             }
             self.occ[p] = i as u32;
             self.active[i] = true;
@@ -295,9 +300,9 @@ impl Env {
 
     /// Blocks or frees a cell of the true map now (blocking waits while an agent stands
     /// there). Returns the changes applied.
-    pub fn set_cell(&mut self, cell: Cell, blocked: bool) -> Result<Vec<(Cell, bool)>, String> {
+    pub fn set_cell(&mut self, cell: Cell, blocked: bool) -> Result<Vec<(Cell, bool)>, SimError> {
         if !self.grid.contains(cell) {
-            return Err(format!("cell {cell} is outside the map"));
+            return Err(SimError::Outside { what: "cell", cell });
         }
         self.deferred.push(DynamicEvent {
             step: self.step,
