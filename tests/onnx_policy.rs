@@ -16,7 +16,7 @@ use std::process::Command;
 use std::sync::Arc;
 
 use chs::learned::onnx::{LoadOptions, PolicyModel};
-use chs::learned::{Inference, PolicyError, TensorRole};
+use chs::learned::{Inference, PolicyError, PolicyNet, TensorRole};
 use serde_json::Value;
 
 const TOLERANCE: f32 = 1e-5;

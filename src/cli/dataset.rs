@@ -3,6 +3,7 @@
 
 use super::{load_model, threads};
 use chs::learned::encode::ObstacleSource;
+use chs::learned::PolicyNet;
 use clap::Args;
 use std::path::PathBuf;
 

@@ -3,6 +3,7 @@
 
 use super::{load_model, write_json};
 use chs::bench;
+use chs::learned::PolicyNet;
 use clap::Args;
 use std::path::PathBuf;
 

@@ -285,45 +285,9 @@ impl PolicyModel {
         })
     }
 
-    /// The observation window W (odd): `obs` is `[batch, 3, W, W]`.
-    pub fn window(&self) -> usize {
-        self.window
-    }
-
-    /// The recurrent state size H: `hidden` and `hidden_out` are `[batch, H]`.
-    pub fn hidden(&self) -> usize {
-        self.hidden
-    }
-
     /// The model file this was loaded from.
     pub fn path(&self) -> &Path {
         &self.path
-    }
-
-    /// Runs one step for `batch` agents.
-    ///
-    /// `obs` is `batch * 3 * W * W`, `scalars` `batch * 4`, `hidden` `batch * H` values, all
-    /// row-major (row `i` is agent `i`); a length that does not fit is an error. `out` is
-    /// cleared and refilled with `batch` rows (kept empty on error). `batch == 0` returns empty
-    /// outputs without calling ONNX Runtime.
-    pub fn infer(
-        &self,
-        batch: usize,
-        obs: &[f32],
-        scalars: &[f32],
-        hidden: &[f32],
-        out: &mut Inference,
-    ) -> Result<(), PolicyError> {
-        out.clear();
-        check_inputs(self.window, self.hidden, batch, obs, scalars, hidden)?;
-        if batch == 0 {
-            return Ok(());
-        }
-        let result = self.run(batch, obs, scalars, hidden, out);
-        if result.is_err() {
-            out.clear();
-        }
-        result
     }
 
     fn run(
@@ -358,13 +322,17 @@ impl PolicyModel {
     }
 }
 
+/// [`PolicyNet::infer`] on ONNX Runtime: `batch == 0` returns empty outputs without
+/// calling it; the session is locked for the duration of one run.
 impl PolicyNet for PolicyModel {
     fn window(&self) -> usize {
         self.window
     }
+
     fn hidden(&self) -> usize {
         self.hidden
     }
+
     fn infer(
         &self,
         batch: usize,
@@ -373,7 +341,16 @@ impl PolicyNet for PolicyModel {
         hidden: &[f32],
         out: &mut Inference,
     ) -> Result<(), PolicyError> {
-        PolicyModel::infer(self, batch, obs, scalars, hidden, out)
+        out.clear();
+        check_inputs(self.window, self.hidden, batch, obs, scalars, hidden)?;
+        if batch == 0 {
+            return Ok(());
+        }
+        let result = self.run(batch, obs, scalars, hidden, out);
+        if result.is_err() {
+            out.clear();
+        }
+        result
     }
 }
 

@@ -37,7 +37,7 @@ impl Delays {
         if freeze > agents {
             return Err(SimError::TooManyFrozen { freeze, agents });
         }
-        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xde1a_75);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x00de_1a75);
         let mut robots: Vec<usize> = (0..agents).collect();
         let mut freezes = Vec::with_capacity(freeze);
         for k in 0..freeze {

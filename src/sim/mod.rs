@@ -411,13 +411,13 @@ impl Env {
         }
         let dims = self.grid.dims();
         self.active_ids.clear();
-        for i in 0..self.pos.len() {
+        for (i, &action) in actions.iter().enumerate() {
             if !self.active[i] {
                 continue;
             }
             self.active_ids.push(i as u32);
             let p = self.pos[i];
-            let t = match dims.step(p, actions[i]) {
+            let t = match dims.step(p, action) {
                 Some(t) if !self.grid.is_blocked_idx(t) => t,
                 _ => {
                     self.m.obstacle_bumps += 1;
