@@ -26,6 +26,13 @@ info:
       session never waits for a socket.
     - Keep-alive: the server pings every 15 s and closes a socket silent for 45 s; clients
       may also send `ping` (answered by `pong` with the same `nonce`).
+    - Physical robots (external sessions): under the session's `config.execution`
+      (`simultaneous` by default: all robots move at once and any may fail to move), an
+      action whose move enters a cell a robot stands on at the start of the step lists that
+      robot in `after`: carry it out only once that robot has left. A report may carry a
+      new `goal` (the next task, one round trip a step) and `hold: true` (the robot stands
+      still this step; nobody is sent into its cell). An arrived robot under `finish` stays
+      an obstacle on its cell until it is removed or given a new goal.
     - Simulated sessions: `tick` steps once, `clock` runs or pauses (as `PUT .../clock`).
     - Authentication (when the server has tokens): `Authorization: Bearer` on the
       handshake, or `?token=` for browsers.
@@ -56,6 +63,12 @@ channels:
                 - id: r1
                   position: { row: 3, col: 4 }
                   window: ["#..", "...", "..."]
+                - id: r2
+                  position: { row: 3, col: 5 }
+                  goal: { row: 9, col: 1 }
+                - id: r3
+                  position: { row: 0, col: 0 }
+                  hold: true
           - name: ping
             payload: { "type": "ping", "nonce": 7 }
       server:

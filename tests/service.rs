@@ -5,7 +5,7 @@ mod common;
 
 use chs::grid::Cell;
 use chs::maps::Instance;
-use chs::sim::{Env, FleetObs, SimConfig};
+use chs::sim::{CollisionSystem, Env, FleetObs, OnTarget, SimConfig};
 use chs_api::limits::Limits;
 use common::{apply, reports, rows_map, ws_connect, ws_next, ws_send, Server};
 use futures_util::{SinkExt, StreamExt};
@@ -75,10 +75,19 @@ async fn external_controller_drives_robots_to_their_goals() {
     // The controller knows only the floor's size: every cell is free on its plan.
     let blank = vec![".".repeat(16); 16];
     let id = s
-        .create(json!({"map": {"kind": "rows", "rows": blank}, "agents": agents}))
+        .create(
+            json!({"map": {"kind": "rows", "rows": blank}, "agents": agents,
+            "config": {"on_target": "nothing"}}),
+        )
         .await;
-    // The robots' world: the engine's simulator stands in for the warehouse floor.
-    let mut env = Env::new(&inst, SimConfig::default()).unwrap();
+    // The robots' world: the engine's simulator stands in for the warehouse floor, as a
+    // physical one: the robots move at once, and an arrived robot stays on its cell.
+    let floor = SimConfig {
+        collision: CollisionSystem::Simultaneous,
+        on_target: OnTarget::Nothing,
+        ..SimConfig::default()
+    };
+    let mut env = Env::new(&inst, floor).unwrap();
     let mut obs = FleetObs::default();
     let mut seq = 0;
     while !env.is_done() {
@@ -87,8 +96,11 @@ async fn external_controller_drives_robots_to_their_goals() {
         let (st, r) = s.post(&format!("/v1/sessions/{id}/step"), &body).await;
         assert_eq!(st, 200, "{r}");
         apply(&mut env, &r, &ids);
-        // The shield: no two robots ever asked into one cell or through each other.
+        // The shield: no two robots ever asked into one cell or through each other, and
+        // none driven into another.
         assert_eq!(env.metrics().conflicts, 0, "conflict at seq {seq}: {r}");
+        assert_eq!(env.metrics().collisions, 0, "collision at seq {seq}: {r}");
+        assert!(seq < 256, "did not finish");
     }
     assert_eq!(
         env.metrics().isr,

@@ -137,6 +137,23 @@ pub enum OnTarget {
     Restart,
 }
 
+/// How an external controller carries out a step's joint action.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Execution {
+    /// Real robots: all move at once, and any of them may fail to move this step (a late
+    /// start, a blocked sensor, an e-stop). The joint action stays collision-free whichever
+    /// robots fail: no two robots are sent to one cell, none swap, and a move into a cell
+    /// that a robot stands on at the start of the step names that robot in its `after`
+    /// (carry it out only once that robot has left). The default for external worlds.
+    #[default]
+    Simultaneous,
+    /// POGEMA's `priority` execution: the robots move one at a time in the session's agent
+    /// order, and a move into a cell that is still occupied when its turn comes is refused.
+    /// For benchmark clients that replay POGEMA's rules.
+    Sequential,
+}
+
 /// How the learned policy picks an action.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "lowercase")]
@@ -188,8 +205,12 @@ pub struct SessionConfig {
     /// Seeds the policy's sampling (and the simulated world's new goals).
     pub seed: u64,
     pub on_target: OnTarget,
-    /// Simulated worlds only.
+    /// Simulated worlds only: the simulator's collision system, which the session also
+    /// plans for (so that no proposed move is one the simulator refuses).
     pub collision: Collision,
+    /// External worlds only: how the controller carries out the joint action (absent =
+    /// `simultaneous`). A simulated world executes by its `collision`.
+    pub execution: Option<Execution>,
     /// Simulated worlds: the episode ends after this many steps (absent = the paper's limit
     /// for the map size; 0 = never).
     pub max_steps: Option<u32>,
@@ -214,6 +235,7 @@ impl Default for SessionConfig {
             seed: 0,
             on_target: OnTarget::Finish,
             collision: Collision::Priority,
+            execution: None,
             max_steps: None,
             step_interval_ms: None,
         }
@@ -355,6 +377,15 @@ pub struct AgentReport {
     /// `?` not sensed). Cells outside the map are ignored.
     #[serde(default)]
     pub window: Option<Vec<String>>,
+    /// A new goal (a lifelong controller's next task), applied before this step is
+    /// planned, with the checks of `PUT .../agents/{agent}/goal`: one round trip a step.
+    #[serde(default)]
+    pub goal: Option<Pos>,
+    /// The controller holds this robot this step (paused, charging, an e-stop): it is
+    /// planned standing still, nobody is sent into its cell, and it is not taken for a
+    /// looping robot. Its action is `wait`.
+    #[serde(default)]
+    pub hold: bool,
 }
 
 /// A cell found blocked or free (a dynamic obstacle appearing or going away).
@@ -401,6 +432,13 @@ pub struct AgentAction {
     pub reason: Reason,
     /// The shield changed what the planner or policy proposed.
     pub shielded: bool,
+    /// `simultaneous` execution: the robots that stand in the cell this move enters at the
+    /// start of the step. Carry the move out only once they have left (an action
+    /// dependency): a robot that fails to move then holds up the ones queued behind it
+    /// instead of being driven into. Empty when the cell is free, and under `sequential`
+    /// execution and in simulated worlds.
+    #[serde(default)]
+    pub after: Vec<String>,
 }
 
 /// The answer to a step.

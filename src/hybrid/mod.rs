@@ -3,8 +3,10 @@
 //! Per agent and step: more than `crowd_threshold` other active agents within Chebyshev
 //! `crowd_range` -> the learned policy (`policy:crowded`); otherwise incremental D* Lite on
 //! the agent's knowledge; no path -> policy (`policy:no_path`); a loop (`x_t == x_{t-2}`,
-//! which also fires after waiting twice) -> policy (`policy:loop`). Every action carries
-//! its mode and reason so a user can see why an agent did what it did. The shield then
+//! which also fires after waiting twice, but not for a robot parked on its goal) -> policy
+//! (`policy:loop`). A held robot (`FleetObs::held`) stands still and cannot be pushed.
+//! Every action carries its mode and reason so a user can see why an agent did what it
+//! did. The shield then
 //! makes the joint action conflict-free: by default priority inheritance over each agent's
 //! ranked options ([`Ranking`]: progress towards its goal first, measured on a distance
 //! that charges for oncoming traffic (`flow`), the network breaking the ties in policy
@@ -283,6 +285,12 @@ impl Hybrid {
             let Some(looped) = self.advance(obs, i) else {
                 continue;
             };
+            if obs.is_held(i) {
+                // Held: it stands still and is not trying to go anywhere (not looping).
+                continue;
+            }
+            // A robot parked on its goal is where it wants to be, not looping.
+            let looped = looped && obs.positions[i] != obs.goals[i];
             // D* Lite runs for every agent, so that its plan is current whenever the agent
             // comes back from the policy (and so that inheritance can rank by it).
             let next = self.fleet.plan(i, obs.positions[i], obs.goals[i]);
@@ -344,7 +352,9 @@ impl Hybrid {
             self.flow_tables.begin_step(self.stats.steps);
             let ranked: Vec<Vec<Cell>> = (0..n)
                 .map(|i| {
-                    if obs.active[i] {
+                    if obs.is_held(i) {
+                        vec![obs.positions[i]]
+                    } else if obs.active[i] {
                         self.ranked_options(obs, i, planned[i], probs[i].map(|p| (actions[i], p)))
                     } else {
                         Vec::new()

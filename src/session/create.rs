@@ -244,12 +244,26 @@ fn external_world(cfg: &api::SessionConfig, grid: &Grid, fleet: &Fleet) -> Resul
         step: 0,
         windows: Vec::with_capacity(fleet.specs.len() * side * side),
         occ: Vec::new(),
+        held: Vec::new(),
     };
     for s in &fleet.specs {
         x.add(s.start, s.goal);
     }
     x.settle();
     Ok(World::External(Box::new(x)))
+}
+
+/// The execution the joint actions are planned for: a simulated world's collision system,
+/// an external controller's `execution` (real robots by default).
+pub(super) fn planned_for(cfg: &api::SessionConfig, simulated: bool) -> CollisionSystem {
+    if simulated {
+        cfg.collision.into()
+    } else {
+        match cfg.execution.unwrap_or_default() {
+            api::Execution::Simultaneous => CollisionSystem::Simultaneous,
+            api::Execution::Sequential => CollisionSystem::Priority,
+        }
+    }
 }
 
 /// The hybrid controller of `n` agents on `grid`. An external world's floor plan is what
@@ -265,10 +279,7 @@ fn hybrid_for(
     let mode = knowledge::KnowledgeMode::from(cfg.knowledge);
     let setup = PolicySetup {
         dims: grid.dims(),
-        collision: match (simulated, cfg.collision) {
-            (true, api::Collision::Soft) => CollisionSystem::Soft,
-            _ => CollisionSystem::Priority,
-        },
+        collision: planned_for(cfg, simulated),
         on_target: cfg.on_target.into(),
         agents: n,
         share: ShareConfig {

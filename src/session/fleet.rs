@@ -122,7 +122,7 @@ impl Session {
 
     pub fn set_goal(&mut self, id: &str, goal: api::Pos) -> Result<api::ChangeAck> {
         let i = self.live(id)?;
-        self.check_goal(i, id, goal)?;
+        self.check_goal(i, id, goal, "goal")?;
         let g = Cell::from(goal);
         let arrived = match &mut self.world {
             World::Simulated(env) => {
@@ -133,9 +133,7 @@ impl Session {
                     .arrived
             }
             World::External(x) => {
-                x.goals[i] = g;
-                x.active[i] = true;
-                x.arrived[i] = false;
+                x.set_goal(i, g);
                 x.settle()
             }
         };
@@ -147,8 +145,8 @@ impl Session {
 
     /// A new goal for agent `id` (slot `i`): free on the map and, external, not known to
     /// be blocked and with the agent's cell free if it has finished and comes back.
-    fn check_goal(&self, i: usize, id: &str, goal: api::Pos) -> Result<()> {
-        free_cell(self.world.grid(), goal, "goal", "goal", id)?;
+    pub(super) fn check_goal(&self, i: usize, id: &str, goal: api::Pos, field: &str) -> Result<()> {
+        free_cell(self.world.grid(), goal, "goal", field, id)?;
         let World::External(x) = &self.world else {
             // The simulator checks a finished agent's cell itself.
             return Ok(());
@@ -164,7 +162,7 @@ impl Session {
         };
         if known == CellState::Blocked {
             return Err(SessionError::agent(
-                "goal",
+                field,
                 id,
                 format!("goal (row {}, col {}) is known to be blocked", g.row, g.col),
             ));

@@ -58,10 +58,14 @@ pub(super) fn parse_window(
     Ok(())
 }
 
-/// An external world after a step's reports: every position and this step's sensing.
+/// An external world after a step's reports: every position, this step's sensing and
+/// holds, and the new goals the reports carry (slot and cell, checked by the session).
 pub(super) struct Reports {
     pub positions: Vec<Cell>,
     pub windows: Vec<u8>,
+    pub held: Vec<bool>,
+    /// `(report index, slot, goal)`.
+    pub goals: Vec<(usize, usize, Cell)>,
 }
 
 /// Checks a step's reports against the external world `x` as a whole (each agent reported
@@ -78,6 +82,8 @@ pub(super) fn check_reports(
     let mut windows = x.windows.clone();
     windows.fill(NOT_SENSED);
     let mut seen = vec![false; next.len()];
+    let mut held = vec![false; next.len()];
+    let mut goals = Vec::new();
     let dims = x.grid.dims();
     for (k, a) in reports.iter().enumerate() {
         let field = format!("agents[{k}]");
@@ -118,13 +124,17 @@ pub(super) fn check_reports(
                 p.row, p.col, last.row, last.col
             ));
         }
-        if !x.active[i] && p != last {
+        if !x.active[i] && p != last && a.goal.is_none() {
             return fail(format!(
                 "agent {:?} has finished; give it a new goal before it moves",
                 a.id
             ));
         }
         next[i] = p;
+        held[i] = a.hold;
+        if let Some(g) = a.goal {
+            goals.push((k, i, Cell::from(g)));
+        }
         if let Some(rows) = &a.window {
             let out = &mut windows[i * side * side..(i + 1) * side * side];
             parse_window(rows, side, &format!("{field}.window"), &a.id, out)?;
@@ -132,7 +142,8 @@ pub(super) fn check_reports(
     }
     let mut at: HashMap<Cell, usize> = HashMap::new();
     for (i, &cell) in next.iter().enumerate() {
-        if !x.active[i] {
+        // Every robot on the floor takes its cell, arrived ones included.
+        if !x.is_physical(i) {
             continue;
         }
         if let Some(j) = at.insert(cell, i) {
@@ -149,6 +160,8 @@ pub(super) fn check_reports(
     Ok(Reports {
         positions: next,
         windows,
+        held,
+        goals,
     })
 }
 
@@ -171,6 +184,7 @@ mod tests {
             step: 0,
             windows: Vec::new(),
             occ: Vec::new(),
+            held: Vec::new(),
         };
         x.add(Cell::new(0, 0), Cell::new(2, 0));
         x.add(Cell::new(2, 2), Cell::new(0, 2));
@@ -184,6 +198,8 @@ mod tests {
             id: id.into(),
             position: api::Pos::new(row, col),
             window: window.map(|w| w.iter().map(|r| r.to_string()).collect()),
+            goal: None,
+            hold: false,
         }
     }
 

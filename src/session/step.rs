@@ -9,9 +9,10 @@ use super::error::{Result, SessionError};
 use super::reports::{check_reports, Reports};
 use super::validate::check_cells;
 use super::{LastStep, Session, World};
-use crate::grid::Action;
+use crate::grid::{Action, Cell};
 use crate::hybrid::{self, Decision};
 use chs_api as api;
+use std::collections::HashMap;
 use std::sync::Arc;
 
 /// A logged step to replay: its joint action and the response it was acknowledged with.
@@ -147,7 +148,13 @@ impl Session {
                 }
                 None
             }
-            World::External(x) => Some(check_reports(x, &req.agents, &self.index, &self.ids)?),
+            World::External(x) => {
+                let r = check_reports(x, &req.agents, &self.index, &self.ids)?;
+                for &(k, i, g) in &r.goals {
+                    self.check_goal(i, &self.ids[i], g.into(), &format!("agents[{k}].goal"))?;
+                }
+                Some(r)
+            }
         };
         let recorded = match recorded {
             None => None,
@@ -202,6 +209,11 @@ impl Session {
         if let (World::External(x), Some(r)) = (&mut self.world, checked.reports) {
             x.positions = r.positions;
             x.windows = r.windows;
+            x.held = r.held;
+            for &(_, i, g) in &r.goals {
+                x.set_goal(i, g);
+                self.hybrid.reset_agent(i);
+            }
             arrived = x.settle();
         }
         let t0 = std::time::Instant::now();
@@ -246,7 +258,11 @@ impl Session {
             .into_iter()
             .enumerate()
             .take(self.ids.len())
-            .filter(|&(i, _)| self.obs.active[i])
+            .filter(|&(i, _)| match &self.world {
+                // Planned for at this step (an arrived robot staying on the floor is not).
+                World::Simulated(_) => self.obs.active[i],
+                World::External(x) => x.active[i],
+            })
             .collect();
         let mut switched = Vec::new();
         for &(i, d) in &acted {
@@ -270,9 +286,20 @@ impl Session {
         })
     }
 
-    /// The response to an applied step: each active agent's action and where it leads.
+    /// The response to an applied step: each active agent's action, where it leads and,
+    /// under `simultaneous` execution, whom it waits for.
     fn respond(&self, req: &api::StepRequest, applied: &Applied) -> api::StepResponse {
         let dims = self.world.dims();
+        let simultaneous = !self.world.is_simulated()
+            && self.config.execution.unwrap_or_default() == api::Execution::Simultaneous;
+        let occupant: HashMap<Cell, usize> = if simultaneous {
+            (0..self.obs.len())
+                .filter(|&j| self.obs.active[j])
+                .map(|j| (self.obs.positions[j], j))
+                .collect()
+        } else {
+            HashMap::new()
+        };
         let actions = applied
             .acted
             .iter()
@@ -291,6 +318,10 @@ impl Session {
                     mode,
                     reason,
                     shielded: d.shielded,
+                    after: match occupant.get(&next) {
+                        Some(&j) if j != i => vec![self.ids[j].clone()],
+                        _ => Vec::new(),
+                    },
                 }
             })
             .collect();

@@ -60,6 +60,8 @@ fn report(id: &str, row: u32, col: u32) -> api::AgentReport {
         id: id.into(),
         position: api::Pos::new(row, col),
         window: None,
+        goal: None,
+        hold: false,
     }
 }
 

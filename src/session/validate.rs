@@ -141,6 +141,13 @@ pub(super) fn check_config(c: &api::SessionConfig, world: api::World) -> Result<
             ));
         }
     }
+    if world == api::World::Simulated && c.execution.is_some() {
+        return Err(SessionError::field(
+            "config.execution",
+            "execution is how an external controller moves its robots; a simulated world \
+             executes by its collision system (config.collision)",
+        ));
+    }
     if world == api::World::External && c.on_target == api::OnTarget::Restart {
         return Err(SessionError::field(
             "config.on_target",

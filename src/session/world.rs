@@ -9,7 +9,9 @@ use crate::sim::{agent_windows, Env, FleetObs};
 ///
 /// The map given at creation is the prior: its blocked cells are known to every agent
 /// from the start. Positions are the last reported ones; an agent that is not reported in a
-/// step is taken to stand still.
+/// step is taken to stand still. Robots are physical: one that arrived under `finish` is
+/// no longer planned for but stays an obstacle on its cell until it is removed or given a
+/// new goal, and one its controller holds stands still as one.
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct External {
     pub grid: Grid,
@@ -26,11 +28,19 @@ pub struct External {
     /// Scratch: which agent stands on each cell (reused from step to step).
     #[serde(skip)]
     pub occ: Vec<u32>,
+    /// This step's holds (the reports' `hold`), per agent; empty when none.
+    #[serde(skip)]
+    pub held: Vec<bool>,
 }
 
 impl External {
     pub fn side(&self) -> usize {
         2 * self.radius as usize + 1
+    }
+
+    /// Whether agent `i` stands on the floor: planned for, or arrived and staying.
+    pub fn is_physical(&self, i: usize) -> bool {
+        !self.removed[i] && (self.active[i] || self.arrived[i])
     }
 
     pub fn add(&mut self, start: Cell, goal: Cell) -> usize {
@@ -42,6 +52,13 @@ impl External {
         let s = self.side();
         self.windows.extend(std::iter::repeat_n(NOT_SENSED, s * s));
         self.positions.len() - 1
+    }
+
+    /// A new goal for agent `i`: planned for again (arrivals are settled after).
+    pub fn set_goal(&mut self, i: usize, goal: Cell) {
+        self.goals[i] = goal;
+        self.active[i] = true;
+        self.arrived[i] = false;
     }
 
     /// Marks arrivals of agents standing on their goal; returns the newly arrived.
@@ -72,12 +89,20 @@ impl External {
         obs.dims = Some(dims);
         obs.positions.clone_from(&self.positions);
         obs.goals.clone_from(&self.goals);
-        obs.active.clone_from(&self.active);
         obs.obstacles.clone_from(&self.windows);
+        // Planners see every robot on the floor; those that arrived, and those held this
+        // step, as robots that stand still.
+        let n = self.positions.len();
+        obs.active.clear();
+        obs.active.extend((0..n).map(|i| self.is_physical(i)));
+        obs.held.clear();
+        obs.held.extend((0..n).map(|i| {
+            obs.active[i] && (!self.active[i] || self.held.get(i).copied().unwrap_or(false))
+        }));
         self.occ.clear();
         self.occ.resize(dims.len(), u32::MAX);
         for (i, p) in self.positions.iter().enumerate() {
-            if self.active[i] {
+            if obs.active[i] {
                 self.occ[dims.idx(*p) as usize] = i as u32;
             }
         }
@@ -187,6 +212,8 @@ pub fn reports_of(env: &Env, ids: &[String], obs: &mut FleetObs) -> Vec<chs_api:
                 id: ids[i].clone(),
                 position: chs_api::Pos::new(p.row, p.col),
                 window: Some(window),
+                goal: None,
+                hold: false,
             }
         })
         .collect()

@@ -20,6 +20,11 @@ pub struct FleetObs {
     pub obstacles: Vec<u8>,
     /// `n * side * side` bytes, 1 = an active agent stands there.
     pub agents: Vec<u8>,
+    /// Active agents that stand still this step whatever is planned: a robot its
+    /// controller holds (paused, charging), or one that arrived and stays on the floor.
+    /// Planners treat them as obstacles nobody can push; empty means none (the simulator
+    /// holds nobody).
+    pub held: Vec<bool>,
 }
 
 impl FleetObs {
@@ -31,6 +36,10 @@ impl FleetObs {
     }
     pub fn is_empty(&self) -> bool {
         self.positions.is_empty()
+    }
+    /// Whether agent `i` is held this step (see [`FleetObs::held`]).
+    pub fn is_held(&self, i: usize) -> bool {
+        self.held.get(i).copied().unwrap_or(false)
     }
     /// Agent `i`'s obstacle window.
     pub fn obstacle_window(&self, i: usize) -> &[u8] {
