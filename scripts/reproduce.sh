@@ -56,6 +56,13 @@ abl flow40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --fl
 abl nearer40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-nearer-first --label "no nearer-first"
 abl argmax40 --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs,epom --sampling argmax --label "argmax"
 abl chs40soft --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs,epom,dstar --collision soft --label "soft"
+# Real robots (simultaneous execution): the paper's table planned for robots that move at
+# once, and the 30 %, 64-agent cell with robots failing to move at random or frozen.
+run trains40 --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs --collision simultaneous --label simultaneous
+run delay40-0 --size 40 --density 0.3 --agents 64 --policy chs,pibt --collision simultaneous --label "no delay"
+run delay40-1 --size 40 --density 0.3 --agents 64 --policy chs,pibt --collision simultaneous --delay 0.1 --label "delay 0.1"
+run delay40-3 --size 40 --density 0.3 --agents 64 --policy chs,pibt --collision simultaneous --delay 0.3 --label "delay 0.3"
+run freeze40-4 --size 40 --density 0.3 --agents 64 --policy chs,pibt --collision simultaneous --freeze 4 --label "freeze 4"
 python3 scripts/results.py docs/results.md \
   "CHS on 40x40 (the paper's table)=$out/chs40.json,docs/charts/chs40" \
   "Other instances (seeds 100-199), 40x40, 30 %=$out/heldout40.json" \
@@ -80,5 +87,10 @@ python3 scripts/results.py docs/results.md \
   "Inheritance without the swap technique, 40x40, 30 %=$out/swap40-off.json" \
   "Progress ranked by D* Lite's costs instead of contraflow-aware distances, 40x40, 30 %=$out/flow40-off.json" \
   "Argmax instead of sampled actions, 40x40, 30 %=$out/argmax40.json" \
-  "The whole 40x40 grid under soft collisions=$out/chs40soft.json"
+  "The whole 40x40 grid under soft collisions=$out/chs40soft.json" \
+  "Trains: chs planned for simultaneous execution, 40x40=$out/trains40.json" \
+  "Real robots failing to move, 40x40, 30 %, 64 agents, simultaneous execution: no delay=$out/delay40-0.json" \
+  "Real robots failing to move: each robot fails a step with probability 0.1=$out/delay40-1.json" \
+  "Real robots failing to move: each robot fails a step with probability 0.3=$out/delay40-3.json" \
+  "Real robots failing to move: 4 robots frozen for 20 steps each=$out/freeze40-4.json"
 echo "wrote docs/results.md (seeds per cell: $SEEDS, ablations: $ABL_SEEDS)" >&2

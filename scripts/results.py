@@ -29,6 +29,54 @@ def table(rows):
     return "\n".join(out)
 
 
+def physical_table(rows):
+    """Rows under `simultaneous` execution: what delays cost (SR, EL, throughput) and the
+    collisions they caused (a robot driven into another: the number that must be 0)."""
+    head = ("| density | agents | variant | SR | SR 95% CI | EL | mean arrival | throughput "
+            "| collisions | failed moves | conflicts | ms/step |")
+    out = [head, "|" + "---|" * (head.count("|") - 1)]
+    for r in sorted(rows, key=lambda r: (r["density"], r["agents"], r["label"])):
+        lo, hi = r["sr_ci95"]
+        out.append(
+            f"| {r['density']:.2f} | {r['agents']} | {r['label']} | {r['sr']:.2f} | [{lo:.2f}, {hi:.2f}] | "
+            f"{r['el']:.1f} | {r['mean_arrival']:.1f} | {r.get('throughput', 0):.3f} | "
+            f"{r.get('collisions', 0):.2f} | {r.get('failed_moves', 0):.1f} | {r['conflicts']:.2f} | "
+            f"{r['plan_ms_per_step']:.3f} |"
+        )
+    return "\n".join(out)
+
+
+def trains(groups, sequential, simultaneous):
+    """`chs` planned for simultaneous execution (moves into occupied cells wait for their
+    occupant, `after`) beside `chs` planned for POGEMA's sequential `priority` rule, on the
+    same instances of the paper's 40x40 table."""
+    seq = {k[2:]: v for k, v in groups.items() if k[0] == sequential and k[1] == "chs"}
+    out = []
+    for key, eps in sorted(groups.items()):
+        if key[0] != simultaneous or not key[1].startswith("chs"):
+            continue
+        base = seq.get(key[2:][:3] + ("priority",) + key[2:][4:])
+        if not base or not set(eps) <= set(base):
+            continue
+        sr, el = score(list(eps.values()))
+        bsr, bel = score([base[s] for s in eps])
+        out.append(f"| {key[3]:.2f} | {key[4]} | {len(eps)} | {bsr:.2f} | {bel:.1f} | {sr:.2f} | "
+                   f"{el:.1f} | {el / bel:.3f} |")
+    if not out:
+        return []
+    return [
+        "## Trains: simultaneous execution beside sequential, the paper's 40x40 table",
+        "",
+        "`chs` planned for real robots that move at once (a move into an occupied cell waits for",
+        "its occupant: the `after` of the API), executed by the simulator's `simultaneous`",
+        "system, beside `chs` planned for and executed by POGEMA's sequential `priority` rule, on",
+        "the same instances. EL ratio: simultaneous over sequential (the target: at most 1.10).",
+        "",
+        "| density | agents | instances | sequential SR | sequential EL | simultaneous SR | simultaneous EL | EL ratio |",
+        "|---|---|---|---|---|---|---|---|",
+    ] + out + [""]
+
+
 def command_of(doc):
     words = doc["command"].split()
     words[0] = "chs"
@@ -57,6 +105,10 @@ def main():
         "conflicts per episode in the joint actions the policy asked for. Instances put the whole",
         "fleet in the map's largest connected area (`maps::place_agents`); the paper's numbers",
         "(its Table 2, 40x40 only) come from its own instances, so compare with care.",
+        "Tables under `simultaneous` execution (real robots moving at once, a move into an",
+        "occupied cell waiting for its occupant) show throughput (goals reached per step),",
+        "collisions (pairs of robots that moved into one cell: the number that must be 0) and",
+        "failed moves (moves a robot failed to carry out: `--delay`, `--freeze`) per episode.",
         "",
     ]
     chs_rows = []
@@ -72,10 +124,11 @@ def main():
         groups = {}
         for r in rows:
             groups.setdefault((r["map"], r["collision"], r["knowledge"]), []).append(r)
-            if r["label"] == "chs":
+            if r["label"] == "chs" and r["collision"] != "simultaneous":
                 chs_rows.append((title, r))
         for (m, coll, know), rs in groups.items():
-            parts += [f"### {m}, collision `{coll}`, knowledge `{know}`", "", table(rs), ""]
+            render = physical_table if coll == "simultaneous" else table
+            parts += [f"### {m}, collision `{coll}`, knowledge `{know}`", "", render(rs), ""]
         if charts and os.path.isdir(charts):
             for name in sorted(os.listdir(charts)):
                 rel = os.path.relpath(os.path.join(charts, name), os.path.dirname(out_path))
@@ -101,6 +154,10 @@ def main():
         if misses:
             parts += explain(chs_rows, episodes)
         parts += ablations(chs_rows, runs(episodes))
+        titles = [t for t, _ in episodes]
+        sim = next((t for t in titles if t.startswith("Trains")), None)
+        if sim:
+            parts += trains(runs(episodes), chs_rows[0][0], sim)
     open(out_path, "w").write("\n".join(parts) + "\n")
 
 

@@ -39,6 +39,9 @@ pub struct SummaryRow {
     /// Mean pairs of robots that moved into one cell (`simultaneous` execution only).
     #[serde(default)]
     pub collisions: f64,
+    /// Mean moves not carried out because the robot failed to move (`--delay`, `--freeze`).
+    #[serde(default)]
+    pub failed_moves: f64,
     /// Mean goals reached per step (the lifelong metric).
     #[serde(default)]
     pub throughput: f64,
@@ -110,6 +113,7 @@ pub fn summarise(records: &[EpisodeRecord]) -> Vec<SummaryRow> {
             lower_bound: mean(&|r| r.metrics.lower_bound as f64),
             conflicts: mean(&|r| r.metrics.conflicts as f64),
             collisions: mean(&|r| r.metrics.collisions as f64),
+            failed_moves: mean(&|r| r.metrics.failed_moves as f64),
             throughput: mean(&|r| r.metrics.throughput),
             blocked_moves: mean(&|r| r.metrics.blocked_moves as f64),
             obstacle_bumps: mean(&|r| r.metrics.obstacle_bumps as f64),
