@@ -2,8 +2,9 @@
 //! its cell, a held robot stands still and is never entered, a robot parked on its goal or
 //! held is not taken for a looping one (a robot stuck on its way still is), goals travel
 //! in the step, every move into an occupied cell names the robot it waits for, and no
-//! robot is driven into another whichever robots fail to move; a simulated `block_both`
-//! session never proposes a move its simulator refuses.
+//! robot is driven into another whichever robots fail to move (and each action's `mode`
+//! says who chose it); a simulated `block_both` session never proposes a move its
+//! simulator refuses.
 
 mod common;
 
@@ -238,6 +239,7 @@ async fn with_delays_and_freezes_no_robot_is_driven_into_another() {
         let mut obs = FleetObs::default();
         let mut seq = 0;
         let mut waited_for = 0;
+        let mut overridden = 0;
         while !env.is_done() {
             seq += 1;
             let body = json!({"seq": seq, "agents": reports(&env, &ids, &mut obs)});
@@ -256,6 +258,15 @@ async fn with_delays_and_freezes_no_robot_is_driven_into_another() {
                     .iter()
                     .map(|v| v.as_str().unwrap())
                     .collect();
+                // Honest labels: who chose the executed action, and whether that overrode
+                // the agent's own proposal.
+                let (mode, reason) = (a["mode"].as_str().unwrap(), a["reason"].as_str().unwrap());
+                assert_eq!(a["shielded"] == true, mode == "inheritance", "{a}");
+                match mode {
+                    "planner" => assert_eq!(reason, "dstar", "{a}"),
+                    "policy" => assert_ne!(reason, "dstar", "{a}"),
+                    _ => overridden += 1,
+                }
                 match at.get(&next) {
                     Some(&j) if j != i => {
                         assert_eq!(after, [ids[j].as_str()], "seq {seq}: {a}");
@@ -272,6 +283,7 @@ async fn with_delays_and_freezes_no_robot_is_driven_into_another() {
             waited_for > 0,
             "some trains formed (delay {delay}, freeze {freeze})"
         );
+        assert!(overridden > 0, "the inheritance overrode some proposals");
         if delay > 0.0 {
             assert!(env.metrics().failed_moves > 0);
         }

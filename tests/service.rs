@@ -34,7 +34,7 @@ async fn simulated_session_steps_until_every_agent_arrives() {
         arrived += r["arrived"].as_array().unwrap().len();
         for a in r["actions"].as_array().unwrap() {
             assert!(a["action"].as_u64().unwrap() <= 4);
-            assert!(["dstar", "policy"].contains(&a["mode"].as_str().unwrap()));
+            assert!(["planner", "policy", "inheritance"].contains(&a["mode"].as_str().unwrap()));
         }
         if r["done"] == true {
             break;

@@ -310,18 +310,23 @@ pub struct ListParams {
     pub limit: Option<u64>,
 }
 
-/// The planning mode an agent is in.
+/// Who chose an agent's executed action (in a step's answer), or the mode its reason puts
+/// it in (in an agent's state and a `mode_switch`: `planner` or `policy`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Mode {
-    /// Planning on its own: each move a step nearer its goal on what it knows, on its D* Lite
-    /// plan or, where oncoming traffic makes a parallel lane cheaper, on that lane; priority
-    /// inheritance resolves the fleet's conflicts.
-    Dstar,
-    /// Crowded, looping or without a path: the learned policy's probabilities order the
-    /// agent's moves (by default among those that bring it equally near its goal, which
-    /// come first), and priority inheritance resolves the fleet's conflicts.
+    /// The agent's planner chose the executed action: its D* Lite plan's next move (a wait
+    /// where its window shows a robot in that cell). `reason` is `dstar`.
+    Planner,
+    /// The learned policy chose it: the action the network drew (the agent is crowded,
+    /// looping or without a path; `reason` says which).
     Policy,
+    /// The fleet's conflict resolution chose it instead of the agent's own proposal:
+    /// priority inheritance (ranking the agent's moves by progress towards its goal, on a
+    /// distance that charges for oncoming traffic, the network breaking ties in policy
+    /// mode), or with inheritance off the shield's wait. `shielded` is then true; `reason`
+    /// still says whether the agent was planning or in policy mode.
+    Inheritance,
 }
 
 /// Why an agent is in its mode.
@@ -430,7 +435,8 @@ pub struct AgentAction {
     pub next: Pos,
     pub mode: Mode,
     pub reason: Reason,
-    /// The shield changed what the planner or policy proposed.
+    /// The executed action differs from what the agent's chooser (its planner, or the
+    /// policy) proposed: the conflict resolution overrode it (`mode` is `inheritance`).
     pub shielded: bool,
     /// `simultaneous` execution: the robots that stand in the cell this move enters at the
     /// start of the step. Carry the move out only once they have left (an action

@@ -42,7 +42,8 @@ use std::sync::Arc;
 pub struct Decision {
     pub action: Action,
     pub reason: Reason,
-    /// The shield changed the proposed action.
+    /// The executed action differs from the agent's own proposal (its planner's move or
+    /// the policy's draw): the conflict resolution overrode it.
     pub shielded: bool,
 }
 
@@ -348,7 +349,10 @@ impl Hybrid {
             self.stats.policy_inferences += policy_agents.len() as u64;
         }
         let t3 = std::time::Instant::now();
-        let shielded = if self.cfg.inherit {
+        // Each agent's own proposal (its planner's move or the policy's draw), to tell
+        // where the conflict resolution overrode it.
+        let proposed = actions.clone();
+        if self.cfg.inherit {
             self.flow_tables.begin_step(self.stats.steps);
             let ranked: Vec<Vec<Cell>> = (0..n)
                 .map(|i| {
@@ -379,7 +383,7 @@ impl Hybrid {
                 goals: &obs.goals,
                 tables: std::cell::RefCell::new(&mut self.tables),
             };
-            let (a, over) = self.inheritance.resolve(
+            let (a, _first_choice_overridden) = self.inheritance.resolve(
                 self.dims,
                 &obs.positions,
                 &obs.goals,
@@ -390,20 +394,18 @@ impl Hybrid {
             );
             *actions = a;
             self.stats.shield_interventions += self.inheritance.interventions - before;
-            over
         } else if self.cfg.shield {
             let fleet = &self.fleet;
             let before = self.shield.interventions;
-            let ch = self
-                .shield
+            self.shield
                 .apply(self.dims, &obs.positions, &obs.active, actions, |i, c| {
                     fleet.knowledge.view(i).is_blocked(c)
                 });
             self.stats.shield_interventions += self.shield.interventions - before;
-            ch
-        } else {
-            vec![false; n]
-        };
+        }
+        let shielded: Vec<bool> = (0..n)
+            .map(|i| obs.active[i] && actions[i] != proposed[i])
+            .collect();
         // The traffic record only feeds the progress ranking.
         if self.cfg.flow > 0.0 && self.cfg.inherit && self.cfg.ranking == Ranking::Progress {
             let from: Vec<u32> = (0..n)

@@ -71,7 +71,7 @@ impl From<api::Reason> for hybrid::Reason {
 impl From<hybrid::Reason> for api::Mode {
     fn from(r: hybrid::Reason) -> api::Mode {
         match r {
-            hybrid::Reason::Dstar => api::Mode::Dstar,
+            hybrid::Reason::Dstar => api::Mode::Planner,
             hybrid::Reason::Crowded | hybrid::Reason::Loop | hybrid::Reason::NoPath => {
                 api::Mode::Policy
             }
@@ -82,6 +82,20 @@ impl From<hybrid::Reason> for api::Mode {
 /// The mode and the reason the wire reports for a decision's reason.
 pub(super) fn mode_of(r: hybrid::Reason) -> (api::Mode, api::Reason) {
     (r.into(), r.into())
+}
+
+/// Who chose a decision's executed action: the conflict resolution where it overrode the
+/// agent's own proposal, else the agent's planner or policy; and the reason.
+pub(super) fn chooser_of(d: &hybrid::Decision) -> (api::Mode, api::Reason) {
+    let (mode, reason) = mode_of(d.reason);
+    (
+        if d.shielded {
+            api::Mode::Inheritance
+        } else {
+            mode
+        },
+        reason,
+    )
 }
 
 impl From<api::OnTarget> for sim::OnTarget {
@@ -187,7 +201,14 @@ mod tests {
             let (mode, wire) = mode_of(r);
             assert_eq!(hybrid::Reason::from(wire), r);
             let dstar = r == hybrid::Reason::Dstar;
-            assert_eq!(mode == api::Mode::Dstar, dstar, "{r:?}");
+            assert_eq!(mode == api::Mode::Planner, dstar, "{r:?}");
+            let d = |shielded| hybrid::Decision {
+                action: crate::grid::Action::Wait,
+                reason: r,
+                shielded,
+            };
+            assert_eq!(chooser_of(&d(false)).0, mode);
+            assert_eq!(chooser_of(&d(true)).0, api::Mode::Inheritance);
         }
     }
 

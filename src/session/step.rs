@@ -4,7 +4,7 @@
 //! heart and its order is a promise: nothing changes before everything is checked, and
 //! subscribers see mode switches, map deltas, arrivals and then the result.
 
-use super::convert::mode_of;
+use super::convert::{chooser_of, mode_of};
 use super::error::{Result, SessionError};
 use super::reports::{check_reports, Reports};
 use super::validate::check_cells;
@@ -309,7 +309,7 @@ impl Session {
                     .step(dims.idx(from), d.action)
                     .map(|c| dims.cell(c))
                     .unwrap_or(from);
-                let (mode, reason) = mode_of(d.reason);
+                let (mode, reason) = chooser_of(&d);
                 api::AgentAction {
                     id: self.ids[i].clone(),
                     action: d.action.index(),
