@@ -11,6 +11,8 @@ cargo test --doc
 cargo bench --no-run --quiet
 # The live API against its own OpenAPI document (no 5xx, every response per the spec).
 bash scripts/schemathesis.sh
+# The Python client (clients/python) on a live server, with POGEMA episodes from PyPI's pogema.
+bash clients/python/test.sh
 # The compose file through a real parser; the Dockerfile's build commands are the README's.
 bash scripts/check-deploy.sh
 # The compose deployment for real: build, up, health, 50 steps streamed, restart, kill,

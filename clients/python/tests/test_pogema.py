@@ -1,0 +1,63 @@
+"""POGEMA episodes played through the live service with the real `pogema` package:
+one-shot (`finish`: arrived agents are removed from the session) and lifelong
+(`restart`: new targets travel in the step reports), scored by POGEMA's own metrics."""
+
+import pytest
+
+pogema = pytest.importorskip("pogema", reason="pip install pogema==1.4.0")
+from pogema import GridConfig, pogema_v0  # noqa: E402
+
+from chs_client.pogema import ACTION_MAP, check_action_order, play  # noqa: E402
+
+
+def env(on_target, seed=0, **kw):
+    cfg = dict(size=16, density=0.2, num_agents=8, seed=seed, on_target=on_target,
+               max_episode_steps=64, obs_radius=4)
+    cfg.update(kw)
+    return pogema_v0(GridConfig(**cfg))
+
+
+def test_action_order_matches_pogema():
+    gc = GridConfig()
+    check_action_order(gc)  # raises if pogema's MOVES differ from chs's actions
+    assert [list(m) for m in gc.MOVES] == [[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]]
+    assert ACTION_MAP == (0, 1, 2, 3, 4)
+
+
+def test_finish_episode(client):
+    r = play(env("finish"), client)
+    assert set(r.metrics) >= {"CSR", "ISR", "ep_length"}, r.metrics
+    assert 0 < r.metrics["ISR"] <= 1 and r.metrics["CSR"] in (0.0, 1.0)
+    assert 1 <= r.steps <= 64
+    # Agents POGEMA hid on arrival were removed from the session (all but those that
+    # arrived on the last step, after which no step is sent).
+    assert len(set(r.removed)) == len(r.removed) <= round(r.metrics["ISR"] * 8)
+    assert r.service["steps"] == r.steps
+    if r.metrics["CSR"] == 1.0:
+        assert r.steps < 64 and len(r.removed) >= 1
+
+
+def test_finish_episode_without_the_floor_plan(client):
+    r = play(env("finish", seed=3), client, known_map=False)
+    assert set(r.metrics) >= {"CSR", "ISR", "ep_length"}
+    assert r.metrics["ISR"] > 0
+
+
+def test_lifelong_reports_pogema_throughput(client):
+    r = play(env("restart"), client)
+    assert r.steps == 64
+    assert r.metrics["avg_throughput"] > 0, r.metrics
+    assert r.goals_sent > 0 and not r.removed
+    # POGEMA counts each reached target; every one of them became a goal in a report,
+    # except targets reached on the very last step.
+    assert r.goals_sent >= r.metrics["avg_throughput"] * 64 - 8
+
+
+@pytest.mark.xfail(reason="chs `sequential` sometimes moves a robot into the cell of a "
+                          "higher-index robot that leaves this step; POGEMA's priority "
+                          "rule refuses that move (reported to the lead)", strict=False)
+def test_sequential_plans_are_what_pogema_executes(client):
+    total = 0
+    for seed in range(3):
+        total += play(env("restart", seed=seed), client).disagreements
+    assert total == 0
