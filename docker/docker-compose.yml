@@ -25,6 +25,8 @@ services:
       CHS_PORT: "8080"
       CHS_TOKENS: "${CHS_TOKENS:?set CHS_TOKENS to the bearer token(s) clients must send, comma separated}"
       CHS_LOG: "${CHS_LOG:-info}"
+      # Origins whose pages may call the API across origins (none by default).
+      CHS_CORS_ORIGINS: "${CHS_CORS_ORIGINS:-}"
       # A simulated demo session that steps forever (and is stored): off unless asked for.
       CHS_DEMO: "${CHS_DEMO:-false}"
       CHS_MAX_SESSIONS: "256"

@@ -49,6 +49,10 @@ pub struct ServeArgs {
         hide_env_values = true
     )]
     tokens: Vec<String>,
+    /// Origins whose pages may call the API and open its WebSocket, comma separated
+    /// (`https://ops.example.com`; none: same-origin pages only).
+    #[arg(long = "cors-origin", env = "CHS_CORS_ORIGINS", value_delimiter = ',')]
+    cors_origins: Vec<String>,
     /// Log filter (`info`, `debug`, `chs=debug,tower_http=info`, ...).
     #[arg(long, env = "CHS_LOG", default_value = "info")]
     log_level: String,
@@ -87,6 +91,7 @@ pub struct ServeConfig {
     data_dir: Option<PathBuf>,
     skip_broken: bool,
     tokens: Vec<String>,
+    cors_origins: Vec<axum::http::HeaderValue>,
     log_filter: EnvFilter,
     log_json: bool,
     limits: Limits,
@@ -127,6 +132,12 @@ impl TryFrom<ServeArgs> for ServeConfig {
         if a.tokens.iter().any(|t| t.trim().is_empty()) {
             return Err("--token / CHS_TOKENS: empty token".into());
         }
+        let cors_origins = a
+            .cors_origins
+            .iter()
+            .filter(|o| !o.trim().is_empty())
+            .map(|o| origin(o.trim()))
+            .collect::<Result<Vec<_>, String>>()?;
         Ok(ServeConfig {
             bind: a.bind,
             port: a.port,
@@ -136,11 +147,27 @@ impl TryFrom<ServeArgs> for ServeConfig {
             data_dir: (!a.ephemeral).then_some(a.data_dir),
             skip_broken: a.skip_broken,
             tokens: a.tokens,
+            cors_origins,
             log_filter,
             log_json: a.log_json,
             limits,
         })
     }
+}
+
+/// An allow-listed origin: `scheme://host[:port]`, as browsers send it in `Origin`.
+fn origin(o: &str) -> Result<axum::http::HeaderValue, String> {
+    let bad = |why: &str| format!("--cors-origin {o:?}: {why} (e.g. https://ops.example.com)");
+    let rest = o
+        .strip_prefix("http://")
+        .or_else(|| o.strip_prefix("https://"))
+        .ok_or_else(|| bad("must start with http:// or https://"))?;
+    if rest.is_empty() || rest.contains('/') || rest.contains(char::is_whitespace) {
+        return Err(bad(
+            "an origin is a scheme and a host (and port), with no path",
+        ));
+    }
+    axum::http::HeaderValue::from_str(o).map_err(|_| bad("not a valid header value"))
 }
 
 /// Serves until SIGINT / SIGTERM.
@@ -163,6 +190,13 @@ pub fn run(c: ServeConfig) -> Result<(), String> {
     if c.data_dir.is_none() {
         tracing::warn!("--ephemeral: sessions are kept in memory only");
     }
+    if c.tokens.is_empty() {
+        tracing::warn!(
+            "no --token / CHS_TOKENS: the service is open to anyone who can reach {}:{}",
+            c.bind,
+            c.port
+        );
+    }
     // Inside the runtime: recovered simulated sessions restart their clocks.
     let (registry, _recovered) = rt
         .block_on(async {
@@ -175,7 +209,8 @@ pub fn run(c: ServeConfig) -> Result<(), String> {
         })
         .map_err(|e| e.to_string())?;
     rt.block_on(async move {
-        let state = chs::http::AppState::new(registry.clone(), c.tokens.clone(), model_name);
+        let state = chs::http::AppState::new(registry.clone(), c.tokens.clone(), model_name)
+            .with_cors_origins(c.cors_origins.clone());
         let listener = tokio::net::TcpListener::bind((c.bind.as_str(), c.port))
             .await
             .map_err(|e| format!("cannot listen on {}:{}: {e}", c.bind, c.port))?;

@@ -38,6 +38,9 @@ pub enum ApiError {
     TooMany(String),
     #[error("a bearer token is required (Authorization: Bearer <token>)")]
     Unauthorized,
+    /// A browser page of an origin the server does not trust.
+    #[error("{0}")]
+    Forbidden(String),
     #[error("the request body did not arrive within {0} ms")]
     BodyTimeout(u64),
     #[error("{0}")]
@@ -103,6 +106,7 @@ impl ApiError {
             ApiError::UnsupportedMedia(_) => (415, "urn:chs:media-type", "Unsupported media type"),
             ApiError::TooMany(_) => (429, "urn:chs:too-many", "Too many sessions"),
             ApiError::Unauthorized => (401, "urn:chs:unauthorized", "Unauthorized"),
+            ApiError::Forbidden(_) => (403, "urn:chs:forbidden", "Forbidden"),
             ApiError::BodyTimeout(_) => (408, "urn:chs:timeout", "Request timeout"),
             ApiError::Unavailable(_) => (503, "urn:chs:unavailable", "Unavailable"),
             ApiError::Internal(_) => (500, "urn:chs:internal", "Internal error"),

@@ -16,7 +16,7 @@ use crate::session::registry::{Handle, Registry};
 use crate::session::{Session, SessionError};
 use axum::extract::{FromRequestParts, MatchedPath, Request, State};
 use axum::http::request::Parts;
-use axum::http::{HeaderName, Method};
+use axum::http::{header, HeaderName, HeaderValue, Method};
 use axum::middleware::{self, Next};
 use axum::response::Response;
 use axum::routing::{get, post, put};
@@ -29,7 +29,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tower::ServiceBuilder;
 use tower_http::compression::CompressionLayer;
-use tower_http::cors::CorsLayer;
+use tower_http::cors::{AllowOrigin, CorsLayer};
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 use tower_http::trace::TraceLayer;
 
@@ -45,6 +45,9 @@ pub struct AppState {
     /// Turns true when shutdown begins; WebSocket tasks watch it and close their sockets.
     pub closing: tokio::sync::watch::Sender<bool>,
     pub model_name: Arc<String>,
+    /// Origins (`scheme://host[:port]`) whose pages may call the API across origins and
+    /// open its WebSocket; empty = same origin only.
+    cors_origins: Arc<Vec<HeaderValue>>,
 }
 
 impl AppState {
@@ -56,7 +59,37 @@ impl AppState {
             draining: Arc::new(AtomicBool::new(false)),
             closing: tokio::sync::watch::channel(false).0,
             model_name: Arc::new(model_name),
+            cors_origins: Arc::new(Vec::new()),
         }
+    }
+
+    /// Lets pages of these origins call the API and open its WebSocket (CORS and the
+    /// WebSocket's `Origin` check); without any, only same-origin pages can.
+    pub fn with_cors_origins(mut self, origins: Vec<HeaderValue>) -> Self {
+        self.cors_origins = Arc::new(origins);
+        self
+    }
+
+    /// Whether a WebSocket handshake's `Origin` may open a socket: none (not a browser),
+    /// the server's own origin (its `Host`), or one of the allow-list.
+    pub(crate) fn origin_allowed(
+        &self,
+        origin: Option<&HeaderValue>,
+        host: Option<&HeaderValue>,
+    ) -> bool {
+        let Some(origin) = origin else {
+            return true;
+        };
+        if self.cors_origins.iter().any(|o| o == origin) {
+            return true;
+        }
+        let (Ok(origin), Some(Ok(host))) = (origin.to_str(), host.map(|h| h.to_str())) else {
+            return false;
+        };
+        origin
+            .strip_prefix("http://")
+            .or_else(|| origin.strip_prefix("https://"))
+            == Some(host)
     }
 
     pub fn limits(&self) -> &Limits {
@@ -138,8 +171,10 @@ impl FromRequestParts<AppState> for Caller {
             .headers
             .get(axum::http::header::AUTHORIZATION)
             .and_then(|v| v.to_str().ok());
-        // Browsers cannot set headers on a WebSocket: the viewer passes `?token=`.
-        let query = parts.uri.query().and_then(|q| {
+        // Browsers cannot set headers on a WebSocket: the viewer passes `?token=` on the
+        // handshake, and only there (a token in a REST URL ends up in logs and histories).
+        let websocket = parts.uri.path().ends_with("/ws");
+        let query = parts.uri.query().filter(|_| websocket).and_then(|q| {
             q.split('&')
                 .find_map(|kv| kv.strip_prefix("token="))
                 .map(|t| t.to_string())
@@ -257,9 +292,13 @@ pub fn router(state: AppState) -> Router {
                 .layer(CompressionLayer::new())
                 .layer(
                     CorsLayer::new()
-                        .allow_origin(tower_http::cors::Any)
+                        .allow_origin(AllowOrigin::list(state.cors_origins.iter().cloned()))
                         .allow_methods([Method::GET, Method::POST, Method::PUT, Method::DELETE])
-                        .allow_headers(tower_http::cors::Any),
+                        .allow_headers([
+                            header::AUTHORIZATION,
+                            header::CONTENT_TYPE,
+                            HeaderName::from_static("idempotency-key"),
+                        ]),
                 ),
         )
         .with_state(state)

@@ -309,3 +309,84 @@ async fn tokens_are_required_and_sessions_are_per_tenant() {
     let (status, _) = send(&app, request(Method::GET, "/healthz", None, None)).await;
     assert_eq!(status, StatusCode::OK, "health needs no token");
 }
+
+/// A token in a REST route's URL is refused (it ends up in logs and histories); the
+/// WebSocket handshake, where browsers cannot set headers, may carry one.
+#[tokio::test]
+async fn a_query_token_opens_only_the_websocket() {
+    let app = app(Limits::default(), &["s3cret"]);
+    let id = create(&app, &two_robots(), Some("s3cret")).await;
+    let rest = request(
+        Method::GET,
+        &format!("/v1/sessions/{id}?token=s3cret"),
+        None,
+        None,
+    );
+    assert_eq!(problem(&app, rest).await.status, 401);
+    let ws = request(
+        Method::GET,
+        &format!("/v1/sessions/{id}/ws?token=s3cret"),
+        None,
+        None,
+    );
+    let p = problem(&app, ws).await;
+    assert_eq!(
+        p.status, 400,
+        "past authentication, refused as no upgrade: {p:?}"
+    );
+}
+
+/// Cross-origin pages: none may call the API by default; an allow-listed origin may, and
+/// only it may open the WebSocket (besides the server's own origin).
+#[tokio::test]
+async fn cross_origin_pages_need_the_allow_list() {
+    let preflight = |origin: &str| {
+        Request::builder()
+            .method(Method::OPTIONS)
+            .uri("/v1/sessions")
+            .header(header::ORIGIN, origin)
+            .header(header::ACCESS_CONTROL_REQUEST_METHOD, "POST")
+            .body(Body::empty())
+            .unwrap()
+    };
+    let closed = app(Limits::default(), &[]);
+    let (_, res) = send(&closed, preflight("http://evil.example")).await;
+    assert!(res
+        .headers()
+        .get(header::ACCESS_CONTROL_ALLOW_ORIGIN)
+        .is_none());
+    let registry = Registry::new(Arc::new(FixedNet::shipped_shape()), Limits::default());
+    let open = router(
+        AppState::new(registry, Vec::new(), "fixed".into())
+            .with_cors_origins(vec![header::HeaderValue::from_static("http://ops.example")]),
+    );
+    let (_, res) = send(&open, preflight("http://ops.example")).await;
+    assert_eq!(
+        res.headers()[header::ACCESS_CONTROL_ALLOW_ORIGIN],
+        "http://ops.example"
+    );
+    let (_, res) = send(&open, preflight("http://evil.example")).await;
+    assert!(res
+        .headers()
+        .get(header::ACCESS_CONTROL_ALLOW_ORIGIN)
+        .is_none());
+    let id = create(&open, &two_robots(), None).await;
+    let handshake = |origin: &str| {
+        Request::builder()
+            .uri(format!("/v1/sessions/{id}/ws"))
+            .header(header::HOST, "localhost:8080")
+            .header(header::ORIGIN, origin)
+            .body(Body::empty())
+            .unwrap()
+    };
+    let p = problem(&open, handshake("http://evil.example")).await;
+    assert_eq!(
+        (p.status, p.kind.as_str()),
+        (403, "urn:chs:forbidden"),
+        "{p:?}"
+    );
+    for ok in ["http://ops.example", "http://localhost:8080"] {
+        let p = problem(&open, handshake(ok)).await;
+        assert_eq!(p.status, 400, "{ok}: past the origin check: {p:?}");
+    }
+}

@@ -38,8 +38,18 @@ pub async fn upgrade(
     State(state): State<AppState>,
     c: Caller,
     Path(id): Path<String>,
+    headers: axum::http::HeaderMap,
     ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
 ) -> Result<Response, ApiError> {
+    // Browsers send cookies and `?token=` with a cross-site handshake too: only pages of
+    // this server's origin or of the allow-list may open a socket.
+    let origin = headers.get(axum::http::header::ORIGIN);
+    if !state.origin_allowed(origin, headers.get(axum::http::header::HOST)) {
+        return Err(ApiError::Forbidden(format!(
+            "origin {} may not open this WebSocket; start the server with --cors-origin for it",
+            origin.and_then(|o| o.to_str().ok()).unwrap_or("?")
+        )));
+    }
     let h = state.session(&id, &c)?;
     let ws = ws.map_err(|e| ApiError::BadRequest {
         detail: format!("this route is a WebSocket: {}", e.body_text()),

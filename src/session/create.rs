@@ -290,8 +290,13 @@ fn hybrid_for(
         known: Some(grid),
         seed: cfg.seed,
     };
-    let mut hybrid = Hybrid::new(&setup, model, HybridConfig::from(cfg))
-        .map_err(|e| SessionError::field("config", e))?;
+    let mut hcfg = HybridConfig::from(cfg);
+    // A controller that executes one robot at a time in agent order carries out exactly
+    // the moves planned: a move into a later robot's cell would be refused, so none is
+    // planned (the simulator, which retries refused moves, keeps the measured default).
+    hcfg.follow_lower_only = setup.collision == CollisionSystem::Priority && !simulated;
+    let mut hybrid =
+        Hybrid::new(&setup, model, hcfg).map_err(|e| SessionError::field("config", e))?;
     if !simulated && mode != knowledge::KnowledgeMode::Full {
         let walls: Vec<Delta> = (0..grid.len() as u32)
             .filter(|&c| crate::grid::Passability::is_blocked(grid, c))

@@ -103,6 +103,15 @@ impl Session {
     /// The `seq` rules: the last `seq` again with the same request gets the same answer
     /// (`Some`), with another request or an older `seq` it is refused; `seq` starts at 1.
     fn check_seq(&self, req: &api::StepRequest) -> Result<Option<Arc<api::StepResponse>>> {
+        if req.seq == u64::MAX {
+            return Err(SessionError::field(
+                "seq",
+                format!(
+                    "seq must be below {}: it has to leave room for the next one",
+                    u64::MAX
+                ),
+            ));
+        }
         if let Some(last) = &self.last {
             if req.seq == last.seq {
                 if *req == last.request {

@@ -463,3 +463,18 @@ fn a_replayed_step_must_give_the_logged_outcome() {
         "a log entry that does not fit changes nothing"
     );
 }
+
+#[test]
+fn the_largest_seq_is_refused_and_changes_nothing() {
+    let req = request(api::World::External, two_robots());
+    let mut s = Session::create(req, net(), &Limits::default(), None).unwrap();
+    let e = s.step(step(u64::MAX, Vec::new())).unwrap_err();
+    assert!(
+        matches!(&e, SessionError::Invalid { field: Some(f), .. } if f == "seq"),
+        "{e:?}"
+    );
+    assert_eq!(s.seq(), 0);
+    s.step(step(u64::MAX - 1, Vec::new())).unwrap();
+    let e = s.step(step(u64::MAX, Vec::new())).unwrap_err();
+    assert!(matches!(e, SessionError::Invalid { .. }), "{e:?}");
+}

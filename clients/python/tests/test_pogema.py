@@ -53,9 +53,6 @@ def test_lifelong_reports_pogema_throughput(client):
     assert r.goals_sent >= r.metrics["avg_throughput"] * 64 - 8
 
 
-@pytest.mark.xfail(reason="chs `sequential` sometimes moves a robot into the cell of a "
-                          "higher-index robot that leaves this step; POGEMA's priority "
-                          "rule refuses that move (reported to the lead)", strict=False)
 def test_sequential_plans_are_what_pogema_executes(client):
     total = 0
     for seed in range(3):
