@@ -35,6 +35,52 @@ fn bad_input_is_refused_clearly() {
     assert_clean_failure(&["bench", "--agents", "0"], "--agents");
     assert_clean_failure(&["bench", "--share-period", "0", "--seeds", "1"], "share");
     assert_clean_failure(&["bench-replan", "--density", "2"], "density");
+    assert_clean_failure(&["bench", "--delay", "1", "--seeds", "1"], "--delay");
+    assert_clean_failure(
+        &["bench", "--freeze", "9", "--agents", "8", "--seeds", "1"],
+        "--freeze",
+    );
+    assert_clean_failure(
+        &["serve", "--cors-origin", "ops.example", "--ephemeral"],
+        "http://",
+    );
+}
+
+/// `--no-shield` turns conflict resolution off as a session's `shield: false` does: the
+/// agents' own proposals go to the executor, conflicts and all.
+#[test]
+fn no_shield_turns_conflict_resolution_off() {
+    let dir = std::env::temp_dir().join(format!("chs-noshield-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let conflicts = |extra: &[&str]| {
+        let json = dir.join("out.json");
+        let mut args = vec![
+            "bench",
+            "--size",
+            "20",
+            "--density",
+            "0.15",
+            "--agents",
+            "48",
+            "--seeds",
+            "2",
+            "--policy",
+            "chs",
+            "--max-steps",
+            "60",
+            "--json",
+            json.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let (code, _, err) = chs(&args);
+        assert_eq!(code, 0, "{err}");
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        v["summary"][0]["conflicts"].as_f64().unwrap()
+    };
+    assert_eq!(conflicts(&[]), 0.0);
+    assert!(conflicts(&["--no-shield"]) > 0.0);
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]

@@ -114,7 +114,8 @@ pub struct HybridArgs {
     /// Whose GRU state advances each step.
     #[arg(long, value_enum, default_value_t = HiddenUpkeep::OnDemand)]
     upkeep: HiddenUpkeep,
-    /// Turn off the collision shield.
+    /// Turn off conflict resolution: neither the shield nor priority inheritance (as a
+    /// session's `shield: false`); the joint action is what the agents propose.
     #[arg(long)]
     no_shield: bool,
     /// Resolve conflicts with waits only (the plain shield) instead of priority
@@ -176,7 +177,7 @@ impl HybridArgs {
             loop_lag: self.loop_lag,
             upkeep: self.upkeep,
             shield: !self.no_shield,
-            inherit: !self.no_inherit,
+            inherit: !self.no_inherit && !self.no_shield,
             crowd_policy: self.crowd_policy,
             sampling: self.sampling,
             obstacles: self.policy_obstacles,
