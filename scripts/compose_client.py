@@ -219,6 +219,36 @@ def auth(path):
     if status != 200:
         fail(f"/healthz without a token: {status}")
     print("compose-test: without the token (or with a wrong one): 401 on REST and WebSocket")
+    cross_origin(st)
+
+
+def raw(st, method, path, headers):
+    """(status, response headers) of one request with exactly `headers`."""
+    req = urllib.request.Request(st["base"] + path, headers=headers, method=method)
+    try:
+        with urllib.request.urlopen(req, timeout=TIMEOUT) as r:
+            return r.status, r.headers
+    except urllib.error.HTTPError as e:
+        return e.code, e.headers
+
+
+def cross_origin(st):
+    """The compose defaults against a page of another site: its requests without the
+    token are refused and its browser is not allowed to read any answer; a token in a REST
+    URL is refused too (only the WebSocket handshake may carry one)."""
+    evil = {"Origin": "http://evil.example"}
+    status, h = raw(st, "GET", "/v1/sessions", evil)
+    if status != 401 or h.get("access-control-allow-origin"):
+        fail(f"a cross-origin request without the token: {status}, "
+             f"allow-origin {h.get('access-control-allow-origin')!r}; expected 401 and none")
+    status, h = raw(st, "OPTIONS", "/v1/sessions",
+                    dict(evil, **{"Access-Control-Request-Method": "POST"}))
+    if h.get("access-control-allow-origin"):
+        fail(f"a cross-origin preflight was allowed: {status} {dict(h)}")
+    status, _ = raw(st, "GET", f"/v1/sessions?token={st['token']}", {})
+    if status != 401:
+        fail(f"a token in a REST URL: {status}, expected 401")
+    print("compose-test: a cross-origin page gets 401 and no CORS grant; a token in a REST URL gets 401")
 
 
 if __name__ == "__main__":
