@@ -432,11 +432,14 @@ fn tokens_never_reach_the_logs_or_the_store() {
         .as_str()
         .unwrap()
         .to_string();
-    // The query form (browsers' WebSocket), a wrong token, and no token.
-    let _ = c
-        .get(format!("{base}/v1/sessions/{id}?token={secret}"))
+    // The query form (browsers' WebSocket handshake, the one route that takes it; this
+    // one has no upgrade headers, so it is refused past authentication), a wrong token,
+    // and no token.
+    let r = c
+        .get(format!("{base}/v1/sessions/{id}/ws?token={secret}"))
         .send()
         .unwrap();
+    assert_eq!(r.status(), 400, "authenticated, then refused as no upgrade");
     assert_eq!(
         c.get(format!("{base}/v1/sessions"))
             .bearer_auth("wrong")
