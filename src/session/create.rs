@@ -96,6 +96,7 @@ impl Session {
             max_agent_cells: limits.max_agent_cells,
             obs: FleetObs::default(),
             actions: Vec::new(),
+            held: Default::default(),
             logged: 0,
             snapshot_at: 0,
         })

@@ -9,10 +9,36 @@ use std::sync::Arc;
 use tokio::sync::broadcast;
 
 impl Session {
-    /// Sends an event to whoever is subscribed.
+    /// Sends an event to whoever is subscribed (held back while a change is committed).
     pub(super) fn emit(&self, m: api::ServerMessage) {
+        self.send(Arc::new(m));
+    }
+
+    fn send(&self, m: Arc<api::ServerMessage>) {
+        if let Some(held) = self.held.borrow_mut().as_mut() {
+            held.push(m);
+            return;
+        }
         // No receivers is fine: nobody is watching.
-        let _ = self.events.send(Arc::new(m));
+        let _ = self.events.send(m);
+    }
+
+    /// From now on, events wait for [`Session::release_events`] or
+    /// [`Session::drop_events`]: what a change emits goes out only once it is stored.
+    pub fn hold_events(&self) {
+        *self.held.borrow_mut() = Some(Vec::new());
+    }
+
+    /// The change is stored: its events go out, in order.
+    pub fn release_events(&self) {
+        for m in self.held.borrow_mut().take().unwrap_or_default() {
+            let _ = self.events.send(m);
+        }
+    }
+
+    /// The change could not be stored: nobody hears of it.
+    pub fn drop_events(&self) {
+        self.held.borrow_mut().take();
     }
 
     /// The shared map's changes after `before`, when there are any.
@@ -50,7 +76,7 @@ impl Session {
         while self.recent.len() > REPLAY_STEPS {
             self.recent.pop_front();
         }
-        let _ = self.events.send(result);
+        self.send(result);
     }
 
     /// Step results after `seq` still held (for reconnecting clients), oldest first, or

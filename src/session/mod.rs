@@ -33,6 +33,7 @@ mod validate;
 mod view;
 mod world;
 
+mod handle;
 pub mod registry;
 pub mod store;
 
@@ -121,6 +122,9 @@ pub struct Session {
     max_agent_cells: u64,
     obs: FleetObs,
     actions: Vec<Action>,
+    /// While a change is being committed: its events, sent once the store has it
+    /// (`None`: events go out at once, for a session without a store's commit around it).
+    held: std::cell::RefCell<Option<Vec<Arc<api::ServerMessage>>>>,
     /// Log entries stored for this session, and how many the last snapshot covers.
     pub logged: u64,
     pub snapshot_at: u64,

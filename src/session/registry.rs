@@ -5,12 +5,11 @@
 //! core and planning never stalls the async runtime. The map of sessions is behind a
 //! `RwLock` held only to look up, insert or remove.
 //!
-//! Every change goes through a [`Handle`] method, which applies it to the session and,
-//! with a store, logs it (committed) before it returns: what a caller has been told is
-//! stored. The log order is the order of application, because both happen under the
-//! session's lock.
+//! Every change goes through a [`Handle`] (`handle.rs`), which commits it to the store
+//! before anything of it is seen.
 
-use super::store::{Entry, Record, Store, StoreError, SNAPSHOT_EVERY};
+pub use super::handle::{Handle, StepCost};
+use super::store::{Entry, Record, Store, StoreError};
 use super::{Session, SessionError};
 use crate::learned::PolicyNet;
 use chs_api as api;
@@ -18,182 +17,11 @@ use chs_api::limits::Limits;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard, RwLock, Weak};
+use std::sync::{Arc, Mutex, RwLock, Weak};
 use std::time::Duration;
 use uuid::Uuid;
 
 type Result<T> = std::result::Result<T, SessionError>;
-
-/// One session and what the server keeps beside it.
-pub struct Handle {
-    pub id: Uuid,
-    pub owner: Option<String>,
-    /// Creation order, for stable listing.
-    pub serial: u64,
-    session: Mutex<Session>,
-    closed: AtomicBool,
-    store: Option<Arc<Store>>,
-    /// A change could not be stored: the session refuses further changes.
-    failed: AtomicBool,
-}
-
-impl Handle {
-    /// Locks the session. A panic while it was held (a bug) poisons it: the session is then
-    /// unusable, which the caller reports as an internal error.
-    fn lock(&self) -> Result<MutexGuard<'_, Session>> {
-        self.session
-            .lock()
-            .map_err(|_| SessionError::Internal(format!("session {} is poisoned", self.id)))
-    }
-
-    pub fn is_closed(&self) -> bool {
-        self.closed.load(Ordering::Acquire)
-    }
-
-    /// Reads the session.
-    pub fn read<T>(&self, f: impl FnOnce(&Session) -> T) -> Result<T> {
-        Ok(f(&*self.lock()?))
-    }
-
-    fn writable(&self) -> Result<MutexGuard<'_, Session>> {
-        if self.failed.load(Ordering::Acquire) {
-            return Err(SessionError::Unavailable(format!(
-                "session {}: an earlier change could not be stored",
-                self.id
-            )));
-        }
-        self.lock()
-    }
-
-    /// Stores an applied change (and now and then a snapshot) before it is acknowledged.
-    fn log(&self, s: &mut Session, e: Entry) -> Result<()> {
-        let Some(store) = &self.store else {
-            return Ok(());
-        };
-        let stored = store.append(self.id, s.logged, &e).and_then(|_| {
-            s.logged += 1;
-            if s.logged - s.snapshot_at >= SNAPSHOT_EVERY {
-                let state = bincode::serialize(&s.snapshot_state())
-                    .map_err(|e| super::store::StoreError(format!("encode snapshot: {e}")))?;
-                store.snapshot(self.id, s.logged, &state)?;
-                s.snapshot_at = s.logged;
-            }
-            Ok(())
-        });
-        stored.map_err(|e| {
-            self.failed.store(true, Ordering::Release);
-            SessionError::Unavailable(format!("session {}: {e}", self.id))
-        })
-    }
-
-    /// One step (`None`: a simulated world's next step). The flag is false when the answer
-    /// was a retry's (nothing was stepped or stored).
-    pub fn step(
-        &self,
-        req: Option<api::StepRequest>,
-    ) -> Result<(Arc<api::StepResponse>, bool, StepCost)> {
-        let mut s = self.writable()?;
-        self.step_locked(&mut s, req)
-    }
-
-    /// The clock's step: only while the clock runs (checked under the same lock).
-    pub fn clock_tick(&self) -> Result<Option<StepCost>> {
-        let mut s = self.writable()?;
-        if !s.running() || self.is_closed() {
-            return Ok(None);
-        }
-        self.step_locked(&mut s, None)
-            .map(|(_, fresh, cost)| fresh.then_some(cost))
-    }
-
-    fn step_locked(
-        &self,
-        s: &mut Session,
-        req: Option<api::StepRequest>,
-    ) -> Result<(Arc<api::StepResponse>, bool, StepCost)> {
-        let (before_seq, before_ms) = (s.seq(), s.inference_ms());
-        let t = std::time::Instant::now();
-        let r = match req {
-            Some(req) => s.step(req),
-            None => s.tick(),
-        }?;
-        let fresh = s.seq() != before_seq;
-        let cost = StepCost {
-            seconds: t.elapsed().as_secs_f64(),
-            inference_ms: (s.inference_ms() - before_ms).max(0.0),
-        };
-        if fresh {
-            let request = s
-                .last_request()
-                .cloned()
-                .ok_or_else(|| SessionError::Internal("a fresh step without its request".into()))?;
-            let actions = s.last_actions();
-            self.log(
-                s,
-                Entry::Step {
-                    request,
-                    actions,
-                    response: (*r).clone(),
-                },
-            )?;
-        }
-        Ok((r, fresh, cost))
-    }
-
-    pub fn add_agents(&self, req: api::AddAgents) -> Result<api::ChangeAck> {
-        let mut s = self.writable()?;
-        let ack = s.add_agents(req.clone())?;
-        self.log(&mut s, Entry::AddAgents(req))?;
-        Ok(ack)
-    }
-
-    pub fn remove_agent(&self, agent: &str) -> Result<api::ChangeAck> {
-        let mut s = self.writable()?;
-        let ack = s.remove_agent(agent)?;
-        self.log(
-            &mut s,
-            Entry::RemoveAgent {
-                agent: agent.to_string(),
-            },
-        )?;
-        Ok(ack)
-    }
-
-    pub fn set_goal(&self, agent: &str, goal: api::Pos) -> Result<api::ChangeAck> {
-        let mut s = self.writable()?;
-        let ack = s.set_goal(agent, goal)?;
-        self.log(
-            &mut s,
-            Entry::SetGoal {
-                agent: agent.to_string(),
-                goal,
-            },
-        )?;
-        Ok(ack)
-    }
-
-    pub fn update_cells(&self, req: api::CellUpdates) -> Result<api::ChangeAck> {
-        let mut s = self.writable()?;
-        let ack = s.update_cells(req.clone())?;
-        self.log(&mut s, Entry::Cells(req))?;
-        Ok(ack)
-    }
-
-    pub fn set_clock(&self, c: api::Clock) -> Result<api::Clock> {
-        let mut s = self.writable()?;
-        let out = s.set_clock(c)?;
-        self.log(&mut s, Entry::Clock(c))?;
-        Ok(out)
-    }
-}
-
-/// What one step cost, for the server's metrics.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct StepCost {
-    /// Wall time with the session locked (planning and storing excluded: planning only).
-    pub seconds: f64,
-    pub inference_ms: f64,
-}
 
 /// Why the registry refused to create a session.
 #[derive(Debug, thiserror::Error)]
@@ -529,21 +357,26 @@ impl Registry {
 
     /// Removes a session (from the store too); subscribers are told and its clock stops.
     pub fn remove(&self, id: Uuid, owner: Option<&str>) -> Result<Option<Arc<Handle>>> {
-        if self.get(id, owner).is_none() {
-            return Ok(None);
-        }
-        if let Some(store) = &self.store {
-            store
-                .delete(id)
-                .map_err(|e| SessionError::Unavailable(e.to_string()))?;
-        }
-        let Some(h) = self.sessions.write().ok().and_then(|mut m| m.remove(&id)) else {
+        let Some(h) = self.get(id, owner) else {
             return Ok(None);
         };
-        h.closed.store(true, Ordering::Release);
-        if let Ok(s) = h.lock() {
-            s.close();
+        // Under the session's lock: a change in flight finishes (and is stored) first, and
+        // one that comes after finds the session closed.
+        let s = h.lock()?;
+        if h.closed.swap(true, Ordering::AcqRel) {
+            return Ok(None); // a racing delete got here first
         }
+        if let Some(store) = &self.store {
+            if let Err(e) = store.delete(id) {
+                h.closed.store(false, Ordering::Release);
+                return Err(SessionError::Unavailable(e.to_string()));
+            }
+        }
+        if let Ok(mut m) = self.sessions.write() {
+            m.remove(&id);
+        }
+        s.close();
+        drop(s);
         Ok(Some(h))
     }
 }

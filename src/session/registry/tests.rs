@@ -1,5 +1,6 @@
-//! Tests of [`Registry::open`]: in memory, a durable round trip, and a broken stored
-//! session that stops the start unless it is to be skipped (against a [`FixedNet`]).
+//! Tests of [`Registry::open`] (in memory, a durable round trip, a broken stored session
+//! that stops the start unless it is to be skipped) and of the commit rules of a
+//! [`Handle`] (delete against a late change, events after the commit), on a [`FixedNet`].
 
 use super::*;
 use crate::learned::FixedNet;
@@ -80,4 +81,68 @@ fn open_stops_on_a_broken_session_unless_told_to_skip_it() {
     assert_eq!((report.sessions, report.broken.len()), (1, 1));
     assert!(r.get(good, None).is_some() && r.get(bad, None).is_none());
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn robot() -> api::CreateSession {
+    serde_json::from_value(serde_json::json!({
+        "map": {"kind": "rows", "rows": ["....", "...."]},
+        "agents": [{"id": "a", "start": {"row": 0, "col": 0}, "goal": {"row": 1, "col": 3}}]
+    }))
+    .expect("a valid request")
+}
+
+fn step(seq: u64) -> api::StepRequest {
+    serde_json::from_value(serde_json::json!({"seq": seq})).expect("a valid step")
+}
+
+/// A step that comes after the delete (it waited for the session's lock, or holds an old
+/// handle) finds the session gone: nothing is stored after a delete, and nobody gets a 200.
+#[test]
+fn a_change_after_the_delete_is_refused_and_stores_nothing() {
+    let dir = tempdir("delete");
+    let (r, _) = Registry::open(net(), Limits::default(), Some(&dir), false).unwrap();
+    let h = r.create(robot(), None).unwrap();
+    h.step(Some(step(1))).unwrap();
+    assert!(r.remove(h.id, None).unwrap().is_some());
+    let e = h.step(Some(step(2))).unwrap_err();
+    assert!(matches!(e, SessionError::NotFound { .. }), "{e:?}");
+    assert!(h.set_goal("a", api::Pos::new(1, 0)).is_err());
+    assert!(r.remove(h.id, None).unwrap().is_none(), "a second delete finds nothing");
+    drop((r, h));
+    let (r, report) = Registry::open(net(), Limits::default(), Some(&dir), false).unwrap();
+    assert_eq!(report.sessions, 0, "nothing of it came back");
+    assert!(r.is_empty());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// What a change emits goes out only once it is stored; a change that could not be stored
+/// is heard by nobody, and its session is no longer served.
+#[test]
+fn events_wait_for_the_commit_and_a_failed_session_is_not_served() {
+    let r = Registry::new(net(), Limits::default());
+    let h = r.create(robot(), None).unwrap();
+    let (mut rx, _) = h.read(|s| s.subscribe_from(None)).unwrap();
+    {
+        let mut s = h.lock().unwrap();
+        s.hold_events();
+        s.step(step(1)).unwrap();
+        assert!(rx.try_recv().is_err(), "nothing before the commit");
+        s.release_events();
+    }
+    let mut kinds = Vec::new();
+    while let Ok(m) = rx.try_recv() {
+        kinds.push(serde_json::to_value(&*m).unwrap()["type"].clone());
+    }
+    assert_eq!(kinds.last().unwrap(), "step_result", "{kinds:?}");
+    {
+        let mut s = h.lock().unwrap();
+        s.hold_events();
+        s.step(step(2)).unwrap();
+        s.drop_events();
+    }
+    assert!(rx.try_recv().is_err(), "a change not stored is not heard of");
+    h.failed.store(true, std::sync::atomic::Ordering::Release);
+    let e = h.read(|s| s.state()).unwrap_err();
+    assert!(matches!(e, SessionError::Unavailable(_)), "{e:?}");
+    assert!(h.step(Some(step(3))).is_err());
 }

@@ -1,0 +1,212 @@
+//! One session as the server holds it: behind its own lock, with the store it commits to.
+//! Every change goes through a [`Handle`] method, which applies it to the session and,
+//! with a store, logs it (committed) before anything of it is seen: the response, its
+//! events and later reads. The log order is the order of application, because both happen
+//! under the session's lock.
+
+use super::store::{Entry, Store, SNAPSHOT_EVERY};
+use super::{Session, SessionError};
+use chs_api as api;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use uuid::Uuid;
+
+type Result<T> = std::result::Result<T, SessionError>;
+
+/// One session and what the server keeps beside it.
+pub struct Handle {
+    pub id: Uuid,
+    pub owner: Option<String>,
+    /// Creation order, for stable listing.
+    pub serial: u64,
+    pub(super) session: Mutex<Session>,
+    pub(super) closed: AtomicBool,
+    pub(super) store: Option<Arc<Store>>,
+    /// A change could not be stored: the session refuses further changes.
+    pub(super) failed: AtomicBool,
+}
+
+impl Handle {
+    /// Locks the session. A panic while it was held (a bug) poisons it: the session is then
+    /// unusable, which the caller reports as an internal error.
+    pub(super) fn lock(&self) -> Result<MutexGuard<'_, Session>> {
+        self.session
+            .lock()
+            .map_err(|_| SessionError::Internal(format!("session {} is poisoned", self.id)))
+    }
+
+    pub fn is_closed(&self) -> bool {
+        self.closed.load(Ordering::Acquire)
+    }
+
+    /// Reads the session. A session whose last change could not be stored is not served:
+    /// what it holds in memory is ahead of what it promised.
+    pub fn read<T>(&self, f: impl FnOnce(&Session) -> T) -> Result<T> {
+        if self.failed.load(Ordering::Acquire) {
+            return Err(SessionError::Unavailable(format!(
+                "session {}: a change could not be stored; it is not served until the server \
+                 restarts and recovers it",
+                self.id
+            )));
+        }
+        Ok(f(&*self.lock()?))
+    }
+
+    /// Applies a change and stores it (`Some` entry) before anything of it is seen: its
+    /// events go out only once it is stored, and a change that could not be stored is
+    /// heard by nobody (the session then refuses reads and changes).
+    fn commit<T>(
+        &self,
+        s: &mut Session,
+        change: impl FnOnce(&mut Session) -> Result<(T, Option<Entry>)>,
+    ) -> Result<T> {
+        s.hold_events();
+        let out = change(s).and_then(|(t, entry)| {
+            if let Some(e) = entry {
+                self.log(s, e)?;
+            }
+            Ok(t)
+        });
+        match out {
+            Ok(_) => s.release_events(),
+            Err(_) => s.drop_events(),
+        }
+        out
+    }
+
+    fn writable(&self) -> Result<MutexGuard<'_, Session>> {
+        if self.failed.load(Ordering::Acquire) {
+            return Err(SessionError::Unavailable(format!(
+                "session {}: an earlier change could not be stored",
+                self.id
+            )));
+        }
+        let s = self.lock()?;
+        // Checked under the lock: a delete takes it too, so a change that waited for it
+        // finds the session gone instead of storing after the delete.
+        if self.is_closed() {
+            return Err(SessionError::NotFound {
+                detail: format!("no session {}", self.id),
+            });
+        }
+        Ok(s)
+    }
+
+    /// Stores an applied change (and now and then a snapshot) before it is acknowledged.
+    fn log(&self, s: &mut Session, e: Entry) -> Result<()> {
+        let Some(store) = &self.store else {
+            return Ok(());
+        };
+        let stored = store.append(self.id, s.logged, &e).and_then(|_| {
+            s.logged += 1;
+            if s.logged - s.snapshot_at >= SNAPSHOT_EVERY {
+                let state = bincode::serialize(&s.snapshot_state())
+                    .map_err(|e| super::store::StoreError(format!("encode snapshot: {e}")))?;
+                store.snapshot(self.id, s.logged, &state)?;
+                s.snapshot_at = s.logged;
+            }
+            Ok(())
+        });
+        stored.map_err(|e| {
+            self.failed.store(true, Ordering::Release);
+            SessionError::Unavailable(format!("session {}: {e}", self.id))
+        })
+    }
+
+    /// One step (`None`: a simulated world's next step). The flag is false when the answer
+    /// was a retry's (nothing was stepped or stored).
+    pub fn step(
+        &self,
+        req: Option<api::StepRequest>,
+    ) -> Result<(Arc<api::StepResponse>, bool, StepCost)> {
+        let mut s = self.writable()?;
+        self.step_locked(&mut s, req)
+    }
+
+    /// The clock's step: only while the clock runs (checked under the same lock).
+    pub fn clock_tick(&self) -> Result<Option<StepCost>> {
+        let mut s = self.writable()?;
+        if !s.running() || self.is_closed() {
+            return Ok(None);
+        }
+        self.step_locked(&mut s, None)
+            .map(|(_, fresh, cost)| fresh.then_some(cost))
+    }
+
+    fn step_locked(
+        &self,
+        s: &mut Session,
+        req: Option<api::StepRequest>,
+    ) -> Result<(Arc<api::StepResponse>, bool, StepCost)> {
+        let (before_seq, before_ms) = (s.seq(), s.inference_ms());
+        let t = std::time::Instant::now();
+        self.commit(s, |s| {
+            let r = match req {
+                Some(req) => s.step(req),
+                None => s.tick(),
+            }?;
+            let fresh = s.seq() != before_seq;
+            let cost = StepCost {
+                seconds: t.elapsed().as_secs_f64(),
+                inference_ms: (s.inference_ms() - before_ms).max(0.0),
+            };
+            let entry = if fresh {
+                let request = s.last_request().cloned().ok_or_else(|| {
+                    SessionError::Internal("a fresh step without its request".into())
+                })?;
+                Some(Entry::Step {
+                    request,
+                    actions: s.last_actions(),
+                    response: (*r).clone(),
+                })
+            } else {
+                None
+            };
+            Ok(((r, fresh, cost), entry))
+        })
+    }
+
+    pub fn add_agents(&self, req: api::AddAgents) -> Result<api::ChangeAck> {
+        let mut s = self.writable()?;
+        self.commit(&mut s, |s| {
+            Ok((s.add_agents(req.clone())?, Some(Entry::AddAgents(req))))
+        })
+    }
+
+    pub fn remove_agent(&self, agent: &str) -> Result<api::ChangeAck> {
+        let mut s = self.writable()?;
+        let entry = Entry::RemoveAgent {
+            agent: agent.to_string(),
+        };
+        self.commit(&mut s, |s| Ok((s.remove_agent(agent)?, Some(entry))))
+    }
+
+    pub fn set_goal(&self, agent: &str, goal: api::Pos) -> Result<api::ChangeAck> {
+        let mut s = self.writable()?;
+        let entry = Entry::SetGoal {
+            agent: agent.to_string(),
+            goal,
+        };
+        self.commit(&mut s, |s| Ok((s.set_goal(agent, goal)?, Some(entry))))
+    }
+
+    pub fn update_cells(&self, req: api::CellUpdates) -> Result<api::ChangeAck> {
+        let mut s = self.writable()?;
+        self.commit(&mut s, |s| {
+            Ok((s.update_cells(req.clone())?, Some(Entry::Cells(req))))
+        })
+    }
+
+    pub fn set_clock(&self, c: api::Clock) -> Result<api::Clock> {
+        let mut s = self.writable()?;
+        self.commit(&mut s, |s| Ok((s.set_clock(c)?, Some(Entry::Clock(c)))))
+    }
+}
+
+/// What one step cost, for the server's metrics.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StepCost {
+    /// Wall time with the session locked (planning and storing excluded: planning only).
+    pub seconds: f64,
+    pub inference_ms: f64,
+}
