@@ -37,7 +37,8 @@ impl FixedNet {
         }
     }
 
-    /// The shipped model's shape: windows of 15 (EPOM's default) and 8 hidden values.
+    /// The shipped model's window (15, EPOM's default), with a small recurrent state of 8
+    /// values (the shipped model's has 256; nothing outside the net depends on its size).
     pub fn shipped_shape() -> Self {
         Self::new(15, 8)
     }
