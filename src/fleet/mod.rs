@@ -11,8 +11,8 @@
 //!   construction: the quality reference and the expert the learned policy imitates.
 //! - [`LacamPolicy`] (`lacam`): full-information LaCAM, executed one configuration a step.
 //!
-//! Which kinds exist and how each is built (the learned ones included) is the catalog's
-//! business (`crate::catalog`); this layer knows nothing of the learned policy.
+//! Which kinds exist and how each is built (the learned ones included) is the business of
+//! the catalog, a layer above this one; this layer knows nothing of the learned policy.
 
 mod astar;
 mod dstar;

@@ -107,7 +107,10 @@ fn a_change_after_the_delete_is_refused_and_stores_nothing() {
     let e = h.step(Some(step(2))).unwrap_err();
     assert!(matches!(e, SessionError::NotFound { .. }), "{e:?}");
     assert!(h.set_goal("a", api::Pos::new(1, 0)).is_err());
-    assert!(r.remove(h.id, None).unwrap().is_none(), "a second delete finds nothing");
+    assert!(
+        r.remove(h.id, None).unwrap().is_none(),
+        "a second delete finds nothing"
+    );
     drop((r, h));
     let (r, report) = Registry::open(net(), Limits::default(), Some(&dir), false).unwrap();
     assert_eq!(report.sessions, 0, "nothing of it came back");
@@ -140,7 +143,10 @@ fn events_wait_for_the_commit_and_a_failed_session_is_not_served() {
         s.step(step(2)).unwrap();
         s.drop_events();
     }
-    assert!(rx.try_recv().is_err(), "a change not stored is not heard of");
+    assert!(
+        rx.try_recv().is_err(),
+        "a change not stored is not heard of"
+    );
     h.failed.store(true, std::sync::atomic::Ordering::Release);
     let e = h.read(|s| s.state()).unwrap_err();
     assert!(matches!(e, SessionError::Unavailable(_)), "{e:?}");
