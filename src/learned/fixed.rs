@@ -3,8 +3,8 @@
 //! (and run) without the real runtime: it has the shipped model's interface, is
 //! deterministic, and heads for the goal, so that episodes driven by it make progress.
 
-use super::encode::{CHANNELS, SCALARS};
-use super::net::{check_inputs, Inference, PolicyNet, ACTIONS};
+use super::encode::SCALARS;
+use super::net::{Inference, PolicyNet, ACTIONS};
 use super::PolicyError;
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -63,20 +63,14 @@ impl PolicyNet for FixedNet {
         self.hidden
     }
 
-    fn infer(
+    fn run(
         &self,
         batch: usize,
-        obs: &[f32],
+        _obs: &[f32],
         scalars: &[f32],
         hidden: &[f32],
         out: &mut Inference,
     ) -> Result<(), PolicyError> {
-        out.clear();
-        check_inputs(self.window, self.hidden, batch, obs, scalars, hidden)?;
-        debug_assert_eq!(obs.len(), batch * CHANNELS * self.window * self.window);
-        if batch == 0 {
-            return Ok(());
-        }
         self.calls.fetch_add(1, Ordering::Relaxed);
         self.rows.fetch_add(batch as u64, Ordering::Relaxed);
         for k in 0..batch {
@@ -97,6 +91,7 @@ impl PolicyNet for FixedNet {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::learned::encode::CHANNELS;
 
     #[test]
     fn heads_for_the_goal_and_counts_its_steps() {

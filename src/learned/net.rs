@@ -23,8 +23,31 @@ pub trait PolicyNet: Send + Sync + std::fmt::Debug {
     /// `obs` is `batch * 3 * W * W`, `scalars` `batch * 4`, `hidden` `batch * H` values, all
     /// row-major (row `i` is agent `i`); a length that does not fit is an error. `out` is
     /// cleared and refilled with `batch` rows (kept empty on error). `batch == 0` returns
-    /// empty outputs.
+    /// empty outputs without running the network.
     fn infer(
+        &self,
+        batch: usize,
+        obs: &[f32],
+        scalars: &[f32],
+        hidden: &[f32],
+        out: &mut Inference,
+    ) -> Result<(), PolicyError> {
+        out.clear();
+        check_inputs(self.window(), self.hidden(), batch, obs, scalars, hidden)?;
+        if batch == 0 {
+            return Ok(());
+        }
+        let result = self.run(batch, obs, scalars, hidden, out);
+        if result.is_err() {
+            out.clear();
+        }
+        result
+    }
+
+    /// What [`PolicyNet::infer`] runs once it has checked the inputs: a batch of at least
+    /// one agent whose buffers have the right lengths, appended to the cleared `out`.
+    /// Callers use `infer`; only implementations write this.
+    fn run(
         &self,
         batch: usize,
         obs: &[f32],
@@ -35,8 +58,8 @@ pub trait PolicyNet: Send + Sync + std::fmt::Debug {
 }
 
 /// Checks the three input buffers of [`PolicyNet::infer`] against the batch and the
-/// network's W and H (every implementation's first step).
-pub fn check_inputs(
+/// network's W and H.
+fn check_inputs(
     window: usize,
     hidden_size: usize,
     batch: usize,

@@ -41,7 +41,7 @@ use ort::value::{Outlet, TensorRef, ValueType};
 
 use super::encode::{CHANNELS, SCALARS};
 use super::interface::{check_interface, check_metadata, Dim, Interface, TensorDesc};
-use super::net::{check_inputs, Inference, PolicyNet, ACTIONS};
+use super::net::{Inference, PolicyNet, ACTIONS};
 use super::PolicyError;
 
 /// The environment variable naming the ONNX Runtime library when [`LoadOptions::ort_library`]
@@ -289,6 +289,17 @@ impl PolicyModel {
     pub fn path(&self) -> &Path {
         &self.path
     }
+}
+
+/// [`PolicyNet`] on ONNX Runtime: the session is locked for the duration of one run.
+impl PolicyNet for PolicyModel {
+    fn window(&self) -> usize {
+        self.window
+    }
+
+    fn hidden(&self) -> usize {
+        self.hidden
+    }
 
     fn run(
         &self,
@@ -319,38 +330,6 @@ impl PolicyModel {
         copy_output(&outputs, "value", [batch, 1], &mut out.value).map_err(fail)?;
         copy_output(&outputs, "hidden_out", [batch, h], &mut out.hidden).map_err(fail)?;
         Ok(())
-    }
-}
-
-/// [`PolicyNet::infer`] on ONNX Runtime: `batch == 0` returns empty outputs without
-/// calling it; the session is locked for the duration of one run.
-impl PolicyNet for PolicyModel {
-    fn window(&self) -> usize {
-        self.window
-    }
-
-    fn hidden(&self) -> usize {
-        self.hidden
-    }
-
-    fn infer(
-        &self,
-        batch: usize,
-        obs: &[f32],
-        scalars: &[f32],
-        hidden: &[f32],
-        out: &mut Inference,
-    ) -> Result<(), PolicyError> {
-        out.clear();
-        check_inputs(self.window, self.hidden, batch, obs, scalars, hidden)?;
-        if batch == 0 {
-            return Ok(());
-        }
-        let result = self.run(batch, obs, scalars, hidden, out);
-        if result.is_err() {
-            out.clear();
-        }
-        result
     }
 }
 
