@@ -5,14 +5,15 @@
 //! subscribers see mode switches, map deltas, arrivals and then the result.
 
 use super::convert::{chooser_of, mode_of};
+use super::create::planned_for;
 use super::error::{Result, SessionError};
 use super::reports::{check_reports, Reports};
 use super::validate::check_cells;
 use super::{LastStep, Session, World};
 use crate::grid::{Action, Cell};
 use crate::hybrid::{self, Decision};
+use crate::sim::CollisionSystem;
 use chs_api as api;
-use std::collections::HashMap;
 use std::sync::Arc;
 
 /// A logged step to replay: its joint action and the response it was acknowledged with.
@@ -299,15 +300,21 @@ impl Session {
     /// under `simultaneous` execution, whom it waits for.
     fn respond(&self, req: &api::StepRequest, applied: &Applied) -> api::StepResponse {
         let dims = self.world.dims();
-        let simultaneous = !self.world.is_simulated()
-            && self.config.execution.unwrap_or_default() == api::Execution::Simultaneous;
-        let occupant: HashMap<Cell, usize> = if simultaneous {
-            (0..self.obs.len())
-                .filter(|&j| self.obs.active[j])
-                .map(|j| (self.obs.positions[j], j))
-                .collect()
-        } else {
-            HashMap::new()
+        // Who stood on each cell at the start of the step (the external world's occupancy,
+        // every robot on the floor), where the controller executes simultaneously.
+        let occupancy = match &self.world {
+            World::External(x)
+                if planned_for(&self.config, false) == CollisionSystem::Simultaneous =>
+            {
+                Some(&x.occ)
+            }
+            _ => None,
+        };
+        let occupant = |c: Cell| {
+            occupancy
+                .and_then(|occ| occ.get(dims.idx(c) as usize))
+                .filter(|&&j| j != u32::MAX)
+                .map(|&j| j as usize)
         };
         let actions = applied
             .acted
@@ -327,8 +334,8 @@ impl Session {
                     mode,
                     reason,
                     shielded: d.shielded,
-                    after: match occupant.get(&next) {
-                        Some(&j) if j != i => vec![self.ids[j].clone()],
+                    after: match occupant(next) {
+                        Some(j) if j != i => vec![self.ids[j].clone()],
                         _ => Vec::new(),
                     },
                 }
