@@ -2,13 +2,14 @@
 //! with robots failing to move at random or frozen, no planner's joint action makes two
 //! robots collide; under `block_both` neither the hybrid nor PIBT proposes a move the
 //! executor refuses.
-//! The hybrid runs on the fixed net (`FixedNet`), so these need no ONNX Runtime.
+//! Episodes run as `chs bench` runs them; the hybrid on the fixed net (`FixedNet`), so
+//! these need no ONNX Runtime.
 
-use chs::catalog::{self, Learned, PolicyKind};
-use chs::fleet::PolicySetup;
-use chs::learned::FixedNet;
+use chs::bench::{run_episode, Disturbances};
+use chs::catalog::PolicyKind;
+use chs::learned::{FixedNet, PolicyNet};
 use chs::maps::Instance;
-use chs::sim::{CollisionSystem, Delays, Env, EpisodeMetrics, FleetObs, SimConfig};
+use chs::sim::{CollisionSystem, EpisodeMetrics, SimConfig};
 use std::sync::Arc;
 
 fn episode(
@@ -25,30 +26,23 @@ fn episode(
         seed,
         ..SimConfig::default()
     };
-    let mut env = Env::new(&inst, sim.clone()).unwrap();
-    let setup = PolicySetup {
-        dims: inst.grid.dims(),
-        collision,
-        on_target: sim.on_target,
-        agents: inst.agents(),
-        share: Default::default(),
-        known: Some(&inst.grid),
-        seed,
+    let world = Disturbances {
+        delay,
+        freeze,
+        ..Default::default()
     };
-    let learned = Learned {
-        net: Some(Arc::new(FixedNet::shipped_shape())),
-        hybrid: Default::default(),
-    };
-    let mut pol = catalog::build(kind, &setup, &learned).unwrap();
-    let mut delays = Delays::new(delay, freeze, inst.agents(), sim.max_steps, seed).unwrap();
-    let (mut obs, mut actions) = (FleetObs::default(), Vec::new());
-    while !env.is_done() {
-        env.observe(&mut obs);
-        pol.act(&obs, &mut actions);
-        let failed = delays.draw(env.step_count(), inst.agents()).to_vec();
-        env.step_failing(&actions, &failed);
-    }
-    env.metrics()
+    let net: Arc<dyn PolicyNet> = Arc::new(FixedNet::shipped_shape());
+    let (metrics, ..) = run_episode(
+        &inst,
+        sim,
+        kind,
+        Default::default(),
+        world,
+        Some(net),
+        Default::default(),
+    )
+    .unwrap();
+    metrics
 }
 
 #[test]
