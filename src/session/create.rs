@@ -98,7 +98,6 @@ impl Session {
             actions: Vec::new(),
             held: Default::default(),
             logged: 0,
-            snapshot_at: 0,
         })
     }
 }

@@ -2,13 +2,15 @@
 //! Every change goes through a [`Handle`] method, which applies it to the session and,
 //! with a store, logs it (committed) before anything of it is seen: the response, its
 //! events and later reads. The log order is the order of application, because both happen
-//! under the session's lock.
+//! under the session's lock. Snapshots are handed to the store's background thread
+//! (`snapshots.rs`): a step waits for its log entry only.
 
-use super::store::{Entry, Store, SNAPSHOT_EVERY};
+use super::snapshots::{SnapshotSlot, Snapshotter};
+use super::store::{Entry, Store};
 use super::{Session, SessionError};
 use chs_api as api;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Mutex, MutexGuard, Weak};
 use uuid::Uuid;
 
 type Result<T> = std::result::Result<T, SessionError>;
@@ -22,7 +24,14 @@ pub struct Handle {
     pub(super) session: Mutex<Session>,
     pub(super) closed: AtomicBool,
     pub(super) store: Option<Arc<Store>>,
-    /// A change could not be stored: the session refuses further changes.
+    /// Writes this session's snapshots (with a store).
+    pub(super) snapshotter: Option<Arc<Snapshotter>>,
+    pub(super) snapshots: SnapshotSlot,
+    /// This handle, for the snapshot thread.
+    pub(super) me: Weak<Handle>,
+    /// A change could not be stored, or failed half-way: what the session holds in memory
+    /// may not be what it promised, so it refuses reads and changes until a restart
+    /// recovers it from the store.
     pub(super) failed: AtomicBool,
 }
 
@@ -67,9 +76,18 @@ impl Handle {
             }
             Ok(t)
         });
-        match out {
+        match &out {
             Ok(_) => s.release_events(),
-            Err(_) => s.drop_events(),
+            Err(e) => {
+                s.drop_events();
+                // Refusals are decided before anything changes; an internal failure may
+                // come half-way through a change.
+                if matches!(e, SessionError::Internal(_)) {
+                    self.failed.store(true, Ordering::Release);
+                    tracing::error!(session = %self.id, error = %e,
+                        "a change failed half-way; the session is not served until a restart recovers it");
+                }
+            }
         }
         out
     }
@@ -92,25 +110,26 @@ impl Handle {
         Ok(s)
     }
 
-    /// Stores an applied change (and now and then a snapshot) before it is acknowledged.
+    /// Stores an applied change before it is acknowledged, and now and then hands a
+    /// snapshot to the snapshot thread (which never fails the change).
     fn log(&self, s: &mut Session, e: Entry) -> Result<()> {
         let Some(store) = &self.store else {
             return Ok(());
         };
-        let stored = store.append(self.id, s.logged, &e).and_then(|_| {
-            s.logged += 1;
-            if s.logged - s.snapshot_at >= SNAPSHOT_EVERY {
-                let state = bincode::serialize(&s.snapshot_state())
-                    .map_err(|e| super::store::StoreError(format!("encode snapshot: {e}")))?;
-                store.snapshot(self.id, s.logged, &state)?;
-                s.snapshot_at = s.logged;
-            }
-            Ok(())
-        });
-        stored.map_err(|e| {
+        if let Err(e) = store.append(self.id, s.logged, &e) {
             self.failed.store(true, Ordering::Release);
-            SessionError::Unavailable(format!("session {}: {e}", self.id))
-        })
+            return Err(SessionError::Unavailable(format!(
+                "session {}: {e}",
+                self.id
+            )));
+        }
+        s.logged += 1;
+        if let Some(snap) = &self.snapshotter {
+            if self.snapshots.due(s.logged) {
+                snap.request(self, s.logged, s.snapshot_state());
+            }
+        }
+        Ok(())
     }
 
     /// One step (`None`: a simulated world's next step). The flag is false when the answer

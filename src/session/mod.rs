@@ -35,6 +35,7 @@ mod world;
 
 mod handle;
 pub mod registry;
+mod snapshots;
 pub mod store;
 
 #[cfg(test)]
@@ -88,6 +89,9 @@ pub struct SessionSnapshot {
     counters: Counters,
     running: bool,
     interval_ms: u64,
+    /// The held step results, `(previous seq, seq, the event as JSON)`: a subscriber that
+    /// reconnects after a restart with `since_seq` misses nothing the buffer covered.
+    recent: Vec<(u64, u64, String)>,
 }
 
 #[derive(serde::Serialize, serde::Deserialize)]
@@ -125,15 +129,14 @@ pub struct Session {
     /// While a change is being committed: its events, sent once the store has it
     /// (`None`: events go out at once, for a session without a store's commit around it).
     held: std::cell::RefCell<Option<Vec<Arc<api::ServerMessage>>>>,
-    /// Log entries stored for this session, and how many the last snapshot covers.
+    /// Log entries stored for this session.
     pub logged: u64,
-    pub snapshot_at: u64,
 }
 
 impl Session {
     /// The session's durable state: world, knowledge, agents, the last acknowledged step,
-    /// counters and clock. Plans, the policy's recurrent state and the replay buffer of
-    /// WebSocket clients are not part of it.
+    /// counters, clock and the step results held for reconnecting subscribers. Plans and
+    /// the policy's recurrent state are not part of it.
     pub fn snapshot_state(&self) -> SessionSnapshot {
         SessionSnapshot {
             world: match &self.world {
@@ -150,6 +153,11 @@ impl Session {
             counters: self.counters,
             running: self.running,
             interval_ms: self.interval_ms,
+            recent: self
+                .recent
+                .iter()
+                .filter_map(|(prev, seq, m)| Some((*prev, *seq, serde_json::to_string(&**m).ok()?)))
+                .collect(),
         }
     }
 
@@ -183,6 +191,19 @@ impl Session {
         self.counters = snap.counters;
         self.running = snap.running;
         self.interval_ms = snap.interval_ms;
+        self.recent = snap
+            .recent
+            .into_iter()
+            .map(|(prev, seq, m)| {
+                serde_json::from_str(&m)
+                    .map(|m| (prev, seq, Arc::new(m)))
+                    .map_err(|e| {
+                        SessionError::Internal(format!(
+                            "held step result {seq} does not decode: {e}"
+                        ))
+                    })
+            })
+            .collect::<Result<_>>()?;
         Ok(())
     }
 

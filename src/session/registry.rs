@@ -9,6 +9,7 @@
 //! before anything of it is seen.
 
 pub use super::handle::{Handle, StepCost};
+use super::snapshots::{SnapshotSlot, Snapshotter};
 use super::store::{Entry, Record, Store, StoreError};
 use super::{Session, SessionError};
 use crate::learned::PolicyNet;
@@ -74,6 +75,7 @@ pub struct Registry {
     /// Steps taken by all sessions (for `/metrics`).
     pub steps: AtomicU64,
     store: Option<Arc<Store>>,
+    snapshotter: Option<Arc<Snapshotter>>,
     /// `(owner, Idempotency-Key)` -> the session created with it and the request.
     keys: Mutex<HashMap<KeyOf, (Uuid, api::CreateSession)>>,
 }
@@ -143,6 +145,7 @@ impl Registry {
             limits,
             model,
             steps: AtomicU64::new(0),
+            snapshotter: store.clone().map(Snapshotter::start),
             store,
             keys: Mutex::new(HashMap::new()),
         })
@@ -155,15 +158,19 @@ impl Registry {
         self.len() == 0
     }
 
-    fn insert(self: &Arc<Self>, session: Session, serial: u64) -> Arc<Handle> {
+    /// Registers a session whose stored snapshot covers its first `covered` log entries.
+    fn insert(self: &Arc<Self>, session: Session, serial: u64, covered: u64) -> Arc<Handle> {
         let simulated = session.is_simulated();
-        let handle = Arc::new(Handle {
+        let handle = Arc::new_cyclic(|me| Handle {
             id: session.id,
             owner: session.owner.clone(),
             serial,
             session: Mutex::new(session),
             closed: AtomicBool::new(false),
             store: self.store.clone(),
+            snapshotter: self.snapshotter.clone(),
+            snapshots: SnapshotSlot::starting_at(covered),
+            me: me.clone(),
             failed: AtomicBool::new(false),
         });
         if let Ok(mut m) = self.sessions.write() {
@@ -248,7 +255,7 @@ impl Registry {
         if let (Some(k), Some(keys)) = (key, keys.as_mut()) {
             keys.insert((owner, k), (id, req));
         }
-        Ok(Created::New(self.insert(session, serial)))
+        Ok(Created::New(self.insert(session, serial, 0)))
     }
 
     /// Rebuilds every stored session: snapshot, then the log after it. A session that
@@ -261,7 +268,7 @@ impl Registry {
         let mut max_serial = 0;
         for st in store.load().map_err(|e| e.to_string())? {
             match self.rebuild(&st) {
-                Ok((session, serial, replayed)) => {
+                Ok((session, serial, covered, replayed)) => {
                     max_serial = max_serial.max(serial + 1);
                     if let Ok(rec) = &st.record {
                         if let (Some(k), Ok(mut keys)) = (&rec.idempotency_key, self.keys.lock()) {
@@ -273,7 +280,7 @@ impl Registry {
                     }
                     report.sessions += 1;
                     report.replayed += replayed;
-                    self.insert(session, serial);
+                    self.insert(session, serial, covered);
                 }
                 Err(why) => report.broken.push((st.key.clone(), why)),
             }
@@ -285,7 +292,7 @@ impl Registry {
     fn rebuild(
         &self,
         st: &super::store::Stored,
-    ) -> std::result::Result<(Session, u64, u64), String> {
+    ) -> std::result::Result<(Session, u64, u64, u64), String> {
         let rec = st.record.as_ref().map_err(|e| e.clone())?;
         let mut s = Session::create_as(
             rec.create.clone(),
@@ -304,7 +311,7 @@ impl Registry {
                 .map_err(|e| format!("its snapshot does not restore: {e}"))?;
             next = *upto;
         }
-        s.snapshot_at = next;
+        let covered = next;
         let mut replayed = 0;
         for (n, e) in &st.entries {
             if *n < next {
@@ -331,7 +338,7 @@ impl Registry {
             replayed += 1;
         }
         s.logged = next;
-        Ok((s, rec.serial, replayed))
+        Ok((s, rec.serial, covered, replayed))
     }
 
     /// The session `id` if the caller may see it (`owner` is the caller's token key when

@@ -7,9 +7,16 @@
 //! and replays the log after it with the logged actions, so the world, the shared map,
 //! the agents and goals come back exactly as acknowledged; plans are rebuilt at the next
 //! step and the policy's recurrent state starts afresh (it is not stored).
+//!
+//! Two files: `chs.redb` holds the records and the log, the only thing a step waits for;
+//! `snapshots.redb` holds the snapshots, written by a background thread
+//! ([`super::snapshots`]), so that a large snapshot never holds up another session's
+//! commit (redb has one writer per file). A snapshot is written first and the log before
+//! it dropped after, in `chs.redb`: a crash in between leaves entries the snapshot already
+//! covers, which recovery skips.
 
 use chs_api as api;
-use redb::{Database, ReadableTable, TableDefinition};
+use redb::{Database, ReadableTable, ReadableTableMetadata, TableDefinition};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use uuid::Uuid;
@@ -17,6 +24,11 @@ use uuid::Uuid;
 const SESSIONS: TableDefinition<&str, &[u8]> = TableDefinition::new("sessions");
 const LOG: TableDefinition<(&str, u64), &[u8]> = TableDefinition::new("log");
 const SNAPSHOTS: TableDefinition<&str, &[u8]> = TableDefinition::new("snapshots");
+const META: TableDefinition<&str, u64> = TableDefinition::new("meta");
+
+/// The layout and encodings this build writes and reads. Format 1 (before the version was
+/// recorded) kept snapshots in `chs.redb` in another encoding.
+pub const FORMAT: u64 = 2;
 
 /// A snapshot is taken every this many log entries.
 pub const SNAPSHOT_EVERY: u64 = 256;
@@ -77,11 +89,18 @@ pub struct Stored {
 
 /// The embedded store.
 pub struct Store {
+    /// Records and log (`chs.redb`).
     db: Database,
+    /// Snapshots (`snapshots.redb`).
+    snaps: Database,
+    /// Test hook: snapshot writes fail while set.
+    #[cfg(test)]
+    pub(super) fail_snapshots: std::sync::atomic::AtomicBool,
 }
 
 impl Store {
-    /// Opens (or creates) `dir/chs.redb`.
+    /// Opens (or creates) `dir/chs.redb` and `dir/snapshots.redb`. A store written in
+    /// another format is refused with the format it has.
     pub fn open(dir: &Path) -> Result<Store, StoreError> {
         std::fs::create_dir_all(dir).map_err(|e| {
             StoreError(format!(
@@ -89,17 +108,50 @@ impl Store {
                 dir.display()
             ))
         })?;
-        let path = dir.join("chs.redb");
-        let db = Database::create(&path)
-            .map_err(|e| StoreError(format!("cannot open the store {}: {e}", path.display())))?;
+        let open = |name: &str| {
+            let path = dir.join(name);
+            Database::create(&path)
+                .map_err(|e| StoreError(format!("cannot open the store {}: {e}", path.display())))
+        };
+        let db = open("chs.redb")?;
+        let snaps = open("snapshots.redb")?;
         let tx = db.begin_write().map_err(|e| err("store")(&e))?;
         {
-            tx.open_table(SESSIONS).map_err(|e| err("store")(&e))?;
+            let sessions = tx.open_table(SESSIONS).map_err(|e| err("store")(&e))?;
             tx.open_table(LOG).map_err(|e| err("store")(&e))?;
-            tx.open_table(SNAPSHOTS).map_err(|e| err("store")(&e))?;
+            let mut meta = tx.open_table(META).map_err(|e| err("store")(&e))?;
+            let found = meta
+                .get("format")
+                .map_err(|e| err("store")(&e))?
+                .map(|v| v.value());
+            let empty = sessions.is_empty().map_err(|e| err("store")(&e))?;
+            match found {
+                Some(FORMAT) => {}
+                None if empty => {
+                    meta.insert("format", FORMAT)
+                        .map_err(|e| err("store")(&e))?;
+                }
+                other => {
+                    return Err(StoreError(format!(
+                        "the store in {} has format {}, and this chs reads format {FORMAT}: \
+                         serve it with the chs that wrote it, or start on another data \
+                         directory",
+                        dir.display(),
+                        other.unwrap_or(1)
+                    )))
+                }
+            }
         }
         tx.commit().map_err(|e| err("store")(&e))?;
-        Ok(Store { db })
+        let tx = snaps.begin_write().map_err(|e| err("snapshots")(&e))?;
+        tx.open_table(SNAPSHOTS).map_err(|e| err("snapshots")(&e))?;
+        tx.commit().map_err(|e| err("snapshots")(&e))?;
+        Ok(Store {
+            db,
+            snaps,
+            #[cfg(test)]
+            fail_snapshots: std::sync::atomic::AtomicBool::new(false),
+        })
     }
 
     /// Records a new session.
@@ -128,16 +180,39 @@ impl Store {
         tx.commit().map_err(|e| err("commit")(&e))
     }
 
-    /// Stores a snapshot covering the first `upto` entries and drops those entries.
+    /// Stores a snapshot covering the first `upto` entries of session `id`, then drops
+    /// those entries from the log. A snapshot older than the stored one is not written.
     pub fn snapshot(&self, id: Uuid, upto: u64, state: &[u8]) -> Result<(), StoreError> {
+        #[cfg(test)]
+        if self
+            .fail_snapshots
+            .load(std::sync::atomic::Ordering::Relaxed)
+        {
+            return Err(StoreError("snapshot write failed (test hook)".into()));
+        }
         let key = id.to_string();
         let mut value = upto.to_le_bytes().to_vec();
         value.extend_from_slice(state);
+        let tx = self.snaps.begin_write().map_err(|e| err("snapshots")(&e))?;
+        {
+            let mut s = tx.open_table(SNAPSHOTS).map_err(|e| err("snapshots")(&e))?;
+            let stored = s
+                .get(key.as_str())
+                .map_err(|e| err("snapshots")(&e))?
+                .and_then(|v| {
+                    v.value()
+                        .get(..8)
+                        .map(|b| u64::from_le_bytes(b.try_into().unwrap_or([0; 8])))
+                });
+            if stored.is_some_and(|n| n >= upto) {
+                return Ok(());
+            }
+            s.insert(key.as_str(), value.as_slice())
+                .map_err(|e| err("snapshots")(&e))?;
+        }
+        tx.commit().map_err(|e| err("commit snapshot")(&e))?;
         let tx = self.db.begin_write().map_err(|e| err("store")(&e))?;
         {
-            let mut s = tx.open_table(SNAPSHOTS).map_err(|e| err("store")(&e))?;
-            s.insert(key.as_str(), value.as_slice())
-                .map_err(|e| err("store")(&e))?;
             let mut l = tx.open_table(LOG).map_err(|e| err("store")(&e))?;
             l.retain_in((key.as_str(), 0)..(key.as_str(), upto), |_, _| false)
                 .map_err(|e| err("store")(&e))?;
@@ -145,7 +220,9 @@ impl Store {
         tx.commit().map_err(|e| err("commit")(&e))
     }
 
-    /// Forgets a session.
+    /// Forgets a session: its record and log first (then it is gone for recovery), its
+    /// snapshot after (one left behind by a crash in between is dropped at the next
+    /// [`Store::load`]).
     pub fn delete(&self, id: Uuid) -> Result<(), StoreError> {
         let key = id.to_string();
         let tx = self.db.begin_write().map_err(|e| err("store")(&e))?;
@@ -153,14 +230,23 @@ impl Store {
             tx.open_table(SESSIONS)
                 .and_then(|mut t| t.remove(key.as_str()).map(|_| ()).map_err(Into::into))
                 .map_err(|e| err("store")(&e))?;
-            tx.open_table(SNAPSHOTS)
-                .and_then(|mut t| t.remove(key.as_str()).map(|_| ()).map_err(Into::into))
-                .map_err(|e| err("store")(&e))?;
             let mut l = tx.open_table(LOG).map_err(|e| err("store")(&e))?;
             l.retain_in((key.as_str(), 0)..=(key.as_str(), u64::MAX), |_, _| false)
                 .map_err(|e| err("store")(&e))?;
         }
-        tx.commit().map_err(|e| err("commit")(&e))
+        tx.commit().map_err(|e| err("commit")(&e))?;
+        self.drop_snapshots(&[key])
+    }
+
+    fn drop_snapshots(&self, keys: &[String]) -> Result<(), StoreError> {
+        let tx = self.snaps.begin_write().map_err(|e| err("snapshots")(&e))?;
+        {
+            let mut t = tx.open_table(SNAPSHOTS).map_err(|e| err("snapshots")(&e))?;
+            for k in keys {
+                t.remove(k.as_str()).map_err(|e| err("snapshots")(&e))?;
+            }
+        }
+        tx.commit().map_err(|e| err("commit snapshot")(&e))
     }
 
     /// Every stored session, for recovery. Fails only when the store itself cannot be read;
@@ -168,8 +254,11 @@ impl Store {
     pub fn load(&self) -> Result<Vec<Stored>, StoreError> {
         let tx = self.db.begin_read().map_err(|e| err("store")(&e))?;
         let sessions = tx.open_table(SESSIONS).map_err(|e| err("store")(&e))?;
-        let snaps = tx.open_table(SNAPSHOTS).map_err(|e| err("store")(&e))?;
         let log = tx.open_table(LOG).map_err(|e| err("store")(&e))?;
+        let stx = self.snaps.begin_read().map_err(|e| err("snapshots")(&e))?;
+        let snaps = stx
+            .open_table(SNAPSHOTS)
+            .map_err(|e| err("snapshots")(&e))?;
         let mut out = Vec::new();
         for row in sessions.iter().map_err(|e| err("store")(&e))? {
             let (k, v) = row.map_err(|e| err("store")(&e))?;
@@ -207,6 +296,19 @@ impl Store {
                 snapshot,
                 entries,
             });
+        }
+        // Snapshots of sessions deleted by a delete that a crash cut short.
+        let mut orphans = Vec::new();
+        for row in snaps.iter().map_err(|e| err("snapshots")(&e))? {
+            let (k, _) = row.map_err(|e| err("snapshots")(&e))?;
+            let k = k.value().to_string();
+            if !out.iter().any(|s| s.key == k) {
+                orphans.push(k);
+            }
+        }
+        drop((snaps, stx));
+        if !orphans.is_empty() {
+            self.drop_snapshots(&orphans)?;
         }
         Ok(out)
     }

@@ -152,3 +152,129 @@ fn events_wait_for_the_commit_and_a_failed_session_is_not_served() {
     assert!(matches!(e, SessionError::Unavailable(_)), "{e:?}");
     assert!(h.step(Some(step(3))).is_err());
 }
+
+/// Waits (up to 10 s) for the snapshot thread to have written `n` snapshots.
+fn wait_written(r: &Registry, n: u64) {
+    let snap = r.snapshotter.as_ref().expect("a durable registry");
+    let t = std::time::Instant::now();
+    while snap.written.load(Ordering::Acquire) < n {
+        assert!(t.elapsed().as_secs() < 10, "no snapshot written in 10 s");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+}
+
+/// A snapshot is not part of a step's promise: when it cannot be written, the steps that
+/// triggered it are acknowledged (they are in the log), the session stays served, and a
+/// later snapshot goes through once the store takes it again. Recovery gives the same
+/// session either way, with the held step results of the last steps.
+#[test]
+fn a_failed_snapshot_fails_no_step_and_is_tried_again() {
+    use super::super::snapshots::RETRY_AFTER;
+    use super::super::store::SNAPSHOT_EVERY;
+    let dir = tempdir("snapfail");
+    let (id, state, held) = {
+        let (r, _) = Registry::open(net(), Limits::default(), Some(&dir), false).unwrap();
+        let h = r.create(robot(), None).unwrap();
+        let store = r.store.clone().unwrap();
+        store.fail_snapshots.store(true, Ordering::Release);
+        let mut seq = 0;
+        while seq < SNAPSHOT_EVERY + 8 {
+            seq += 1;
+            h.step(Some(step(seq)))
+                .expect("a step with a failing snapshot");
+        }
+        let snap = r.snapshotter.clone().unwrap();
+        let t = std::time::Instant::now();
+        while snap.failed.load(Ordering::Acquire) == 0 {
+            assert!(t.elapsed().as_secs() < 10, "the snapshot was never tried");
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        assert_eq!(h.snapshots.covered.load(Ordering::Acquire), 0);
+        assert!(
+            h.read(|s| s.seq()).unwrap() == seq,
+            "the session is still served"
+        );
+        store.fail_snapshots.store(false, Ordering::Release);
+        for _ in 0..RETRY_AFTER {
+            seq += 1;
+            h.step(Some(step(seq))).unwrap();
+        }
+        wait_written(&r, 1);
+        let covered = h.snapshots.covered.load(Ordering::Acquire);
+        assert!(
+            covered > SNAPSHOT_EVERY,
+            "the retry covered {covered} entries"
+        );
+        for _ in 0..3 {
+            seq += 1;
+            h.step(Some(step(seq))).unwrap();
+        }
+        let held = h.read(|s| s.replay_since(seq - 10)).unwrap().expect("held");
+        (h.id, h.read(|s| s.state()).unwrap(), held)
+    };
+    let (r, report) = Registry::open(net(), Limits::default(), Some(&dir), false).unwrap();
+    assert!(
+        report.replayed < RETRY_AFTER,
+        "replayed {} entries: only those after the snapshot",
+        report.replayed
+    );
+    let h = r.get(id, None).unwrap();
+    // Plans are made again at the next step: compare without them.
+    let unplanned_state = |mut st: api::SessionState| {
+        st.agents.iter_mut().for_each(|a| a.path.clear());
+        st
+    };
+    assert_eq!(
+        unplanned_state(h.read(|s| s.state()).unwrap()),
+        unplanned_state(state)
+    );
+    let seq = h.read(|s| s.seq()).unwrap();
+    let back = h
+        .read(|s| s.replay_since(seq - 10))
+        .unwrap()
+        .expect("held after recovery");
+    // Held results come back from the snapshot, or from replaying the log after it, where
+    // the agents' planned paths are not known (plans are not stored).
+    let unplanned = |v: Vec<Arc<api::ServerMessage>>| -> Vec<api::ServerMessage> {
+        v.into_iter()
+            .map(|m| match (*m).clone() {
+                api::ServerMessage::StepResult { result, mut agents } => {
+                    agents.iter_mut().for_each(|a| a.path.clear());
+                    api::ServerMessage::StepResult { result, agents }
+                }
+                other => other,
+            })
+            .collect()
+    };
+    assert_eq!(
+        unplanned(back),
+        unplanned(held),
+        "reconnecting subscribers miss nothing across the restart"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A data directory written in another format is refused with a message that says so.
+#[test]
+fn a_store_of_another_format_is_refused() {
+    let dir = tempdir("format");
+    drop(Registry::open(net(), Limits::default(), Some(&dir), false).unwrap());
+    {
+        let db = redb::Database::open(dir.join("chs.redb")).unwrap();
+        let tx = db.begin_write().unwrap();
+        {
+            let def: redb::TableDefinition<&str, u64> = redb::TableDefinition::new("meta");
+            tx.open_table(def).unwrap().insert("format", 7).unwrap();
+        }
+        tx.commit().unwrap();
+    }
+    let e = Registry::open(net(), Limits::default(), Some(&dir), false)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(
+        e.contains("has format 7") && e.contains("reads format 2"),
+        "{e}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,0 +1,139 @@
+//! Snapshots written off the session's lock, by one background thread per store.
+//!
+//! Exists because a snapshot is the one large write a session makes: encoding it and
+//! committing it under the session's lock stalled that session's next step, and committing
+//! it in the log's file stalled every other session's commit (redb has one writer per
+//! file). Here the session only takes its state (a copy, under its lock) every
+//! [`SNAPSHOT_EVERY`] entries and hands it over; this thread encodes it and writes it to
+//! `snapshots.redb`, then drops the log entries it covers.
+//!
+//! A snapshot is an optimisation, never part of a step's promise: the step was durable in
+//! the log before the snapshot was taken. A snapshot that cannot be written is logged and
+//! tried again [`RETRY_AFTER`] entries later; the log keeps growing meanwhile, and recovery
+//! replays it. Each session has at most one snapshot waiting (a newer one replaces it), so
+//! a slow disk costs memory of one snapshot per session, not a queue.
+
+use super::handle::Handle;
+use super::store::{Store, SNAPSHOT_EVERY};
+use super::SessionSnapshot;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex, Weak};
+
+/// After a failed snapshot, the next try waits for this many more log entries.
+pub const RETRY_AFTER: u64 = SNAPSHOT_EVERY / 4;
+
+/// The snapshot bookkeeping of one session (inside its [`Handle`]).
+#[derive(Default)]
+pub struct SnapshotSlot {
+    /// Log entries the stored snapshot covers.
+    pub covered: AtomicU64,
+    /// No snapshot is taken before the log has this many entries (set after a failure).
+    retry_at: AtomicU64,
+    /// The snapshot waiting for the thread: `(entries it covers, state)`.
+    waiting: Mutex<Option<(u64, SessionSnapshot)>>,
+}
+
+impl SnapshotSlot {
+    pub fn starting_at(covered: u64) -> Self {
+        SnapshotSlot {
+            covered: AtomicU64::new(covered),
+            ..SnapshotSlot::default()
+        }
+    }
+
+    /// Whether a session with `logged` entries should hand over a snapshot now.
+    pub fn due(&self, logged: u64) -> bool {
+        logged >= self.covered.load(Ordering::Acquire) + SNAPSHOT_EVERY
+            && logged >= self.retry_at.load(Ordering::Acquire)
+            && self.waiting.lock().map(|w| w.is_none()).unwrap_or(false)
+    }
+
+    /// Puts a snapshot up for writing (replacing one still waiting).
+    fn put(&self, upto: u64, state: SessionSnapshot) {
+        if let Ok(mut w) = self.waiting.lock() {
+            *w = Some((upto, state));
+        }
+    }
+
+    fn take(&self) -> Option<(u64, SessionSnapshot)> {
+        self.waiting.lock().ok()?.take()
+    }
+}
+
+/// The thread that writes the snapshots of one store.
+pub struct Snapshotter {
+    store: Arc<Store>,
+    queue: Mutex<mpsc::Sender<Weak<Handle>>>,
+    /// Snapshots written and failed since start (for tests and metrics).
+    pub written: AtomicU64,
+    pub failed: AtomicU64,
+}
+
+impl Snapshotter {
+    /// Starts the thread; it ends when the last [`Snapshotter`] handle is dropped.
+    pub fn start(store: Arc<Store>) -> Arc<Snapshotter> {
+        let (tx, rx) = mpsc::channel::<Weak<Handle>>();
+        let me = Arc::new(Snapshotter {
+            store,
+            queue: Mutex::new(tx),
+            written: AtomicU64::new(0),
+            failed: AtomicU64::new(0),
+        });
+        let weak = Arc::downgrade(&me);
+        let spawned = std::thread::Builder::new()
+            .name("chs-snapshots".into())
+            .spawn(move || {
+                for h in rx {
+                    let (Some(h), Some(me)) = (h.upgrade(), weak.upgrade()) else {
+                        continue;
+                    };
+                    me.write(&h);
+                }
+            });
+        if let Err(e) = spawned {
+            // Without the thread no snapshot is written: the log grows and recovery replays
+            // it all. Serving goes on.
+            tracing::error!(error = %e, "cannot start the snapshot thread; snapshots are off");
+        }
+        me
+    }
+
+    /// Hands over `state`, covering the first `upto` log entries of `h`'s session.
+    pub fn request(&self, h: &Handle, upto: u64, state: SessionSnapshot) {
+        h.snapshots.put(upto, state);
+        if let Ok(q) = self.queue.lock() {
+            let _ = q.send(h.me.clone());
+        }
+    }
+
+    fn write(&self, h: &Handle) {
+        let Some((upto, state)) = h.snapshots.take() else {
+            return;
+        };
+        if h.is_closed() {
+            return;
+        }
+        let stored = bincode::serialize(&state)
+            .map_err(|e| format!("encode: {e}"))
+            .and_then(|bytes| {
+                self.store
+                    .snapshot(h.id, upto, &bytes)
+                    .map_err(|e| e.to_string())
+            });
+        match stored {
+            Ok(()) => {
+                h.snapshots.covered.fetch_max(upto, Ordering::AcqRel);
+                self.written.fetch_add(1, Ordering::Relaxed);
+            }
+            Err(e) => {
+                h.snapshots
+                    .retry_at
+                    .store(upto + RETRY_AFTER, Ordering::Release);
+                self.failed.fetch_add(1, Ordering::Relaxed);
+                tracing::warn!(session = %h.id, entries = upto, error = %e,
+                    "snapshot not written (the steps are durable in the log); trying again later");
+            }
+        }
+    }
+}
