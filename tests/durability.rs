@@ -5,90 +5,9 @@ mod common;
 
 use chs::maps::Instance;
 use chs::sim::{Env, FleetObs, OnTarget, SimConfig};
+use common::process::start;
 use common::{apply, reports};
 use serde_json::{json, Value};
-use std::io::{BufRead, BufReader};
-use std::path::Path;
-use std::process::{Child, Command, Stdio};
-
-struct Proc {
-    child: Child,
-    base: String,
-    /// Everything the server printed to stdout (its logs included), collected by a thread.
-    out: std::sync::Arc<std::sync::Mutex<String>>,
-    drain: Option<std::thread::JoinHandle<()>>,
-}
-
-/// Starts `chs serve` on a free port with `dir` as its data directory.
-// The child is waited for in `Proc::kill9`, in `Drop`, or here when it exits at start.
-#[allow(clippy::zombie_processes)]
-fn start(dir: &Path, extra: &[&str]) -> Result<Proc, String> {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_chs"))
-        .args(["serve", "--port", "0", "--data-dir"])
-        .arg(dir)
-        .args(extra)
-        // Quiet unless the caller asks for a level.
-        .env("CHS_LOG", "warn")
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut out = BufReader::new(child.stdout.take().unwrap());
-    let mut line = String::new();
-    loop {
-        line.clear();
-        if out.read_line(&mut line).unwrap() == 0 {
-            let mut err = String::new();
-            std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
-            let _ = child.wait();
-            return Err(err);
-        }
-        if let Some(url) = line.split("listening on ").nth(1) {
-            let base = url.trim().to_string();
-            // Keep draining stdout so the server never blocks on it.
-            let collected = std::sync::Arc::new(std::sync::Mutex::new(line.clone()));
-            let sink = collected.clone();
-            let drain = std::thread::spawn(move || {
-                for l in out.lines().map_while(Result::ok) {
-                    sink.lock().unwrap().push_str(&l);
-                }
-            });
-            return Ok(Proc {
-                child,
-                base,
-                out: collected,
-                drain: Some(drain),
-            });
-        }
-    }
-}
-
-impl Proc {
-    /// SIGKILL: no shutdown, no flush.
-    fn kill9(self) {}
-
-    /// Kills the server and returns everything it printed (stdout and stderr).
-    fn logs(mut self) -> String {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-        if let Some(d) = self.drain.take() {
-            let _ = d.join();
-        }
-        let mut logs = self.out.lock().unwrap().clone();
-        if let Some(mut e) = self.child.stderr.take() {
-            let _ = std::io::Read::read_to_string(&mut e, &mut logs);
-        }
-        logs
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.child.kill(); // SIGKILL
-        let _ = self.child.wait();
-    }
-}
 
 fn client() -> reqwest::blocking::Client {
     reqwest::blocking::Client::builder()
@@ -215,7 +134,7 @@ fn a_killed_server_loses_no_acknowledged_step_and_applies_none_twice() {
     // is checked below.
     std::thread::sleep(std::time::Duration::from_micros(300));
     p.kill9();
-    let _ = sender.join();
+    let answered41 = sender.join().unwrap() == Some(200);
 
     let p = start(&dir, &[]).unwrap();
     let state = get(&c, format!("{}/v1/sessions/{id}", p.base));
@@ -224,7 +143,11 @@ fn a_killed_server_loses_no_acknowledged_step_and_applies_none_twice() {
         stored == 40 || stored == 41,
         "acknowledged seq 40, the store has {stored}"
     );
-    eprintln!("after the kill the store holds seq {stored}");
+    eprintln!("after the kill the store holds seq {stored} (41 answered: {answered41})");
+    assert!(
+        stored == 41 || !answered41,
+        "seq 41 was acknowledged, the store has {stored}"
+    );
     assert_eq!(
         state["session"]["step"].as_u64().unwrap(),
         stored,

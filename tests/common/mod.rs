@@ -1,6 +1,8 @@
 //! A real server on an ephemeral loopback port, for the service tests.
 #![allow(dead_code)]
 
+pub mod process;
+
 use chs::http::AppState;
 use chs::learned::onnx::{LoadOptions, PolicyModel};
 use chs::session::registry::Registry;
