@@ -4,10 +4,17 @@
 //!    positions and windows, the engine's simulator standing in for the floor): p50 / p99.
 //! 2. The same session driven over one WebSocket: steps per second.
 //! 3. `--sessions` simulated sessions of `--agents` agents, each stepped by its own client
-//!    as fast as it answers: p50 / p99 step latency, steps per second, CPU use.
+//!    as fast as it answers (closed loop), or with `--rate HZ` every 1/HZ s on a fixed
+//!    schedule (open loop: latency counts from the scheduled time, so a late answer also
+//!    delays the next ones' clocks): p50 / p99 step latency, steps per second, CPU use.
+//!
+//! `--pool N` sets the inference sessions of the model (0: one per core), `--workers N` the
+//! session operations the server runs at once (0: its default); `--parts 3` runs
+//! part 3 only (digits name the parts to run).
 //!
 //! ```sh
 //! cargo run --release --example loadtest -- --steps 300 --sessions 100 --agents 64 --seconds 20
+//! cargo run --release --example loadtest -- --parts 3 --sessions 100 --agents 64 --seconds 60 --rate 5
 //! ```
 //! The server runs in this process on its own runtime; clients on another.
 
@@ -27,6 +34,10 @@ struct Args {
     agents: usize,
     seconds: u64,
     fleet: usize,
+    pool: usize,
+    workers: usize,
+    rate: usize,
+    parts: String,
 }
 
 fn args() -> Args {
@@ -36,6 +47,10 @@ fn args() -> Args {
         agents: 64,
         seconds: 20,
         fleet: 128,
+        pool: 0,
+        workers: 0,
+        rate: 0,
+        parts: "123".into(),
     };
     let v: Vec<String> = std::env::args().skip(1).collect();
     for w in v.chunks(2) {
@@ -49,6 +64,10 @@ fn args() -> Args {
             "--agents" => a.agents = n,
             "--seconds" => a.seconds = n as u64,
             "--fleet" => a.fleet = n,
+            "--pool" => a.pool = n,
+            "--workers" => a.workers = n,
+            "--rate" => a.rate = n,
+            "--parts" => a.parts = n.to_string(),
             f => panic!("unknown flag {f}"),
         }
     }
@@ -105,12 +124,16 @@ fn external_session(n: usize) -> (Instance, Value, Vec<String>) {
 fn main() {
     let a = args();
     let model = Arc::new(
-        PolicyModel::load(
-            std::path::Path::new("models/epom.onnx"),
-            &LoadOptions::default(),
-        )
+        PolicyModel::load(std::path::Path::new("models/epom.onnx"), &{
+            let mut o = LoadOptions::default();
+            if a.pool > 0 {
+                o.sessions = a.pool;
+            }
+            o
+        })
         .expect("models/epom.onnx loads (run scripts/setup.sh)"),
     );
+    let pool = model.sessions();
     let server_rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -120,7 +143,13 @@ fn main() {
         ..Limits::default()
     };
     let registry = chs::session::registry::Registry::new(model, limits);
-    let state = chs::http::AppState::new(registry, Vec::new(), "models/epom.onnx".into());
+    let workers = if a.workers > 0 {
+        a.workers
+    } else {
+        chs::http::default_workers()
+    };
+    let state = chs::http::AppState::new(registry, Vec::new(), "models/epom.onnx".into())
+        .with_workers(workers);
     let listener = server_rt
         .block_on(tokio::net::TcpListener::bind("127.0.0.1:0"))
         .unwrap();
@@ -133,13 +162,15 @@ fn main() {
         .unwrap();
     let base = format!("http://{addr}");
     println!(
-        "machine: {} cores; server and clients in one process on loopback",
+        "machine: {} cores; server and clients in one process on loopback; {} inference session(s)",
         std::thread::available_parallelism()
             .map(|n| n.get())
-            .unwrap_or(1)
+            .unwrap_or(1),
+        pool
     );
     client_rt.block_on(async move {
         let c = reqwest::Client::new();
+        if a.parts.contains('1') {
         // 1. HTTP round trip, external session.
         let (inst, body, ids) = external_session(a.fleet);
         let r: Value = c.post(format!("{base}/v1/sessions")).json(&body).send().await.unwrap().json().await.unwrap();
@@ -164,10 +195,13 @@ fn main() {
             a.fleet, a.steps, bytes / 1024, pct(&mut rtt.clone(), 0.5), pct(&mut rtt, 0.99),
             m["step_ms_mean"].as_f64().unwrap_or(0.0), m["step_ms_max"].as_f64().unwrap_or(0.0)
         );
+        }
+        if a.parts.contains('2') {
         // 2. WebSocket throughput, same kind of session.
         let (inst, body, ids) = external_session(a.fleet);
         let r: Value = c.post(format!("{base}/v1/sessions")).json(&body).send().await.unwrap().json().await.unwrap();
         let id = r["session"]["id"].as_str().unwrap().to_string();
+        let mut obs = FleetObs::default();
         let mut env = Env::new(&inst, SimConfig { on_target: chs::sim::OnTarget::Nothing, max_steps: u32::MAX, ..SimConfig::default() }).unwrap();
         let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/v1/sessions/{id}/ws")).await.unwrap();
         ws.next().await; // hello
@@ -187,6 +221,10 @@ fn main() {
         }
         let secs = t.elapsed().as_secs_f64();
         println!("WebSocket, {} robots, one controller: {:.0} steps/s ({} steps in {:.2} s)", a.fleet, a.steps as f64 / secs, a.steps, secs);
+        }
+        if !a.parts.contains('3') {
+            return;
+        }
         // 3. Concurrent simulated sessions.
         let mut ids = Vec::new();
         for k in 0..a.sessions {
@@ -202,16 +240,28 @@ fn main() {
         let t0 = Instant::now();
         let deadline = t0 + Duration::from_secs(a.seconds);
         let mut tasks = Vec::new();
-        for id in ids {
+        let sessions = ids.len();
+        let period = (a.rate > 0).then(|| Duration::from_secs_f64(1.0 / a.rate as f64));
+        for (k, id) in ids.into_iter().enumerate() {
             let c = c.clone();
             let base = base.clone();
             tasks.push(tokio::spawn(async move {
                 let mut lat = Vec::new();
                 let mut errors = 0u64;
                 let mut seq = 0u64;
+                // Open loop: session k's steps are due at t0 + k/sessions of a period, then
+                // every period.
+                let mut due = period.map(|p| t0 + p.mul_f64(k as f64 / sessions as f64));
                 while Instant::now() < deadline {
                     seq += 1;
-                    let t = Instant::now();
+                    if let (Some(d), Some(p)) = (due.as_mut(), period) {
+                        tokio::time::sleep_until((*d).into()).await;
+                        if *d >= deadline {
+                            break;
+                        }
+                        *d += p;
+                    }
+                    let t = due.map(|d| d - period.unwrap()).unwrap_or_else(Instant::now);
                     match c.post(format!("{base}/v1/sessions/{id}/step")).json(&json!({"seq": seq})).send().await {
                         Ok(r) if r.status().is_success() => { let _ = r.bytes().await; lat.push(t.elapsed().as_secs_f64() * 1e3) }
                         _ => errors += 1,
@@ -231,8 +281,10 @@ fn main() {
         let cpu = cpu_seconds() - cpu0;
         let n = all.len();
         println!(
-            "{} concurrent simulated sessions x {} agents, {:.0} s: {} steps ({:.0} steps/s), latency p50 {:.1} ms, p99 {:.1} ms, {} errors; CPU {:.0} % of one core (process, clients included)",
-            a.sessions, a.agents, wall, n, n as f64 / wall, pct(&mut all.clone(), 0.5), pct(&mut all, 0.99), errors, 100.0 * cpu / wall
+            "{} concurrent simulated sessions x {} agents, {}, {:.0} s: {} steps ({:.0} steps/s), latency p50 {:.1} ms, p99 {:.1} ms, max {:.1} ms, {} errors; CPU {:.0} % of one core (process, clients included)",
+            a.sessions, a.agents,
+            if a.rate > 0 { format!("open loop at {} Hz each", a.rate) } else { "closed loop".to_string() },
+            wall, n, n as f64 / wall, pct(&mut all.clone(), 0.5), pct(&mut all.clone(), 0.99), pct(&mut all, 1.0), errors, 100.0 * cpu / wall
         );
     });
 }

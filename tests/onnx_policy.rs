@@ -168,6 +168,50 @@ fn shipped_model_matches_its_fixture() {
     assert_close("hidden_out", &out.hidden, &fx.hidden_out.data, TOLERANCE);
 }
 
+/// A pool of sessions gives every thread the fixture's answer, with inferences running at
+/// once on several threads (each holds a session of its own while it runs).
+#[test]
+fn a_pool_of_sessions_answers_every_thread_alike() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    let fx = fixture_at(&root.join("epom_fixture.json"), "epom.onnx");
+    let opts = LoadOptions {
+        sessions: 3,
+        ..LoadOptions::default()
+    };
+    let model = PolicyModel::load(&root.join("epom.onnx"), &opts).unwrap();
+    assert_eq!(model.sessions(), 3);
+    std::thread::scope(|scope| {
+        for _ in 0..4 {
+            scope.spawn(|| {
+                let mut out = Inference::new();
+                for _ in 0..50 {
+                    model
+                        .infer(
+                            fx.batch,
+                            &fx.obs.data,
+                            &fx.scalars.data,
+                            &fx.hidden_in.data,
+                            &mut out,
+                        )
+                        .unwrap();
+                    assert_close("logits", &out.logits, &fx.logits.data, TOLERANCE);
+                    assert_close("hidden_out", &out.hidden, &fx.hidden_out.data, TOLERANCE);
+                }
+            });
+        }
+    });
+    let one = LoadOptions {
+        sessions: 0,
+        ..LoadOptions::default()
+    };
+    assert_eq!(
+        PolicyModel::load(&root.join("epom.onnx"), &one)
+            .unwrap()
+            .sessions(),
+        1
+    );
+}
+
 #[test]
 fn parity_with_pytorch_fixture() {
     let fx = fixture();

@@ -217,13 +217,13 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
             densities: a.density.clone(),
         },
     };
+    let threads = threads(a.threads);
     let model = if a.policy.iter().any(|p| p.needs_model()) {
-        let m = load_model(&a.model, a.ort_threads).map_err(|e| e.to_string())?;
+        let m = load_model(&a.model, a.ort_threads, threads).map_err(|e| e.to_string())?;
         Some(std::sync::Arc::new(m) as std::sync::Arc<dyn chs::learned::PolicyNet>)
     } else {
         None
     };
-    let threads = threads(a.threads);
     let spec = BenchSpec {
         source,
         agents: a.agents.clone(),

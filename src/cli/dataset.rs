@@ -64,7 +64,7 @@ pub fn run(a: DatasetArgs) -> Result<(), String> {
     }
     let student = match &a.student {
         Some(p) => {
-            let m = load_model(p, 1).map_err(|e| e.to_string())?;
+            let m = load_model(p, 1, threads(a.threads)).map_err(|e| e.to_string())?;
             if m.window() != a.window {
                 return Err(format!(
                     "the student reads a {0}x{0} window but --window is {1}",

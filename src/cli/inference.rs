@@ -26,7 +26,7 @@ pub fn run(a: InferenceArgs) -> Result<(), String> {
     if a.iterations == 0 || a.batch.contains(&0) {
         return Err("--iterations and every --batch must be positive".into());
     }
-    let model = load_model(&a.model, a.ort_threads).map_err(|e| e.to_string())?;
+    let model = load_model(&a.model, a.ort_threads, 1).map_err(|e| e.to_string())?;
     println!(
         "model {} (window {}, hidden {}), {} intra-op thread(s)",
         a.model.display(),

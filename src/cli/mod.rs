@@ -54,15 +54,21 @@ fn ort_library() -> Option<PathBuf> {
     local.exists().then_some(local)
 }
 
-/// Loads the learned policy with `intra_threads` ONNX Runtime threads per inference.
+/// Loads the learned policy with `intra_threads` ONNX Runtime threads per inference and
+/// `sessions` inferences at once (0: one per core).
 pub fn load_model(
     path: &Path,
     intra_threads: usize,
+    sessions: usize,
 ) -> Result<PolicyModel, chs::learned::PolicyError> {
-    let opts = LoadOptions {
+    let mut opts = LoadOptions {
         intra_threads,
         ort_library: ort_library(),
+        ..LoadOptions::default()
     };
+    if sessions > 0 {
+        opts.sessions = sessions;
+    }
     PolicyModel::load(path, &opts)
 }
 

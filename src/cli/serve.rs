@@ -26,6 +26,14 @@ pub struct ServeArgs {
     /// ONNX Runtime intra-op threads per inference (sessions already run in parallel).
     #[arg(long, env = "CHS_ORT_THREADS", default_value_t = 1)]
     ort_threads: usize,
+    /// Inferences that can run at once: ONNX Runtime sessions in the model's pool (0: one
+    /// per core). Fleets stepping on different cores then infer in parallel.
+    #[arg(long, env = "CHS_INFERENCE_SESSIONS", default_value_t = 0)]
+    inference_sessions: usize,
+    /// Session operations (steps, changes, reads) run at once; the others queue in arrival
+    /// order (0: four per core).
+    #[arg(long, env = "CHS_WORKERS", default_value_t = 0)]
+    workers: usize,
     /// Create a simulated demo session at start (lifelong, stepping by itself), unless one
     /// was recovered from the data directory.
     #[arg(long, env = "CHS_DEMO")]
@@ -86,6 +94,8 @@ pub struct ServeConfig {
     port: u16,
     model: PathBuf,
     ort_threads: usize,
+    inference_sessions: usize,
+    workers: usize,
     demo: bool,
     /// Where sessions are stored; `None`: in memory only (`--ephemeral`).
     data_dir: Option<PathBuf>,
@@ -143,6 +153,11 @@ impl TryFrom<ServeArgs> for ServeConfig {
             port: a.port,
             model: a.model,
             ort_threads: a.ort_threads,
+            inference_sessions: a.inference_sessions,
+            workers: match a.workers {
+                0 => chs::http::default_workers(),
+                n => n,
+            },
             demo: a.demo,
             data_dir: (!a.ephemeral).then_some(a.data_dir),
             skip_broken: a.skip_broken,
@@ -180,7 +195,7 @@ pub fn run(c: ServeConfig) -> Result<(), String> {
     } else {
         builder.init();
     }
-    let model = super::load_model(&c.model, c.ort_threads)
+    let model = super::load_model(&c.model, c.ort_threads, c.inference_sessions)
         .map_err(|e| format!("cannot serve without the policy: {e}"))?;
     let model_name = c.model.display().to_string();
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -210,7 +225,8 @@ pub fn run(c: ServeConfig) -> Result<(), String> {
         .map_err(|e| e.to_string())?;
     rt.block_on(async move {
         let state = chs::http::AppState::new(registry.clone(), c.tokens.clone(), model_name)
-            .with_cors_origins(c.cors_origins.clone());
+            .with_cors_origins(c.cors_origins.clone())
+            .with_workers(c.workers);
         let listener = tokio::net::TcpListener::bind((c.bind.as_str(), c.port))
             .await
             .map_err(|e| format!("cannot listen on {}:{}: {e}", c.bind, c.port))?;

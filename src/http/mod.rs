@@ -48,6 +48,17 @@ pub struct AppState {
     /// Origins (`scheme://host[:port]`) whose pages may call the API across origins and
     /// open its WebSocket; empty = same origin only.
     cors_origins: Arc<Vec<HeaderValue>>,
+    /// Session work (steps, changes, reads) running at once in blocking threads. Exists
+    /// because without a bound every waiting request got a thread of its own: a hundred
+    /// fleets on two cores then time-sliced each other, and every step of every fleet was
+    /// slow. Waiting requests queue here in arrival order (tokio's semaphore is fair).
+    workers: Arc<tokio::sync::Semaphore>,
+}
+
+/// The default of [`AppState::with_workers`]: four per core, so that a worker waiting on the
+/// disk (a commit's fsync) leaves the core to another one.
+pub fn default_workers() -> usize {
+    4 * std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
 impl AppState {
@@ -60,7 +71,14 @@ impl AppState {
             closing: tokio::sync::watch::channel(false).0,
             model_name: Arc::new(model_name),
             cors_origins: Arc::new(Vec::new()),
+            workers: Arc::new(tokio::sync::Semaphore::new(default_workers())),
         }
+    }
+
+    /// At most `n` (at least 1) session operations run at once; the others wait their turn.
+    pub fn with_workers(mut self, n: usize) -> Self {
+        self.workers = Arc::new(tokio::sync::Semaphore::new(n.max(1)));
+        self
     }
 
     /// Lets pages of these origins call the API and open its WebSocket (CORS and the
@@ -112,7 +130,14 @@ impl AppState {
         F: FnOnce(&Handle) -> Result<T, SessionError> + Send + 'static,
     {
         let id = h.id;
+        let permit = self
+            .workers
+            .clone()
+            .acquire_owned()
+            .await
+            .map_err(|e| ApiError::Internal(format!("session {id}: workers closed: {e}")))?;
         tokio::task::spawn_blocking(move || {
+            let _permit = permit;
             if h.is_closed() {
                 return Err(ApiError::no_session(&h.id.to_string()));
             }

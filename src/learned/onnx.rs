@@ -25,15 +25,18 @@
 //!
 //! One [`PolicyModel`] serves every session of a process: it is `Send + Sync`, and
 //! [`PolicyModel::infer`] takes `&self`. ONNX Runtime's `Session::run` needs exclusive
-//! access (some of its internals are not thread safe), so the session sits behind a mutex held
-//! only for the duration of one run; callers batch all their agents into one call instead of
-//! running them one by one.
+//! access (some of its internals are not thread safe), so the model holds a pool of ONNX
+//! Runtime sessions ([`LoadOptions::sessions`], one per core by default), each behind its own
+//! mutex held only for the duration of one run: fleets stepping on different cores infer in
+//! parallel instead of queueing for one session. Callers batch all their agents into one
+//! call instead of running them one by one.
 
 use std::fmt;
 use std::fs::File;
 use std::io;
 use std::path::{Path, PathBuf};
-use std::sync::{Mutex, OnceLock, PoisonError};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Mutex, MutexGuard, OnceLock, PoisonError};
 
 use ort::environment::Environment;
 use ort::session::{Session, SessionOutputs};
@@ -64,6 +67,10 @@ pub struct LoadOptions {
     /// core). Default 1: small batches gain nothing from more, and the simulator and planners
     /// need the other cores.
     pub intra_threads: usize,
+    /// ONNX Runtime sessions in the pool: how many inferences can run at once. Default: one
+    /// per core ([`std::thread::available_parallelism`]); 0 is taken as 1. Each holds its own
+    /// copy of the weights (the shipped model: well under 1 MB).
+    pub sessions: usize,
 }
 
 impl Default for LoadOptions {
@@ -71,8 +78,14 @@ impl Default for LoadOptions {
         LoadOptions {
             ort_library: None,
             intra_threads: 1,
+            sessions: cores(),
         }
     }
+}
+
+/// The cores this process may use (1 when unknown).
+fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
 /// The process-wide ONNX Runtime: the library it was loaded from and its one environment.
@@ -195,12 +208,14 @@ fn describe_outlet(outlet: &Outlet) -> TensorDesc {
 ///
 /// Exists so that the model is loaded and checked once (at startup, with clear errors) and
 /// then serves every fleet: it is `Send + Sync` (share it in an `Arc`), and
-/// [`infer`](Self::infer) runs one batch under a mutex held only for that run.
+/// [`infer`](Self::infer) runs one batch on a free session of its pool.
 pub struct PolicyModel {
     path: PathBuf,
     window: usize,
     hidden: usize,
-    session: Mutex<Session>,
+    pool: Vec<Mutex<Session>>,
+    /// Where the next run starts looking for a free session.
+    next: AtomicUsize,
 }
 
 impl fmt::Debug for PolicyModel {
@@ -209,6 +224,7 @@ impl fmt::Debug for PolicyModel {
             .field("path", &self.path)
             .field("window", &self.window)
             .field("hidden", &self.hidden)
+            .field("sessions", &self.pool.len())
             .finish_non_exhaustive()
     }
 }
@@ -250,16 +266,19 @@ impl PolicyModel {
         let setup = |e: ort::Error| PolicyError::Runtime {
             reason: format!("session options for {}: {e}", model.display()),
         };
-        let mut builder = Session::builder(&rt.env)
-            .map_err(setup)?
-            .with_intra_threads(opts.intra_threads)
-            .map_err(|e| setup(e.into()))?;
-        let session = builder
-            .commit_from_file(model)
-            .map_err(|e| PolicyError::InvalidModel {
-                path: path.clone(),
-                reason: e.to_string(),
-            })?;
+        let open = || -> Result<Session, PolicyError> {
+            let mut builder = Session::builder(&rt.env)
+                .map_err(setup)?
+                .with_intra_threads(opts.intra_threads)
+                .map_err(|e| setup(e.into()))?;
+            builder
+                .commit_from_file(model)
+                .map_err(|e| PolicyError::InvalidModel {
+                    path: path.clone(),
+                    reason: e.to_string(),
+                })
+        };
+        let session = open()?;
 
         let inputs: Vec<TensorDesc> = session.inputs().iter().map(describe_outlet).collect();
         let outputs: Vec<TensorDesc> = session.outputs().iter().map(describe_outlet).collect();
@@ -277,12 +296,37 @@ impl PolicyModel {
             check_metadata(&path, "hidden", meta.custom("hidden"), hidden)?;
         }
 
+        // The first session was checked; the others are the same file.
+        let mut pool = vec![Mutex::new(session)];
+        for _ in 1..opts.sessions.max(1) {
+            pool.push(Mutex::new(open()?));
+        }
         Ok(PolicyModel {
             path,
             window,
             hidden,
-            session: Mutex::new(session),
+            pool,
+            next: AtomicUsize::new(0),
         })
+    }
+
+    /// How many inferences can run at once.
+    pub fn sessions(&self) -> usize {
+        self.pool.len()
+    }
+
+    /// A free session of the pool, or (all busy) the next one in turn, waited for.
+    fn session(&self) -> MutexGuard<'_, Session> {
+        let n = self.pool.len();
+        let start = self.next.fetch_add(1, Ordering::Relaxed);
+        for k in 0..n {
+            if let Ok(s) = self.pool[(start + k) % n].try_lock() {
+                return s;
+            }
+        }
+        self.pool[start % n]
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
     }
 
     /// The model file this was loaded from.
@@ -291,7 +335,8 @@ impl PolicyModel {
     }
 }
 
-/// [`PolicyNet`] on ONNX Runtime: the session is locked for the duration of one run.
+/// [`PolicyNet`] on ONNX Runtime: one session of the pool is locked for the duration of one
+/// run.
 impl PolicyNet for PolicyModel {
     fn window(&self) -> usize {
         self.window
@@ -322,7 +367,7 @@ impl PolicyNet for PolicyModel {
         let hidden =
             TensorRef::from_array_view(([batch, h], hidden)).map_err(|e| tensor("hidden", e))?;
 
-        let mut session = self.session.lock().unwrap_or_else(PoisonError::into_inner);
+        let mut session = self.session();
         let outputs = session
             .run(ort::inputs!["obs" => obs, "scalars" => scalars, "hidden" => hidden])
             .map_err(|e| fail(e.to_string()))?;
