@@ -38,6 +38,9 @@ pub enum SimError {
     /// A delay probability outside `[0, 1)`.
     #[error("the delay probability must be in [0, 1), got {0}")]
     DelayOutOfRange(f64),
+    /// A task stream (`restart` goals) with an empty list of cells; names the list.
+    #[error("the task stream has no {0} cell")]
+    NoTaskCells(&'static str),
     /// More robots to freeze than the fleet has.
     #[error("cannot freeze {freeze} robots of {agents}")]
     TooManyFrozen { freeze: usize, agents: usize },

@@ -11,6 +11,7 @@ mod delays;
 mod error;
 mod metrics;
 mod obs;
+mod tasks;
 
 pub use collision::{CollisionSystem, Resolver};
 pub use config::{default_max_steps, DynamicEvent, OnTarget, SimConfig};
@@ -18,10 +19,11 @@ pub use delays::{Delays, FREEZE_STEPS};
 pub use error::SimError;
 pub use metrics::EpisodeMetrics;
 pub use obs::{agent_windows, goal_in_window, obstacle_windows, window_offset, FleetObs};
+pub use tasks::TaskStream;
 
 use crate::grid::{Action, Cell, Dims, Grid};
 use crate::maps::Instance;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -61,6 +63,7 @@ pub struct Env {
     rng: ChaCha8Rng,
     m: EpisodeMetrics,
     claims: Vec<u32>,
+    tasks: TaskStream,
 }
 
 /// Everything of an [`Env`] that is not scratch space: what a durable session stores.
@@ -79,6 +82,9 @@ pub struct EnvState {
     deferred: Vec<DynamicEvent>,
     rng: ChaCha8Rng,
     m: EpisodeMetrics,
+    /// Left out for the default rule, so that stored worlds read and write as before.
+    #[serde(default, skip_serializing_if = "TaskStream::is_component")]
+    tasks: TaskStream,
 }
 
 impl Env {
@@ -98,6 +104,7 @@ impl Env {
             deferred: self.deferred.clone(),
             rng: self.rng.clone(),
             m: self.m.clone(),
+            tasks: self.tasks.clone(),
         }
     }
 
@@ -148,6 +155,7 @@ impl Env {
             deferred: st.deferred,
             rng: st.rng,
             m: st.m,
+            tasks: st.tasks,
         })
     }
 }
@@ -199,6 +207,7 @@ impl Env {
                 ..Default::default()
             },
             claims: vec![0; cells],
+            tasks: TaskStream::Component,
         };
         // An agent that starts on its goal has arrived (impossible with valid instances).
         env.settle_arrivals(&mut StepOutcome::default());
@@ -516,30 +525,12 @@ impl Env {
                         self.arrival[i] = Some(self.step);
                     }
                     outcome.arrived.push(i);
-                    self.goals[i] = self.draw_goal(i);
+                    self.goals[i] = self.next_goal(i);
                     outcome.new_goals.push(i);
                 }
                 _ => {}
             }
         }
-    }
-
-    /// A new goal for agent `i` in its component: free, not its cell, not another's goal.
-    fn draw_goal(&mut self, i: usize) -> u32 {
-        if self.labels_stale {
-            self.labels = self.grid.components();
-            self.labels_stale = false;
-        }
-        let comp = self.labels[self.pos[i] as usize];
-        let members: Vec<u32> = (0..self.grid.len() as u32)
-            .filter(|&c| {
-                self.labels[c as usize] == comp && c != self.pos[i] && !self.goals.contains(&c)
-            })
-            .collect();
-        if members.is_empty() {
-            return self.pos[i];
-        }
-        members[self.rng.random_range(0..members.len())]
     }
 
     fn apply_events(&mut self, outcome: &mut StepOutcome) {
