@@ -4,7 +4,7 @@
 //! (`warehouse_large`, `sortation_large`): long rows of racks separated by aisles, open
 //! floor along the two short edges where the work stations are. The MovingAI warehouse maps
 //! have the racks but no stations, and a lifelong task stream needs both kinds of place (a
-//! robot fetches at a rack, delivers at a station: see [`crate::sim::TaskStream`]). This
+//! robot fetches at a rack, delivers at a station: the simulator's `TaskStream`). This
 //! generator builds such a floor and says which cells are stations and which are pick
 //! cells beside racks, so that `chs bench --lorr` can run the competition's kind of
 //! instance without shipping its map files.
