@@ -2,17 +2,21 @@
 //! agents, seed), one episode each, summarised per cell with a 95 % interval on SR.
 //!
 //! This file builds the jobs and runs them on worker threads; beside it, `summary` turns
-//! episodes into the table's rows (with the paper's numbers), `replan` is `chs
-//! bench-replan`'s experiment and `inference` `chs bench-inference`'s timing. Their items
+//! episodes into the table's rows (with the paper's numbers), `lifelong` measures and
+//! prints what a `restart` run reports (throughput, step-time quantiles, memory), `replan`
+//! is `chs bench-replan`'s experiment and `inference` `chs bench-inference`'s timing. Their items
 //! are re-exported here, so every path stays `chs::bench::...`.
 
 mod error;
 mod inference;
+mod jobs;
+mod lifelong;
 mod replan;
 mod summary;
 
 pub use error::BenchError;
 pub use inference::{inference_latency, InferenceLatency};
+pub use lifelong::{format_lifelong_table, peak_rss_bytes, quantile, reset_peak_rss};
 pub use replan::{replan_experiment, ReplanResult};
 pub use summary::{format_table, paper_cell, summarise, wilson95, PaperCell, SummaryRow};
 
@@ -20,11 +24,12 @@ use crate::catalog::{self, Learned, PolicyKind};
 use crate::fleet::{PolicySetup, PolicyStats};
 use crate::grid::{Action, Grid};
 use crate::knowledge::{ShareConfig, Traffic};
-use crate::maps::{place_agents, Instance, ScenEntry};
+use crate::maps::{Instance, LorrSpec, PogemaMap, ScenEntry};
 use crate::sim::{
     default_max_steps, CollisionSystem, Delays, DynamicEvent, Env, EpisodeMetrics, FleetObs,
-    OnTarget, SimConfig,
+    OnTarget, SimConfig, TaskStream,
 };
+use jobs::{instance, jobs, Job};
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
@@ -44,6 +49,13 @@ pub enum MapSource {
         grid: Grid,
         scen: Option<Vec<ScenEntry>>,
     },
+    /// A POGEMA map with start and target pools: starts and goals from the pools, and in
+    /// `restart` mode every new goal from the target pool (POGEMA's rule).
+    Pools { name: String, map: PogemaMap },
+    /// A generated LoRR-style warehouse, one per seed (the spec's own seed is replaced by
+    /// the instance's): first goals at shelves, then in `restart` mode shelves and
+    /// stations in turn ([`TaskStream::Errands`]).
+    Lorr(LorrSpec),
 }
 
 /// Everything that defines a benchmark run.
@@ -94,25 +106,49 @@ pub struct EpisodeRecord {
     #[serde(default, skip_serializing_if = "is_zero_usize")]
     pub freeze: usize,
     pub max_steps: u32,
+    /// POGEMA's `on_target` (`finish`, `nothing`, `restart`).
+    #[serde(default = "finish")]
+    pub on_target: String,
     #[serde(flatten)]
     pub metrics: EpisodeMetrics,
     pub steps: u32,
     pub plan_ms_per_step: f64,
     pub plan_ms_max_step: f64,
+    /// Median and 99th percentile (nearest rank) of the episode's planning time per step.
+    #[serde(default)]
+    pub plan_ms_p50: f64,
+    #[serde(default)]
+    pub plan_ms_p99: f64,
+    /// Every step's planning time, for the cell's quantiles (not written).
+    #[serde(skip)]
+    pub step_ms: Vec<f64>,
     pub expansions: u64,
     pub traffic: Traffic,
+    /// The policy's own estimate of its memory (its tables and maps), at its largest.
     pub memory_bytes: u64,
+    /// The process's resident-set high-water mark after the episode (`VmHWM`), in bytes;
+    /// 0 where unknown. With one worker thread it is reset before each episode, so it is
+    /// that episode's peak (the whole process's: model and runtime included); with more it
+    /// covers every episode the process ran so far.
+    #[serde(default)]
+    pub peak_rss_bytes: u64,
+    /// True when `peak_rss_bytes` is this episode's alone (one worker thread).
+    #[serde(default)]
+    pub peak_rss_per_episode: bool,
 }
 
-/// One unit of work: an instance and a policy.
+fn finish() -> String {
+    "finish".into()
+}
+
+/// One episode's run: its metrics, steps and every step's planning time.
 #[derive(Clone, Debug)]
-struct Job {
-    map: String,
-    size: u32,
-    density: f64,
-    agents: usize,
-    seed: u64,
-    policy: PolicyKind,
+pub struct EpisodeRun {
+    pub metrics: EpisodeMetrics,
+    pub steps: u32,
+    /// Planning time of each step, in milliseconds.
+    pub step_ms: Vec<f64>,
+    pub stats: PolicyStats,
 }
 
 /// What an episode's world does besides executing the joint actions.
@@ -144,7 +180,39 @@ pub fn run_episode(
     model: Option<std::sync::Arc<dyn crate::learned::PolicyNet>>,
     hybrid: crate::hybrid::HybridConfig,
 ) -> Result<(EpisodeMetrics, u32, f64, f64, PolicyStats), BenchError> {
+    let learned = Learned { net: model, hybrid };
+    let run = run_episode_with(
+        inst,
+        TaskStream::Component,
+        sim,
+        policy,
+        share,
+        world,
+        learned,
+    )?;
+    let total: f64 = run.step_ms.iter().sum();
+    let worst = run.step_ms.iter().copied().fold(0.0, f64::max);
+    Ok((
+        run.metrics,
+        run.steps,
+        total / run.steps.max(1) as f64,
+        worst,
+        run.stats,
+    ))
+}
+
+/// [`run_episode`] with a task stream for `restart` goals, keeping every step's time.
+pub fn run_episode_with(
+    inst: &Instance,
+    tasks: TaskStream,
+    sim: SimConfig,
+    policy: PolicyKind,
+    share: ShareConfig,
+    world: Disturbances,
+    learned: Learned,
+) -> Result<EpisodeRun, BenchError> {
     let mut env = Env::new(inst, sim.clone())?;
+    env.set_tasks(tasks)?;
     env.schedule(world.events)?;
     let mut delays = Delays::new(
         world.delay,
@@ -162,20 +230,16 @@ pub fn run_episode(
         known: Some(&inst.grid),
         seed: sim.seed,
     };
-    let learned = Learned { net: model, hybrid };
     let mut pol = catalog::build(policy, &setup, &learned)?;
     let mut obs = FleetObs::default();
     let mut actions: Vec<Action> = Vec::with_capacity(inst.agents());
-    let mut total = 0.0f64;
-    let mut worst = 0.0f64;
+    let mut step_ms = Vec::with_capacity(sim.max_steps.min(1 << 16) as usize);
     let mut mem = 0;
     while !env.is_done() {
         env.observe(&mut obs);
         let t = Instant::now();
         pol.act(&obs, &mut actions);
-        let ms = t.elapsed().as_secs_f64() * 1e3;
-        total += ms;
-        worst = worst.max(ms);
+        step_ms.push(t.elapsed().as_secs_f64() * 1e3);
         let out = if delays.is_none() {
             env.step(&actions)
         } else {
@@ -192,13 +256,12 @@ pub fn run_episode(
     let steps = env.step_count();
     let mut stats = pol.stats();
     stats.memory_bytes = stats.memory_bytes.max(mem);
-    Ok((
-        env.metrics(),
+    Ok(EpisodeRun {
+        metrics: env.metrics(),
         steps,
-        total / steps.max(1) as f64,
-        worst,
+        step_ms,
         stats,
-    ))
+    })
 }
 
 /// Random dynamic obstacles for one episode: `per_step` free cells (not starts or goals)
@@ -233,82 +296,6 @@ pub fn random_events(inst: &Instance, per_step: u32, steps: u32, seed: u64) -> V
     events
 }
 
-fn jobs(spec: &BenchSpec) -> Vec<Job> {
-    let mut jobs = Vec::new();
-    for &policy in &spec.policies {
-        match &spec.source {
-            MapSource::Random { sizes, densities } => {
-                for &size in sizes {
-                    for &density in densities {
-                        for &agents in &spec.agents {
-                            for s in 0..spec.seeds {
-                                jobs.push(Job {
-                                    map: format!("random-{size}"),
-                                    size,
-                                    density,
-                                    agents,
-                                    seed: spec.first_seed + s,
-                                    policy,
-                                });
-                            }
-                        }
-                    }
-                }
-            }
-            MapSource::File { name, grid, scen } => {
-                let seeds = if scen.is_some() { 1 } else { spec.seeds };
-                for &agents in &spec.agents {
-                    for s in 0..seeds {
-                        jobs.push(Job {
-                            map: name.clone(),
-                            size: grid.dims().width.max(grid.dims().height),
-                            density: grid.density(),
-                            agents,
-                            seed: spec.first_seed + s,
-                            policy,
-                        });
-                    }
-                }
-            }
-        }
-    }
-    jobs
-}
-
-fn instance(spec: &BenchSpec, job: &Job) -> Result<Instance, BenchError> {
-    match &spec.source {
-        MapSource::Random { .. } => Ok(Instance::random(
-            job.size,
-            job.density,
-            job.agents,
-            job.seed,
-        )?),
-        MapSource::File { grid, scen, .. } => {
-            let (starts, goals) = match scen {
-                Some(entries) => {
-                    if entries.len() < job.agents {
-                        return Err(BenchError::Setting(format!(
-                            "the scenario has {} agents, {} asked for",
-                            entries.len(),
-                            job.agents
-                        )));
-                    }
-                    entries[..job.agents]
-                        .iter()
-                        .map(|e| (e.start, e.goal))
-                        .unzip()
-                }
-                None => place_agents(grid, job.agents, job.seed)?,
-            };
-            Ok(Instance {
-                grid: grid.clone(),
-                starts,
-                goals,
-            })
-        }
-    }
-}
-
 /// Checks a spec before any work starts, so that bad input fails fast and clearly.
 pub fn validate(spec: &BenchSpec) -> Result<(), BenchError> {
     if spec.agents.is_empty() || spec.agents.contains(&0) {
@@ -337,6 +324,9 @@ pub fn validate(spec: &BenchSpec) -> Result<(), BenchError> {
     }
     if spec.obs_radius == 0 || spec.obs_radius > 32 {
         return Err("--obs-radius must be in 1..=32".into());
+    }
+    if let MapSource::Lorr(l) = &spec.source {
+        crate::maps::lorr_warehouse(l)?;
     }
     if let MapSource::Random { sizes, densities } = &spec.source {
         if let Some(d) = densities.iter().find(|d| !(0.0..1.0).contains(*d)) {
@@ -394,7 +384,7 @@ pub fn run(
 }
 
 fn run_job(spec: &BenchSpec, job: &Job) -> Result<EpisodeRecord, BenchError> {
-    let inst = instance(spec, job)?;
+    let (inst, tasks) = instance(spec, job)?;
     let max_steps = spec
         .max_steps
         .unwrap_or_else(|| default_max_steps(job.size));
@@ -410,15 +400,13 @@ fn run_job(spec: &BenchSpec, job: &Job) -> Result<EpisodeRecord, BenchError> {
         delay: spec.delay,
         freeze: spec.freeze,
     };
-    let (metrics, steps, plan_ms, worst, stats) = run_episode(
-        &inst,
-        sim,
-        job.policy,
-        spec.share,
-        world,
-        spec.model.clone(),
-        spec.hybrid,
-    )?;
+    let learned = Learned {
+        net: spec.model.clone(),
+        hybrid: spec.hybrid,
+    };
+    let per_episode = spec.threads <= 1 && reset_peak_rss();
+    let run = run_episode_with(&inst, tasks, sim, job.policy, spec.share, world, learned)?;
+    let total: f64 = run.step_ms.iter().sum();
     Ok(EpisodeRecord {
         map: job.map.clone(),
         size: job.size,
@@ -435,13 +423,19 @@ fn run_job(spec: &BenchSpec, job: &Job) -> Result<EpisodeRecord, BenchError> {
         delay: spec.delay,
         freeze: spec.freeze,
         max_steps,
-        metrics,
-        steps,
-        plan_ms_per_step: plan_ms,
-        plan_ms_max_step: worst,
-        expansions: stats.expansions,
-        traffic: stats.traffic,
-        memory_bytes: stats.memory_bytes,
+        on_target: format!("{:?}", spec.on_target).to_lowercase(),
+        metrics: run.metrics,
+        steps: run.steps,
+        plan_ms_per_step: total / run.steps.max(1) as f64,
+        plan_ms_max_step: run.step_ms.iter().copied().fold(0.0, f64::max),
+        plan_ms_p50: quantile(&run.step_ms, 0.5),
+        plan_ms_p99: quantile(&run.step_ms, 0.99),
+        step_ms: run.step_ms,
+        expansions: run.stats.expansions,
+        traffic: run.stats.traffic,
+        memory_bytes: run.stats.memory_bytes,
+        peak_rss_bytes: peak_rss_bytes().unwrap_or(0),
+        peak_rss_per_episode: per_episode,
     })
 }
 

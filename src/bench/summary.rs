@@ -53,7 +53,33 @@ pub struct SummaryRow {
     pub expansions_per_step: f64,
     pub plan_ms_per_step: f64,
     pub plan_ms_max_step: f64,
+    /// POGEMA's `on_target` of the cell's episodes.
+    #[serde(default = "finish")]
+    pub on_target: String,
+    /// Mean goals reached per episode.
+    #[serde(default)]
+    pub goals_reached: f64,
+    /// Median and 99th percentile (nearest rank) of the planning time per step, over every
+    /// step of the cell's episodes.
+    #[serde(default)]
+    pub plan_ms_p50: f64,
+    #[serde(default)]
+    pub plan_ms_p99: f64,
+    /// The largest resident-set high-water mark of the cell's episodes (see
+    /// [`EpisodeRecord::peak_rss_bytes`]); 0 where unknown.
+    #[serde(default)]
+    pub peak_rss_bytes: u64,
+    /// True when every episode's high-water mark was its own (one worker thread).
+    #[serde(default)]
+    pub peak_rss_per_episode: bool,
+    /// The largest memory estimate of the policy's own tables and maps.
+    #[serde(default)]
+    pub memory_bytes: u64,
     pub paper: Option<PaperCell>,
+}
+
+fn finish() -> String {
+    "finish".into()
 }
 
 /// Wilson score interval for a proportion at 95 %.
@@ -128,6 +154,13 @@ pub fn summarise(records: &[EpisodeRecord]) -> Vec<SummaryRow> {
                 .sum::<f64>()
                 / total_steps.max(1.0),
             plan_ms_max_step: g.iter().map(|r| r.plan_ms_max_step).fold(0.0, f64::max),
+            on_target: first.on_target.clone(),
+            goals_reached: mean(&|r| r.metrics.goals_reached as f64),
+            plan_ms_p50: pooled(&g, 0.5),
+            plan_ms_p99: pooled(&g, 0.99),
+            peak_rss_bytes: g.iter().map(|r| r.peak_rss_bytes).max().unwrap_or(0),
+            peak_rss_per_episode: g.iter().all(|r| r.peak_rss_per_episode),
+            memory_bytes: g.iter().map(|r| r.memory_bytes).max().unwrap_or(0),
             paper: if first.map.starts_with("random-") {
                 paper_cell(first.size, first.density, first.agents)
             } else {
@@ -136,6 +169,23 @@ pub fn summarise(records: &[EpisodeRecord]) -> Vec<SummaryRow> {
         });
     }
     rows
+}
+
+/// The `q`-quantile of every step's planning time in `g`; where the records carry no step
+/// times (read back from JSON), the mean of their own quantiles.
+fn pooled(g: &[&EpisodeRecord], q: f64) -> f64 {
+    let all: Vec<f64> = g.iter().flat_map(|r| r.step_ms.iter().copied()).collect();
+    if !all.is_empty() {
+        return super::quantile(&all, q);
+    }
+    let own = |r: &&EpisodeRecord| {
+        if q < 0.75 {
+            r.plan_ms_p50
+        } else {
+            r.plan_ms_p99
+        }
+    };
+    g.iter().map(own).sum::<f64>() / g.len().max(1) as f64
 }
 
 /// The paper's 40x40 table (SR, EL) for CHS, SCRIMP and DHC.

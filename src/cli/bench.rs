@@ -72,6 +72,17 @@ pub struct BenchArgs {
     /// A MovingAI .scen file for --map: agents in file order.
     #[arg(long, requires = "map")]
     scen: Option<PathBuf>,
+    /// A generated LoRR-style warehouse of HEIGHTxWIDTH (e.g. 140x500) instead of random
+    /// maps: racks in rows, aisles, stations on the short sides, one floor per seed; under
+    /// `--on-target restart` robots fetch at racks and deliver at stations in turn.
+    #[arg(long, value_name = "HxW", conflicts_with = "map")]
+    lorr: Option<String>,
+    /// Stations on each short side of a `--lorr` warehouse (default: height / 6).
+    #[arg(long, requires = "lorr")]
+    lorr_stations: Option<u32>,
+    /// Fraction of the racks of a `--lorr` warehouse left out at random, in [0, 1).
+    #[arg(long, requires = "lorr", default_value_t = 0.0)]
+    lorr_missing: f64,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -196,23 +207,43 @@ impl HybridArgs {
 }
 
 pub fn run(a: BenchArgs) -> Result<(), String> {
-    let source = match &a.map {
-        Some(path) => {
-            let grid = chs::maps::parse_any(&read(path, "map")?)
-                .map_err(|e| format!("{}: {e}", path.display()))?;
-            let scen = match &a.scen {
-                Some(p) => Some(
-                    chs::maps::parse_scen(&read(p, "scenario")?, Some(&grid))
-                        .map_err(|e| format!("{}: {e}", p.display()))?,
-                ),
-                None => None,
-            };
+    let source = match (&a.map, &a.lorr) {
+        (Some(path), _) => {
+            let text = read(path, "map")?;
+            let at = |e: chs::maps::MapError| format!("{}: {e}", path.display());
             let name = path
                 .file_stem()
                 .map_or("map".into(), |s| s.to_string_lossy().into_owned());
-            MapSource::File { name, grid, scen }
+            if chs::maps::looks_like_pogema(&text) && a.scen.is_none() {
+                // wfi_warehouse.pogema.txt names the map wfi_warehouse.
+                let name = name.strip_suffix(".pogema").unwrap_or(&name).to_string();
+                let map = chs::maps::parse_pogema(&text).map_err(at)?;
+                MapSource::Pools { name, map }
+            } else {
+                let grid = chs::maps::parse_any(&text).map_err(at)?;
+                let scen = match &a.scen {
+                    Some(p) => Some(
+                        chs::maps::parse_scen(&read(p, "scenario")?, Some(&grid))
+                            .map_err(|e| format!("{}: {e}", p.display()))?,
+                    ),
+                    None => None,
+                };
+                MapSource::File { name, grid, scen }
+            }
         }
-        None => MapSource::Random {
+        (None, Some(hw)) => {
+            let (h, w) = hw
+                .split_once(['x', 'X'])
+                .and_then(|(h, w)| Some((h.trim().parse().ok()?, w.trim().parse().ok()?)))
+                .ok_or_else(|| format!("--lorr wants HEIGHTxWIDTH, e.g. 140x500, got {hw:?}"))?;
+            let mut spec = chs::maps::LorrSpec::sized(h, w, 0);
+            if let Some(n) = a.lorr_stations {
+                spec.stations = n;
+            }
+            spec.missing = a.lorr_missing;
+            MapSource::Lorr(spec)
+        }
+        (None, None) => MapSource::Random {
             sizes: a.size.clone(),
             densities: a.density.clone(),
         },
@@ -272,7 +303,12 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
     if let Some(b) = bar {
         b.finish_and_clear();
     }
-    print!("{}", bench::format_table(&rows, a.compare_paper));
+    if a.on_target == OnTarget::Restart {
+        // Lifelong: nobody is ever done, so throughput and step times instead of SR / EL.
+        print!("{}", bench::format_lifelong_table(&rows));
+    } else {
+        print!("{}", bench::format_table(&rows, a.compare_paper));
+    }
     eprintln!(
         "{} episodes in {:.1} s on {threads} threads",
         episodes.len(),
