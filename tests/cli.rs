@@ -187,3 +187,78 @@ fn serve_refuses_to_start_without_what_it_needs() {
     );
     assert_clean_failure(&["healthcheck", "--port", "1"], "cannot connect");
 }
+
+/// `--on-target restart` is judged by throughput: the lifelong table has no SR column, the
+/// JSON carries throughput, the step-time quantiles and memory; a generated LoRR-style
+/// warehouse and a POGEMA map with pools run the same way; bad warehouse flags are refused.
+#[test]
+fn a_lifelong_bench_reports_throughput() {
+    let dir = std::env::temp_dir().join(format!("chs-cli-life-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let pogema = dir.join("tiny.pogema.txt");
+    std::fs::write(&pogema, "@!!!!$\n@!##!$\n@!!!!$\n").unwrap();
+    let pogema = pogema.to_str().unwrap().to_string();
+    for (name, source) in [
+        ("lorr", vec!["--lorr", "24x60", "--agents", "12"]),
+        ("tiny", vec!["--map", &pogema, "--agents", "3"]),
+    ] {
+        let json = dir.join(format!("{name}.json"));
+        let mut args = vec![
+            "bench",
+            "--on-target",
+            "restart",
+            "--collision",
+            "soft",
+            "--max-steps",
+            "40",
+            "--seeds",
+            "2",
+            "--policy",
+            "pibt",
+            "--threads",
+            "1",
+            "--json",
+            json.to_str().unwrap(),
+        ];
+        args.extend_from_slice(&source);
+        let (code, out, err) = chs(&args);
+        assert_eq!(code, 0, "{err}");
+        assert!(out.contains("throughput") && !out.contains(" SR "), "{out}");
+        let doc: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        let row = &doc["summary"][0];
+        assert_eq!(row["on_target"], "restart");
+        for key in [
+            "plan_ms_p50",
+            "plan_ms_p99",
+            "plan_ms_max_step",
+            "peak_rss_bytes",
+        ] {
+            assert!(row[key].is_number(), "summary row lacks {key}: {row}");
+        }
+        let (t, g) = (
+            row["throughput"].as_f64().unwrap(),
+            row["goals_reached"].as_f64(),
+        );
+        assert!(t > 0.0, "{name}: no goal reached: {row}");
+        assert!(
+            (t - g.unwrap() / 40.0).abs() < 1e-9,
+            "throughput is goals per step"
+        );
+    }
+    assert_clean_failure(&["bench", "--lorr", "140by500", "--seeds", "1"], "--lorr");
+    assert_clean_failure(&["bench", "--lorr", "3x500", "--seeds", "1"], "too small");
+    assert_clean_failure(
+        &[
+            "bench",
+            "--lorr",
+            "140x500",
+            "--lorr-missing",
+            "1",
+            "--seeds",
+            "1",
+        ],
+        "missing",
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
