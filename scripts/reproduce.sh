@@ -63,6 +63,36 @@ run delay40-0 --size 40 --density 0.3 --agents 64 --policy chs,pibt --collision 
 run delay40-1 --size 40 --density 0.3 --agents 64 --policy chs,pibt --collision simultaneous --delay 0.1 --label "delay 0.1"
 run delay40-3 --size 40 --density 0.3 --agents 64 --policy chs,pibt --collision simultaneous --delay 0.3 --label "delay 0.3"
 run freeze40-4 --size 40 --density 0.3 --agents 64 --policy chs,pibt --collision simultaneous --freeze 4 --label "freeze 4"
+# Lifelong (--on-target restart, #20): throughput, step times and memory. One worker thread
+# and one process per policy, so that each episode's peak RSS is its own. POGEMA's
+# wfi_warehouse with its start and target pools (pogema-benchmark's protocol: soft
+# collisions, R = 5, 256 steps), a MovingAI warehouse (goals anywhere in the component,
+# POGEMA's rule without pools), and a generated LoRR-style 140x500 floor with 1,000 robots
+# fetching at racks and delivering at stations. The maps come from ../shared/maps.
+LIFE_SEEDS=${LIFE_SEEDS:-32}
+[ "${QUICK:-0}" = 1 ] && LIFE_SEEDS=4
+MAPS=${MAPS:-../shared/maps}
+life() { # seeds, name, then chs bench arguments
+  local seeds=$1 name=$2; shift 2
+  echo "== $name ($seeds seeds, lifelong)" >&2
+  $chs bench --model "$MODEL" --seeds "$seeds" --threads 1 --on-target restart --collision soft \
+    --obs-radius 5 --max-steps 256 --json "$out/$name.json" "$@" >/dev/null
+}
+lifelong=()
+if [ -f "$MAPS/wfi_warehouse.pogema.txt" ] && [ -f "$MAPS/warehouse-10-20-10-2-1.map" ]; then
+  for p in chs pibt; do
+    life "$LIFE_SEEDS" "life-wfi-$p" --map "$MAPS/wfi_warehouse.pogema.txt" --agents 32,64,96,128,160,192 --policy "$p"
+    life 8 "life-wh-$p" --map "$MAPS/warehouse-10-20-10-2-1.map" --agents 128,256,512 --policy "$p"
+  done
+  lifelong+=("Lifelong on POGEMA's wfi_warehouse (soft collisions, radius 5, 256 steps, its start and target pools)=$out/life-wfi-chs.json+$out/life-wfi-pibt.json")
+  lifelong+=("Lifelong on the MovingAI warehouse-10-20-10-2-1 (soft, radius 5, 256 steps, 8 seeds)=$out/life-wh-chs.json+$out/life-wh-pibt.json")
+else
+  echo "== lifelong sections skipped: no $MAPS/wfi_warehouse.pogema.txt or warehouse-10-20-10-2-1.map" >&2
+fi
+for p in chs pibt; do
+  life 1 "life-lorr-$p" --lorr 140x500 --agents 1000 --policy "$p"
+done
+lifelong+=("Lifelong on a generated LoRR-style 140x500 warehouse, 1,000 robots (soft, radius 5, 256 steps, one seed)=$out/life-lorr-chs.json+$out/life-lorr-pibt.json")
 python3 scripts/results.py docs/results.md \
   "CHS on 40x40 (the paper's table)=$out/chs40.json,docs/charts/chs40" \
   "Other instances (seeds 100-199), 40x40, 30 %=$out/heldout40.json" \
@@ -92,5 +122,6 @@ python3 scripts/results.py docs/results.md \
   "Real robots failing to move, 40x40, 30 %, 64 agents, simultaneous execution: no delay=$out/delay40-0.json" \
   "Real robots failing to move: each robot fails a step with probability 0.1=$out/delay40-1.json" \
   "Real robots failing to move: each robot fails a step with probability 0.3=$out/delay40-3.json" \
-  "Real robots failing to move: 4 robots frozen for 20 steps each=$out/freeze40-4.json"
+  "Real robots failing to move: 4 robots frozen for 20 steps each=$out/freeze40-4.json" \
+  "${lifelong[@]}"
 echo "wrote docs/results.md (seeds per cell: $SEEDS, ablations: $ABL_SEEDS)" >&2

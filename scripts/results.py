@@ -1,10 +1,13 @@
 #!/usr/bin/env python3
 """Renders docs/results.md from the JSON files that `chs bench --json` wrote.
 
-Usage: scripts/results.py OUT.md "Section title=run.json[,charts/dir]" ...
+Usage: scripts/results.py OUT.md "Section title=run.json[+more.json][,charts/dir]" ...
 Each section becomes one table per (map, collision, knowledge), rows labelled by the run's
 variant (`chs bench --label`) or policy, with the paper's 40x40 numbers beside each cell
-where known. A last section checks the `chs` rows against the targets (SR >= 0.99, EL no
+where known. Lifelong runs (`--on-target restart`) get throughput, step-time quantiles and
+memory instead of SR and EL, with the published pogema-benchmark numbers beside them where
+known; several JSON files joined by `+` make one section (one process per policy, so that
+each policy's memory is its own). A last section checks the `chs` rows against the targets (SR >= 0.99, EL no
 worse than the paper's CHS, zero conflicts) and lists every miss. Standard library only.
 """
 import json
@@ -26,6 +29,48 @@ def table(rows):
             f"{r['isr']:.3f} | {r['el']:.1f} | {r['mean_arrival']:.1f} | {r['lower_bound']:.1f} | "
             f"{r['conflicts']:.2f} | {r['plan_ms_per_step']:.3f} | {chs} | {scrimp} |"
         )
+    return "\n".join(out)
+
+
+# Published lifelong throughput (goals per step) on pogema-benchmark's wfi_warehouse:
+# CognitiveAISystems/pogema-benchmark, `raw_data_LMAPF` (256 steps, 128 seeds, soft
+# collisions, POGEMA's start and target pools). {(map, agents): [(method, throughput)]}
+PUBLISHED = {
+    ("wfi_warehouse", 128): [("RHCR", 3.49), ("Follower", 3.15), ("MATS-LP", 1.83)],
+    ("wfi_warehouse", 192): [("RHCR", 1.57), ("Follower", 3.94), ("MATS-LP", 1.91)],
+}
+PUBLISHED_SOURCE = "pogema-benchmark `raw_data_LMAPF` (256 steps, 128 seeds, soft collisions)"
+
+
+def mib(b):
+    return f"{b / (1 << 20):.1f}" if b else "-"
+
+
+def lifelong_table(rows):
+    """Rows of a `restart` run: throughput (goals reached per step, POGEMA's avg_throughput),
+    planning time per step (mean, p50, p99, the slowest step) and the peak resident memory;
+    the published numbers of other methods on the same map and fleet size as rows of their own."""
+    head = ("| agents | variant | episodes | throughput | goals per episode | ms/step | p50 ms | p99 ms "
+            "| max ms | peak RSS MiB |")
+    out = [head, "|" + "---|" * (head.count("|") - 1)]
+    entries = [(r["agents"], 0, r["label"], r) for r in rows]
+    seen = set()
+    for r in rows:
+        key = (r["map"], r["agents"])
+        if key in PUBLISHED and key not in seen:
+            seen.add(key)
+            entries += [(r["agents"], 1, f"{m} (published)", t) for m, t in PUBLISHED[key]]
+    for agents, kind, label, r in sorted(entries, key=lambda e: (e[0], e[1], e[2])):
+        if kind:
+            out.append(f"| {agents} | {label} | 128 | {r:.2f} | - | - | - | - | - | - |")
+            continue
+        out.append(
+            f"| {agents} | {label} | {r['episodes']} | {r['throughput']:.3f} | {r.get('goals_reached', 0):.1f} | "
+            f"{r['plan_ms_per_step']:.3f} | {r.get('plan_ms_p50', 0):.3f} | {r.get('plan_ms_p99', 0):.3f} | "
+            f"{r['plan_ms_max_step']:.1f} | {mib(r.get('peak_rss_bytes', 0))} |"
+        )
+    if seen:
+        out += ["", f"Published rows: {PUBLISHED_SOURCE}."]
     return "\n".join(out)
 
 
@@ -109,25 +154,35 @@ def main():
         "occupied cell waiting for its occupant) show throughput (goals reached per step),",
         "collisions (pairs of robots that moved into one cell: the number that must be 0) and",
         "failed moves (moves a robot failed to carry out: `--delay`, `--freeze`) per episode.",
+        "Lifelong tables (`--on-target restart`: a robot gets a new goal on arrival, nobody is",
+        "ever done, so SR and EL say nothing) show throughput (goals reached per step, POGEMA's",
+        "`avg_throughput`), the planning time per step (mean, p50, p99 by nearest rank over every",
+        "step of the cell, the slowest step) and the peak resident memory of the process during",
+        "an episode (`VmHWM`, reset before each episode: with one worker thread it is that",
+        "episode's peak, the model and the runtime included).",
         "",
     ]
     chs_rows = []
     all_rows, episodes = [], []
     for spec in sections:
         title, _, files = spec.partition("=")
-        path, _, charts = files.partition(",")
-        doc = json.load(open(path))
-        rows = doc["summary"]
+        paths, _, charts = files.partition(",")
+        docs = [json.load(open(p)) for p in paths.split("+")]
+        rows = [r for d in docs for r in d["summary"]]
         all_rows += rows
-        episodes += [(title, e) for e in doc["episodes"]]
-        parts += [f"## {title}", "", f"`{command_of(doc)}`", ""]
+        episodes += [(title, e) for d in docs for e in d["episodes"]]
+        parts += [f"## {title}", ""]
+        parts += [f"`{command_of(d)}`" + ("  " if k + 1 < len(docs) else "") for k, d in enumerate(docs)] + [""]
         groups = {}
         for r in rows:
             groups.setdefault((r["map"], r["collision"], r["knowledge"]), []).append(r)
-            if r["label"] == "chs" and r["collision"] != "simultaneous":
+            lifelong = r.get("on_target", "finish") == "restart"
+            if r["label"] == "chs" and r["collision"] != "simultaneous" and not lifelong:
                 chs_rows.append((title, r))
         for (m, coll, know), rs in groups.items():
             render = physical_table if coll == "simultaneous" else table
+            if all(r.get("on_target", "finish") == "restart" for r in rs):
+                render = lifelong_table
             parts += [f"### {m}, collision `{coll}`, knowledge `{know}`", "", render(rs), ""]
         if charts and os.path.isdir(charts):
             for name in sorted(os.listdir(charts)):
