@@ -169,19 +169,7 @@ impl Brain {
             p.iter_mut().for_each(|v| *v /= total.max(1e-12));
             let a = match self.sampling {
                 Sampling::Argmax => argmax(&p),
-                Sampling::Sample => {
-                    let mut x = self.rng.random::<f32>();
-                    let mut pick = 0;
-                    for (j, v) in p.iter().enumerate() {
-                        if x < *v {
-                            pick = j;
-                            break;
-                        }
-                        x -= v;
-                        pick = j;
-                    }
-                    pick
-                }
+                Sampling::Sample => sample(&p, self.rng.random::<f32>()),
             };
             result.push((Action::from_index(a as u8).expect("0..5"), p));
         }
@@ -201,6 +189,24 @@ fn softmax(l: &[f32]) -> [f32; 5] {
     p
 }
 
+/// The action a uniform draw `x` in [0, 1) picks from the probabilities `p`: never one of
+/// probability 0 (a known wall). Rounding can leave `x` above the sum of `p`; the draw then
+/// goes to the last action that has any probability, and to waiting (0) when none has.
+fn sample(p: &[f32; 5], mut x: f32) -> usize {
+    let mut last = 0;
+    for (j, &v) in p.iter().enumerate() {
+        if v <= 0.0 {
+            continue;
+        }
+        if x < v {
+            return j;
+        }
+        x -= v;
+        last = j;
+    }
+    last
+}
+
 fn argmax(p: &[f32; 5]) -> usize {
     let mut best = 0;
     for j in 1..5 {
@@ -209,4 +215,20 @@ fn argmax(p: &[f32; 5]) -> usize {
         }
     }
     best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::sample;
+
+    /// A draw past the sum (rounding) used to pick the last action even when it was a wall.
+    #[test]
+    fn a_draw_past_the_sum_never_picks_a_wall() {
+        let p = [0.2, 0.3, 0.5 - 1e-6, 0.0, 0.0];
+        assert_eq!(sample(&p, 0.999_999_9), 2);
+        assert_eq!(sample(&p, 0.1), 0);
+        assert_eq!(sample(&p, 0.25), 1);
+        assert_eq!(sample(&[0.0; 5], 0.5), 0, "nothing allowed: wait");
+        assert_eq!(sample(&[0.0, 0.0, 0.0, 0.0, 1.0], 0.3), 4);
+    }
 }
