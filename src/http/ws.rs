@@ -10,6 +10,7 @@
 use super::error::{decode, ApiError};
 use super::{AppState, Caller};
 use crate::session::registry::Handle;
+use crate::session::Event;
 use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
 use axum::extract::{Path, State};
 use axum::response::Response;
@@ -64,15 +65,14 @@ pub async fn upgrade(
 
 /// What the receiving task asks the sending task to do.
 enum Out {
-    Send(Arc<api::ServerMessage>),
+    Send(Arc<Event>),
     Subscribe(Option<u64>),
     Resync,
 }
 
-fn text(m: &api::ServerMessage) -> Message {
-    Message::Text(Utf8Bytes::from(
-        serde_json::to_string(m).unwrap_or_else(|_| "{}".into()),
-    ))
+/// The event's JSON, made once and shared with every other socket that sends it.
+fn text(m: &Event) -> Message {
+    Message::Text(Utf8Bytes::try_from(m.json()).unwrap_or_else(|_| Utf8Bytes::from_static("{}")))
 }
 
 async fn run(socket: WebSocket, state: AppState, h: Arc<Handle>) {
@@ -85,7 +85,7 @@ async fn run(socket: WebSocket, state: AppState, h: Arc<Handle>) {
         })
         .await;
     let ok = match hello {
-        Ok(m) => sink.send(text(&m)).await.is_ok(),
+        Ok(m) => sink.send(text(&Event::new(m))).await.is_ok(),
         Err(_) => false,
     };
     if !ok {
@@ -117,7 +117,7 @@ async fn run(socket: WebSocket, state: AppState, h: Arc<Handle>) {
                         field: None,
                     };
                     let _ = out_tx
-                        .send(Out::Send(Arc::new(api::ServerMessage::Error {
+                        .send(Out::Send(Event::new(api::ServerMessage::Error {
                             problem: e.problem(),
                         })))
                         .await;
@@ -127,7 +127,7 @@ async fn run(socket: WebSocket, state: AppState, h: Arc<Handle>) {
                 Message::Ping(_) | Message::Pong(_) => continue,
             };
             let reply = match decode::<api::ClientMessage>(m.as_bytes()) {
-                Err(e) => Some(Out::Send(Arc::new(api::ServerMessage::Error {
+                Err(e) => Some(Out::Send(Event::new(api::ServerMessage::Error {
                     problem: e.problem(),
                 }))),
                 Ok(cm) => handle(&recv_state, &h, cm, subscribed.load(Ordering::Acquire)).await,
@@ -151,7 +151,7 @@ async fn run(socket: WebSocket, state: AppState, h: Arc<Handle>) {
 }
 
 fn error(e: ApiError) -> Option<Out> {
-    Some(Out::Send(Arc::new(api::ServerMessage::Error {
+    Some(Out::Send(Event::new(api::ServerMessage::Error {
         problem: e.problem(),
     })))
 }
@@ -170,12 +170,12 @@ async fn handle(
         api::ClientMessage::Subscribe { since_seq } => Some(Out::Subscribe(since_seq)),
         api::ClientMessage::Resync => Some(Out::Resync),
         api::ClientMessage::Ping { nonce } => {
-            Some(Out::Send(Arc::new(api::ServerMessage::Pong { nonce })))
+            Some(Out::Send(Event::new(api::ServerMessage::Pong { nonce })))
         }
         api::ClientMessage::Clock(c) => {
             match state.on_handle(h.clone(), move |h| h.set_clock(c)).await {
                 Ok(c) if !subscribed => {
-                    Some(Out::Send(Arc::new(api::ServerMessage::ClockChanged {
+                    Some(Out::Send(Event::new(api::ServerMessage::ClockChanged {
                         running: c.running,
                         interval_ms: c.interval_ms.unwrap_or_default(),
                     })))
@@ -204,7 +204,7 @@ async fn step(
                 .ok()
                 .flatten();
             Some(Out::Send(held.unwrap_or_else(|| {
-                Arc::new(api::ServerMessage::StepResult {
+                Event::new(api::ServerMessage::StepResult {
                     result: (*r).clone(),
                     agents: Vec::new(),
                 })
@@ -215,8 +215,8 @@ async fn step(
 }
 
 async fn next_event(
-    rx: &mut Option<broadcast::Receiver<Arc<api::ServerMessage>>>,
-) -> Result<Arc<api::ServerMessage>, broadcast::error::RecvError> {
+    rx: &mut Option<broadcast::Receiver<Arc<Event>>>,
+) -> Result<Arc<Event>, broadcast::error::RecvError> {
     match rx {
         Some(rx) => rx.recv().await,
         None => std::future::pending().await,
@@ -266,7 +266,7 @@ async fn send_loop(
     ping.tick().await;
     let mut closing = state.closing.subscribe();
     loop {
-        let msg: Arc<api::ServerMessage> = tokio::select! {
+        let msg: Arc<Event> = tokio::select! {
             o = out.recv() => match o {
                 None => break,
                 Some(Out::Send(m)) => m,
@@ -286,13 +286,13 @@ async fn send_loop(
                             if failed { break; }
                             continue;
                         }
-                        Err(e) => Arc::new(api::ServerMessage::Error { problem: e.problem() }),
+                        Err(e) => Event::new(api::ServerMessage::Error { problem: e.problem() }),
                     }
                 }
                 Some(Out::Resync) => {
                     match state.read(h.clone(), |s| s.snapshot_message()).await {
-                        Ok(m) => Arc::new(m),
-                        Err(e) => Arc::new(api::ServerMessage::Error { problem: e.problem() }),
+                        Ok(m) => Event::new(m),
+                        Err(e) => Event::new(api::ServerMessage::Error { problem: e.problem() }),
                     }
                 }
             },
@@ -300,9 +300,9 @@ async fn send_loop(
                 Ok(m) => m,
                 Err(broadcast::error::RecvError::Lagged(n)) => {
                     state.metrics.ws_lagged_events.fetch_add(n, Ordering::Relaxed);
-                    Arc::new(api::ServerMessage::Lagged { missed: n })
+                    Event::new(api::ServerMessage::Lagged { missed: n })
                 }
-                Err(broadcast::error::RecvError::Closed) => Arc::new(api::ServerMessage::SessionClosed),
+                Err(broadcast::error::RecvError::Closed) => Event::new(api::ServerMessage::SessionClosed),
             },
             _ = ping.tick() => {
                 let heard = last_heard.load(Ordering::Relaxed);
@@ -327,7 +327,7 @@ async fn send_loop(
             }
             break;
         }
-        if matches!(*msg, api::ServerMessage::SessionClosed) {
+        if matches!(msg.message(), api::ServerMessage::SessionClosed) {
             close(&mut sink, 1000, "session deleted").await;
             break;
         }

@@ -89,6 +89,7 @@ impl Session {
             index: fleet.index,
             last: None,
             recent: VecDeque::new(),
+            recent_bytes: 0,
             decisions: vec![None; n],
             events,
             counters: Counters::default(),

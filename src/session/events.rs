@@ -1,20 +1,79 @@
 //! What a session tells its subscribers. This file exists because events have rules of
 //! their own: they go out on a bounded broadcast channel (a slow subscriber loses events,
-//! it never slows the session down), each kind is built in one place, and the last step
-//! results are held so that a client that reconnects with `since_seq` misses nothing.
+//! it never slows the session down), each kind is built in one place, each is serialized
+//! once however many sockets send it ([`Event`]), and the last step results are held
+//! (within [`REPLAY_STEPS`] and [`REPLAY_BYTES`]) so that a client that reconnects with
+//! `since_seq` misses nothing.
 
-use super::{Session, REPLAY_STEPS};
+use super::{Session, REPLAY_BYTES, REPLAY_STEPS};
 use chs_api as api;
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 use tokio::sync::broadcast;
+
+/// One message for subscribers, with its JSON made at most once and shared by every socket
+/// that sends it (a step result of a big fleet is large, and a session can have many
+/// viewers).
+#[derive(Debug)]
+pub struct Event {
+    message: api::ServerMessage,
+    json: OnceLock<bytes::Bytes>,
+}
+
+impl Event {
+    pub fn new(message: api::ServerMessage) -> Arc<Event> {
+        Arc::new(Event {
+            message,
+            json: OnceLock::new(),
+        })
+    }
+
+    pub fn message(&self) -> &api::ServerMessage {
+        &self.message
+    }
+
+    /// The message as JSON text (serialized on first use).
+    pub fn json(&self) -> bytes::Bytes {
+        self.json
+            .get_or_init(|| {
+                serde_json::to_vec(&self.message)
+                    .unwrap_or_else(|_| b"{}".to_vec())
+                    .into()
+            })
+            .clone()
+    }
+
+    /// About how many bytes a held step result keeps (without serializing it).
+    fn held_bytes(&self) -> usize {
+        match &self.message {
+            api::ServerMessage::StepResult { result, agents } => {
+                let paths: usize = agents.iter().map(|a| a.path.len()).sum();
+                128 * (agents.len() + result.actions.len()) + 16 * paths
+            }
+            _ => 256,
+        }
+    }
+}
+
+impl std::ops::Deref for Event {
+    type Target = api::ServerMessage;
+    fn deref(&self) -> &api::ServerMessage {
+        &self.message
+    }
+}
+
+impl serde::Serialize for Event {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        self.message.serialize(s)
+    }
+}
 
 impl Session {
     /// Sends an event to whoever is subscribed (held back while a change is committed).
     pub(super) fn emit(&self, m: api::ServerMessage) {
-        self.send(Arc::new(m));
+        self.send(Event::new(m));
     }
 
-    fn send(&self, m: Arc<api::ServerMessage>) {
+    fn send(&self, m: Arc<Event>) {
         if let Some(held) = self.held.borrow_mut().as_mut() {
             held.push(m);
             return;
@@ -68,20 +127,31 @@ impl Session {
     /// The `step_result` of step `seq` with every agent, held for reconnecting clients
     /// (the previous `seq` beside it, to tell whether a gap is covered).
     pub(super) fn emit_result(&mut self, seq: u64, response: api::StepResponse) {
-        let result = Arc::new(api::ServerMessage::StepResult {
+        let result = Event::new(api::ServerMessage::StepResult {
             result: response,
             agents: self.agent_states(),
         });
-        self.recent.push_back((self.seq(), seq, result.clone()));
-        while self.recent.len() > REPLAY_STEPS {
-            self.recent.pop_front();
-        }
+        self.hold_result(self.seq(), seq, result.clone());
         self.send(result);
+    }
+
+    /// Keeps a step result for reconnecting clients: the last [`REPLAY_STEPS`], fewer when
+    /// they would hold more than about [`REPLAY_BYTES`] (the newest is always kept).
+    pub(super) fn hold_result(&mut self, prev: u64, seq: u64, result: Arc<Event>) {
+        self.recent_bytes += result.held_bytes();
+        self.recent.push_back((prev, seq, result));
+        while self.recent.len() > REPLAY_STEPS
+            || (self.recent.len() > 1 && self.recent_bytes > REPLAY_BYTES)
+        {
+            if let Some((_, _, old)) = self.recent.pop_front() {
+                self.recent_bytes -= old.held_bytes();
+            }
+        }
     }
 
     /// Step results after `seq` still held (for reconnecting clients), oldest first, or
     /// `None` when some of them are gone (the client must take a snapshot instead).
-    pub fn replay_since(&self, seq: u64) -> Option<Vec<Arc<api::ServerMessage>>> {
+    pub fn replay_since(&self, seq: u64) -> Option<Vec<Arc<Event>>> {
         match self.recent.iter().position(|(_, s, _)| *s > seq) {
             None => Some(Vec::new()),
             Some(k) if self.recent[k].0 <= seq => Some(
@@ -96,7 +166,7 @@ impl Session {
     }
 
     /// The `step_result` event of step `seq`, when still held.
-    pub fn result_for(&self, seq: u64) -> Option<Arc<api::ServerMessage>> {
+    pub fn result_for(&self, seq: u64) -> Option<Arc<Event>> {
         self.recent
             .iter()
             .find(|(_, s, _)| *s == seq)
@@ -108,14 +178,11 @@ impl Session {
     pub fn subscribe_from(
         &self,
         since_seq: Option<u64>,
-    ) -> (
-        broadcast::Receiver<Arc<api::ServerMessage>>,
-        Vec<Arc<api::ServerMessage>>,
-    ) {
+    ) -> (broadcast::Receiver<Arc<Event>>, Vec<Arc<Event>>) {
         let rx = self.events.subscribe();
         let backlog = match since_seq.and_then(|s| self.replay_since(s)) {
             Some(held) => held,
-            None => vec![Arc::new(self.snapshot_message())],
+            None => vec![Event::new(self.snapshot_message())],
         };
         (rx, backlog)
     }

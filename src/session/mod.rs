@@ -51,6 +51,7 @@ use tokio::sync::broadcast;
 use uuid::Uuid;
 
 pub use error::SessionError;
+pub use events::Event;
 pub use validate::build_map;
 pub use world::{apply_response, reports_of, External, World};
 
@@ -60,6 +61,9 @@ use error::Result;
 pub const PATH_CELLS: usize = 32;
 /// Step results kept for WebSocket clients that reconnect (`subscribe` with `since_seq`).
 pub const REPLAY_STEPS: usize = 64;
+/// About the most memory those results may hold: a big fleet's results are large, so it
+/// keeps fewer steps (at least the last one).
+pub const REPLAY_BYTES: usize = 8 << 20;
 /// The default clock interval of a simulated world.
 pub const DEFAULT_INTERVAL_MS: u64 = 200;
 
@@ -116,9 +120,11 @@ pub struct Session {
     index: HashMap<String, usize>,
     last: Option<LastStep>,
     /// `(previous seq, seq, step_result)` of the last steps.
-    recent: VecDeque<(u64, u64, Arc<api::ServerMessage>)>,
+    recent: VecDeque<(u64, u64, Arc<Event>)>,
+    /// What `recent` holds, about ([`Event::held_bytes`]).
+    recent_bytes: usize,
     decisions: Vec<Option<Decision>>,
-    events: broadcast::Sender<Arc<api::ServerMessage>>,
+    events: broadcast::Sender<Arc<Event>>,
     running: bool,
     interval_ms: u64,
     counters: Counters,
@@ -128,7 +134,7 @@ pub struct Session {
     actions: Vec<Action>,
     /// While a change is being committed: its events, sent once the store has it
     /// (`None`: events go out at once, for a session without a store's commit around it).
-    held: std::cell::RefCell<Option<Vec<Arc<api::ServerMessage>>>>,
+    held: std::cell::RefCell<Option<Vec<Arc<Event>>>>,
     /// Log entries stored for this session.
     pub logged: u64,
 }
@@ -156,7 +162,9 @@ impl Session {
             recent: self
                 .recent
                 .iter()
-                .filter_map(|(prev, seq, m)| Some((*prev, *seq, serde_json::to_string(&**m).ok()?)))
+                .filter_map(|(prev, seq, m)| {
+                    Some((*prev, *seq, String::from_utf8(m.json().to_vec()).ok()?))
+                })
                 .collect(),
         }
     }
@@ -191,19 +199,14 @@ impl Session {
         self.counters = snap.counters;
         self.running = snap.running;
         self.interval_ms = snap.interval_ms;
-        self.recent = snap
-            .recent
-            .into_iter()
-            .map(|(prev, seq, m)| {
-                serde_json::from_str(&m)
-                    .map(|m| (prev, seq, Arc::new(m)))
-                    .map_err(|e| {
-                        SessionError::Internal(format!(
-                            "held step result {seq} does not decode: {e}"
-                        ))
-                    })
-            })
-            .collect::<Result<_>>()?;
+        self.recent.clear();
+        self.recent_bytes = 0;
+        for (prev, seq, m) in snap.recent {
+            let m = serde_json::from_str(&m).map_err(|e| {
+                SessionError::Internal(format!("held step result {seq} does not decode: {e}"))
+            })?;
+            self.hold_result(prev, seq, Event::new(m));
+        }
         Ok(())
     }
 

@@ -76,12 +76,50 @@ pub struct Registry {
     pub steps: AtomicU64,
     store: Option<Arc<Store>>,
     snapshotter: Option<Arc<Snapshotter>>,
-    /// `(owner, Idempotency-Key)` -> the session created with it and the request.
-    keys: Mutex<HashMap<KeyOf, (Uuid, api::CreateSession)>>,
+    /// `(owner, Idempotency-Key)` -> the session created with it. Bounded: one entry per
+    /// live keyed session, plus at most `max_sessions` entries of deleted ones, each kept
+    /// for [`KEY_AFTER_DELETE`] (see [`Keys::prune`]).
+    keys: Mutex<HashMap<KeyOf, Keyed>>,
 }
 
 /// An `Idempotency-Key` in the namespace of its owner.
 type KeyOf = (Option<String>, String);
+
+/// How long a deleted session's `Idempotency-Key` still answers a retry (409, "was
+/// deleted") instead of creating a new session.
+pub const KEY_AFTER_DELETE: Duration = Duration::from_secs(3600);
+
+/// What an `Idempotency-Key` was used for.
+struct Keyed {
+    id: Uuid,
+    /// SHA-256 of the creating request's JSON: a retry must send the same request (the
+    /// request itself, a whole map perhaps, is not kept twice).
+    request: [u8; 32],
+    /// When its session was deleted.
+    deleted: Option<std::time::Instant>,
+}
+
+fn request_hash(req: &api::CreateSession) -> [u8; 32] {
+    use sha2::Digest;
+    sha2::Sha256::digest(serde_json::to_vec(req).unwrap_or_default()).into()
+}
+
+/// Drops keys of deleted sessions older than [`KEY_AFTER_DELETE`], and the oldest beyond
+/// `max` of them.
+fn prune(keys: &mut HashMap<KeyOf, Keyed>, max: usize) {
+    keys.retain(|_, k| k.deleted.is_none_or(|t| t.elapsed() < KEY_AFTER_DELETE));
+    let mut deleted: Vec<(std::time::Instant, KeyOf)> = keys
+        .iter()
+        .filter_map(|(key, k)| Some((k.deleted?, key.clone())))
+        .collect();
+    if deleted.len() > max {
+        deleted.sort_by_key(|(t, _)| *t);
+        let excess = deleted.len() - max;
+        for (_, key) in deleted.into_iter().take(excess) {
+            keys.remove(&key);
+        }
+    }
+}
 
 /// What a create with an `Idempotency-Key` found.
 pub enum Created {
@@ -213,16 +251,24 @@ impl Registry {
             ),
             None => None,
         };
-        if let (Some(k), Some(keys)) = (&key, &keys) {
-            if let Some((id, first)) = keys.get(&(owner.clone(), k.clone())) {
-                if *first != req {
+        let hash = request_hash(&req);
+        if let (Some(k), Some(keys)) = (&key, &mut keys) {
+            prune(keys, self.limits.max_sessions as usize);
+            if let Some(Keyed {
+                id,
+                request: first,
+                deleted,
+            }) = keys.get(&(owner.clone(), k.clone()))
+            {
+                let id = *id;
+                if *first != hash {
                     return Err(SessionError::field(
                         "Idempotency-Key",
                         "this Idempotency-Key was used for a different request",
                     )
                     .into());
                 }
-                return match self.get(*id, owner.as_deref()) {
+                return match self.get(id, owner.as_deref()).filter(|_| deleted.is_none()) {
                     Some(h) => Ok(Created::Replayed(h)),
                     None => Err(SessionError::Conflict {
                         detail: format!(
@@ -253,7 +299,14 @@ impl Registry {
                 .map_err(|e| SessionError::Unavailable(e.to_string()))?;
         }
         if let (Some(k), Some(keys)) = (key, keys.as_mut()) {
-            keys.insert((owner, k), (id, req));
+            keys.insert(
+                (owner, k),
+                Keyed {
+                    id,
+                    request: hash,
+                    deleted: None,
+                },
+            );
         }
         Ok(Created::New(self.insert(session, serial, 0)))
     }
@@ -274,7 +327,11 @@ impl Registry {
                         if let (Some(k), Ok(mut keys)) = (&rec.idempotency_key, self.keys.lock()) {
                             keys.insert(
                                 (rec.owner.clone(), k.clone()),
-                                (rec.id, rec.create.clone()),
+                                Keyed {
+                                    id: rec.id,
+                                    request: request_hash(&rec.create),
+                                    deleted: None,
+                                },
                             );
                         }
                     }
@@ -381,6 +438,12 @@ impl Registry {
         }
         if let Ok(mut m) = self.sessions.write() {
             m.remove(&id);
+        }
+        if let Ok(mut keys) = self.keys.lock() {
+            if let Some(k) = keys.values_mut().find(|k| k.id == id) {
+                k.deleted = Some(std::time::Instant::now());
+            }
+            prune(&mut keys, self.limits.max_sessions as usize);
         }
         s.close();
         drop(s);

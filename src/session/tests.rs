@@ -259,7 +259,10 @@ fn a_refused_step_changes_nothing() {
 fn a_simulated_session_ticks_to_the_end_of_its_episode() {
     let mut s = simulated();
     let (mut rx, backlog) = s.subscribe_from(None);
-    assert!(matches!(*backlog[0], api::ServerMessage::Snapshot { .. }));
+    assert!(matches!(
+        backlog[0].message(),
+        api::ServerMessage::Snapshot { .. }
+    ));
     let mut arrived = Vec::new();
     while !s.is_done() {
         let r = s.tick().unwrap();
@@ -276,14 +279,14 @@ fn a_simulated_session_ticks_to_the_end_of_its_episode() {
     let mut last = None;
     let mut saw_arrival = false;
     while let Ok(m) = rx.try_recv() {
-        if let api::ServerMessage::Arrival { .. } = *m {
+        if let api::ServerMessage::Arrival { .. } = m.message() {
             saw_arrival = true;
         }
         last = Some(m);
     }
     assert!(saw_arrival);
     assert!(
-        matches!(last.as_deref(), Some(api::ServerMessage::StepResult { result, .. }) if result.done)
+        matches!(last.as_deref().map(|e| e.message()), Some(api::ServerMessage::StepResult { result, .. }) if result.done)
     );
     assert!(matches!(
         external().tick(),
@@ -298,7 +301,7 @@ fn the_first_step_switches_every_agent_into_its_mode_before_the_result() {
     let r = s.step(step(1, Vec::new())).unwrap();
     assert_eq!(r.actions.len(), 2);
     let kinds: Vec<&str> = std::iter::from_fn(|| rx.try_recv().ok())
-        .map(|m| match *m {
+        .map(|m| match m.message() {
             api::ServerMessage::ModeSwitch { .. } => "switch",
             api::ServerMessage::StepResult { .. } => "result",
             _ => "other",
@@ -366,7 +369,7 @@ fn fleet_changes_check_everything_first() {
     let mut rx = s.subscribe_from(Some(0)).0;
     assert!(s.update_cells(wall).unwrap().map_version > version);
     assert!(matches!(
-        *rx.try_recv().unwrap(),
+        rx.try_recv().unwrap().message(),
         api::ServerMessage::MapDelta(_)
     ));
     let e = s.set_goal("r2", api::Pos::new(3, 3)).unwrap_err();

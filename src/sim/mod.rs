@@ -82,8 +82,7 @@ pub struct EnvState {
     deferred: Vec<DynamicEvent>,
     rng: ChaCha8Rng,
     m: EpisodeMetrics,
-    /// Left out for the default rule, so that stored worlds read and write as before.
-    #[serde(default, skip_serializing_if = "TaskStream::is_component")]
+    /// Always written: the store's snapshots are bincode, which has no optional fields.
     tasks: TaskStream,
 }
 

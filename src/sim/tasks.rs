@@ -27,8 +27,9 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 /// The rule that draws a lifelong robot's next goal (module docs).
+// Externally tagged: the store's snapshots are bincode, which reads no internal tags.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
+#[serde(rename_all = "snake_case")]
 pub enum TaskStream {
     /// A cell of the robot's connected area (POGEMA's default).
     #[default]

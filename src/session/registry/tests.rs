@@ -235,9 +235,9 @@ fn a_failed_snapshot_fails_no_step_and_is_tried_again() {
         .expect("held after recovery");
     // Held results come back from the snapshot, or from replaying the log after it, where
     // the agents' planned paths are not known (plans are not stored).
-    let unplanned = |v: Vec<Arc<api::ServerMessage>>| -> Vec<api::ServerMessage> {
+    let unplanned = |v: Vec<Arc<crate::session::Event>>| -> Vec<api::ServerMessage> {
         v.into_iter()
-            .map(|m| match (*m).clone() {
+            .map(|m| match m.message().clone() {
                 api::ServerMessage::StepResult { result, mut agents } => {
                     agents.iter_mut().for_each(|a| a.path.clear());
                     api::ServerMessage::StepResult { result, agents }
@@ -277,4 +277,43 @@ fn a_store_of_another_format_is_refused() {
         "{e}"
     );
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Keys of deleted sessions are kept for a while (a retry learns that its session was
+/// deleted), and never more of them than the server holds sessions.
+#[test]
+fn idempotency_keys_of_deleted_sessions_are_bounded() {
+    let limits = Limits {
+        max_sessions: 3,
+        ..Limits::default()
+    };
+    let r = Registry::new(net(), limits);
+    for k in 0..10 {
+        let key = format!("order-{k}");
+        let h = match r.create_keyed(request(), None, Some(key.clone())).unwrap() {
+            Created::New(h) => h,
+            Created::Replayed(_) => panic!("a new key replayed"),
+        };
+        assert!(matches!(
+            r.create_keyed(request(), None, Some(key.clone())).unwrap(),
+            Created::Replayed(_)
+        ));
+        r.remove(h.id, None).unwrap();
+        let e = r
+            .create_keyed(request(), None, Some(key))
+            .err()
+            .expect("the key's session was deleted");
+        assert!(e.to_string().contains("was deleted"), "{e}");
+        assert!(
+            r.keys.lock().unwrap().len() <= 3,
+            "keys kept: {}",
+            r.keys.lock().unwrap().len()
+        );
+    }
+    // The oldest deleted keys were dropped: their retry makes a new session.
+    assert!(matches!(
+        r.create_keyed(request(), None, Some("order-0".into()))
+            .unwrap(),
+        Created::New(_)
+    ));
 }
