@@ -6,33 +6,33 @@
 //! an agent and along another agent's corridor. A BFS table is one search from the agent's
 //! goal on its view (unknown cells count as free, as D* Lite plans), built the first time a
 //! swap test asks for it and kept until the view flips a cell or the goal changes. A flow
-//! table ([`super::flow`]) is rebuilt when it is `refresh` steps old or the goal changes,
-//! since the traffic it weighs changes every step, and is not used while the view is newer
-//! than it (rebuilding every agent's table whenever its view flipped a cell, at every step
+//! table ([`super::flow`]) holds only the cells its agent can reach before it is rebuilt
+//! (a search that stops once they are settled), is rebuilt when it is `refresh` steps old
+//! or the goal changes, since the traffic it weighs changes every step, and is not used
+//! while the view is newer than it (rebuilding every agent's table whenever its view flipped a cell, at every step
 //! while the map is being discovered, made the step 7x slower on 80x80).
 
-use super::flow::{ContraflowSearch, FlowField};
+use super::flow::{Around, ContraflowSearch, FlowField};
 use super::inherit::Terrain;
 use crate::fleet::DStarFleet;
 use crate::grid::{bfs_distances, Cell, Dims, Passability};
 use std::cell::RefCell;
 use std::collections::VecDeque;
 
-/// The most table cells each kind keeps at once (4 bytes each: 32 MiB per kind, 64 MiB
-/// for both). Beyond it the oldest table is dropped and rebuilt when asked for again.
+/// The most BFS table cells kept at once (4 bytes each: 32 MiB). Beyond it the oldest table is dropped and rebuilt when asked for again.
 const MAX_CELLS: usize = 8 << 20;
 
-/// The most cells of flow tables rebuilt in one step. On a 40x40 map this never binds; on a
-/// 256x256 map it allows 16 tables a step, so a table is refreshed less often than asked,
-/// and an agent without a current table ranks by D* Lite's costs until its turn comes.
+/// The most cells of flow tables rebuilt in one step (each table counted as the whole map).
+/// On a 40x40 map this never binds; on a 256x256 map it allows 16 tables a step, so a
+/// table is refreshed less often than asked, and an agent without a current table ranks
+/// by D* Lite's costs until its turn comes.
 const STEP_FLOW_CELLS: usize = 1 << 20;
 
-/// One table: for which goal, view epoch and step it was built.
+/// One table: for which goal and view epoch it was built.
 #[derive(Clone, Debug)]
 struct Table<V> {
     goal: u32,
     epoch: u64,
-    built: u64,
     values: Vec<V>,
 }
 
@@ -63,11 +63,6 @@ impl<V> Cache<V> {
             .get(i)?
             .as_ref()
             .filter(|t| t.goal == goal && t.epoch == epoch)
-    }
-
-    /// Agent `i`'s table if it was built for `goal`, on whatever view.
-    fn for_goal(&self, i: usize, goal: u32) -> Option<&Table<V>> {
-        self.tables.get(i)?.as_ref().filter(|t| t.goal == goal)
     }
 
     fn store(&mut self, i: usize, dims: Dims, table: Table<V>) {
@@ -114,7 +109,6 @@ impl DistanceTables {
             let table = Table {
                 goal,
                 epoch,
-                built: 0,
                 values,
             };
             self.cache.store(i, fleet.knowledge.view(i).dims(), table);
@@ -130,10 +124,26 @@ impl DistanceTables {
     }
 }
 
-/// The cached contraflow tables of the ranking, with this step's rebuild budget.
+/// The most a flow table's disc reaches from the cell it was built at (a `refresh` above
+/// it rebuilds a table once its agent has walked this far).
+const MAX_FLOW_RADIUS: u32 = 32;
+
+/// One agent's contraflow table: for which goal, view epoch and step it was built.
+#[derive(Clone, Debug)]
+struct FlowTable {
+    goal: u32,
+    epoch: u64,
+    built: u64,
+    around: Around,
+}
+
+/// The contraflow tables of the ranking, one per agent, with this step's rebuild budget.
+/// A table holds the exact contraflow distances of the cells that its agent can stand on
+/// or step to before its next rebuild (within `refresh` of where it was built), from a
+/// search that stops once those are settled ([`ContraflowSearch::around`]).
 #[derive(Clone, Debug, Default)]
 pub struct FlowTables {
-    cache: Cache<u32>,
+    tables: Vec<Option<FlowTable>>,
     search: ContraflowSearch,
     step: u64,
     budget: usize,
@@ -148,11 +158,12 @@ impl FlowTables {
         self.budget = STEP_FLOW_CELLS;
     }
 
-    /// Agent `i`'s contraflow distances to `goal` on its view: rebuilt when the goal
-    /// changed or the table is `refresh` steps old, budget permitting, but not when the
-    /// view flips a cell. `None` while the table is older than the agent's view (or there
-    /// is none and the budget is spent): the caller then ranks by D* Lite's costs, which
-    /// are current, until the next rebuild.
+    /// Agent `i`'s contraflow distances to `goal` on its view, for an agent at `here`:
+    /// rebuilt when the goal changed, the table is `refresh` steps old or `here` is near
+    /// the edge of what it covers, budget permitting, but not when the view flips a cell. `None` while the table is
+    /// older than the agent's view or does not cover `here` and its neighbours (or there is
+    /// none and the budget is spent): the caller then ranks by D* Lite's costs, which are
+    /// current, until the next rebuild.
     pub fn table(
         &mut self,
         fleet: &DStarFleet,
@@ -160,36 +171,57 @@ impl FlowTables {
         refresh: u64,
         i: usize,
         goal: u32,
-    ) -> Option<&[u32]> {
+        here: u32,
+    ) -> Option<&Around> {
         let step = self.step;
+        let radius = (refresh.min(MAX_FLOW_RADIUS as u64) as u32).max(1);
+        // Covers `here` and every neighbour of it.
+        let covers = |t: &FlowTable| {
+            t.around.covers(here)
+                && fleet
+                    .knowledge
+                    .view(i)
+                    .dims()
+                    .manhattan(here, t.around.center())
+                    < radius
+        };
         let fresh = self
-            .cache
-            .for_goal(i, goal)
-            .is_some_and(|t| step < t.built + refresh);
-        let dims = fleet.knowledge.view(i).dims();
-        if !fresh && self.budget >= dims.len() {
-            self.budget -= dims.len();
-            let mut values = self.cache.take(i).unwrap_or_default();
+            .tables
+            .get(i)
+            .and_then(Option::as_ref)
+            .is_some_and(|t| t.goal == goal && step < t.built + refresh && covers(t));
+        let cells = fleet.knowledge.view(i).dims().len();
+        if !fresh && self.budget >= cells {
+            if self.tables.len() <= i {
+                self.tables.resize_with(i + 1, || None);
+            }
+            let mut around = self.tables[i].take().map(|t| t.around).unwrap_or_default();
             let view = fleet.knowledge.view(i);
-            self.search.run(view, goal, flow, &mut values);
-            let table = Table {
+            self.search
+                .around(view, goal, flow, here, radius, &mut around);
+            // Charged a whole map, as when a table was one (this bounds the step).
+            self.budget -= cells;
+            self.tables[i] = Some(FlowTable {
                 goal,
                 epoch: fleet.view_epoch(i),
                 built: step,
-                values,
-            };
-            self.cache.store(i, dims, table);
+                around,
+            });
             self.builds += 1;
         }
         let epoch = fleet.view_epoch(i);
-        self.cache
-            .current(i, goal, epoch)
-            .map(|t| t.values.as_slice())
+        self.tables
+            .get(i)
+            .and_then(Option::as_ref)
+            .filter(|t| t.goal == goal && t.epoch == epoch && covers(t))
+            .map(|t| &t.around)
     }
 
     /// Forgets agent `i`'s table (it left or got a new goal).
     pub fn forget(&mut self, i: usize) {
-        self.cache.forget(i);
+        if let Some(t) = self.tables.get_mut(i) {
+            *t = None;
+        }
     }
 }
 
@@ -290,8 +322,10 @@ mod tests {
         let at_start = |tables: &mut FlowTables, fleet: &DStarFleet, step, goal| {
             tables.begin_step(step);
             tables
-                .table(fleet, &flow, 4, 0, goal)
-                .expect("within budget")[start as usize]
+                .table(fleet, &flow, 4, 0, goal, start)
+                .expect("within budget")
+                .get(start)
+                .expect("reachable")
         };
         assert_eq!(at_start(&mut tables, &fleet, 0, goal), 3 * k);
         // The view flips two wall cells: the table is not rebuilt before it is 4 steps old,
@@ -299,7 +333,7 @@ mod tests {
         env.step(&[crate::grid::Action::Down]);
         step_and_observe(&env, &mut fleet);
         tables.begin_step(1);
-        assert!(tables.table(&fleet, &flow, 4, 0, goal).is_none());
+        assert!(tables.table(&fleet, &flow, 4, 0, goal, start).is_none());
         assert_eq!(tables.builds, 1);
         assert_eq!(at_start(&mut tables, &fleet, 4, goal), 7 * k);
         assert_eq!(tables.builds, 2);

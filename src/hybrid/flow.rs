@@ -133,6 +133,8 @@ pub fn contraflow_distances<P: Passability + ?Sized>(
 #[derive(Clone, Debug, Default)]
 pub struct ContraflowSearch {
     buckets: Vec<Vec<u32>>,
+    /// [`ContraflowSearch::around`]'s tentative distances.
+    dist: Vec<u32>,
 }
 
 impl ContraflowSearch {
@@ -187,6 +189,142 @@ impl ContraflowSearch {
     }
 }
 
+/// What [`ContraflowSearch::around`] settles: the cells within Manhattan `radius` of
+/// `center`, their exact contraflow distances in a square of side `2 * radius + 1`.
+#[derive(Clone, Debug, Default)]
+pub struct Around {
+    width: u32,
+    center: u32,
+    radius: u32,
+    values: Vec<u32>,
+}
+
+impl Around {
+    /// Whether `cell` lies within the settled disc (its value is exact).
+    pub fn covers(&self, cell: u32) -> bool {
+        self.width > 0 && manhattan(self.width, cell, self.center) <= self.radius
+    }
+
+    /// The exact distance of a covered `cell` (`None` when unreachable or not covered).
+    pub fn get(&self, cell: u32) -> Option<u32> {
+        if !self.covers(cell) {
+            return None;
+        }
+        let side = 2 * self.radius + 1;
+        let (r, c) = (cell / self.width, cell % self.width);
+        let (r0, c0) = (self.center / self.width, self.center % self.width);
+        let k = (r + self.radius - r0) * side + (c + self.radius - c0);
+        Some(self.values[k as usize]).filter(|&d| d != u32::MAX)
+    }
+
+    /// The disc's centre.
+    pub fn center(&self) -> u32 {
+        self.center
+    }
+}
+
+fn manhattan(width: u32, a: u32, b: u32) -> u32 {
+    let (ar, ac, br, bc) = (a / width, a % width, b / width, b % width);
+    ar.abs_diff(br) + ac.abs_diff(bc)
+}
+
+impl ContraflowSearch {
+    /// The contraflow distances of [`contraflow_distances`], but only of the cells within
+    /// Manhattan `radius` of `center` (the ones an agent at `center` can ask about in its
+    /// next `radius` steps), into `out`; returns how many cells the search settled. An A*
+    /// from the goal towards that disc (`h` = the Manhattan distance to the disc in
+    /// steps, consistent since every move costs at least a step), so that a far goal costs
+    /// about the cells between it and the agent instead of the whole map; it stops once
+    /// every open cell of the disc is settled. The values are exactly those of the full
+    /// search: a cell's distance is final when A* with a consistent heuristic settles it.
+    pub fn around<P: Passability + ?Sized>(
+        &mut self,
+        map: &P,
+        goal: u32,
+        flow: &FlowField,
+        center: u32,
+        radius: u32,
+        out: &mut Around,
+    ) -> usize {
+        let dims = Dims {
+            width: map.width(),
+            height: map.height(),
+        };
+        let side = 2 * radius + 1;
+        out.width = dims.width;
+        out.center = center;
+        out.radius = radius;
+        out.values.clear();
+        out.values.resize((side * side) as usize, u32::MAX);
+        let dist = &mut self.dist;
+        dist.clear();
+        dist.resize(dims.len(), u32::MAX);
+        if map.is_blocked(goal) {
+            return 0;
+        }
+        let (cr, cc) = (center / dims.width, center % dims.width);
+        let mut left = 0usize;
+        for r in cr.saturating_sub(radius)..=(cr + radius).min(dims.height - 1) {
+            for c in cc.saturating_sub(radius)..=(cc + radius).min(dims.width - 1) {
+                let u = r * dims.width + c;
+                if manhattan(dims.width, u, center) <= radius && !map.is_blocked(u) {
+                    left += 1;
+                }
+            }
+        }
+        let h = |u: u32| FLOW_SCALE * manhattan(dims.width, u, center).saturating_sub(radius);
+        // f grows by at most a move's cost plus one step of the heuristic per move.
+        let buckets = &mut self.buckets;
+        let ring = ((1 + MAX_EXTRA_STEPS) * FLOW_SCALE + FLOW_SCALE + 1) as usize;
+        if buckets.len() < ring {
+            buckets.resize_with(ring, Vec::new);
+        }
+        let ring = ring as u32;
+        dist[goal as usize] = 0;
+        let mut at = h(goal);
+        buckets[(at % ring) as usize].push(goal);
+        let (mut queued, mut settled) = (1usize, 0usize);
+        'search: while queued > 0 {
+            let slot = (at % ring) as usize;
+            while let Some(v) = buckets[slot].pop() {
+                queued -= 1;
+                let g = dist[v as usize];
+                if g + h(v) != at {
+                    continue; // a stale entry: v was reached more cheaply since
+                }
+                settled += 1;
+                if manhattan(dims.width, v, center) <= radius {
+                    let (r, c) = (v / dims.width, v % dims.width);
+                    let k = (r + radius - cr) * side + (c + radius - cc);
+                    out.values[k as usize] = g;
+                    left -= 1;
+                    if left == 0 {
+                        break 'search;
+                    }
+                }
+                for a in Action::MOVES {
+                    let Some(u) = dims.step(v, a) else { continue };
+                    if map.is_blocked(u) {
+                        continue;
+                    }
+                    // The move u -> v; its contraflow is the traffic out of v towards u.
+                    let ng = g + FLOW_SCALE + flow.extra(v, a);
+                    if ng < dist[u as usize] {
+                        dist[u as usize] = ng;
+                        buckets[((ng + h(u)) % ring) as usize].push(u);
+                        queued += 1;
+                    }
+                }
+            }
+            at += 1;
+        }
+        if queued > 0 {
+            buckets.iter_mut().for_each(Vec::clear);
+        }
+        settled
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -222,6 +360,41 @@ mod tests {
         }
         let faded = contraflow_distances(&map, goal, &flow);
         assert_eq!(faded[at(0, 0)], 4 * k);
+    }
+
+    #[test]
+    fn the_search_around_an_agent_matches_the_full_search_there() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut search = ContraflowSearch::default();
+        let mut around = Around::default();
+        for trial in 0..40 {
+            let inst = crate::maps::Instance::random(24, 0.3, 1, trial).unwrap();
+            let (map, dims) = (&inst.grid, inst.grid.dims());
+            let mut flow = FlowField::new(1.5, 0.9);
+            for _ in 0..5 {
+                let from: Vec<u32> = (0..60)
+                    .map(|_| rng.random_range(0..dims.len() as u32))
+                    .collect();
+                let acts: Vec<Action> = (0..60)
+                    .map(|_| Action::from_index(rng.random_range(0..5)).unwrap())
+                    .collect();
+                flow.record(dims, &from, &acts);
+            }
+            let goal = dims.idx(inst.goals[0]);
+            let full = contraflow_distances(map, goal, &flow);
+            let center = rng.random_range(0..dims.len() as u32);
+            let radius = rng.random_range(0..6);
+            search.around(map, goal, &flow, center, radius, &mut around);
+            for u in 0..dims.len() as u32 {
+                let inside = manhattan(dims.width, u, center) <= radius;
+                assert_eq!(around.covers(u), inside);
+                if inside {
+                    let want = Some(full[u as usize]).filter(|&d| d != u32::MAX);
+                    assert_eq!(around.get(u), want, "trial {trial} cell {u}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -19,7 +19,7 @@ mod inherit;
 mod shield;
 
 use distances::{DistanceTables, FlowTables};
-pub use flow::{contraflow_distances, ContraflowSearch, FlowField, FLOW_SCALE};
+pub use flow::{contraflow_distances, Around, ContraflowSearch, FlowField, FLOW_SCALE};
 pub use inherit::{Inheritance, Terrain};
 pub use shield::Shield;
 
@@ -490,6 +490,7 @@ impl Hybrid {
                         self.cfg.flow_refresh as u64,
                         i,
                         goal,
+                        here,
                     )
                 } else {
                     None
@@ -498,9 +499,7 @@ impl Hybrid {
                 // the same units, so that either compares exactly).
                 let distance = |c: u32| -> Option<u64> {
                     match table {
-                        Some(t) => Some(t[c as usize])
-                            .filter(|&d| d != u32::MAX)
-                            .map(u64::from),
+                        Some(t) => t.get(c).map(u64::from),
                         None => cost(c).map(|d| d as u64 * FLOW_SCALE as u64),
                     }
                 };
