@@ -42,6 +42,13 @@ fn step(c: &mut Criterion) {
             },
         ),
         (
+            "learned_ties_only",
+            HybridConfig {
+                network_ties_only: true,
+                ..Default::default()
+            },
+        ),
+        (
             "learned_all",
             HybridConfig {
                 upkeep: HiddenUpkeep::All,
@@ -95,10 +102,12 @@ fn step(c: &mut Criterion) {
         let mut actions: Vec<Action> = Vec::new();
         // The episode goes on inside the benchmark: every iteration is one real step (with
         // the episode restarted when everyone has arrived).
-        let before = h.hybrid_stats();
+        // The split is summed over every step the benchmark ran (all episodes).
+        let mut done = Split::default();
         group.bench_function(format!("128_agents_40x40_30pct/{name}"), |b| {
             b.iter(|| {
                 if env.is_done() {
+                    done.add(&h.hybrid_stats());
                     env = Env::new(
                         &inst,
                         SimConfig {
@@ -114,18 +123,47 @@ fn step(c: &mut Criterion) {
                 env.step(&actions);
             })
         });
-        let s = h.hybrid_stats();
-        let steps = (s.steps - before.steps).max(1) as f64;
+        done.add(&h.hybrid_stats());
+        let t = &done;
+        let steps = t.steps.max(1.0);
         eprintln!(
-            "split per step ({name}, last episode): fuse {:.3} ms, switching + D* Lite {:.3} ms, policy {:.3} ms, shield {:.3} ms; policy agents per step {:.1}",
-            s.fuse_ms / steps,
-            s.plan_ms / steps,
-            s.policy_ms / steps,
-            s.shield_ms / steps,
-            s.policy_inferences as f64 / steps
+            "split per step ({name}, {steps} steps): fuse {:.3} ms, switching + D* Lite {:.3} ms, ranking keys + flow tables {:.3} ms, policy {:.3} ms (ONNX Runtime {:.3} ms), resolve {:.3} ms; network agents per step {:.1}",
+            t.fuse / steps,
+            t.plan / steps,
+            t.keys / steps,
+            t.policy / steps,
+            t.infer / steps,
+            t.shield / steps,
+            t.inferences / steps
         );
     }
     group.finish();
+}
+
+/// The hybrid's timing counters summed over several controllers (one per episode).
+#[derive(Default)]
+struct Split {
+    steps: f64,
+    fuse: f64,
+    plan: f64,
+    keys: f64,
+    policy: f64,
+    infer: f64,
+    shield: f64,
+    inferences: f64,
+}
+
+impl Split {
+    fn add(&mut self, s: &chs::hybrid::HybridStats) {
+        self.steps += s.steps as f64;
+        self.fuse += s.fuse_ms;
+        self.plan += s.plan_ms;
+        self.keys += s.keys_ms;
+        self.policy += s.policy_ms;
+        self.infer += s.infer_ms;
+        self.shield += s.shield_ms;
+        self.inferences += s.policy_inferences as f64;
+    }
 }
 
 criterion_group!(benches, step);

@@ -166,6 +166,10 @@ pub struct HybridArgs {
     /// Rebuild each agent's contraflow distances at least every this many steps.
     #[arg(long, default_value_t = chs::hybrid::DEFAULT_FLOW_REFRESH)]
     flow_refresh: u32,
+    /// An agent in policy mode goes through the network only when its best option is
+    /// tied, where the network's draw decides (by default: every step).
+    #[arg(long)]
+    network_ties_only: bool,
 }
 
 impl HybridArgs {
@@ -191,6 +195,7 @@ impl HybridArgs {
             flow: self.flow,
             flow_decay: self.flow_decay,
             flow_refresh: self.flow_refresh,
+            network_ties_only: self.network_ties_only,
         }
     }
 }

@@ -109,6 +109,16 @@ pub struct HybridConfig {
     /// An agent's contraflow distances are rebuilt at least every this many steps.
     #[serde(default = "default_flow_refresh")]
     pub flow_refresh: u32,
+    /// Under [`Ranking::Progress`] with [`HiddenUpkeep::OnDemand`], an agent in policy
+    /// mode goes through the network only when its best (progress, free) class holds two
+    /// or more options, the only case in which the network's tie-break decides its first
+    /// choice; otherwise its lower options' ties are drawn uniformly, as for an agent in
+    /// planner mode, and its recurrent state is not advanced. Off: every agent in policy
+    /// mode goes through the network every step (the default: on the paper's 40x40 table
+    /// the switch cut the 128-agent step 2.4x but gave SR 0.98 in the 30 %, 128-agent cell
+    /// against 0.99, see docs/performance.md).
+    #[serde(default)]
+    pub network_ties_only: bool,
 }
 
 /// How the inheritance ranks an agent's five options before it resolves the joint action.
@@ -186,6 +196,7 @@ impl Default for HybridConfig {
             flow: DEFAULT_FLOW,
             flow_decay: DEFAULT_FLOW_DECAY,
             flow_refresh: DEFAULT_FLOW_REFRESH,
+            network_ties_only: false,
         }
     }
 }

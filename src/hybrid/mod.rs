@@ -16,6 +16,7 @@ mod config;
 mod distances;
 mod flow;
 mod inherit;
+mod ranking;
 mod shield;
 
 use distances::{DistanceTables, FlowTables};
@@ -57,10 +58,17 @@ pub struct HybridStats {
     pub shield_interventions: u64,
     pub policy_inferences: u64,
     /// Wall time by part, summed over steps (milliseconds): observation fusion and sharing,
-    /// switching and D* Lite, policy inference (encoding included), shield.
+    /// switching and D* Lite, the progress ranking's keys (contraflow tables included),
+    /// the learned policy (encoding, ONNX Runtime and the draw; `infer_ms` of it in ONNX
+    /// Runtime), and the conflict resolution (ranking, inheritance with its swap tables or
+    /// the shield, the traffic record).
     pub fuse_ms: f64,
     pub plan_ms: f64,
+    #[serde(default)]
+    pub keys_ms: f64,
     pub policy_ms: f64,
+    #[serde(default)]
+    pub infer_ms: f64,
     pub shield_ms: f64,
     pub steps: u64,
 }
@@ -325,12 +333,37 @@ impl Hybrid {
                 Reason::Loop => self.stats.looped += 1,
                 Reason::NoPath => self.stats.no_path += 1,
             }
-            let learned = self.cfg.crowd_policy == CrowdPolicy::Learned;
-            if learned && (reason.is_policy() || self.cfg.upkeep == HiddenUpkeep::All) {
-                policy_agents.push(i);
-            }
         }
         let t2 = std::time::Instant::now();
+        // The progress ranking's keys (and the contraflow tables they read), before
+        // inference: they tell which agents the network can help.
+        let progress = self.cfg.inherit && self.cfg.ranking == Ranking::Progress;
+        if progress {
+            self.flow_tables.begin_step(self.stats.steps);
+        }
+        let mut keys: Vec<Vec<ranking::Key>> = vec![Vec::new(); n];
+        for i in 0..n {
+            if progress && obs.active[i] && !obs.is_held(i) {
+                keys[i] = self.progress_keys(obs, i);
+            }
+        }
+        let learned = self.cfg.crowd_policy == CrowdPolicy::Learned;
+        for i in 0..n {
+            if !obs.active[i] || obs.is_held(i) || !learned {
+                continue;
+            }
+            let all = self.cfg.upkeep == HiddenUpkeep::All;
+            let ks = progress.then_some(keys[i].as_slice());
+            if all || (reasons[i].is_policy() && ranking::needs_network(&self.cfg, ks)) {
+                policy_agents.push(i);
+            } else if reasons[i].is_policy() {
+                // Its best option is unique: the network could not change it, and that
+                // option is its proposal.
+                actions[i] = ranking::best_action(&keys[i]);
+            }
+        }
+        let t_keys = std::time::Instant::now();
+        let infer_before = self.brain.infer_ms;
         if !policy_agents.is_empty() {
             let guide: Vec<[f32; 5]> = if self.cfg.guidance != 1.0 {
                 policy_agents.iter().map(|&i| self.guide(obs, i)).collect()
@@ -353,13 +386,14 @@ impl Hybrid {
         // where the conflict resolution overrode it.
         let proposed = actions.clone();
         if self.cfg.inherit {
-            self.flow_tables.begin_step(self.stats.steps);
             let ranked: Vec<Vec<Cell>> = (0..n)
                 .map(|i| {
                     if obs.is_held(i) {
                         vec![obs.positions[i]]
                     } else if obs.active[i] {
-                        self.ranked_options(obs, i, planned[i], probs[i].map(|p| (actions[i], p)))
+                        let policy = probs[i].map(|p| (actions[i], p));
+                        let k = std::mem::take(&mut keys[i]);
+                        self.ranked_options(obs, i, planned[i], policy, k)
                     } else {
                         Vec::new()
                     }
@@ -425,7 +459,9 @@ impl Hybrid {
         let ms = |a: std::time::Instant, b: std::time::Instant| (b - a).as_secs_f64() * 1e3;
         self.stats.fuse_ms += ms(t0, t1);
         self.stats.plan_ms += ms(t1, t2);
-        self.stats.policy_ms += ms(t2, t3);
+        self.stats.keys_ms += ms(t2, t_keys);
+        self.stats.policy_ms += ms(t_keys, t3);
+        self.stats.infer_ms += self.brain.infer_ms - infer_before;
         self.stats.shield_ms += ms(t3, t4);
         self.stats.steps += 1;
         self.decisions = (0..n)
@@ -436,114 +472,6 @@ impl Hybrid {
             })
             .collect();
         Ok(())
-    }
-}
-
-impl Hybrid {
-    /// Per-action weights of [`HybridConfig::guidance`] for agent `i`: `w^(c(here) -
-    /// c(next))` with `c` the D* Lite cost-to-goal on its knowledge (1 where unknown).
-    fn guide(&self, obs: &FleetObs, i: usize) -> [f32; 5] {
-        let mut g = [1.0f32; 5];
-        let here = self.dims.idx(obs.positions[i]);
-        let Some(c0) = self.fleet.cost_to_goal(i, obs.positions[i]) else {
-            return g;
-        };
-        for a in Action::MOVES {
-            if let Some(c) = self.dims.step(here, a) {
-                if let Some(c1) = self.fleet.cost_to_goal(i, self.dims.cell(c)) {
-                    let d = (c0 as i64 - c1 as i64).clamp(-1, 1) as i32;
-                    g[a.index() as usize] = self.cfg.guidance.powi(d);
-                }
-            }
-        }
-        g
-    }
-
-    /// Agent `i`'s options best first, by [`HybridConfig::ranking`]. Known-blocked cells
-    /// and cells off the map are left out; `self.occ` must hold this step's positions.
-    fn ranked_options(
-        &mut self,
-        obs: &FleetObs,
-        i: usize,
-        planned: Option<Cell>,
-        policy: Option<(Action, [f32; 5])>,
-    ) -> Vec<Cell> {
-        use rand::Rng;
-        let here = self.dims.idx(obs.positions[i]);
-        let view = self.fleet.knowledge.view(i);
-        let mut opts: Vec<(Action, u32)> = Action::ALL
-            .iter()
-            .filter_map(|&a| self.dims.step(here, a).map(|c| (a, c)))
-            .filter(|&(a, c)| a == Action::Wait || !view.is_blocked(c))
-            .collect();
-        if let Some((_, p)) = policy {
-            opts.retain(|&(a, _)| a == Action::Wait || p[a.index() as usize] > 0.0);
-        }
-        let cost = |c: u32| self.fleet.cost_to_goal(i, self.dims.cell(c));
-        match (self.cfg.ranking, policy) {
-            (Ranking::Progress, _) => {
-                let goal = self.dims.idx(obs.goals[i]);
-                let table = if self.cfg.flow > 0.0 {
-                    self.flow_tables.table(
-                        &self.fleet,
-                        &self.flow,
-                        self.cfg.flow_refresh as u64,
-                        i,
-                        goal,
-                        here,
-                    )
-                } else {
-                    None
-                };
-                // The contraflow distance when there is a table, else D* Lite's cost (in
-                // the same units, so that either compares exactly).
-                let distance = |c: u32| -> Option<u64> {
-                    match table {
-                        Some(t) => t.get(c).map(u64::from),
-                        None => cost(c).map(|d| d as u64 * FLOW_SCALE as u64),
-                    }
-                };
-                let d0 = distance(here);
-                let mut keyed: Vec<(i32, bool, f32, u32)> = opts
-                    .iter()
-                    .map(|&(a, c)| {
-                        // -1 a step nearer the goal, 0 staying, 1 a step away (or unknown).
-                        let progress = match (c == here, d0, distance(c)) {
-                            (true, _, _) | (_, None, _) => 0,
-                            (false, Some(_), None) => 1,
-                            (false, Some(from), Some(to)) => to.cmp(&from) as i32,
-                        };
-                        // Taken: someone stands there who will still be there when this
-                        // agent moves. Under `priority` an agent of lower index moves
-                        // first, so following it works and its cell counts as free.
-                        let o = self.occ[c as usize];
-                        let taken =
-                            c != here && o != u32::MAX && !(self.index_order && (o as usize) < i);
-                        let u: f32 = self.rng.random::<f32>().max(f32::MIN_POSITIVE);
-                        // Gumbel-max: sorting by ln p + Gumbel noise draws the order from p.
-                        let w = policy.map_or(0.0, |(_, p)| {
-                            p[a.index() as usize].max(f32::MIN_POSITIVE).ln()
-                        });
-                        (progress, taken, -(w - (-u.ln()).ln()), c)
-                    })
-                    .collect();
-                keyed.sort_by(|x, y| (x.0, x.1).cmp(&(y.0, y.1)).then(x.2.total_cmp(&y.2)));
-                keyed.into_iter().map(|k| self.dims.cell(k.3)).collect()
-            }
-            (Ranking::Choice, Some((chosen, p))) => {
-                opts.sort_by(|x, y| {
-                    (y.0 == chosen)
-                        .cmp(&(x.0 == chosen))
-                        .then(p[y.0.index() as usize].total_cmp(&p[x.0.index() as usize]))
-                });
-                opts.into_iter().map(|(_, c)| self.dims.cell(c)).collect()
-            }
-            (Ranking::Choice, None) => {
-                let first = planned.map(|c| self.dims.idx(c));
-                opts.sort_by_key(|&(_, c)| (Some(c) != first, cost(c).unwrap_or(u32::MAX)));
-                opts.into_iter().map(|(_, c)| self.dims.cell(c)).collect()
-            }
-        }
     }
 }
 

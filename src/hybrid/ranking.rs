@@ -1,0 +1,191 @@
+//! Each agent's ranked options for the inheritance ([`Ranking`]), and which agents in
+//! policy mode the network can help at all.
+//!
+//! Under [`Ranking::Progress`] an agent's options are ordered by progress class, then free
+//! cells first, and only the remaining ties are drawn, from the network's probabilities in
+//! policy mode. The keys are computed before inference, so that an agent whose best class
+//! has a single option (the network cannot change its first choice) need not go through
+//! the network ([`HybridConfig::network_ties_only`]).
+
+use super::{Hybrid, HybridConfig, Ranking, FLOW_SCALE};
+use crate::grid::{Action, Cell, Passability};
+use crate::sim::FleetObs;
+
+/// One option of an agent under [`Ranking::Progress`]: progress class (-1 a step nearer
+/// the goal, 0 staying, 1 a step away or unknown), taken (someone stands there who will
+/// still be there when this agent moves), the move and the cell it leads to.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) struct Key {
+    progress: i32,
+    taken: bool,
+    action: Action,
+    cell: u32,
+}
+
+/// Whether the best (progress, taken) class of `keys` holds two or more options: the
+/// only case in which the network's tie-break decides the agent's first choice.
+pub(super) fn best_class_tied(keys: &[Key]) -> bool {
+    let Some(best) = keys.iter().map(|k| (k.progress, k.taken)).min() else {
+        return false;
+    };
+    keys.iter()
+        .filter(|k| (k.progress, k.taken) == best)
+        .count()
+        > 1
+}
+
+/// The move of the first option of `keys`' best class (waiting when there is none).
+pub(super) fn best_action(keys: &[Key]) -> Action {
+    keys.iter()
+        .min_by_key(|k| (k.progress, k.taken))
+        .map_or(Action::Wait, |k| k.action)
+}
+
+impl Hybrid {
+    /// Per-action weights of [`HybridConfig::guidance`] for agent `i`: `w^(c(here) -
+    /// c(next))` with `c` the D* Lite cost-to-goal on its knowledge (1 where unknown).
+    pub(super) fn guide(&self, obs: &FleetObs, i: usize) -> [f32; 5] {
+        let mut g = [1.0f32; 5];
+        let here = self.dims.idx(obs.positions[i]);
+        let Some(c0) = self.fleet.cost_to_goal(i, obs.positions[i]) else {
+            return g;
+        };
+        for a in Action::MOVES {
+            if let Some(c) = self.dims.step(here, a) {
+                if let Some(c1) = self.fleet.cost_to_goal(i, self.dims.cell(c)) {
+                    let d = (c0 as i64 - c1 as i64).clamp(-1, 1) as i32;
+                    g[a.index() as usize] = self.cfg.guidance.powi(d);
+                }
+            }
+        }
+        g
+    }
+
+    /// Agent `i`'s options that are on the map and not known blocked (waiting always).
+    fn options(&self, obs: &FleetObs, i: usize) -> Vec<(Action, u32)> {
+        let here = self.dims.idx(obs.positions[i]);
+        let view = self.fleet.knowledge.view(i);
+        Action::ALL
+            .iter()
+            .filter_map(|&a| self.dims.step(here, a).map(|c| (a, c)))
+            .filter(|&(a, c)| a == Action::Wait || !view.is_blocked(c))
+            .collect()
+    }
+
+    /// Agent `i`'s options with their [`Ranking::Progress`] keys (in [`Action::ALL`]
+    /// order), its contraflow table built if due. `self.occ` must hold this step's
+    /// positions.
+    pub(super) fn progress_keys(&mut self, obs: &FleetObs, i: usize) -> Vec<Key> {
+        let here = self.dims.idx(obs.positions[i]);
+        let opts = self.options(obs, i);
+        let goal = self.dims.idx(obs.goals[i]);
+        let table = if self.cfg.flow > 0.0 {
+            self.flow_tables.table(
+                &self.fleet,
+                &self.flow,
+                self.cfg.flow_refresh as u64,
+                i,
+                goal,
+                here,
+            )
+        } else {
+            None
+        };
+        let (fleet, dims) = (&self.fleet, self.dims);
+        // The contraflow distance when there is a table, else D* Lite's cost (in the same
+        // units, so that either compares exactly).
+        let distance = |c: u32| -> Option<u64> {
+            match table {
+                Some(t) => t.get(c).map(u64::from),
+                None => fleet
+                    .cost_to_goal(i, dims.cell(c))
+                    .map(|d| d as u64 * FLOW_SCALE as u64),
+            }
+        };
+        let d0 = distance(here);
+        opts.iter()
+            .map(|&(action, c)| {
+                let progress = match (c == here, d0, distance(c)) {
+                    (true, _, _) | (_, None, _) => 0,
+                    (false, Some(_), None) => 1,
+                    (false, Some(from), Some(to)) => to.cmp(&from) as i32,
+                };
+                // Under `priority` an agent of lower index moves first, so following it
+                // works and its cell counts as free.
+                let o = self.occ[c as usize];
+                let taken = c != here && o != u32::MAX && !(self.index_order && (o as usize) < i);
+                Key {
+                    progress,
+                    taken,
+                    action,
+                    cell: c,
+                }
+            })
+            .collect()
+    }
+
+    /// Agent `i`'s options best first, by [`HybridConfig::ranking`]; `keys` are its
+    /// [`Hybrid::progress_keys`] under [`Ranking::Progress`]. Known-blocked cells and
+    /// cells off the map are left out; `self.occ` must hold this step's positions.
+    pub(super) fn ranked_options(
+        &mut self,
+        obs: &FleetObs,
+        i: usize,
+        planned: Option<Cell>,
+        policy: Option<(Action, [f32; 5])>,
+        keys: Vec<Key>,
+    ) -> Vec<Cell> {
+        use rand::Rng;
+        match (self.cfg.ranking, policy) {
+            (Ranking::Progress, _) => {
+                let mut keyed: Vec<(i32, bool, f32, u32)> = keys
+                    .into_iter()
+                    .filter(|k| match policy {
+                        Some((_, p)) => {
+                            k.action == Action::Wait || p[k.action.index() as usize] > 0.0
+                        }
+                        None => true,
+                    })
+                    .map(|k| {
+                        let u: f32 = self.rng.random::<f32>().max(f32::MIN_POSITIVE);
+                        // Gumbel-max: sorting by ln p + Gumbel noise draws the order from p.
+                        let w = policy.map_or(0.0, |(_, p)| {
+                            p[k.action.index() as usize].max(f32::MIN_POSITIVE).ln()
+                        });
+                        (k.progress, k.taken, -(w - (-u.ln()).ln()), k.cell)
+                    })
+                    .collect();
+                keyed.sort_by(|x, y| (x.0, x.1).cmp(&(y.0, y.1)).then(x.2.total_cmp(&y.2)));
+                keyed.into_iter().map(|k| self.dims.cell(k.3)).collect()
+            }
+            (Ranking::Choice, Some((chosen, p))) => {
+                let mut opts = self.options(obs, i);
+                opts.retain(|&(a, _)| a == Action::Wait || p[a.index() as usize] > 0.0);
+                opts.sort_by(|x, y| {
+                    (y.0 == chosen)
+                        .cmp(&(x.0 == chosen))
+                        .then(p[y.0.index() as usize].total_cmp(&p[x.0.index() as usize]))
+                });
+                opts.into_iter().map(|(_, c)| self.dims.cell(c)).collect()
+            }
+            (Ranking::Choice, None) => {
+                let mut opts = self.options(obs, i);
+                let first = planned.map(|c| self.dims.idx(c));
+                let cost = |c: u32| self.fleet.cost_to_goal(i, self.dims.cell(c));
+                opts.sort_by_key(|&(_, c)| (Some(c) != first, cost(c).unwrap_or(u32::MAX)));
+                opts.into_iter().map(|(_, c)| self.dims.cell(c)).collect()
+            }
+        }
+    }
+}
+
+/// Whether agent `k`, in policy mode, goes through the network this step: always, unless
+/// [`HybridConfig::network_ties_only`] (with the progress ranking and hidden state kept
+/// on demand) finds that its best class has one option, so the draw cannot change its
+/// first choice.
+pub(super) fn needs_network(cfg: &HybridConfig, keys: Option<&[Key]>) -> bool {
+    match keys {
+        Some(k) if cfg.network_ties_only && cfg.ranking == Ranking::Progress => best_class_tied(k),
+        _ => true,
+    }
+}
