@@ -341,12 +341,12 @@ impl Hybrid {
         if progress {
             self.flow_tables.begin_step(self.stats.steps);
         }
-        let mut keys: Vec<Vec<ranking::Key>> = vec![Vec::new(); n];
-        for i in 0..n {
-            if progress && obs.active[i] && !obs.is_held(i) {
-                keys[i] = self.progress_keys(obs, i);
-            }
-        }
+        let mut keys: Vec<Vec<ranking::Key>> = (0..n)
+            .map(|i| match progress && obs.active[i] && !obs.is_held(i) {
+                true => self.progress_keys(obs, i),
+                false => Vec::new(),
+            })
+            .collect();
         let learned = self.cfg.crowd_policy == CrowdPolicy::Learned;
         for i in 0..n {
             if !obs.active[i] || obs.is_held(i) || !learned {
