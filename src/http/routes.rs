@@ -373,7 +373,11 @@ pub async fn get_map(
         s.on_handle(h, move |h| {
             h.read(|s| {
                 Ok(match q.since {
-                    Some(v) => api::MapView::Deltas(s.deltas_since(v)?),
+                    // Deltas older than the log holds: the whole map instead.
+                    Some(v) => match s.deltas_since(v)? {
+                        Some(d) => api::MapView::Deltas(d),
+                        None => api::MapView::Snapshot(s.snapshot()),
+                    },
                     None => api::MapView::Snapshot(s.snapshot()),
                 })
             })?

@@ -10,6 +10,25 @@ use crate::grid::{Cell, Dims, Grid};
 use crate::sim::FleetObs;
 use serde::{Deserialize, Serialize};
 
+/// Deltas the shared map's log keeps behind its version for readers catching up by version
+/// (`GET .../map?since=`, the step's `map_delta` event): 128 KiB.
+pub const LOG_TAIL: usize = 16_384;
+
+/// Deltas pending for agents that do not listen, beyond which they are brought up to date:
+/// four per cell of the map, at least 65,536 (512 KiB).
+pub fn log_limit(cells: usize) -> usize {
+    (4 * cells).max(65_536)
+}
+
+/// A change list longer than the map (an agent that does not plan while a cell keeps
+/// flipping) is reduced to each cell once: the planner only needs which cells changed.
+fn dedup_if_long(changes: &mut Vec<u32>, cells: usize) {
+    if changes.len() > cells.max(64) {
+        changes.sort_unstable();
+        changes.dedup();
+    }
+}
+
 /// The knowledge side of a fleet: one grid memory per agent, one planning view per agent,
 /// the shared map, and the changed cells each agent's planner has yet to consume.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -70,7 +89,7 @@ impl FleetKnowledge {
         if self.cfg.mode == KnowledgeMode::Shared {
             self.views.push(self.shared.state().clone());
         }
-        self.cursors.push(self.shared.batches().len());
+        self.cursors.push(self.shared.batch_count());
         self.outbox.push(Vec::new());
         self.changes.push(Vec::new());
         self.memories.len() - 1
@@ -147,8 +166,10 @@ impl FleetKnowledge {
     }
 
     /// Reads every active agent's obstacle window into its memory and view. Cells marked
-    /// [`NOT_SENSED`] (an outside robot that did not sense them) teach nothing.
+    /// [`NOT_SENSED`] (an outside robot that did not sense them) teach nothing. It starts a
+    /// step, so it first compacts the shared map's log ([`FleetKnowledge::compact`]).
     pub fn observe(&mut self, obs: &FleetObs) {
+        self.compact(&obs.positions);
         let r = obs.radius as i64;
         let side = obs.side();
         for i in 0..obs.len() {
@@ -231,36 +252,77 @@ impl FleetKnowledge {
             out.clear();
             self.outbox[i] = out;
         }
-        let batches = self.shared.batches().len();
         for i in 0..self.views.len() {
-            if !active.get(i).copied().unwrap_or(false) {
-                continue;
+            if active.get(i).copied().unwrap_or(false) {
+                self.hear(i, positions[i]);
             }
-            for b in self.cursors[i]..batches {
-                let batch = self.shared.batches()[b];
-                if batch.sender == Some(i as u32) {
-                    continue;
-                }
-                if let (Some(range), Some(_)) = (self.cfg.range, batch.sender) {
-                    if batch.origin.chebyshev(positions[i]) > range {
-                        continue;
-                    }
-                }
-                for d in &self.shared.log()[batch.start..batch.end] {
-                    let l = self.views[i].learn(d.cell, d.blocked);
-                    if l != Learned::Nothing {
-                        self.traffic.cells_delivered += 1;
-                    }
-                    if l == Learned::Flipped {
-                        self.changes[i].push(d.cell);
-                    }
-                }
-            }
-            self.cursors[i] = batches;
         }
     }
 
-    /// Bytes held by all agents' knowledge.
+    /// Agent `i`, standing at `at`, hears every batch since its cursor that reaches it.
+    fn hear(&mut self, i: usize, at: Cell) {
+        let batches = self.shared.batch_count();
+        for b in self.cursors[i]..batches {
+            let batch = self.shared.batch(b);
+            if batch.sender == Some(i as u32) {
+                continue;
+            }
+            if let (Some(range), Some(_)) = (self.cfg.range, batch.sender) {
+                if batch.origin.chebyshev(at) > range {
+                    continue;
+                }
+            }
+            for d in self.shared.deltas_of(&batch) {
+                let l = self.views[i].learn(d.cell, d.blocked);
+                if l != Learned::Nothing {
+                    self.traffic.cells_delivered += 1;
+                }
+                if l == Learned::Flipped {
+                    self.changes[i].push(d.cell);
+                }
+            }
+        }
+        self.cursors[i] = batches;
+        dedup_if_long(&mut self.changes[i], self.dims.len());
+    }
+
+    /// Drops what every agent has heard from the shared map's log, keeping the last
+    /// [`LOG_TAIL`] deltas for readers that catch up by version. Agents that do not listen
+    /// (arrived, removed) would otherwise hold the log forever: once it holds more than
+    /// [`log_limit`] deltas, they hear what is pending now, from where they stand (`at`,
+    /// their last positions), and the log is dropped up to there. Called at the start of a
+    /// step, before anything of the step is fused.
+    /// Change lists of agents that do not plan are bounded here too ([`dedup_if_long`]).
+    pub fn compact(&mut self, at: &[Cell]) {
+        let cells = self.dims.len();
+        self.changes
+            .iter_mut()
+            .for_each(|c| dedup_if_long(c, cells));
+        if self.cfg.mode != KnowledgeMode::Shared {
+            return;
+        }
+        if self.shared.held() > log_limit(self.dims.len()) + LOG_TAIL {
+            let end = self.shared.batch_count();
+            for i in 0..self.views.len() {
+                if self.cursors[i] < end {
+                    if let Some(&p) = at.get(i) {
+                        self.hear(i, p);
+                    } else {
+                        self.cursors[i] = end;
+                    }
+                }
+            }
+        }
+        let upto = self
+            .cursors
+            .iter()
+            .copied()
+            .min()
+            .unwrap_or(self.shared.batch_count());
+        self.shared.compact(upto, LOG_TAIL);
+    }
+
+    /// Bytes held by all agents' knowledge, the shared map's log and the pending changes.
     pub fn bytes(&self) -> usize {
         self.memories
             .iter()
@@ -268,6 +330,12 @@ impl FleetKnowledge {
             .map(|k| k.bytes())
             .sum::<usize>()
             + self.shared.log_bytes()
+            + self.changes.iter().map(|c| c.capacity() * 4).sum::<usize>()
+            + self
+                .outbox
+                .iter()
+                .map(|o| o.capacity() * std::mem::size_of::<Delta>())
+                .sum::<usize>()
     }
 }
 
@@ -341,7 +409,7 @@ mod tests {
         assert_eq!(t.cells_delivered, 10);
         assert_eq!(t.full_sync_bytes, 2 * 5);
         assert_eq!(fk.shared().version(), 10);
-        assert_eq!(fk.shared().deltas_since(5).len(), 5);
+        assert_eq!(fk.shared().deltas_since(5).map(<[_]>::len), Some(5));
     }
 
     #[test]

@@ -9,7 +9,7 @@
 mod fleet;
 mod shared;
 
-pub use fleet::FleetKnowledge;
+pub use fleet::{log_limit, FleetKnowledge, LOG_TAIL};
 pub use shared::{Batch, Delta, SharedMap};
 
 use crate::grid::{Dims, Grid, Passability};

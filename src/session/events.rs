@@ -103,7 +103,7 @@ impl Session {
     /// The shared map's changes after `before`, when there are any.
     pub(super) fn emit_map_delta(&self, before: u64) {
         if self.map_version() > before {
-            if let Ok(d) = self.deltas_since(before) {
+            if let Ok(Some(d)) = self.deltas_since(before) {
                 self.emit(api::ServerMessage::MapDelta(d));
             }
         }

@@ -374,7 +374,7 @@ fn fleet_changes_check_everything_first() {
     ));
     let e = s.set_goal("r2", api::Pos::new(3, 3)).unwrap_err();
     assert_eq!(e.to_string(), "goal (row 3, col 3) is known to be blocked");
-    let deltas = s.deltas_since(version).unwrap();
+    let deltas = s.deltas_since(version).unwrap().expect("held");
     assert_eq!(deltas.deltas.len(), 1);
     assert_eq!(
         field_of(&s.deltas_since(deltas.version + 1).unwrap_err()),

@@ -128,8 +128,9 @@ impl Session {
         }
     }
 
-    /// The shared map's changes after `since`.
-    pub fn deltas_since(&self, since: u64) -> Result<api::MapDeltas> {
+    /// The shared map's changes after `since`; `None` when the log no longer holds them all
+    /// (it keeps the last `knowledge::LOG_TAIL`): the caller takes the whole map instead.
+    pub fn deltas_since(&self, since: u64) -> Result<Option<api::MapDeltas>> {
         let shared = self.hybrid.fleet().knowledge.shared();
         let version = shared.version();
         if since > version {
@@ -139,15 +140,17 @@ impl Session {
             ));
         }
         let dims = self.world.dims();
-        Ok(api::MapDeltas {
+        Ok(shared.deltas_since(since).map(|deltas| api::MapDeltas {
             since,
             version,
-            deltas: shared
-                .deltas_since(since)
-                .iter()
-                .map(|d| update_of(dims, d))
-                .collect(),
-        })
+            deltas: deltas.iter().map(|d| update_of(dims, d)).collect(),
+        }))
+    }
+
+    /// About the bytes the session's growing parts hold: every agent's knowledge, the shared
+    /// map's log, pending changes and the step results held for reconnecting clients.
+    pub fn held_bytes(&self) -> usize {
+        self.hybrid.fleet().knowledge.bytes() + self.recent_bytes
     }
 
     pub fn metrics(&self) -> api::SessionMetrics {
