@@ -27,7 +27,9 @@ fn env(name: &str, default: u64) -> u64 {
 async fn websocket_clients_step_under_load_without_errors() {
     let clients = env("CHS_LOAD_CLIENTS", 16) as usize;
     let seconds = env("CHS_LOAD_SECONDS", 8);
-    let dir = std::env::temp_dir().join(format!("chs-load-{}", std::process::id()));
+    // Under the target directory, on the disk the build uses: its fsyncs are real.
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("chs-load-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let store = chs::session::store::Store::open(&dir).unwrap();
     let registry = Registry::with_store(common::model(), Limits::default(), store);
