@@ -1,10 +1,11 @@
 //! `chs serve`: the service's flags and environment variables (`ServeArgs`), checked once
 //! into a `ServeConfig` (the log filter parsed, the limits built and checked, the tokens
-//! checked, ephemeral or a data directory), and the wiring of a server from it: logging,
+//! checked, ephemeral, a data directory or a PostgreSQL URL), and the wiring of a server from it: logging,
 //! the model, the registry (opened and recovered by `Registry::open`), the listener, the
 //! optional demo session.
 
 use chs::session::registry::Registry;
+use chs::session::store::StoreAt;
 use chs_api::limits::Limits;
 use clap::Args;
 use std::path::PathBuf;
@@ -42,6 +43,11 @@ pub struct ServeArgs {
     /// change is committed there before it is acknowledged, and recovered at start.
     #[arg(long, env = "CHS_DATA_DIR", default_value = "data")]
     data_dir: PathBuf,
+    /// Store sessions in PostgreSQL instead of the data directory
+    /// (`postgres://user:password@host:5432/db`): the same promise (committed before it
+    /// is acknowledged), one database for several nodes. The schema is migrated at start.
+    #[arg(long, env = "CHS_STORE", hide_env_values = true)]
+    store: Option<String>,
     /// Keep sessions in memory only (nothing survives a restart).
     #[arg(long, env = "CHS_EPHEMERAL")]
     ephemeral: bool,
@@ -98,7 +104,7 @@ pub struct ServeConfig {
     workers: usize,
     demo: bool,
     /// Where sessions are stored; `None`: in memory only (`--ephemeral`).
-    data_dir: Option<PathBuf>,
+    store: Option<StoreAt>,
     skip_broken: bool,
     tokens: Vec<String>,
     cors_origins: Vec<axum::http::HeaderValue>,
@@ -159,7 +165,14 @@ impl TryFrom<ServeArgs> for ServeConfig {
                 n => n,
             },
             demo: a.demo,
-            data_dir: (!a.ephemeral).then_some(a.data_dir),
+            store: match (a.ephemeral, a.store.filter(|s| !s.trim().is_empty())) {
+                (true, Some(_)) => {
+                    return Err("--ephemeral and --store / CHS_STORE: choose one".into())
+                }
+                (true, None) => None,
+                (false, Some(url)) => Some(StoreAt::parse_url(&url)?),
+                (false, None) => Some(StoreAt::Dir(a.data_dir)),
+            },
             skip_broken: a.skip_broken,
             tokens: a.tokens,
             cors_origins,
@@ -202,7 +215,7 @@ pub fn run(c: ServeConfig) -> Result<(), String> {
         .enable_all()
         .build()
         .map_err(|e| format!("cannot start the async runtime: {e}"))?;
-    if c.data_dir.is_none() {
+    if c.store.is_none() {
         tracing::warn!("--ephemeral: sessions are kept in memory only");
     }
     if c.tokens.is_empty() {
@@ -215,12 +228,7 @@ pub fn run(c: ServeConfig) -> Result<(), String> {
     // Inside the runtime: recovered simulated sessions restart their clocks.
     let (registry, _recovered) = rt
         .block_on(async {
-            Registry::open(
-                Arc::new(model),
-                c.limits,
-                c.data_dir.as_deref(),
-                c.skip_broken,
-            )
+            Registry::open_at(Arc::new(model), c.limits, c.store.as_ref(), c.skip_broken)
         })
         .map_err(|e| e.to_string())?;
     rt.block_on(async move {

@@ -34,7 +34,10 @@ mod validate;
 mod view;
 mod world;
 
+mod backend;
 mod handle;
+mod migrations;
+mod postgres;
 pub mod registry;
 mod snapshots;
 pub mod store;

@@ -10,13 +10,13 @@
 
 pub use super::handle::{Handle, StepCost};
 use super::snapshots::{SnapshotSlot, Snapshotter};
-use super::store::{Entry, Record, Store, StoreError};
+use super::store::{Entry, Record, Store, StoreAt, StoreError};
 use super::{Session, SessionError};
 use crate::learned::PolicyNet;
 use chs_api as api;
 use chs_api::limits::Limits;
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, RwLock, Weak};
 use std::time::Duration;
@@ -53,14 +53,15 @@ pub enum OpenError {
     /// Stored sessions cannot be recovered, and broken ones are not to be skipped.
     #[error(
         "{} stored session(s) in {} cannot be recovered:\n{}\nfix or move the data \
-         directory, or start with --skip-broken to serve the others (the broken ones \
-         stay in the store)",
+         directory (or database), or start with --skip-broken to serve the others (the \
+         broken ones stay in the store)",
         .broken.len(),
-        .dir.display(),
+        .store,
         .broken.iter().map(|(id, why)| format!("  session {id}: {why}")).collect::<Vec<_>>().join("\n")
     )]
     Broken {
-        dir: PathBuf,
+        /// The data directory or database, as [`StoreAt::describe`] names it.
+        store: String,
         /// `(session id, why)`, as [`Recovery::broken`].
         broken: Vec<(String, String)>,
     },
@@ -113,10 +114,22 @@ impl Registry {
         data_dir: Option<&Path>,
         skip_broken: bool,
     ) -> std::result::Result<(Arc<Registry>, Recovery), OpenError> {
-        let Some(dir) = data_dir else {
+        let at = data_dir.map(|d| StoreAt::Dir(d.to_path_buf()));
+        Registry::open_at(model, limits, at.as_ref(), skip_broken)
+    }
+
+    /// [`Registry::open`] on the store `at` names (a data directory or a PostgreSQL
+    /// database); in memory only when `None`.
+    pub fn open_at(
+        model: Arc<dyn PolicyNet>,
+        limits: Limits,
+        at: Option<&StoreAt>,
+        skip_broken: bool,
+    ) -> std::result::Result<(Arc<Registry>, Recovery), OpenError> {
+        let Some(at) = at else {
             return Ok((Registry::new(model, limits), Recovery::default()));
         };
-        let registry = Registry::with_store(model, limits, Store::open(dir)?);
+        let registry = Registry::with_store(model, limits, Store::open_at(at)?);
         let t = std::time::Instant::now();
         let report = registry.recover().map_err(StoreError)?;
         for (id, why) in &report.broken {
@@ -124,7 +137,7 @@ impl Registry {
         }
         if !report.broken.is_empty() && !skip_broken {
             return Err(OpenError::Broken {
-                dir: dir.to_path_buf(),
+                store: at.describe(),
                 broken: report.broken,
             });
         }
@@ -132,7 +145,7 @@ impl Registry {
             sessions = report.sessions,
             replayed = report.replayed,
             ms = t.elapsed().as_millis() as u64,
-            dir = %dir.display(),
+            store = %at.describe(),
             "sessions recovered"
         );
         Ok((registry, report))

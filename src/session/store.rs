@@ -14,7 +14,12 @@
 //! commit (redb has one writer per file). A snapshot is written first and the log before
 //! it dropped after, in `chs.redb`: a crash in between leaves entries the snapshot already
 //! covers, which recovery skips.
+//!
+//! [`Store`] holds the encodings and the rules; the bytes go to a [`Backend`]: [`Redb`] here
+//! (the default), or PostgreSQL ([`super::postgres`]) with the same contract.
 
+use super::backend::RawStored;
+pub use super::backend::{Backend, StoreAt, StoreError};
 use chs_api as api;
 use redb::{Database, ReadableTable, ReadableTableMetadata, TableDefinition};
 use serde::{Deserialize, Serialize};
@@ -32,11 +37,6 @@ pub const FORMAT: u64 = 2;
 
 /// A snapshot is taken every this many log entries.
 pub const SNAPSHOT_EVERY: u64 = 256;
-
-/// A store that cannot be read or written.
-#[derive(Debug, thiserror::Error)]
-#[error("{0}")]
-pub struct StoreError(pub String);
 
 fn err(what: &str) -> impl Fn(&dyn std::fmt::Display) -> StoreError + '_ {
     move |e| StoreError(format!("{what}: {e}"))
@@ -87,21 +87,110 @@ pub struct Stored {
     pub entries: Vec<(u64, Result<Entry, String>)>,
 }
 
-/// The embedded store.
+/// The durable sessions: encodings and rules over a [`Backend`].
 pub struct Store {
-    /// Records and log (`chs.redb`).
-    db: Database,
-    /// Snapshots (`snapshots.redb`).
-    snaps: Database,
+    backend: Box<dyn Backend>,
     /// Test hook: snapshot writes fail while set.
     #[cfg(test)]
     pub(super) fail_snapshots: std::sync::atomic::AtomicBool,
 }
 
 impl Store {
+    /// Opens (or creates) the embedded store in `dir` ([`Redb::open`]).
+    pub fn open(dir: &Path) -> Result<Store, StoreError> {
+        Ok(Store::on(Box::new(Redb::open(dir)?)))
+    }
+
+    /// Opens the store `at` names: the embedded one in a directory, or a PostgreSQL
+    /// database (connected, its schema migrated).
+    pub fn open_at(at: &StoreAt) -> Result<Store, StoreError> {
+        match at {
+            StoreAt::Dir(dir) => Store::open(dir),
+            StoreAt::Postgres(url) => {
+                Ok(Store::on(Box::new(super::postgres::Postgres::open(url)?)))
+            }
+        }
+    }
+
+    /// A store over `backend`.
+    pub fn on(backend: Box<dyn Backend>) -> Store {
+        Store {
+            backend,
+            #[cfg(test)]
+            fail_snapshots: std::sync::atomic::AtomicBool::new(false),
+        }
+    }
+
+    /// Records a new session.
+    pub fn create(&self, rec: &Record) -> Result<(), StoreError> {
+        let bytes = serde_json::to_vec(rec).map_err(|e| err("encode")(&e))?;
+        self.backend.create(&rec.id.to_string(), &bytes)
+    }
+
+    /// Appends entry number `n` of session `id` (durable when this returns).
+    pub fn append(&self, id: Uuid, n: u64, e: &Entry) -> Result<(), StoreError> {
+        let bytes = serde_json::to_vec(e).map_err(|e| err("encode")(&e))?;
+        self.backend.append(&id.to_string(), n, &bytes)
+    }
+
+    /// Stores a snapshot covering the first `upto` entries of session `id`, then drops
+    /// those entries from the log. A snapshot older than the stored one is not written.
+    pub fn snapshot(&self, id: Uuid, upto: u64, state: &[u8]) -> Result<(), StoreError> {
+        #[cfg(test)]
+        if self
+            .fail_snapshots
+            .load(std::sync::atomic::Ordering::Relaxed)
+        {
+            return Err(StoreError("snapshot write failed (test hook)".into()));
+        }
+        self.backend.snapshot(&id.to_string(), upto, state)
+    }
+
+    /// Forgets a session.
+    pub fn delete(&self, id: Uuid) -> Result<(), StoreError> {
+        self.backend.delete(&id.to_string())
+    }
+
+    /// Every stored session, for recovery. Fails only when the store itself cannot be read;
+    /// a session whose parts do not decode comes back with the reason.
+    pub fn load(&self) -> Result<Vec<Stored>, StoreError> {
+        Ok(self
+            .backend
+            .load()?
+            .into_iter()
+            .map(|raw| Stored {
+                record: serde_json::from_slice::<Record>(&raw.record)
+                    .map_err(|e| format!("its creation record does not decode: {e}")),
+                snapshot: raw.snapshot,
+                entries: raw
+                    .entries
+                    .into_iter()
+                    .map(|(n, b)| {
+                        (
+                            n,
+                            serde_json::from_slice::<Entry>(&b)
+                                .map_err(|e| format!("log entry {n} does not decode: {e}")),
+                        )
+                    })
+                    .collect(),
+                key: raw.key,
+            })
+            .collect())
+    }
+}
+
+/// The embedded store: two redb files in the data directory.
+pub struct Redb {
+    /// Records and log (`chs.redb`).
+    db: Database,
+    /// Snapshots (`snapshots.redb`).
+    snaps: Database,
+}
+
+impl Redb {
     /// Opens (or creates) `dir/chs.redb` and `dir/snapshots.redb`. A store written in
     /// another format is refused with the format it has.
-    pub fn open(dir: &Path) -> Result<Store, StoreError> {
+    pub fn open(dir: &Path) -> Result<Redb, StoreError> {
         std::fs::create_dir_all(dir).map_err(|e| {
             StoreError(format!(
                 "cannot create the data directory {}: {e}",
@@ -146,96 +235,7 @@ impl Store {
         let tx = snaps.begin_write().map_err(|e| err("snapshots")(&e))?;
         tx.open_table(SNAPSHOTS).map_err(|e| err("snapshots")(&e))?;
         tx.commit().map_err(|e| err("snapshots")(&e))?;
-        Ok(Store {
-            db,
-            snaps,
-            #[cfg(test)]
-            fail_snapshots: std::sync::atomic::AtomicBool::new(false),
-        })
-    }
-
-    /// Records a new session.
-    pub fn create(&self, rec: &Record) -> Result<(), StoreError> {
-        let key = rec.id.to_string();
-        let bytes = serde_json::to_vec(rec).map_err(|e| err("encode")(&e))?;
-        let tx = self.db.begin_write().map_err(|e| err("store")(&e))?;
-        {
-            let mut t = tx.open_table(SESSIONS).map_err(|e| err("store")(&e))?;
-            t.insert(key.as_str(), bytes.as_slice())
-                .map_err(|e| err("store")(&e))?;
-        }
-        tx.commit().map_err(|e| err("commit")(&e))
-    }
-
-    /// Appends entry number `n` of session `id` (durable when this returns).
-    pub fn append(&self, id: Uuid, n: u64, e: &Entry) -> Result<(), StoreError> {
-        let key = id.to_string();
-        let bytes = serde_json::to_vec(e).map_err(|e| err("encode")(&e))?;
-        let tx = self.db.begin_write().map_err(|e| err("store")(&e))?;
-        {
-            let mut t = tx.open_table(LOG).map_err(|e| err("store")(&e))?;
-            t.insert((key.as_str(), n), bytes.as_slice())
-                .map_err(|e| err("store")(&e))?;
-        }
-        tx.commit().map_err(|e| err("commit")(&e))
-    }
-
-    /// Stores a snapshot covering the first `upto` entries of session `id`, then drops
-    /// those entries from the log. A snapshot older than the stored one is not written.
-    pub fn snapshot(&self, id: Uuid, upto: u64, state: &[u8]) -> Result<(), StoreError> {
-        #[cfg(test)]
-        if self
-            .fail_snapshots
-            .load(std::sync::atomic::Ordering::Relaxed)
-        {
-            return Err(StoreError("snapshot write failed (test hook)".into()));
-        }
-        let key = id.to_string();
-        let mut value = upto.to_le_bytes().to_vec();
-        value.extend_from_slice(state);
-        let tx = self.snaps.begin_write().map_err(|e| err("snapshots")(&e))?;
-        {
-            let mut s = tx.open_table(SNAPSHOTS).map_err(|e| err("snapshots")(&e))?;
-            let stored = s
-                .get(key.as_str())
-                .map_err(|e| err("snapshots")(&e))?
-                .and_then(|v| {
-                    v.value()
-                        .get(..8)
-                        .map(|b| u64::from_le_bytes(b.try_into().unwrap_or([0; 8])))
-                });
-            if stored.is_some_and(|n| n >= upto) {
-                return Ok(());
-            }
-            s.insert(key.as_str(), value.as_slice())
-                .map_err(|e| err("snapshots")(&e))?;
-        }
-        tx.commit().map_err(|e| err("commit snapshot")(&e))?;
-        let tx = self.db.begin_write().map_err(|e| err("store")(&e))?;
-        {
-            let mut l = tx.open_table(LOG).map_err(|e| err("store")(&e))?;
-            l.retain_in((key.as_str(), 0)..(key.as_str(), upto), |_, _| false)
-                .map_err(|e| err("store")(&e))?;
-        }
-        tx.commit().map_err(|e| err("commit")(&e))
-    }
-
-    /// Forgets a session: its record and log first (then it is gone for recovery), its
-    /// snapshot after (one left behind by a crash in between is dropped at the next
-    /// [`Store::load`]).
-    pub fn delete(&self, id: Uuid) -> Result<(), StoreError> {
-        let key = id.to_string();
-        let tx = self.db.begin_write().map_err(|e| err("store")(&e))?;
-        {
-            tx.open_table(SESSIONS)
-                .and_then(|mut t| t.remove(key.as_str()).map(|_| ()).map_err(Into::into))
-                .map_err(|e| err("store")(&e))?;
-            let mut l = tx.open_table(LOG).map_err(|e| err("store")(&e))?;
-            l.retain_in((key.as_str(), 0)..=(key.as_str(), u64::MAX), |_, _| false)
-                .map_err(|e| err("store")(&e))?;
-        }
-        tx.commit().map_err(|e| err("commit")(&e))?;
-        self.drop_snapshots(&[key])
+        Ok(Redb { db, snaps })
     }
 
     fn drop_snapshots(&self, keys: &[String]) -> Result<(), StoreError> {
@@ -248,10 +248,72 @@ impl Store {
         }
         tx.commit().map_err(|e| err("commit snapshot")(&e))
     }
+}
 
-    /// Every stored session, for recovery. Fails only when the store itself cannot be read;
-    /// a session whose parts do not decode comes back with the reason.
-    pub fn load(&self) -> Result<Vec<Stored>, StoreError> {
+impl Backend for Redb {
+    fn create(&self, key: &str, bytes: &[u8]) -> Result<(), StoreError> {
+        let tx = self.db.begin_write().map_err(|e| err("store")(&e))?;
+        {
+            let mut t = tx.open_table(SESSIONS).map_err(|e| err("store")(&e))?;
+            t.insert(key, bytes).map_err(|e| err("store")(&e))?;
+        }
+        tx.commit().map_err(|e| err("commit")(&e))
+    }
+
+    fn append(&self, key: &str, n: u64, bytes: &[u8]) -> Result<(), StoreError> {
+        let tx = self.db.begin_write().map_err(|e| err("store")(&e))?;
+        {
+            let mut t = tx.open_table(LOG).map_err(|e| err("store")(&e))?;
+            t.insert((key, n), bytes).map_err(|e| err("store")(&e))?;
+        }
+        tx.commit().map_err(|e| err("commit")(&e))
+    }
+
+    /// The snapshot first (`snapshots.redb`), the log entries it covers dropped after.
+    fn snapshot(&self, key: &str, upto: u64, state: &[u8]) -> Result<(), StoreError> {
+        let mut value = upto.to_le_bytes().to_vec();
+        value.extend_from_slice(state);
+        let tx = self.snaps.begin_write().map_err(|e| err("snapshots")(&e))?;
+        {
+            let mut s = tx.open_table(SNAPSHOTS).map_err(|e| err("snapshots")(&e))?;
+            let stored = s.get(key).map_err(|e| err("snapshots")(&e))?.and_then(|v| {
+                v.value()
+                    .get(..8)
+                    .map(|b| u64::from_le_bytes(b.try_into().unwrap_or([0; 8])))
+            });
+            if stored.is_some_and(|n| n >= upto) {
+                return Ok(());
+            }
+            s.insert(key, value.as_slice())
+                .map_err(|e| err("snapshots")(&e))?;
+        }
+        tx.commit().map_err(|e| err("commit snapshot")(&e))?;
+        let tx = self.db.begin_write().map_err(|e| err("store")(&e))?;
+        {
+            let mut l = tx.open_table(LOG).map_err(|e| err("store")(&e))?;
+            l.retain_in((key, 0)..(key, upto), |_, _| false)
+                .map_err(|e| err("store")(&e))?;
+        }
+        tx.commit().map_err(|e| err("commit")(&e))
+    }
+
+    /// Its record and log first (then it is gone for recovery), its snapshot after (one
+    /// left behind by a crash in between is dropped at the next load).
+    fn delete(&self, key: &str) -> Result<(), StoreError> {
+        let tx = self.db.begin_write().map_err(|e| err("store")(&e))?;
+        {
+            tx.open_table(SESSIONS)
+                .and_then(|mut t| t.remove(key).map(|_| ()).map_err(Into::into))
+                .map_err(|e| err("store")(&e))?;
+            let mut l = tx.open_table(LOG).map_err(|e| err("store")(&e))?;
+            l.retain_in((key, 0)..=(key, u64::MAX), |_, _| false)
+                .map_err(|e| err("store")(&e))?;
+        }
+        tx.commit().map_err(|e| err("commit")(&e))?;
+        self.drop_snapshots(&[key.to_string()])
+    }
+
+    fn load(&self) -> Result<Vec<RawStored>, StoreError> {
         let tx = self.db.begin_read().map_err(|e| err("store")(&e))?;
         let sessions = tx.open_table(SESSIONS).map_err(|e| err("store")(&e))?;
         let log = tx.open_table(LOG).map_err(|e| err("store")(&e))?;
@@ -263,8 +325,7 @@ impl Store {
         for row in sessions.iter().map_err(|e| err("store")(&e))? {
             let (k, v) = row.map_err(|e| err("store")(&e))?;
             let key = k.value().to_string();
-            let record = serde_json::from_slice::<Record>(v.value())
-                .map_err(|e| format!("its creation record does not decode: {e}"));
+            let record = v.value().to_vec();
             let snapshot = match snaps.get(key.as_str()).map_err(|e| err("store")(&e))? {
                 Some(v) => {
                     let b = v.value();
@@ -283,14 +344,9 @@ impl Store {
                 .map_err(|e| err("store")(&e))?
             {
                 let (k, v) = row.map_err(|e| err("store")(&e))?;
-                let n = k.value().1;
-                entries.push((
-                    n,
-                    serde_json::from_slice::<Entry>(v.value())
-                        .map_err(|e| format!("log entry {n} does not decode: {e}")),
-                ));
+                entries.push((k.value().1, v.value().to_vec()));
             }
-            out.push(Stored {
+            out.push(RawStored {
                 key,
                 record,
                 snapshot,

@@ -4,6 +4,7 @@
 
 use super::*;
 use crate::learned::FixedNet;
+use std::path::PathBuf;
 
 fn net() -> Arc<dyn PolicyNet> {
     Arc::new(FixedNet::shipped_shape())

@@ -1,0 +1,373 @@
+//! The PostgreSQL store (`chs serve --store postgres://...`): the [`Backend`] that lets
+//! several nodes keep their sessions in one database, with the redb store's contract.
+//!
+//! Each call commits before it returns: `create` and `append` are single autocommitted
+//! statements (PostgreSQL's default `synchronous_commit = on` makes a commit durable in the
+//! WAL before it is answered); a snapshot is one statement that writes the snapshot (unless
+//! the stored one is newer) and deletes the log entries it covers, so it is atomic here; a
+//! delete is one statement that cascades to the log and the snapshot.
+//!
+//! The session code is blocking and runs on blocking threads (and recovery runs inside the
+//! server's runtime), so the store has a small runtime of its own for `tokio-postgres`:
+//! a call hands its work to that runtime and waits on a channel, which works from any
+//! thread. A pool of connections lets commits of different sessions proceed at once (and
+//! PostgreSQL flushes their WAL together); a connection that broke is opened again at its
+//! next use, and a call that gets no answer in [`CALL_TIMEOUT`] fails (its session then
+//! stops serving, as with any failed commit).
+
+use super::backend::{redact, Backend, RawStored, StoreError};
+use std::collections::BTreeMap;
+use std::future::Future;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use tokio_postgres::{Client, Config, NoTls, Statement};
+
+/// Connections in the pool.
+pub const POOL: usize = 8;
+/// The longest a call waits for the database.
+pub const CALL_TIMEOUT: Duration = Duration::from_secs(30);
+/// The longest a connection attempt waits, unless the URL sets `connect_timeout`.
+pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(10);
+
+const APPEND: &str = "INSERT INTO chs_log (session, n, entry) VALUES ($1, $2, $3)";
+const CREATE: &str = "INSERT INTO chs_sessions (id, record) VALUES ($1, $2)";
+const SNAPSHOT: &str = "WITH s AS (
+        INSERT INTO chs_snapshots (session, upto, state) VALUES ($1, $2, $3)
+        ON CONFLICT (session) DO UPDATE SET upto = EXCLUDED.upto, state = EXCLUDED.state
+        WHERE chs_snapshots.upto < EXCLUDED.upto
+        RETURNING upto)
+    DELETE FROM chs_log WHERE session = $1 AND n < (SELECT upto FROM s)";
+const DELETE: &str = "DELETE FROM chs_sessions WHERE id = $1";
+
+/// An error and its causes, one line (tokio-postgres puts the server's message in a cause).
+pub fn chain(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut s = e.to_string();
+    let mut cur = e.source();
+    while let Some(c) = cur {
+        let m = c.to_string();
+        if !s.contains(&m) {
+            s.push_str(": ");
+            s.push_str(&m);
+        }
+        cur = c.source();
+    }
+    s
+}
+
+/// One open connection with its prepared statements.
+struct Conn {
+    client: Client,
+    append: Statement,
+    create: Statement,
+    snapshot: Statement,
+    delete: Statement,
+}
+
+struct Inner {
+    config: Config,
+    /// The URL without its password, for messages.
+    name: String,
+    slots: Vec<Mutex<Option<Arc<Conn>>>>,
+    next: AtomicUsize,
+}
+
+/// The PostgreSQL backend.
+pub struct Postgres {
+    /// `None` only while dropping.
+    rt: Option<tokio::runtime::Runtime>,
+    inner: Arc<Inner>,
+}
+
+impl Postgres {
+    /// Connects to `url`, migrates the schema ([`super::migrations`]) and checks the
+    /// store's format. Every failure names the database (without its password) and says
+    /// what went wrong.
+    pub fn open(url: &str) -> Result<Postgres, StoreError> {
+        let name = redact(url);
+        let mut config: Config = url
+            .parse()
+            .map_err(|e| StoreError(format!("{name}: not a valid PostgreSQL URL: {e}")))?;
+        if config.get_connect_timeout().is_none() {
+            config.connect_timeout(CONNECT_TIMEOUT);
+        }
+        if config.get_application_name().is_none() {
+            config.application_name("chs");
+        }
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .thread_name("chs-postgres")
+            .enable_all()
+            .build()
+            .map_err(|e| StoreError(format!("cannot start the PostgreSQL client: {e}")))?;
+        let inner = Arc::new(Inner {
+            config,
+            name,
+            slots: (0..POOL).map(|_| Mutex::new(None)).collect(),
+            next: AtomicUsize::new(0),
+        });
+        let pg = Postgres {
+            rt: Some(rt),
+            inner,
+        };
+        let inner = pg.inner.clone();
+        pg.run(async move {
+            let mut client = inner.connect_raw().await?;
+            let applied = super::migrations::apply(&mut client).await?;
+            if !applied.is_empty() {
+                tracing::info!(database = %inner.name, versions = ?applied, "schema migrated");
+            }
+            let format: Option<i64> = client
+                .query_opt("SELECT value FROM chs_meta WHERE key = 'format'", &[])
+                .await
+                .map_err(|e| inner.failed("read the format", e))?
+                .map(|r| r.get(0));
+            if format != Some(super::store::FORMAT as i64) {
+                return Err(StoreError(format!(
+                    "the store in {} has format {}, and this chs reads format {}: serve it \
+                     with the chs that wrote it, or use another database",
+                    inner.name,
+                    format.map_or("none".into(), |f| f.to_string()),
+                    super::store::FORMAT
+                )));
+            }
+            Ok(())
+        })?;
+        Ok(pg)
+    }
+
+    /// Runs `work` on the store's runtime and waits for it (from any thread).
+    fn run<T: Send + 'static>(
+        &self,
+        work: impl Future<Output = Result<T, StoreError>> + Send + 'static,
+    ) -> Result<T, StoreError> {
+        let rt = self
+            .rt
+            .as_ref()
+            .ok_or_else(|| StoreError("the PostgreSQL store is closed".into()))?;
+        let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        let name = self.inner.name.clone();
+        rt.spawn(async move {
+            let out = match tokio::time::timeout(CALL_TIMEOUT, work).await {
+                Ok(out) => out,
+                Err(_) => Err(StoreError(format!(
+                    "{name} did not answer within {} s",
+                    CALL_TIMEOUT.as_secs()
+                ))),
+            };
+            let _ = tx.send(out);
+        });
+        rx.recv()
+            .map_err(|_| StoreError("the PostgreSQL client stopped".into()))?
+    }
+
+    /// Runs one statement-level call on a pooled connection.
+    fn call<T: Send + 'static, F>(
+        &self,
+        what: &'static str,
+        f: impl FnOnce(Arc<Conn>) -> F + Send + 'static,
+    ) -> Result<T, StoreError>
+    where
+        F: Future<Output = Result<T, tokio_postgres::Error>> + Send,
+    {
+        let inner = self.inner.clone();
+        self.run(async move {
+            let conn = inner.conn().await?;
+            f(conn).await.map_err(|e| inner.failed(what, e))
+        })
+    }
+}
+
+impl Inner {
+    fn failed(&self, what: &str, e: tokio_postgres::Error) -> StoreError {
+        StoreError(format!("{} ({what}): {}", self.name, chain(&e)))
+    }
+
+    /// A new connection, its driver running on the store's runtime.
+    async fn connect_raw(&self) -> Result<Client, StoreError> {
+        let (client, connection) = self.config.connect(NoTls).await.map_err(|e| {
+            StoreError(format!(
+                "cannot connect to PostgreSQL at {}: {}",
+                self.name,
+                chain(&e)
+            ))
+        })?;
+        let name = self.name.clone();
+        tokio::spawn(async move {
+            if let Err(e) = connection.await {
+                tracing::warn!(database = %name, error = %chain(&e), "PostgreSQL connection closed");
+            }
+        });
+        Ok(client)
+    }
+
+    /// A live pooled connection (the next one round the pool, opened again if it broke).
+    async fn conn(&self) -> Result<Arc<Conn>, StoreError> {
+        let i = self.next.fetch_add(1, Ordering::Relaxed) % self.slots.len();
+        let live = self.slots[i]
+            .lock()
+            .ok()
+            .and_then(|s| s.clone())
+            .filter(|c| !c.client.is_closed());
+        if let Some(c) = live {
+            return Ok(c);
+        }
+        let client = self.connect_raw().await?;
+        let mut prepared = Vec::new();
+        for sql in [APPEND, CREATE, SNAPSHOT, DELETE] {
+            prepared.push(
+                client
+                    .prepare(sql)
+                    .await
+                    .map_err(|e| self.failed("prepare", e))?,
+            );
+        }
+        let [append, create, snapshot, delete]: [Statement; 4] = prepared
+            .try_into()
+            .map_err(|_| StoreError("four statements were prepared".into()))?;
+        let conn = Arc::new(Conn {
+            client,
+            append,
+            create,
+            snapshot,
+            delete,
+        });
+        if let Ok(mut s) = self.slots[i].lock() {
+            *s = Some(conn.clone());
+        }
+        Ok(conn)
+    }
+
+    /// Every session, read in one consistent snapshot of the database.
+    async fn load(&self) -> Result<Vec<RawStored>, StoreError> {
+        let mut client = self.connect_raw().await?;
+        let tx = client
+            .build_transaction()
+            .isolation_level(tokio_postgres::IsolationLevel::RepeatableRead)
+            .read_only(true)
+            .start()
+            .await
+            .map_err(|e| self.failed("begin", e))?;
+        let mut out: BTreeMap<String, RawStored> = BTreeMap::new();
+        for r in tx
+            .query("SELECT id, record FROM chs_sessions", &[])
+            .await
+            .map_err(|e| self.failed("read sessions", e))?
+        {
+            let key: String = r.get(0);
+            out.insert(
+                key.clone(),
+                RawStored {
+                    key,
+                    record: r.get(1),
+                    snapshot: None,
+                    entries: Vec::new(),
+                },
+            );
+        }
+        for r in tx
+            .query("SELECT session, upto, state FROM chs_snapshots", &[])
+            .await
+            .map_err(|e| self.failed("read snapshots", e))?
+        {
+            let key: String = r.get(0);
+            if let Some(s) = out.get_mut(&key) {
+                s.snapshot = Some((r.get::<_, i64>(1) as u64, r.get(2)));
+            }
+        }
+        for r in tx
+            .query(
+                "SELECT session, n, entry FROM chs_log ORDER BY session, n",
+                &[],
+            )
+            .await
+            .map_err(|e| self.failed("read the log", e))?
+        {
+            let key: String = r.get(0);
+            if let Some(s) = out.get_mut(&key) {
+                s.entries.push((r.get::<_, i64>(1) as u64, r.get(2)));
+            }
+        }
+        tx.commit().await.map_err(|e| self.failed("end", e))?;
+        Ok(out.into_values().collect())
+    }
+}
+
+fn n64(n: u64) -> Result<i64, StoreError> {
+    i64::try_from(n).map_err(|_| StoreError(format!("entry number {n} is out of range")))
+}
+
+impl Backend for Postgres {
+    fn create(&self, key: &str, record: &[u8]) -> Result<(), StoreError> {
+        let (key, record) = (key.to_string(), record.to_vec());
+        self.call("create", move |c| async move {
+            c.client
+                .execute(&c.create, &[&key, &record])
+                .await
+                .map(drop)
+        })
+    }
+
+    fn append(&self, key: &str, n: u64, entry: &[u8]) -> Result<(), StoreError> {
+        let (key, n, entry) = (key.to_string(), n64(n)?, entry.to_vec());
+        self.call("append", move |c| async move {
+            c.client
+                .execute(&c.append, &[&key, &n, &entry])
+                .await
+                .map(drop)
+        })
+    }
+
+    fn snapshot(&self, key: &str, upto: u64, state: &[u8]) -> Result<(), StoreError> {
+        let (key, upto, state) = (key.to_string(), n64(upto)?, state.to_vec());
+        self.call("snapshot", move |c| async move {
+            c.client
+                .execute(&c.snapshot, &[&key, &upto, &state])
+                .await
+                .map(drop)
+        })
+    }
+
+    fn delete(&self, key: &str) -> Result<(), StoreError> {
+        let key = key.to_string();
+        self.call("delete", move |c| async move {
+            c.client.execute(&c.delete, &[&key]).await.map(drop)
+        })
+    }
+
+    fn load(&self) -> Result<Vec<RawStored>, StoreError> {
+        let inner = self.inner.clone();
+        self.run(async move { inner.load().await })
+    }
+}
+
+impl Drop for Postgres {
+    fn drop(&mut self) {
+        // Without waiting: a store may be dropped on an async thread, where blocking is
+        // not allowed. Nothing is lost: every call has returned (committed or failed).
+        if let Some(rt) = self.rt.take() {
+            rt.shutdown_background();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A port nothing listens on: the error says so and names the database.
+    #[test]
+    fn an_unreachable_database_is_a_clear_error() {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let e = Postgres::open(&format!("postgres://chs:s3cret@127.0.0.1:{port}/chs"))
+            .err()
+            .expect("nothing listens there");
+        assert!(e.0.contains("cannot connect to PostgreSQL at"), "{e}");
+        assert!(e.0.contains(&format!("127.0.0.1:{port}/chs")), "{e}");
+        assert!(!e.0.contains("s3cret"), "{e}");
+    }
+}
