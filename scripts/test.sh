@@ -1,12 +1,16 @@
 #!/usr/bin/env bash
 # The whole test suite, as the README and CI run it: set-up, then every Rust test
-# (unit, property, integration with the real server, doc tests), the benchmarks built but
+# (unit, property, integration with the real server, doc tests; the durability tests on
+# PostgreSQL too, through scripts/pg.sh), the benchmarks built but
 # not run, schemathesis against the live server, the deployment checks, and the compose
 # deployment on the real Docker Engine (skipped, saying so, when none answers).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 cargo test --all-targets
+# The durability and crash tests again on the PostgreSQL store, beside a throwaway server
+# (scripts/pg.sh installs Debian's postgresql when missing; SKIP when it cannot be had).
+bash scripts/pg.sh cargo test --test durability --test crash postgres
 cargo test --doc
 cargo bench --no-run --quiet
 # The live API against its own OpenAPI document (no 5xx, every response per the spec).

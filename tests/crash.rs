@@ -11,14 +11,17 @@
 //!   the same results it received;
 //! - the two racing controllers always got the same answer for the same seq.
 //!
-//! `CHS_CRASH_KILLS` sets the number of kills (20 by default).
+//! `CHS_CRASH_KILLS` sets the number of kills (20 by default). The test runs on the
+//! embedded store and, as `postgres_...`, on a PostgreSQL database when `CHS_TEST_POSTGRES`
+//! names a server (`bash scripts/pg.sh cargo test --test crash postgres`; skipped, saying
+//! so, without one).
 
 mod common;
 
 use chs::maps::Instance;
 use chs::sim::{Env, FleetObs, OnTarget, SimConfig};
-use common::process::start;
-use common::{apply, reports};
+use common::process::{start_on, StoreAt};
+use common::{apply, pg, reports};
 use futures_util::{SinkExt, StreamExt};
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
@@ -213,12 +216,24 @@ fn tempdir() -> std::path::PathBuf {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn kill_nine_twenty_times_loses_no_acknowledged_step_and_no_event() {
+    let dir = tempdir();
+    kill_nine(&StoreAt::Dir(dir.clone())).await;
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn postgres_kill_nine_twenty_times_loses_no_acknowledged_step_and_no_event() {
+    if let Some(url) = pg::fresh_database("crash") {
+        kill_nine(&StoreAt::Postgres(url)).await;
+    }
+}
+
+async fn kill_nine(at: &StoreAt) {
     let kills: usize = std::env::var("CHS_CRASH_KILLS")
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(20);
-    let dir = tempdir();
-    let mut p = start(&dir, &[]).unwrap();
+    let mut p = start_on(at, &[]).unwrap();
     let c = http();
     let mut controllers = Vec::new();
     for k in 0..SESSIONS {
@@ -282,7 +297,7 @@ async fn kill_nine_twenty_times_loses_no_acknowledged_step_and_no_event() {
         for t in tasks {
             t.await.expect("a client task failed");
         }
-        p = start(&dir, &[]).unwrap();
+        p = start_on(at, &[]).unwrap();
         let addr = p.base.trim_start_matches("http://").to_string();
         for (k, ctl) in controllers.iter().enumerate() {
             let (id, acked_seq) = {
@@ -374,5 +389,4 @@ async fn kill_nine_twenty_times_loses_no_acknowledged_step_and_no_event() {
          {watched} watched)"
     );
     p.kill9();
-    let _ = std::fs::remove_dir_all(&dir);
 }

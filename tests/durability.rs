@@ -1,12 +1,15 @@
 //! Durable sessions: the real `chs serve` process, killed with SIGKILL mid-run and
-//! restarted on the same data directory.
+//! restarted on the same store: each test runs on the embedded store (a data directory)
+//! and, named `postgres_...`, on a PostgreSQL database when `CHS_TEST_POSTGRES` names a
+//! server (`bash scripts/pg.sh cargo test --test durability postgres`; skipped, saying
+//! so, without one).
 
 mod common;
 
 use chs::maps::Instance;
 use chs::sim::{Env, FleetObs, OnTarget, SimConfig};
-use common::process::start;
-use common::{apply, reports};
+use common::process::{start_on, StoreAt};
+use common::{apply, pg, reports};
 use serde_json::{json, Value};
 
 fn client() -> reqwest::blocking::Client {
@@ -29,8 +32,20 @@ fn post(c: &reqwest::blocking::Client, url: String, body: &Value) -> (u16, Value
 #[test]
 fn a_killed_server_loses_no_acknowledged_step_and_applies_none_twice() {
     let dir = tempdir("crash");
+    killed_server(&StoreAt::Dir(dir.clone()));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn postgres_a_killed_server_loses_no_acknowledged_step_and_applies_none_twice() {
+    if let Some(url) = pg::fresh_database("killed") {
+        killed_server(&StoreAt::Postgres(url));
+    }
+}
+
+fn killed_server(at: &StoreAt) {
     let c = client();
-    let p = start(&dir, &[]).unwrap();
+    let p = start_on(at, &[]).unwrap();
     // An external fleet of 8 robots on 16 x 16, lifelong (on_target nothing + new goals).
     let inst = Instance::random(16, 0.2, 8, 21).unwrap();
     let ids: Vec<String> = (0..8).map(|i| format!("r{i}")).collect();
@@ -136,7 +151,7 @@ fn a_killed_server_loses_no_acknowledged_step_and_applies_none_twice() {
     p.kill9();
     let answered41 = sender.join().unwrap() == Some(200);
 
-    let p = start(&dir, &[]).unwrap();
+    let p = start_on(at, &[]).unwrap();
     let state = get(&c, format!("{}/v1/sessions/{id}", p.base));
     let stored = state["session"]["seq"].as_u64().unwrap();
     assert!(
@@ -236,7 +251,7 @@ fn a_killed_server_loses_no_acknowledged_step_and_applies_none_twice() {
         204
     );
     p.kill9();
-    let p = start(&dir, &[]).unwrap();
+    let p = start_on(at, &[]).unwrap();
     assert_eq!(
         c.get(format!("{}/v1/sessions/{sim}", p.base))
             .send()
@@ -252,14 +267,56 @@ fn a_killed_server_loses_no_acknowledged_step_and_applies_none_twice() {
         200
     );
     p.kill9();
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn a_corrupt_log_entry_is_reported_by_session_and_never_dropped() {
     let dir = tempdir("corrupt");
+    // Damage the session's second log entry on disk.
+    let damage = |id: &str| {
+        let db = redb::Database::open(dir.join("chs.redb")).unwrap();
+        let tx = db.begin_write().unwrap();
+        {
+            let def: redb::TableDefinition<(&str, u64), &[u8]> = redb::TableDefinition::new("log");
+            let mut t = tx.open_table(def).unwrap();
+            t.insert((id, 1), b"{not json".as_slice()).unwrap();
+        }
+        tx.commit().unwrap();
+    };
+    corrupt_entry(&StoreAt::Dir(dir.clone()), damage);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn postgres_a_corrupt_log_entry_is_reported_by_session_and_never_dropped() {
+    let Some(url) = pg::fresh_database("corrupt") else {
+        return;
+    };
+    // As on redb: entry 1 (after the one step) is written, not decodable.
+    let damage = |id: &str| {
+        pg::exec(
+            &url,
+            &format!(
+                "INSERT INTO chs_log (session, n, entry) \
+                 VALUES ('{id}', 1, convert_to('{{not json', 'UTF8')) \
+                 ON CONFLICT (session, n) DO UPDATE SET entry = EXCLUDED.entry"
+            ),
+        );
+    };
+    corrupt_entry(&StoreAt::Postgres(url.clone()), damage);
+    assert_eq!(
+        pg::query(
+            &url,
+            "SELECT count(*) FROM chs_log WHERE entry = convert_to('{not json', 'UTF8')"
+        ),
+        ["1"],
+        "the broken entry stays in the store"
+    );
+}
+
+fn corrupt_entry(at: &StoreAt, damage: impl FnOnce(&str)) {
     let c = client();
-    let p = start(&dir, &[]).unwrap();
+    let p = start_on(at, &[]).unwrap();
     let (st, v) = post(
         &c,
         format!("{}/v1/sessions", p.base),
@@ -282,24 +339,14 @@ fn a_corrupt_log_entry_is_reported_by_session_and_never_dropped() {
     );
     assert_eq!(st, 200);
     p.kill9();
-    // Damage the session's second log entry on disk.
-    {
-        let db = redb::Database::open(dir.join("chs.redb")).unwrap();
-        let tx = db.begin_write().unwrap();
-        {
-            let def: redb::TableDefinition<(&str, u64), &[u8]> = redb::TableDefinition::new("log");
-            let mut t = tx.open_table(def).unwrap();
-            t.insert((id.as_str(), 1), b"{not json".as_slice()).unwrap();
-        }
-        tx.commit().unwrap();
-    }
-    let err = start(&dir, &[])
+    damage(&id);
+    let err = start_on(at, &[])
         .err()
         .expect("the server refuses to start on a broken store");
     assert!(err.contains(&id), "the error names the session: {err}");
     assert!(err.contains("log entry 1"), "{err}");
     // Told to, it serves the others; the broken session stays in the store.
-    let p = start(&dir, &["--skip-broken"]).unwrap();
+    let p = start_on(at, &["--skip-broken"]).unwrap();
     assert_eq!(
         c.get(format!("{}/v1/sessions/{good}", p.base))
             .send()
@@ -315,9 +362,8 @@ fn a_corrupt_log_entry_is_reported_by_session_and_never_dropped() {
         404
     );
     p.kill9();
-    let err = start(&dir, &[]).err().expect("still reported");
+    let err = start_on(at, &[]).err().expect("still reported");
     assert!(err.contains(&id));
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 fn tempdir(name: &str) -> std::path::PathBuf {
@@ -341,7 +387,35 @@ fn rand_suffix() -> u64 {
 fn tokens_never_reach_the_logs_or_the_store() {
     let dir = tempdir("tokens");
     let secret = "s3cr3t-token-4711";
-    let p = start(&dir, &["--log-level", "debug", "--token", secret]).unwrap();
+    tokens_kept_out(&StoreAt::Dir(dir.clone()), secret);
+    let db = std::fs::read(dir.join("chs.redb")).unwrap();
+    assert!(
+        !db.windows(secret.len()).any(|w| w == secret.as_bytes()),
+        "a token reached the store"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn postgres_tokens_never_reach_the_logs_or_the_store() {
+    let Some(url) = pg::fresh_database("tokens") else {
+        return;
+    };
+    let secret = "s3cr3t-token-4712";
+    tokens_kept_out(&StoreAt::Postgres(url.clone()), secret);
+    let found = pg::query(
+        &url,
+        &format!(
+            "SELECT count(*) FROM chs_sessions \
+             WHERE position(convert_to('{secret}', 'UTF8') IN record) > 0"
+        ),
+    );
+    assert_eq!(found, ["0"], "a token reached the store");
+    assert_eq!(pg::query(&url, "SELECT count(*) FROM chs_sessions"), ["1"]);
+}
+
+fn tokens_kept_out(at: &StoreAt, secret: &str) {
+    let p = start_on(at, &["--log-level", "debug", "--token", secret]).unwrap();
     let base = p.base.clone();
     let c = client();
     let r = c
@@ -381,12 +455,6 @@ fn tokens_never_reach_the_logs_or_the_store() {
     let logs = p.logs();
     assert!(logs.contains("request"), "debug logs were written: {logs}");
     assert!(!logs.contains(secret), "a token reached the logs");
-    let db = std::fs::read(dir.join("chs.redb")).unwrap();
-    assert!(
-        !db.windows(secret.len()).any(|w| w == secret.as_bytes()),
-        "a token reached the store"
-    );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A snapshot of an external session (windows and all) goes through the store's encoding

@@ -1,9 +1,9 @@
-//! The real `chs serve` process on a free loopback port, with a data directory: started,
-//! killed with SIGKILL (no shutdown, no flush) and started again, for the durability and
-//! crash tests.
+//! The real `chs serve` process on a free loopback port, with a data directory or a
+//! PostgreSQL database: started, killed with SIGKILL (no shutdown, no flush) and started
+//! again, for the durability and crash tests.
 
 use std::io::{BufRead, BufReader};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
 pub struct Proc {
@@ -14,13 +14,36 @@ pub struct Proc {
     drain: Option<std::thread::JoinHandle<()>>,
 }
 
+/// Where a server under test stores its sessions.
+#[derive(Clone, Debug)]
+pub enum StoreAt {
+    /// `--data-dir` (the embedded redb store).
+    Dir(PathBuf),
+    /// `--store URL` (PostgreSQL).
+    Postgres(String),
+}
+
+impl StoreAt {
+    fn args(&self) -> Vec<std::ffi::OsString> {
+        match self {
+            StoreAt::Dir(d) => vec!["--data-dir".into(), d.into()],
+            StoreAt::Postgres(url) => vec!["--store".into(), url.into()],
+        }
+    }
+}
+
 /// Starts `chs serve` on a free port with `dir` as its data directory.
+pub fn start(dir: &Path, extra: &[&str]) -> Result<Proc, String> {
+    start_on(&StoreAt::Dir(dir.to_path_buf()), extra)
+}
+
+/// Starts `chs serve` on a free port, storing at `at`.
 // The child is waited for in `Proc::kill9`, in `Drop`, or here when it exits at start.
 #[allow(clippy::zombie_processes)]
-pub fn start(dir: &Path, extra: &[&str]) -> Result<Proc, String> {
+pub fn start_on(at: &StoreAt, extra: &[&str]) -> Result<Proc, String> {
     let mut child = Command::new(env!("CARGO_BIN_EXE_chs"))
-        .args(["serve", "--port", "0", "--data-dir"])
-        .arg(dir)
+        .args(["serve", "--port", "0"])
+        .args(at.args())
         .args(extra)
         // Quiet unless the caller asks for a level.
         .env("CHS_LOG", "warn")
