@@ -509,3 +509,57 @@ fn an_external_session_snapshot_round_trips() {
         "the last answer"
     );
 }
+
+/// Fencing: a second server started on the same database takes the leases of the sessions
+/// it recovers, and the first, which still holds them in memory, can never commit to them
+/// again (its step is refused with 503 and stored nowhere); the second goes on.
+#[test]
+fn postgres_a_server_whose_lease_was_taken_commits_nothing_more() {
+    let Some(url) = pg::fresh_database("fenced") else {
+        return;
+    };
+    let at = StoreAt::Postgres(url.clone());
+    let c = client();
+    let a = start_on(&at, &[]).unwrap();
+    let (st, v) = post(
+        &c,
+        format!("{}/v1/sessions", a.base),
+        &json!({"map": {"kind": "rows", "rows": ["......"]},
+                "agents": [{"id": "r", "start": {"row": 0, "col": 0}, "goal": {"row": 0, "col": 5}}]}),
+    );
+    assert_eq!(st, 201, "{v}");
+    let id = v["session"]["id"].as_str().unwrap().to_string();
+    let step = |base: &str, seq: u64| {
+        post(
+            &c,
+            format!("{base}/v1/sessions/{id}/step"),
+            &json!({"seq": seq}),
+        )
+    };
+    assert_eq!(step(&a.base, 1).0, 200);
+    let b = start_on(&at, &[]).unwrap();
+    let (st, refused) = step(&a.base, 2);
+    assert_eq!(st, 503, "the old owner's step is refused: {refused}");
+    let state = get(&c, format!("{}/v1/sessions/{id}", b.base));
+    assert_eq!(
+        state["session"]["seq"], 1,
+        "the refused step was not stored"
+    );
+    let (st, r) = step(&b.base, 2);
+    assert_eq!(st, 200, "{r}");
+    assert_eq!(step(&a.base, 3).0, 503, "and stays refused");
+    let leases = pg::query(
+        &url,
+        &format!("SELECT epoch FROM chs_leases WHERE session = '{id}'"),
+    );
+    assert_eq!(leases, ["2"]);
+    a.kill9();
+    b.kill9();
+    let p = start_on(&at, &[]).unwrap();
+    let state = get(&c, format!("{}/v1/sessions/{id}", p.base));
+    assert_eq!(
+        (&state["session"]["seq"], &state["session"]["step"]),
+        (&json!(2), &json!(2))
+    );
+    p.kill9();
+}

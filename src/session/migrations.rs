@@ -11,11 +11,18 @@ use tokio_postgres::Client;
 
 /// `(version, file, SQL)`, in order. A new migration is a new file and a new line here;
 /// a shipped file is never edited.
-pub const MIGRATIONS: &[(i32, &str, &str)] = &[(
-    1,
-    "0001_sessions.sql",
-    include_str!("../../migrations/0001_sessions.sql"),
-)];
+pub const MIGRATIONS: &[(i32, &str, &str)] = &[
+    (
+        1,
+        "0001_sessions.sql",
+        include_str!("../../migrations/0001_sessions.sql"),
+    ),
+    (
+        2,
+        "0002_leases.sql",
+        include_str!("../../migrations/0002_leases.sql"),
+    ),
+];
 
 /// The advisory lock key migrations hold ("chs mig" in ASCII).
 const LOCK: i64 = 0x0063_6873_206d_6967;

@@ -14,9 +14,17 @@
 //! PostgreSQL flushes their WAL together); a connection that broke is opened again at its
 //! next use, and a call that gets no answer in [`CALL_TIMEOUT`] fails (its session then
 //! stops serving, as with any failed commit).
+//!
+//! Fencing (`migrations/0002_leases.sql`): each session has a lease row with an epoch. A
+//! node creating a session holds epoch 1; a node loading sessions at start takes every
+//! lease first (epoch + 1) and reads only the sessions it took. Every commit names the
+//! epoch this node holds and locks the lease row (`FOR SHARE`) while it checks it, so a
+//! commit either lands before a takeover (which waits for the lock, and the new owner then
+//! reads it) or finds the epoch moved and writes nothing: a node whose lease was taken can
+//! never commit to that session again (its session is then taken out of service, 503).
 
 use super::backend::{redact, Backend, RawStored, StoreError};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::future::Future;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
@@ -30,15 +38,34 @@ pub const CALL_TIMEOUT: Duration = Duration::from_secs(30);
 /// The longest a connection attempt waits, unless the URL sets `connect_timeout`.
 pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(10);
 
-const APPEND: &str = "INSERT INTO chs_log (session, n, entry) VALUES ($1, $2, $3)";
-const CREATE: &str = "INSERT INTO chs_sessions (id, record) VALUES ($1, $2)";
+/// Writes one entry when this node's epoch ($4) is the lease's (one row), else nothing.
+const APPEND: &str = "INSERT INTO chs_log (session, n, entry)
+    SELECT $1::text, $2::bigint, $3::bytea FROM chs_leases
+    WHERE session = $1::text AND epoch = $4::bigint FOR SHARE";
+/// The session and its lease at epoch 1, in one statement.
+const CREATE: &str = "WITH s AS (
+        INSERT INTO chs_sessions (id, record) VALUES ($1::text, $2::bytea) RETURNING id)
+    INSERT INTO chs_leases (session, epoch, node) SELECT id, 1, $3::text FROM s";
+/// Fenced like APPEND: a node that lost the lease writes no snapshot and drops no entry.
 const SNAPSHOT: &str = "WITH s AS (
-        INSERT INTO chs_snapshots (session, upto, state) VALUES ($1, $2, $3)
+        INSERT INTO chs_snapshots (session, upto, state)
+        SELECT $1::text, $2::bigint, $3::bytea FROM chs_leases
+        WHERE session = $1::text AND epoch = $4::bigint FOR SHARE
         ON CONFLICT (session) DO UPDATE SET upto = EXCLUDED.upto, state = EXCLUDED.state
         WHERE chs_snapshots.upto < EXCLUDED.upto
         RETURNING upto)
-    DELETE FROM chs_log WHERE session = $1 AND n < (SELECT upto FROM s)";
-const DELETE: &str = "DELETE FROM chs_sessions WHERE id = $1";
+    DELETE FROM chs_log WHERE session = $1::text AND n < (SELECT upto FROM s)";
+/// Cascades to the log, the snapshot and the lease; fenced.
+const DELETE: &str = "DELETE FROM chs_sessions WHERE id = $1::text AND id IN (
+        SELECT session FROM chs_leases
+        WHERE session = $1::text AND epoch = $2::bigint FOR SHARE)";
+/// Takes every lease (a session without one gets one first).
+const CLAIM: &[&str] = &[
+    "INSERT INTO chs_leases (session, epoch, node) SELECT id, 0, $1::text FROM chs_sessions
+     ON CONFLICT (session) DO NOTHING",
+    "UPDATE chs_leases SET epoch = epoch + 1, node = $1::text, renewed_at = now()
+     RETURNING session, epoch",
+];
 
 /// An error and its causes, one line (tokio-postgres puts the server's message in a cause).
 pub fn chain(e: &(dyn std::error::Error + 'static)) -> String {
@@ -70,6 +97,10 @@ struct Inner {
     name: String,
     slots: Vec<Mutex<Option<Arc<Conn>>>>,
     next: AtomicUsize,
+    /// This node, as its leases name it (`host:pid`).
+    node: String,
+    /// The lease epoch this node holds, by session.
+    epochs: Mutex<HashMap<String, i64>>,
 }
 
 /// The PostgreSQL backend.
@@ -105,6 +136,8 @@ impl Postgres {
             name,
             slots: (0..POOL).map(|_| Mutex::new(None)).collect(),
             next: AtomicUsize::new(0),
+            node: node_name(),
+            epochs: Mutex::new(HashMap::new()),
         });
         let pg = Postgres {
             rt: Some(rt),
@@ -178,7 +211,37 @@ impl Postgres {
     }
 }
 
+/// `host:pid`, for the lease rows (which node holds a session, in words).
+fn node_name() -> String {
+    let host = std::env::var("HOSTNAME")
+        .ok()
+        .or_else(|| std::fs::read_to_string("/etc/hostname").ok())
+        .map(|h| h.trim().to_string())
+        .filter(|h| !h.is_empty())
+        .unwrap_or_else(|| "chs".into());
+    format!("{host}:{}", std::process::id())
+}
+
 impl Inner {
+    /// The epoch this node holds for `key`.
+    fn epoch(&self, key: &str) -> Result<i64, StoreError> {
+        self.epochs
+            .lock()
+            .ok()
+            .and_then(|m| m.get(key).copied())
+            .ok_or_else(|| StoreError(format!("session {key}: this node holds no lease on it")))
+    }
+
+    fn fenced(&self, key: &str, epoch: i64) -> StoreError {
+        if let Ok(mut m) = self.epochs.lock() {
+            m.remove(key);
+        }
+        StoreError(format!(
+            "session {key}: its lease was taken by another node (this node held epoch \
+             {epoch}); this node commits nothing more to it"
+        ))
+    }
+
     fn failed(&self, what: &str, e: tokio_postgres::Error) -> StoreError {
         StoreError(format!("{} ({what}): {}", self.name, chain(&e)))
     }
@@ -241,6 +304,25 @@ impl Inner {
     /// Every session, read in one consistent snapshot of the database.
     async fn load(&self) -> Result<Vec<RawStored>, StoreError> {
         let mut client = self.connect_raw().await?;
+        // The leases first, committed: a commit of the node that held one either landed
+        // before (and is read below) or finds the epoch moved.
+        let tx = client
+            .transaction()
+            .await
+            .map_err(|e| self.failed("begin", e))?;
+        tx.execute(CLAIM[0], &[&self.node])
+            .await
+            .map_err(|e| self.failed("claim leases", e))?;
+        let claimed: HashMap<String, i64> = tx
+            .query(CLAIM[1], &[&self.node])
+            .await
+            .map_err(|e| self.failed("claim leases", e))?
+            .iter()
+            .map(|r| (r.get(0), r.get(1)))
+            .collect();
+        tx.commit()
+            .await
+            .map_err(|e| self.failed("claim leases", e))?;
         let tx = client
             .build_transaction()
             .isolation_level(tokio_postgres::IsolationLevel::RepeatableRead)
@@ -255,6 +337,9 @@ impl Inner {
             .map_err(|e| self.failed("read sessions", e))?
         {
             let key: String = r.get(0);
+            if !claimed.contains_key(&key) {
+                continue; // created by another node since the claim: its own
+            }
             out.insert(
                 key.clone(),
                 RawStored {
@@ -289,6 +374,9 @@ impl Inner {
             }
         }
         tx.commit().await.map_err(|e| self.failed("end", e))?;
+        if let Ok(mut m) = self.epochs.lock() {
+            m.extend(claimed);
+        }
         Ok(out.into_values().collect())
     }
 }
@@ -299,40 +387,54 @@ fn n64(n: u64) -> Result<i64, StoreError> {
 
 impl Backend for Postgres {
     fn create(&self, key: &str, record: &[u8]) -> Result<(), StoreError> {
-        let (key, record) = (key.to_string(), record.to_vec());
+        let (k, record, node) = (key.to_string(), record.to_vec(), self.inner.node.clone());
         self.call("create", move |c| async move {
-            c.client
-                .execute(&c.create, &[&key, &record])
-                .await
-                .map(drop)
-        })
+            c.client.execute(&c.create, &[&k, &record, &node]).await
+        })?;
+        if let Ok(mut m) = self.inner.epochs.lock() {
+            m.insert(key.to_string(), 1);
+        }
+        Ok(())
     }
 
     fn append(&self, key: &str, n: u64, entry: &[u8]) -> Result<(), StoreError> {
-        let (key, n, entry) = (key.to_string(), n64(n)?, entry.to_vec());
-        self.call("append", move |c| async move {
-            c.client
-                .execute(&c.append, &[&key, &n, &entry])
-                .await
-                .map(drop)
-        })
+        let epoch = self.inner.epoch(key)?;
+        let (k, n, entry) = (key.to_string(), n64(n)?, entry.to_vec());
+        let rows = self.call("append", move |c| async move {
+            c.client.execute(&c.append, &[&k, &n, &entry, &epoch]).await
+        })?;
+        match rows {
+            1 => Ok(()),
+            _ => Err(self.inner.fenced(key, epoch)),
+        }
     }
 
     fn snapshot(&self, key: &str, upto: u64, state: &[u8]) -> Result<(), StoreError> {
+        let epoch = self.inner.epoch(key)?;
         let (key, upto, state) = (key.to_string(), n64(upto)?, state.to_vec());
         self.call("snapshot", move |c| async move {
             c.client
-                .execute(&c.snapshot, &[&key, &upto, &state])
+                .execute(&c.snapshot, &[&key, &upto, &state, &epoch])
                 .await
                 .map(drop)
         })
     }
 
     fn delete(&self, key: &str) -> Result<(), StoreError> {
-        let key = key.to_string();
-        self.call("delete", move |c| async move {
-            c.client.execute(&c.delete, &[&key]).await.map(drop)
-        })
+        let epoch = self.inner.epoch(key)?;
+        let k = key.to_string();
+        let rows = self.call("delete", move |c| async move {
+            c.client.execute(&c.delete, &[&k, &epoch]).await
+        })?;
+        match rows {
+            1 => {
+                if let Ok(mut m) = self.inner.epochs.lock() {
+                    m.remove(key);
+                }
+                Ok(())
+            }
+            _ => Err(self.inner.fenced(key, epoch)),
+        }
     }
 
     fn load(&self) -> Result<Vec<RawStored>, StoreError> {
