@@ -22,6 +22,7 @@
 //! - `view`: what a client reads (summary, state, map, deltas, metrics);
 //! - `events`: what subscribers are sent and what reconnecting ones are replayed.
 
+mod as_json;
 mod convert;
 mod create;
 mod error;
@@ -33,7 +34,10 @@ mod validate;
 mod view;
 mod world;
 
+mod backend;
 mod handle;
+mod migrations;
+mod postgres;
 pub mod registry;
 mod snapshots;
 pub mod store;
@@ -100,7 +104,7 @@ pub struct SessionSnapshot {
 
 #[derive(serde::Serialize, serde::Deserialize)]
 enum WorldState {
-    Simulated(Box<crate::sim::EnvState>),
+    Simulated(#[serde(with = "as_json")] Box<crate::sim::EnvState>),
     External(Box<External>),
 }
 

@@ -1,0 +1,475 @@
+//! The PostgreSQL store (`chs serve --store postgres://...`): the [`Backend`] that lets
+//! several nodes keep their sessions in one database, with the redb store's contract.
+//!
+//! Each call commits before it returns: `create` and `append` are single autocommitted
+//! statements (PostgreSQL's default `synchronous_commit = on` makes a commit durable in the
+//! WAL before it is answered); a snapshot is one statement that writes the snapshot (unless
+//! the stored one is newer) and deletes the log entries it covers, so it is atomic here; a
+//! delete is one statement that cascades to the log and the snapshot.
+//!
+//! The session code is blocking and runs on blocking threads (and recovery runs inside the
+//! server's runtime), so the store has a small runtime of its own for `tokio-postgres`:
+//! a call hands its work to that runtime and waits on a channel, which works from any
+//! thread. A pool of connections lets commits of different sessions proceed at once (and
+//! PostgreSQL flushes their WAL together); a connection that broke is opened again at its
+//! next use, and a call that gets no answer in [`CALL_TIMEOUT`] fails (its session then
+//! stops serving, as with any failed commit).
+//!
+//! Fencing (`migrations/0002_leases.sql`): each session has a lease row with an epoch. A
+//! node creating a session holds epoch 1; a node loading sessions at start takes every
+//! lease first (epoch + 1) and reads only the sessions it took. Every commit names the
+//! epoch this node holds and locks the lease row (`FOR SHARE`) while it checks it, so a
+//! commit either lands before a takeover (which waits for the lock, and the new owner then
+//! reads it) or finds the epoch moved and writes nothing: a node whose lease was taken can
+//! never commit to that session again (its session is then taken out of service, 503).
+
+use super::backend::{redact, Backend, RawStored, StoreError};
+use std::collections::{BTreeMap, HashMap};
+use std::future::Future;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use tokio_postgres::{Client, Config, NoTls, Statement};
+
+/// Connections in the pool.
+pub const POOL: usize = 8;
+/// The longest a call waits for the database.
+pub const CALL_TIMEOUT: Duration = Duration::from_secs(30);
+/// The longest a connection attempt waits, unless the URL sets `connect_timeout`.
+pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// Writes one entry when this node's epoch ($4) is the lease's (one row), else nothing.
+const APPEND: &str = "INSERT INTO chs_log (session, n, entry)
+    SELECT $1::text, $2::bigint, $3::bytea FROM chs_leases
+    WHERE session = $1::text AND epoch = $4::bigint FOR SHARE";
+/// The session and its lease at epoch 1, in one statement.
+const CREATE: &str = "WITH s AS (
+        INSERT INTO chs_sessions (id, record) VALUES ($1::text, $2::bytea) RETURNING id)
+    INSERT INTO chs_leases (session, epoch, node) SELECT id, 1, $3::text FROM s";
+/// Fenced like APPEND: a node that lost the lease writes no snapshot and drops no entry.
+const SNAPSHOT: &str = "WITH s AS (
+        INSERT INTO chs_snapshots (session, upto, state)
+        SELECT $1::text, $2::bigint, $3::bytea FROM chs_leases
+        WHERE session = $1::text AND epoch = $4::bigint FOR SHARE
+        ON CONFLICT (session) DO UPDATE SET upto = EXCLUDED.upto, state = EXCLUDED.state
+        WHERE chs_snapshots.upto < EXCLUDED.upto
+        RETURNING upto)
+    DELETE FROM chs_log WHERE session = $1::text AND n < (SELECT upto FROM s)";
+/// Cascades to the log, the snapshot and the lease; fenced.
+const DELETE: &str = "DELETE FROM chs_sessions WHERE id = $1::text AND id IN (
+        SELECT session FROM chs_leases
+        WHERE session = $1::text AND epoch = $2::bigint FOR SHARE)";
+/// Takes every lease (a session without one gets one first).
+const CLAIM: &[&str] = &[
+    "INSERT INTO chs_leases (session, epoch, node) SELECT id, 0, $1::text FROM chs_sessions
+     ON CONFLICT (session) DO NOTHING",
+    "UPDATE chs_leases SET epoch = epoch + 1, node = $1::text, renewed_at = now()
+     RETURNING session, epoch",
+];
+
+/// An error and its causes, one line (tokio-postgres puts the server's message in a cause).
+pub fn chain(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut s = e.to_string();
+    let mut cur = e.source();
+    while let Some(c) = cur {
+        let m = c.to_string();
+        if !s.contains(&m) {
+            s.push_str(": ");
+            s.push_str(&m);
+        }
+        cur = c.source();
+    }
+    s
+}
+
+/// One open connection with its prepared statements.
+struct Conn {
+    client: Client,
+    append: Statement,
+    create: Statement,
+    snapshot: Statement,
+    delete: Statement,
+}
+
+struct Inner {
+    config: Config,
+    /// The URL without its password, for messages.
+    name: String,
+    slots: Vec<Mutex<Option<Arc<Conn>>>>,
+    next: AtomicUsize,
+    /// This node, as its leases name it (`host:pid`).
+    node: String,
+    /// The lease epoch this node holds, by session.
+    epochs: Mutex<HashMap<String, i64>>,
+}
+
+/// The PostgreSQL backend.
+pub struct Postgres {
+    /// `None` only while dropping.
+    rt: Option<tokio::runtime::Runtime>,
+    inner: Arc<Inner>,
+}
+
+impl Postgres {
+    /// Connects to `url`, migrates the schema ([`super::migrations`]) and checks the
+    /// store's format. Every failure names the database (without its password) and says
+    /// what went wrong.
+    pub fn open(url: &str) -> Result<Postgres, StoreError> {
+        let name = redact(url);
+        let mut config: Config = url
+            .parse()
+            .map_err(|e| StoreError(format!("{name}: not a valid PostgreSQL URL: {e}")))?;
+        if config.get_connect_timeout().is_none() {
+            config.connect_timeout(CONNECT_TIMEOUT);
+        }
+        if config.get_application_name().is_none() {
+            config.application_name("chs");
+        }
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .thread_name("chs-postgres")
+            .enable_all()
+            .build()
+            .map_err(|e| StoreError(format!("cannot start the PostgreSQL client: {e}")))?;
+        let inner = Arc::new(Inner {
+            config,
+            name,
+            slots: (0..POOL).map(|_| Mutex::new(None)).collect(),
+            next: AtomicUsize::new(0),
+            node: node_name(),
+            epochs: Mutex::new(HashMap::new()),
+        });
+        let pg = Postgres {
+            rt: Some(rt),
+            inner,
+        };
+        let inner = pg.inner.clone();
+        pg.run(async move {
+            let mut client = inner.connect_raw().await?;
+            let applied = super::migrations::apply(&mut client).await?;
+            if !applied.is_empty() {
+                tracing::info!(database = %inner.name, versions = ?applied, "schema migrated");
+            }
+            let format: Option<i64> = client
+                .query_opt("SELECT value FROM chs_meta WHERE key = 'format'", &[])
+                .await
+                .map_err(|e| inner.failed("read the format", e))?
+                .map(|r| r.get(0));
+            if format != Some(super::store::FORMAT as i64) {
+                return Err(StoreError(format!(
+                    "the store in {} has format {}, and this chs reads format {}: serve it \
+                     with the chs that wrote it, or use another database",
+                    inner.name,
+                    format.map_or("none".into(), |f| f.to_string()),
+                    super::store::FORMAT
+                )));
+            }
+            Ok(())
+        })?;
+        Ok(pg)
+    }
+
+    /// Runs `work` on the store's runtime and waits for it (from any thread).
+    fn run<T: Send + 'static>(
+        &self,
+        work: impl Future<Output = Result<T, StoreError>> + Send + 'static,
+    ) -> Result<T, StoreError> {
+        let rt = self
+            .rt
+            .as_ref()
+            .ok_or_else(|| StoreError("the PostgreSQL store is closed".into()))?;
+        let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        let name = self.inner.name.clone();
+        rt.spawn(async move {
+            let out = match tokio::time::timeout(CALL_TIMEOUT, work).await {
+                Ok(out) => out,
+                Err(_) => Err(StoreError(format!(
+                    "{name} did not answer within {} s",
+                    CALL_TIMEOUT.as_secs()
+                ))),
+            };
+            let _ = tx.send(out);
+        });
+        rx.recv()
+            .map_err(|_| StoreError("the PostgreSQL client stopped".into()))?
+    }
+
+    /// Runs one statement-level call on a pooled connection.
+    fn call<T: Send + 'static, F>(
+        &self,
+        what: &'static str,
+        f: impl FnOnce(Arc<Conn>) -> F + Send + 'static,
+    ) -> Result<T, StoreError>
+    where
+        F: Future<Output = Result<T, tokio_postgres::Error>> + Send,
+    {
+        let inner = self.inner.clone();
+        self.run(async move {
+            let conn = inner.conn().await?;
+            f(conn).await.map_err(|e| inner.failed(what, e))
+        })
+    }
+}
+
+/// `host:pid`, for the lease rows (which node holds a session, in words).
+fn node_name() -> String {
+    let host = std::env::var("HOSTNAME")
+        .ok()
+        .or_else(|| std::fs::read_to_string("/etc/hostname").ok())
+        .map(|h| h.trim().to_string())
+        .filter(|h| !h.is_empty())
+        .unwrap_or_else(|| "chs".into());
+    format!("{host}:{}", std::process::id())
+}
+
+impl Inner {
+    /// The epoch this node holds for `key`.
+    fn epoch(&self, key: &str) -> Result<i64, StoreError> {
+        self.epochs
+            .lock()
+            .ok()
+            .and_then(|m| m.get(key).copied())
+            .ok_or_else(|| StoreError(format!("session {key}: this node holds no lease on it")))
+    }
+
+    fn fenced(&self, key: &str, epoch: i64) -> StoreError {
+        if let Ok(mut m) = self.epochs.lock() {
+            m.remove(key);
+        }
+        StoreError(format!(
+            "session {key}: its lease was taken by another node (this node held epoch \
+             {epoch}); this node commits nothing more to it"
+        ))
+    }
+
+    fn failed(&self, what: &str, e: tokio_postgres::Error) -> StoreError {
+        StoreError(format!("{} ({what}): {}", self.name, chain(&e)))
+    }
+
+    /// A new connection, its driver running on the store's runtime.
+    async fn connect_raw(&self) -> Result<Client, StoreError> {
+        let (client, connection) = self.config.connect(NoTls).await.map_err(|e| {
+            StoreError(format!(
+                "cannot connect to PostgreSQL at {}: {}",
+                self.name,
+                chain(&e)
+            ))
+        })?;
+        let name = self.name.clone();
+        tokio::spawn(async move {
+            if let Err(e) = connection.await {
+                tracing::warn!(database = %name, error = %chain(&e), "PostgreSQL connection closed");
+            }
+        });
+        Ok(client)
+    }
+
+    /// A live pooled connection (the next one round the pool, opened again if it broke).
+    async fn conn(&self) -> Result<Arc<Conn>, StoreError> {
+        let i = self.next.fetch_add(1, Ordering::Relaxed) % self.slots.len();
+        let live = self.slots[i]
+            .lock()
+            .ok()
+            .and_then(|s| s.clone())
+            .filter(|c| !c.client.is_closed());
+        if let Some(c) = live {
+            return Ok(c);
+        }
+        let client = self.connect_raw().await?;
+        let mut prepared = Vec::new();
+        for sql in [APPEND, CREATE, SNAPSHOT, DELETE] {
+            prepared.push(
+                client
+                    .prepare(sql)
+                    .await
+                    .map_err(|e| self.failed("prepare", e))?,
+            );
+        }
+        let [append, create, snapshot, delete]: [Statement; 4] = prepared
+            .try_into()
+            .map_err(|_| StoreError("four statements were prepared".into()))?;
+        let conn = Arc::new(Conn {
+            client,
+            append,
+            create,
+            snapshot,
+            delete,
+        });
+        if let Ok(mut s) = self.slots[i].lock() {
+            *s = Some(conn.clone());
+        }
+        Ok(conn)
+    }
+
+    /// Every session, read in one consistent snapshot of the database.
+    async fn load(&self) -> Result<Vec<RawStored>, StoreError> {
+        let mut client = self.connect_raw().await?;
+        // The leases first, committed: a commit of the node that held one either landed
+        // before (and is read below) or finds the epoch moved.
+        let tx = client
+            .transaction()
+            .await
+            .map_err(|e| self.failed("begin", e))?;
+        tx.execute(CLAIM[0], &[&self.node])
+            .await
+            .map_err(|e| self.failed("claim leases", e))?;
+        let claimed: HashMap<String, i64> = tx
+            .query(CLAIM[1], &[&self.node])
+            .await
+            .map_err(|e| self.failed("claim leases", e))?
+            .iter()
+            .map(|r| (r.get(0), r.get(1)))
+            .collect();
+        tx.commit()
+            .await
+            .map_err(|e| self.failed("claim leases", e))?;
+        let tx = client
+            .build_transaction()
+            .isolation_level(tokio_postgres::IsolationLevel::RepeatableRead)
+            .read_only(true)
+            .start()
+            .await
+            .map_err(|e| self.failed("begin", e))?;
+        let mut out: BTreeMap<String, RawStored> = BTreeMap::new();
+        for r in tx
+            .query("SELECT id, record FROM chs_sessions", &[])
+            .await
+            .map_err(|e| self.failed("read sessions", e))?
+        {
+            let key: String = r.get(0);
+            if !claimed.contains_key(&key) {
+                continue; // created by another node since the claim: its own
+            }
+            out.insert(
+                key.clone(),
+                RawStored {
+                    key,
+                    record: r.get(1),
+                    snapshot: None,
+                    entries: Vec::new(),
+                },
+            );
+        }
+        for r in tx
+            .query("SELECT session, upto, state FROM chs_snapshots", &[])
+            .await
+            .map_err(|e| self.failed("read snapshots", e))?
+        {
+            let key: String = r.get(0);
+            if let Some(s) = out.get_mut(&key) {
+                s.snapshot = Some((r.get::<_, i64>(1) as u64, r.get(2)));
+            }
+        }
+        for r in tx
+            .query(
+                "SELECT session, n, entry FROM chs_log ORDER BY session, n",
+                &[],
+            )
+            .await
+            .map_err(|e| self.failed("read the log", e))?
+        {
+            let key: String = r.get(0);
+            if let Some(s) = out.get_mut(&key) {
+                s.entries.push((r.get::<_, i64>(1) as u64, r.get(2)));
+            }
+        }
+        tx.commit().await.map_err(|e| self.failed("end", e))?;
+        if let Ok(mut m) = self.epochs.lock() {
+            m.extend(claimed);
+        }
+        Ok(out.into_values().collect())
+    }
+}
+
+fn n64(n: u64) -> Result<i64, StoreError> {
+    i64::try_from(n).map_err(|_| StoreError(format!("entry number {n} is out of range")))
+}
+
+impl Backend for Postgres {
+    fn create(&self, key: &str, record: &[u8]) -> Result<(), StoreError> {
+        let (k, record, node) = (key.to_string(), record.to_vec(), self.inner.node.clone());
+        self.call("create", move |c| async move {
+            c.client.execute(&c.create, &[&k, &record, &node]).await
+        })?;
+        if let Ok(mut m) = self.inner.epochs.lock() {
+            m.insert(key.to_string(), 1);
+        }
+        Ok(())
+    }
+
+    fn append(&self, key: &str, n: u64, entry: &[u8]) -> Result<(), StoreError> {
+        let epoch = self.inner.epoch(key)?;
+        let (k, n, entry) = (key.to_string(), n64(n)?, entry.to_vec());
+        let rows = self.call("append", move |c| async move {
+            c.client.execute(&c.append, &[&k, &n, &entry, &epoch]).await
+        })?;
+        match rows {
+            1 => Ok(()),
+            _ => Err(self.inner.fenced(key, epoch)),
+        }
+    }
+
+    fn snapshot(&self, key: &str, upto: u64, state: &[u8]) -> Result<(), StoreError> {
+        let epoch = self.inner.epoch(key)?;
+        let (key, upto, state) = (key.to_string(), n64(upto)?, state.to_vec());
+        self.call("snapshot", move |c| async move {
+            c.client
+                .execute(&c.snapshot, &[&key, &upto, &state, &epoch])
+                .await
+                .map(drop)
+        })
+    }
+
+    fn delete(&self, key: &str) -> Result<(), StoreError> {
+        let epoch = self.inner.epoch(key)?;
+        let k = key.to_string();
+        let rows = self.call("delete", move |c| async move {
+            c.client.execute(&c.delete, &[&k, &epoch]).await
+        })?;
+        match rows {
+            1 => {
+                if let Ok(mut m) = self.inner.epochs.lock() {
+                    m.remove(key);
+                }
+                Ok(())
+            }
+            _ => Err(self.inner.fenced(key, epoch)),
+        }
+    }
+
+    fn load(&self) -> Result<Vec<RawStored>, StoreError> {
+        let inner = self.inner.clone();
+        self.run(async move { inner.load().await })
+    }
+}
+
+impl Drop for Postgres {
+    fn drop(&mut self) {
+        // Without waiting: a store may be dropped on an async thread, where blocking is
+        // not allowed. Nothing is lost: every call has returned (committed or failed).
+        if let Some(rt) = self.rt.take() {
+            rt.shutdown_background();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A port nothing listens on: the error says so and names the database.
+    #[test]
+    fn an_unreachable_database_is_a_clear_error() {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let e = Postgres::open(&format!("postgres://chs:s3cret@127.0.0.1:{port}/chs"))
+            .err()
+            .expect("nothing listens there");
+        assert!(e.0.contains("cannot connect to PostgreSQL at"), "{e}");
+        assert!(e.0.contains(&format!("127.0.0.1:{port}/chs")), "{e}");
+        assert!(!e.0.contains("s3cret"), "{e}");
+    }
+}
