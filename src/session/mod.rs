@@ -22,7 +22,6 @@
 //! - `view`: what a client reads (summary, state, map, deltas, metrics);
 //! - `events`: what subscribers are sent and what reconnecting ones are replayed.
 
-mod as_json;
 mod convert;
 mod create;
 mod error;
@@ -104,7 +103,7 @@ pub struct SessionSnapshot {
 
 #[derive(serde::Serialize, serde::Deserialize)]
 enum WorldState {
-    Simulated(#[serde(with = "as_json")] Box<crate::sim::EnvState>),
+    Simulated(Box<crate::sim::EnvState>),
     External(Box<External>),
 }
 

@@ -61,52 +61,92 @@ impl SnapshotSlot {
     }
 }
 
-/// The thread that writes the snapshots of one store.
-pub struct Snapshotter {
+/// What the snapshot thread shares with the sessions: the store and the counters.
+pub struct Writer {
     store: Arc<Store>,
-    queue: Mutex<mpsc::Sender<Weak<Handle>>>,
     /// Snapshots written and failed since start (for tests and metrics).
     pub written: AtomicU64,
     pub failed: AtomicU64,
+}
+
+/// The thread that writes the snapshots of one store. Dropping the last handle lets the
+/// thread finish the snapshot it is writing and waits for it, so the store is closed when
+/// the registry is gone.
+pub struct Snapshotter {
+    writer: Arc<Writer>,
+    queue: Mutex<Option<mpsc::Sender<Weak<Handle>>>>,
+    thread: Mutex<Option<std::thread::JoinHandle<()>>>,
+}
+
+impl std::ops::Deref for Snapshotter {
+    type Target = Writer;
+    fn deref(&self) -> &Writer {
+        &self.writer
+    }
+}
+
+impl Drop for Snapshotter {
+    fn drop(&mut self) {
+        if let Ok(mut q) = self.queue.lock() {
+            q.take();
+        }
+        let thread = self.thread.lock().ok().and_then(|mut t| t.take());
+        if let Some(t) = thread {
+            // The thread itself may drop the last handle (with the last session it held).
+            if t.thread().id() != std::thread::current().id() {
+                let _ = t.join();
+            }
+        }
+    }
 }
 
 impl Snapshotter {
     /// Starts the thread; it ends when the last [`Snapshotter`] handle is dropped.
     pub fn start(store: Arc<Store>) -> Arc<Snapshotter> {
         let (tx, rx) = mpsc::channel::<Weak<Handle>>();
-        let me = Arc::new(Snapshotter {
+        let writer = Arc::new(Writer {
             store,
-            queue: Mutex::new(tx),
             written: AtomicU64::new(0),
             failed: AtomicU64::new(0),
         });
-        let weak = Arc::downgrade(&me);
+        let w = writer.clone();
         let spawned = std::thread::Builder::new()
             .name("chs-snapshots".into())
             .spawn(move || {
                 for h in rx {
-                    let (Some(h), Some(me)) = (h.upgrade(), weak.upgrade()) else {
-                        continue;
-                    };
-                    me.write(&h);
+                    if let Some(h) = h.upgrade() {
+                        w.write(&h);
+                    }
                 }
             });
-        if let Err(e) = spawned {
-            // Without the thread no snapshot is written: the log grows and recovery replays
-            // it all. Serving goes on.
-            tracing::error!(error = %e, "cannot start the snapshot thread; snapshots are off");
-        }
-        me
+        let thread = match spawned {
+            Ok(t) => Some(t),
+            Err(e) => {
+                // Without the thread no snapshot is written: the log grows and recovery
+                // replays it all. Serving goes on.
+                tracing::error!(error = %e, "cannot start the snapshot thread; snapshots are off");
+                None
+            }
+        };
+        Arc::new(Snapshotter {
+            writer,
+            queue: Mutex::new(Some(tx)),
+            thread: Mutex::new(thread),
+        })
     }
 
     /// Hands over `state`, covering the first `upto` log entries of `h`'s session.
     pub fn request(&self, h: &Handle, upto: u64, state: SessionSnapshot) {
         h.snapshots.put(upto, state);
         if let Ok(q) = self.queue.lock() {
-            let _ = q.send(h.me.clone());
+            if let Some(q) = q.as_ref() {
+                let _ = q.send(h.me.clone());
+            }
         }
     }
+}
 
+impl Writer {
     fn write(&self, h: &Handle) {
         let Some((upto, state)) = h.snapshots.take() else {
             return;

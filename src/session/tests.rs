@@ -481,3 +481,25 @@ fn the_largest_seq_is_refused_and_changes_nothing() {
     let e = s.step(step(u64::MAX, Vec::new())).unwrap_err();
     assert!(matches!(e, SessionError::Invalid { .. }), "{e:?}");
 }
+
+/// A simulated session's snapshot decodes and restores (bincode reads no internally
+/// tagged enums nor skipped fields: the simulator's state must have neither).
+#[test]
+fn a_simulated_session_snapshot_round_trips_through_bincode() {
+    let req: chs_api::CreateSession = serde_json::from_value(serde_json::json!({
+        "world": "simulated", "map": {"kind": "generate", "generator": "random",
+        "width": 12, "height": 12, "density": 0.2, "seed": 3},
+        "random_agents": {"count": 4, "seed": 3},
+        "config": {"on_target": "restart", "max_steps": 0}}))
+    .unwrap();
+    let net = Arc::new(crate::learned::FixedNet::shipped_shape());
+    let limits = chs_api::limits::Limits::default();
+    let mut s = Session::create(req.clone(), net.clone(), &limits, None).unwrap();
+    for _ in 0..5 {
+        s.tick().unwrap();
+    }
+    let bytes = bincode::serialize(&s.snapshot_state()).unwrap();
+    let mut back = Session::create_as(req, net, &limits, None, s.id, s.created_at).unwrap();
+    back.restore(bincode::deserialize(&bytes).unwrap()).unwrap();
+    assert_eq!(s.state().session, back.state().session);
+}

@@ -201,6 +201,10 @@ fn a_failed_snapshot_fails_no_step_and_is_tried_again() {
             h.step(Some(step(seq))).unwrap();
         }
         wait_written(&r, 1);
+        // The thread lets go of the session (and so of the store) right after writing.
+        while Arc::strong_count(&h) > 2 {
+            std::thread::yield_now();
+        }
         let covered = h.snapshots.covered.load(Ordering::Acquire);
         assert!(
             covered > SNAPSHOT_EVERY,
