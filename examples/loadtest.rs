@@ -9,7 +9,8 @@
 //!    delays the next ones' clocks): p50 / p99 step latency, steps per second, CPU use.
 //!
 //! `--pool N` sets the inference sessions of the model (0: one per core), `--workers N` the
-//! session operations the server runs at once (0: its default); `--parts 3` runs
+//! session operations the server runs at once (0: its default), `--durable 1` commits every
+//! step to a redb store under `target/tmp` (default: memory only); `--parts 3` runs
 //! part 3 only (digits name the parts to run).
 //!
 //! ```sh
@@ -36,6 +37,7 @@ struct Args {
     fleet: usize,
     pool: usize,
     workers: usize,
+    durable: usize,
     rate: usize,
     parts: String,
 }
@@ -49,6 +51,7 @@ fn args() -> Args {
         fleet: 128,
         pool: 0,
         workers: 0,
+        durable: 0,
         rate: 0,
         parts: "123".into(),
     };
@@ -66,6 +69,7 @@ fn args() -> Args {
             "--fleet" => a.fleet = n,
             "--pool" => a.pool = n,
             "--workers" => a.workers = n,
+            "--durable" => a.durable = n,
             "--rate" => a.rate = n,
             "--parts" => a.parts = n.to_string(),
             f => panic!("unknown flag {f}"),
@@ -142,7 +146,18 @@ fn main() {
         max_sessions: (a.sessions as u64 + 16).max(256),
         ..Limits::default()
     };
-    let registry = chs::session::registry::Registry::new(model, limits);
+    // `--durable 1`: every step committed (fsync) to a redb store under target/tmp.
+    let dir = std::path::PathBuf::from(format!("target/tmp/loadtest-{}", std::process::id()));
+    let registry = if a.durable > 0 {
+        let _ = std::fs::remove_dir_all(&dir);
+        let rt = tokio::runtime::Runtime::new().unwrap();
+        let _guard = rt.enter();
+        chs::session::registry::Registry::open(model, limits, Some(&dir), false)
+            .expect("the store opens")
+            .0
+    } else {
+        chs::session::registry::Registry::new(model, limits)
+    };
     let workers = if a.workers > 0 {
         a.workers
     } else {

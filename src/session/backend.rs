@@ -86,6 +86,14 @@ pub struct RawStored {
 pub trait Backend: Send + Sync {
     fn create(&self, key: &str, record: &[u8]) -> Result<(), StoreError>;
     fn append(&self, key: &str, n: u64, entry: &[u8]) -> Result<(), StoreError>;
+    /// Appends several entries (of different sessions) in one commit: all or none. The
+    /// default appends them one by one (for an engine whose commits are cheap to share).
+    fn append_many(&self, entries: &[(String, u64, Vec<u8>)]) -> Result<(), StoreError> {
+        for (key, n, bytes) in entries {
+            self.append(key, *n, bytes)?;
+        }
+        Ok(())
+    }
     fn snapshot(&self, key: &str, upto: u64, state: &[u8]) -> Result<(), StoreError>;
     fn delete(&self, key: &str) -> Result<(), StoreError>;
     fn load(&self) -> Result<Vec<RawStored>, StoreError>;

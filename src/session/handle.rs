@@ -125,7 +125,7 @@ impl Handle {
         }
         s.logged += 1;
         if let Some(snap) = &self.snapshotter {
-            if self.snapshots.due(s.logged) {
+            if self.snapshots.due(s.logged, self.id.as_u128() as u64) {
                 snap.request(self, s.logged, s.snapshot_state());
             }
         }

@@ -34,6 +34,7 @@ mod view;
 mod world;
 
 mod backend;
+mod group;
 mod handle;
 mod migrations;
 mod postgres;
@@ -64,6 +65,9 @@ use error::Result;
 pub const PATH_CELLS: usize = 32;
 /// Step results kept for WebSocket clients that reconnect (`subscribe` with `since_seq`).
 pub const REPLAY_STEPS: usize = 64;
+/// Of those, the last this many are kept in a snapshot (with the results replayed from the
+/// log after it, what a subscriber reconnecting after a restart is sent).
+pub const SNAPSHOT_RESULTS: usize = 16;
 /// About the most memory those results may hold: a big fleet's results are large, so it
 /// keeps fewer steps (at least the last one).
 pub const REPLAY_BYTES: usize = 8 << 20;
@@ -96,8 +100,9 @@ pub struct SessionSnapshot {
     counters: Counters,
     running: bool,
     interval_ms: u64,
-    /// The held step results, `(previous seq, seq, the event as JSON)`: a subscriber that
-    /// reconnects after a restart with `since_seq` misses nothing the buffer covered.
+    /// The last [`SNAPSHOT_RESULTS`] held step results, `(previous seq, seq, the event as
+    /// JSON)`: a subscriber that reconnects after a restart with `since_seq` misses nothing
+    /// they and the replayed log cover.
     recent: Vec<(u64, u64, String)>,
 }
 
@@ -165,6 +170,7 @@ impl Session {
             recent: self
                 .recent
                 .iter()
+                .skip(self.recent.len().saturating_sub(SNAPSHOT_RESULTS))
                 .filter_map(|(prev, seq, m)| {
                     Some((*prev, *seq, String::from_utf8(m.json().to_vec()).ok()?))
                 })

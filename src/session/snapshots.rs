@@ -42,9 +42,13 @@ impl SnapshotSlot {
         }
     }
 
-    /// Whether a session with `logged` entries should hand over a snapshot now.
-    pub fn due(&self, logged: u64) -> bool {
-        logged >= self.covered.load(Ordering::Acquire) + SNAPSHOT_EVERY
+    /// Whether a session with `logged` entries should hand over a snapshot now. `phase`
+    /// (from the session's id) sets each session's interval between half of
+    /// [`SNAPSHOT_EVERY`] and all of it, so that fleets stepping in lockstep do not all
+    /// snapshot at the same step.
+    pub fn due(&self, logged: u64, phase: u64) -> bool {
+        let every = SNAPSHOT_EVERY / 2 + phase % (SNAPSHOT_EVERY / 2);
+        logged >= self.covered.load(Ordering::Acquire) + every
             && logged >= self.retry_at.load(Ordering::Acquire)
             && self.waiting.lock().map(|w| w.is_none()).unwrap_or(false)
     }

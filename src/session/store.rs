@@ -90,6 +90,8 @@ pub struct Stored {
 /// The durable sessions: encodings and rules over a [`Backend`].
 pub struct Store {
     backend: Box<dyn Backend>,
+    /// Appends waiting to share a commit.
+    group: super::group::Group,
     /// Test hook: snapshot writes fail while set.
     #[cfg(test)]
     pub(super) fail_snapshots: std::sync::atomic::AtomicBool,
@@ -116,6 +118,7 @@ impl Store {
     pub fn on(backend: Box<dyn Backend>) -> Store {
         Store {
             backend,
+            group: super::group::Group::default(),
             #[cfg(test)]
             fail_snapshots: std::sync::atomic::AtomicBool::new(false),
         }
@@ -130,7 +133,10 @@ impl Store {
     /// Appends entry number `n` of session `id` (durable when this returns).
     pub fn append(&self, id: Uuid, n: u64, e: &Entry) -> Result<(), StoreError> {
         let bytes = serde_json::to_vec(e).map_err(|e| err("encode")(&e))?;
-        self.backend.append(&id.to_string(), n, &bytes)
+        // Shared with the appends of other sessions that wait meanwhile (`group.rs`).
+        self.group.append((id.to_string(), n, bytes), |batch| {
+            self.backend.append_many(batch)
+        })
     }
 
     /// Stores a snapshot covering the first `upto` entries of session `id`, then drops
@@ -261,10 +267,18 @@ impl Backend for Redb {
     }
 
     fn append(&self, key: &str, n: u64, bytes: &[u8]) -> Result<(), StoreError> {
+        self.append_many(&[(key.to_string(), n, bytes.to_vec())])
+    }
+
+    /// One transaction (one fsync) for the whole batch.
+    fn append_many(&self, entries: &[(String, u64, Vec<u8>)]) -> Result<(), StoreError> {
         let tx = self.db.begin_write().map_err(|e| err("store")(&e))?;
         {
             let mut t = tx.open_table(LOG).map_err(|e| err("store")(&e))?;
-            t.insert((key, n), bytes).map_err(|e| err("store")(&e))?;
+            for (key, n, bytes) in entries {
+                t.insert((key.as_str(), *n), bytes.as_slice())
+                    .map_err(|e| err("store")(&e))?;
+            }
         }
         tx.commit().map_err(|e| err("commit")(&e))
     }

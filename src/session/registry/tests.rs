@@ -219,7 +219,7 @@ fn a_failed_snapshot_fails_no_step_and_is_tried_again() {
     };
     let (r, report) = Registry::open(net(), Limits::default(), Some(&dir), false).unwrap();
     assert!(
-        report.replayed < RETRY_AFTER,
+        report.replayed < SNAPSHOT_EVERY / 2,
         "replayed {} entries: only those after the snapshot",
         report.replayed
     );

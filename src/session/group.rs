@@ -1,0 +1,132 @@
+//! Group commit: log appends of many sessions that arrive while a commit is in progress go
+//! to the disk together, in one transaction and one fsync.
+//!
+//! Exists because every acknowledged step waits for its commit, and the embedded store has
+//! one writer with an fsync per transaction: one transaction per step capped a server at
+//! about 480 durable steps per second on this machine, whatever the cores, and a hundred
+//! fleets stepping five times a second then queued for seconds. Here the first append to
+//! find no commit running becomes the leader: it takes every append waiting (its own among
+//! them), commits them in one [`Backend::append_many`](super::backend::Backend), and wakes
+//! the others, each of which returns its own result. Nobody returns before its entry is
+//! committed, so the durability contract is the backend's; only the fsyncs are shared.
+//! Entries of one session never race (a session appends under its lock, one at a time).
+
+use super::backend::StoreError;
+use std::collections::HashMap;
+use std::sync::{Condvar, Mutex};
+
+/// One entry waiting: session key, entry number, bytes.
+pub type Pending = (String, u64, Vec<u8>);
+
+#[derive(Default)]
+struct State {
+    waiting: Vec<(u64, Pending)>,
+    next_ticket: u64,
+    /// Every ticket below this one is committed or failed.
+    done_below: u64,
+    failed: HashMap<u64, String>,
+    leading: bool,
+}
+
+/// The appends waiting for a commit, and who commits them.
+#[derive(Default)]
+pub struct Group {
+    state: Mutex<State>,
+    turn: Condvar,
+}
+
+impl Group {
+    /// Appends `entry` through `commit` (which writes a batch in one transaction), sharing
+    /// the commit with whatever else is waiting. Returns once the entry is committed.
+    pub fn append(
+        &self,
+        entry: Pending,
+        commit: impl Fn(&[Pending]) -> Result<(), StoreError>,
+    ) -> Result<(), StoreError> {
+        let poisoned = |_| StoreError("the commit queue is poisoned".into());
+        let mut st = self.state.lock().map_err(poisoned)?;
+        let ticket = st.next_ticket;
+        st.next_ticket += 1;
+        st.waiting.push((ticket, entry));
+        loop {
+            if ticket < st.done_below {
+                return match st.failed.remove(&ticket) {
+                    Some(e) => Err(StoreError(e)),
+                    None => Ok(()),
+                };
+            }
+            if !st.leading {
+                st.leading = true;
+                let batch: Vec<(u64, Pending)> = std::mem::take(&mut st.waiting);
+                let upto = batch.last().map_or(st.done_below, |(t, _)| t + 1);
+                drop(st);
+                let entries: Vec<Pending> = batch.into_iter().map(|(_, p)| p).collect();
+                let result = commit(&entries);
+                st = self.state.lock().map_err(poisoned)?;
+                if let Err(e) = result {
+                    for t in st.done_below..upto {
+                        st.failed.insert(t, e.0.clone());
+                    }
+                }
+                st.done_below = upto;
+                st.leading = false;
+                self.turn.notify_all();
+                continue;
+            }
+            st = self.turn.wait(st).map_err(poisoned)?;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    /// Every append returns only after a commit that held it, with that commit's result;
+    /// appends that wait together share one commit.
+    #[test]
+    fn appends_share_commits_and_get_their_own_results() {
+        let g = Group::default();
+        let committed = Mutex::new(Vec::new());
+        let commits = AtomicUsize::new(0);
+        std::thread::scope(|s| {
+            for t in 0..8u64 {
+                let (g, committed, commits) = (&g, &committed, &commits);
+                s.spawn(move || {
+                    for n in 0..50u64 {
+                        let r = g.append((format!("s{t}"), n, vec![t as u8]), |batch| {
+                            commits.fetch_add(1, Ordering::Relaxed);
+                            std::thread::sleep(std::time::Duration::from_micros(200));
+                            if batch.iter().any(|(k, n, _)| k == "s3" && *n == 7) {
+                                return Err(StoreError("disk full".into()));
+                            }
+                            committed
+                                .lock()
+                                .unwrap()
+                                .extend(batch.iter().map(|(k, n, _)| (k.clone(), *n)));
+                            Ok(())
+                        });
+                        let mine = (format!("s{t}"), n);
+                        match r {
+                            Ok(()) => assert!(
+                                committed.lock().unwrap().contains(&mine),
+                                "{mine:?} returned before its commit"
+                            ),
+                            Err(e) => {
+                                assert_eq!(e.0, "disk full");
+                                assert!(!committed.lock().unwrap().contains(&mine));
+                            }
+                        }
+                    }
+                });
+            }
+        });
+        let n = commits.load(Ordering::Relaxed);
+        assert!(n < 400, "{n} commits for 400 appends: none shared");
+        assert!(
+            committed.lock().unwrap().len() < 400,
+            "the failed batch is not committed"
+        );
+    }
+}
