@@ -86,8 +86,11 @@ pub struct RawStored {
 pub trait Backend: Send + Sync {
     fn create(&self, key: &str, record: &[u8]) -> Result<(), StoreError>;
     fn append(&self, key: &str, n: u64, entry: &[u8]) -> Result<(), StoreError>;
-    /// Appends several entries (of different sessions) in one commit: all or none. The
-    /// default appends them one by one (for an engine whose commits are cheap to share).
+    /// Appends several entries (of different sessions), in one commit where the engine can
+    /// (redb: all or none). The default appends them one by one, for an engine whose own
+    /// commits are cheap: an error there may leave the earlier ones stored, and every entry
+    /// of the batch is then answered with it (their sessions refuse changes until a restart
+    /// recovers what was stored, which a retried step then finds).
     fn append_many(&self, entries: &[(String, u64, Vec<u8>)]) -> Result<(), StoreError> {
         for (key, n, bytes) in entries {
             self.append(key, *n, bytes)?;

@@ -61,7 +61,15 @@ impl Group {
                 let upto = batch.last().map_or(st.done_below, |(t, _)| t + 1);
                 drop(st);
                 let entries: Vec<Pending> = batch.into_iter().map(|(_, p)| p).collect();
+                // A commit that panics must not leave the others waiting for a leader
+                // forever: the guard hands the lead back and fails the batch.
+                let guard = Unwind {
+                    group: self,
+                    from: ticket_floor(&entries, upto),
+                    upto,
+                };
                 let result = commit(&entries);
+                std::mem::forget(guard);
                 st = self.state.lock().map_err(poisoned)?;
                 if let Err(e) = result {
                     for t in st.done_below..upto {
@@ -75,6 +83,33 @@ impl Group {
             }
             st = self.turn.wait(st).map_err(poisoned)?;
         }
+    }
+}
+
+/// The first ticket of a batch of `entries` ending below `upto`.
+fn ticket_floor(entries: &[Pending], upto: u64) -> u64 {
+    upto - entries.len() as u64
+}
+
+/// Fails a batch whose commit panicked and hands the lead back (dropped only on unwind).
+struct Unwind<'a> {
+    group: &'a Group,
+    from: u64,
+    upto: u64,
+}
+
+impl Drop for Unwind<'_> {
+    fn drop(&mut self) {
+        let mut st = match self.group.state.lock() {
+            Ok(st) => st,
+            Err(p) => p.into_inner(),
+        };
+        for t in self.from..self.upto {
+            st.failed.insert(t, "the commit failed (a panic)".into());
+        }
+        st.done_below = st.done_below.max(self.upto);
+        st.leading = false;
+        self.group.turn.notify_all();
     }
 }
 
@@ -128,5 +163,23 @@ mod tests {
             committed.lock().unwrap().len() < 400,
             "the failed batch is not committed"
         );
+    }
+
+    /// A commit that panics fails its own batch and leaves the next append free to lead.
+    #[test]
+    fn a_panicking_commit_does_not_stall_the_others() {
+        let g = Group::default();
+        std::thread::scope(|s| {
+            let a = s.spawn(|| {
+                g.append(("a".into(), 0, vec![]), |_| {
+                    std::thread::sleep(std::time::Duration::from_millis(100));
+                    panic!("disk on fire");
+                })
+            });
+            std::thread::sleep(std::time::Duration::from_millis(20));
+            let b = g.append(("b".into(), 0, vec![]), |_| Ok(()));
+            assert!(b.is_ok(), "{b:?}");
+            assert!(a.join().is_err(), "the panic reaches its own caller");
+        });
     }
 }
