@@ -19,7 +19,7 @@
 mod common;
 
 use chs::maps::Instance;
-use chs::sim::{Env, FleetObs, OnTarget, SimConfig};
+use chs::sim::{Env, FleetObs};
 use common::process::{start_on, StoreAt};
 use common::{apply, pg, reports};
 use futures_util::{SinkExt, StreamExt};
@@ -256,15 +256,7 @@ async fn kill_nine(at: &StoreAt) {
             .unwrap();
         assert_eq!(r.status(), 201);
         let v: Value = r.json().await.unwrap();
-        let env = Env::new(
-            &inst,
-            SimConfig {
-                on_target: OnTarget::Nothing,
-                max_steps: u32::MAX,
-                ..SimConfig::default()
-            },
-        )
-        .unwrap();
+        let env = common::floor(&inst);
         controllers.push(Arc::new(Mutex::new(Controller {
             id: v["session"]["id"].as_str().unwrap().to_string(),
             ids,

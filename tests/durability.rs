@@ -7,7 +7,7 @@
 mod common;
 
 use chs::maps::Instance;
-use chs::sim::{Env, FleetObs, OnTarget, SimConfig};
+use chs::sim::{Env, FleetObs, SimConfig};
 use common::process::{start_on, StoreAt};
 use common::{apply, pg, reports};
 use serde_json::{json, Value};
@@ -91,15 +91,7 @@ fn killed_server(at: &StoreAt) {
         assert_eq!(st, 200);
     }
     let sim_before = get(&c, format!("{}/v1/sessions/{sim}", p.base));
-    let mut env = Env::new(
-        &inst,
-        SimConfig {
-            on_target: OnTarget::Nothing,
-            max_steps: u32::MAX,
-            ..SimConfig::default()
-        },
-    )
-    .unwrap();
+    let mut env = common::floor(&inst);
     let mut obs = FleetObs::default();
     let mut acked: Vec<Value> = Vec::new();
     let mut bodies: Vec<Value> = Vec::new();

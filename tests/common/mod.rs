@@ -144,6 +144,20 @@ pub fn reports(env: &chs::sim::Env, ids: &[String], obs: &mut chs::sim::FleetObs
         .collect()
 }
 
+/// The simulator standing in for a warehouse floor that an outside controller drives: the
+/// instance's robots, staying on their goals (`on_target: nothing`), no step limit.
+pub fn floor(inst: &chs::maps::Instance) -> chs::sim::Env {
+    chs::sim::Env::new(
+        inst,
+        chs::sim::SimConfig {
+            on_target: chs::sim::OnTarget::Nothing,
+            max_steps: u32::MAX,
+            ..chs::sim::SimConfig::default()
+        },
+    )
+    .unwrap()
+}
+
 /// Carries out a step's answer in `env`.
 pub fn apply(env: &mut chs::sim::Env, resp: &Value, ids: &[String]) {
     let r: chs_api::StepResponse = serde_json::from_value(resp.clone()).unwrap();
