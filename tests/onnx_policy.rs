@@ -148,19 +148,29 @@ fn assert_close(name: &str, got: &[f32], want: &[f32], tol: f32) {
 /// The shipped policy replays the fixture its export wrote (PyTorch's outputs) to 1e-5.
 #[test]
 fn shipped_model_matches_its_fixture() {
+    let (model, fx) = shipped(&LoadOptions::default());
+    assert_eq!((model.window(), model.hidden()), (fx.window, fx.hidden));
+    replays(&model, &fx, &mut Inference::new());
+}
+
+/// The shipped policy loaded with `opts`, and the fixture its export wrote.
+fn shipped(opts: &LoadOptions) -> (PolicyModel, Fixture) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
     let fx = fixture_at(&root.join("epom_fixture.json"), "epom.onnx");
-    let model = PolicyModel::load(&root.join("epom.onnx"), &LoadOptions::default())
+    let model = PolicyModel::load(&root.join("epom.onnx"), opts)
         .unwrap_or_else(|e| panic!("loading the shipped policy: {e}"));
-    assert_eq!((model.window(), model.hidden()), (fx.window, fx.hidden));
-    let mut out = Inference::new();
+    (model, fx)
+}
+
+/// Runs the fixture's batch through `model` and checks every output against PyTorch's.
+fn replays(model: &PolicyModel, fx: &Fixture, out: &mut Inference) {
     model
         .infer(
             fx.batch,
             &fx.obs.data,
             &fx.scalars.data,
             &fx.hidden_in.data,
-            &mut out,
+            out,
         )
         .unwrap();
     assert_close("logits", &out.logits, &fx.logits.data, TOLERANCE);
@@ -172,44 +182,26 @@ fn shipped_model_matches_its_fixture() {
 /// once on several threads (each holds a session of its own while it runs).
 #[test]
 fn a_pool_of_sessions_answers_every_thread_alike() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
-    let fx = fixture_at(&root.join("epom_fixture.json"), "epom.onnx");
-    let opts = LoadOptions {
+    let (model, fx) = shipped(&LoadOptions {
         sessions: 3,
         ..LoadOptions::default()
-    };
-    let model = PolicyModel::load(&root.join("epom.onnx"), &opts).unwrap();
+    });
     assert_eq!(model.sessions(), 3);
     std::thread::scope(|scope| {
         for _ in 0..4 {
             scope.spawn(|| {
                 let mut out = Inference::new();
                 for _ in 0..50 {
-                    model
-                        .infer(
-                            fx.batch,
-                            &fx.obs.data,
-                            &fx.scalars.data,
-                            &fx.hidden_in.data,
-                            &mut out,
-                        )
-                        .unwrap();
-                    assert_close("logits", &out.logits, &fx.logits.data, TOLERANCE);
-                    assert_close("hidden_out", &out.hidden, &fx.hidden_out.data, TOLERANCE);
+                    replays(&model, &fx, &mut out);
                 }
             });
         }
     });
-    let one = LoadOptions {
+    let (one, _) = shipped(&LoadOptions {
         sessions: 0,
         ..LoadOptions::default()
-    };
-    assert_eq!(
-        PolicyModel::load(&root.join("epom.onnx"), &one)
-            .unwrap()
-            .sessions(),
-        1
-    );
+    });
+    assert_eq!(one.sessions(), 1, "0 sessions is taken as 1");
 }
 
 #[test]

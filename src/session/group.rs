@@ -18,9 +18,11 @@ use std::sync::{Condvar, Mutex};
 /// One entry waiting: session key, entry number, bytes.
 pub type Pending = (String, u64, Vec<u8>);
 
+/// Tickets are handed out in order, and every entry waiting goes into the next batch, so
+/// the entries waiting are exactly the tickets `done_below..next_ticket`.
 #[derive(Default)]
 struct State {
-    waiting: Vec<(u64, Pending)>,
+    waiting: Vec<Pending>,
     next_ticket: u64,
     /// Every ticket below this one is committed or failed.
     done_below: u64,
@@ -47,7 +49,7 @@ impl Group {
         let mut st = self.state.lock().map_err(poisoned)?;
         let ticket = st.next_ticket;
         st.next_ticket += 1;
-        st.waiting.push((ticket, entry));
+        st.waiting.push(entry);
         loop {
             if ticket < st.done_below {
                 return match st.failed.remove(&ticket) {
@@ -57,22 +59,21 @@ impl Group {
             }
             if !st.leading {
                 st.leading = true;
-                let batch: Vec<(u64, Pending)> = std::mem::take(&mut st.waiting);
-                let upto = batch.last().map_or(st.done_below, |(t, _)| t + 1);
+                let entries = std::mem::take(&mut st.waiting);
+                let (from, upto) = (st.done_below, st.next_ticket);
                 drop(st);
-                let entries: Vec<Pending> = batch.into_iter().map(|(_, p)| p).collect();
                 // A commit that panics must not leave the others waiting for a leader
                 // forever: the guard hands the lead back and fails the batch.
                 let guard = Unwind {
                     group: self,
-                    from: ticket_floor(&entries, upto),
+                    from,
                     upto,
                 };
                 let result = commit(&entries);
                 std::mem::forget(guard);
                 st = self.state.lock().map_err(poisoned)?;
                 if let Err(e) = result {
-                    for t in st.done_below..upto {
+                    for t in from..upto {
                         st.failed.insert(t, e.0.clone());
                     }
                 }
@@ -84,11 +85,6 @@ impl Group {
             st = self.turn.wait(st).map_err(poisoned)?;
         }
     }
-}
-
-/// The first ticket of a batch of `entries` ending below `upto`.
-fn ticket_floor(entries: &[Pending], upto: u64) -> u64 {
-    upto - entries.len() as u64
 }
 
 /// Fails a batch whose commit panicked and hands the lead back (dropped only on unwind).

@@ -62,10 +62,6 @@ impl TaskStream {
             stations: cells(grid, stations, "station")?,
         })
     }
-
-    pub fn is_component(&self) -> bool {
-        matches!(self, TaskStream::Component)
-    }
 }
 
 fn cells(grid: &Grid, list: &[Cell], what: &'static str) -> Result<Vec<u32>, SimError> {

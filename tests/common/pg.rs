@@ -28,10 +28,15 @@ pub fn fresh_database(test: &str) -> Option<String> {
     Some(format!("{root}/{name}"))
 }
 
-/// Runs `sql` (statements, no parameters) on the database `url`.
-pub fn exec(url: &str, sql: &str) {
-    let (url, sql) = (url.to_string(), sql.to_string());
-    // On a thread of its own: callers may be inside a tokio runtime.
+/// Runs `f` with a client of the database `url`, on a thread and runtime of its own
+/// (callers may be inside a tokio runtime).
+fn with_client<T, F, Fut>(url: &str, f: F) -> T
+where
+    T: Send + 'static,
+    F: FnOnce(tokio_postgres::Client) -> Fut + Send + 'static,
+    Fut: std::future::Future<Output = T>,
+{
+    let url = url.to_string();
     std::thread::spawn(move || {
         tokio::runtime::Builder::new_current_thread()
             .enable_all()
@@ -42,43 +47,39 @@ pub fn exec(url: &str, sql: &str) {
                     .await
                     .unwrap_or_else(|e| panic!("cannot connect to {url}: {e}"));
                 tokio::spawn(conn);
-                client
-                    .batch_execute(&sql)
-                    .await
-                    .unwrap_or_else(|e| panic!("{sql}: {e:?}"));
-            })
-    })
-    .join()
-    .unwrap();
-}
-
-/// The first column of the rows `sql` returns, as text.
-pub fn query(url: &str, sql: &str) -> Vec<String> {
-    let (url, sql) = (url.to_string(), sql.to_string());
-    std::thread::spawn(move || {
-        tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .unwrap()
-            .block_on(async {
-                let (client, conn) = tokio_postgres::connect(&url, tokio_postgres::NoTls)
-                    .await
-                    .unwrap();
-                tokio::spawn(conn);
-                client
-                    .simple_query(&sql)
-                    .await
-                    .unwrap()
-                    .into_iter()
-                    .filter_map(|m| match m {
-                        tokio_postgres::SimpleQueryMessage::Row(r) => {
-                            Some(r.get(0).unwrap_or("").to_string())
-                        }
-                        _ => None,
-                    })
-                    .collect()
+                f(client).await
             })
     })
     .join()
     .unwrap()
+}
+
+/// Runs `sql` (statements, no parameters) on the database `url`.
+pub fn exec(url: &str, sql: &str) {
+    let sql = sql.to_string();
+    with_client(url, |client| async move {
+        client
+            .batch_execute(&sql)
+            .await
+            .unwrap_or_else(|e| panic!("{sql}: {e:?}"));
+    })
+}
+
+/// The first column of the rows `sql` returns, as text.
+pub fn query(url: &str, sql: &str) -> Vec<String> {
+    let sql = sql.to_string();
+    with_client(url, |client| async move {
+        client
+            .simple_query(&sql)
+            .await
+            .unwrap()
+            .into_iter()
+            .filter_map(|m| match m {
+                tokio_postgres::SimpleQueryMessage::Row(r) => {
+                    Some(r.get(0).unwrap_or("").to_string())
+                }
+                _ => None,
+            })
+            .collect()
+    })
 }
