@@ -321,6 +321,90 @@ fn the_shield_leaves_no_conflicts_in_any_episode() {
     assert!(total > 0, "the ablation must show what the shield removes");
 }
 
+/// A `chs` episode of [`episode`]'s kind on a bigger floor (32x32, 96 agents), with its
+/// counters.
+fn budgeted_episode(
+    seed: u64,
+    model: &Arc<PolicyModel>,
+    budget: Option<f64>,
+) -> (chs::sim::EpisodeMetrics, u32, chs::fleet::PolicyStats) {
+    let inst = Instance::random(32, 0.2, 96, seed).unwrap();
+    let sim = SimConfig {
+        obs_radius: 4,
+        on_target: OnTarget::Finish,
+        collision: CollisionSystem::Priority,
+        max_steps: 160,
+        seed,
+    };
+    let cfg = HybridConfig {
+        step_budget_ms: budget,
+        ..Default::default()
+    };
+    let share = ShareConfig::default();
+    let (metrics, steps, _, _, stats) = chs::bench::run_episode(
+        &inst,
+        sim,
+        PolicyKind::Chs,
+        share,
+        Default::default(),
+        Some(model.clone()),
+        cfg,
+    )
+    .unwrap();
+    (metrics, steps, stats)
+}
+
+/// A budget the steps never reach decides exactly what no budget decides (the network
+/// measured on a first small batch included), and counts no fallback.
+#[test]
+fn a_budget_never_reached_changes_nothing() {
+    let m = model();
+    for seed in 0..2 {
+        let (free, ..) = budgeted_episode(seed, &m, None);
+        let (loose, _, stats) = budgeted_episode(seed, &m, Some(60_000.0));
+        assert_eq!(free, loose, "seed {seed}");
+        let f = stats.fallbacks;
+        assert!(
+            f.budgeted_steps > 0 && !f.any() && f.cut_steps == 0,
+            "{f:?}"
+        );
+    }
+}
+
+/// Under a budget far too small for the fleet, every part falls back, each is counted,
+/// and the joint action stays conflict-free and out of known walls: the agents still get
+/// somewhere, by their last plans and the Manhattan distance.
+#[test]
+fn a_tight_budget_falls_back_safely_and_counts_it() {
+    let m = model();
+    for seed in 0..2 {
+        let (metrics, steps, stats) = budgeted_episode(seed, &m, Some(0.1));
+        let f = stats.fallbacks;
+        assert_eq!(metrics.conflicts, 0, "seed {seed}");
+        assert_eq!(metrics.obstacle_bumps, 0, "seed {seed}");
+        assert_eq!(
+            f.budgeted_steps, steps as u64,
+            "every step ran under the budget"
+        );
+        assert!(f.cut_steps > 0 && f.no_plan > 0 && f.kept_plan > 0, "{f:?}");
+        assert!(
+            metrics.goals_reached > 0,
+            "seed {seed}: nobody arrived under the fallbacks"
+        );
+    }
+    assert!(
+        chs::hybrid::HybridConfig {
+            step_budget_ms: Some(0.0),
+            ..Default::default()
+        }
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("step budget must be between 0.1 and 60000 ms, got 0"),
+        "a budget out of range is refused by name"
+    );
+}
+
 /// One agent at (3, 3) heading to (7, 7) on an empty 8x8 map: its own knowledge after one
 /// observation, and that observation.
 fn lone_agent(grid: &Grid) -> (FleetKnowledge, FleetObs) {

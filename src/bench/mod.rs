@@ -18,7 +18,9 @@ pub use error::BenchError;
 pub use inference::{inference_latency, InferenceLatency};
 pub use lifelong::{format_lifelong_table, peak_rss_bytes, quantile, reset_peak_rss};
 pub use replan::{replan_experiment, ReplanResult};
-pub use summary::{format_table, paper_cell, summarise, wilson95, PaperCell, SummaryRow};
+pub use summary::{
+    format_fallbacks, format_table, paper_cell, summarise, wilson95, PaperCell, SummaryRow,
+};
 
 use crate::catalog::{self, Learned, PolicyKind};
 use crate::fleet::{PolicySetup, PolicyStats};
@@ -135,6 +137,13 @@ pub struct EpisodeRecord {
     /// True when `peak_rss_bytes` is this episode's alone (one worker thread).
     #[serde(default)]
     pub peak_rss_per_episode: bool,
+    /// What `--step-budget-ms` made the policy fall back to (left out without a budget).
+    #[serde(default, skip_serializing_if = "no_budget")]
+    pub fallbacks: crate::fleet::Fallbacks,
+}
+
+pub(crate) fn no_budget(f: &crate::fleet::Fallbacks) -> bool {
+    f.budgeted_steps == 0
 }
 
 fn finish() -> String {
@@ -436,6 +445,7 @@ fn run_job(spec: &BenchSpec, job: &Job) -> Result<EpisodeRecord, BenchError> {
         memory_bytes: run.stats.memory_bytes,
         peak_rss_bytes: peak_rss_bytes().unwrap_or(0),
         peak_rss_per_episode: per_episode,
+        fallbacks: run.stats.fallbacks,
     })
 }
 

@@ -75,6 +75,10 @@ pub struct SummaryRow {
     /// The largest memory estimate of the policy's own tables and maps.
     #[serde(default)]
     pub memory_bytes: u64,
+    /// `--step-budget-ms`: the fallbacks of the cell's episodes, summed (left out without
+    /// a budget).
+    #[serde(default, skip_serializing_if = "super::no_budget")]
+    pub fallbacks: crate::fleet::Fallbacks,
     pub paper: Option<PaperCell>,
 }
 
@@ -161,6 +165,10 @@ pub fn summarise(records: &[EpisodeRecord]) -> Vec<SummaryRow> {
             peak_rss_bytes: g.iter().map(|r| r.peak_rss_bytes).max().unwrap_or(0),
             peak_rss_per_episode: g.iter().all(|r| r.peak_rss_per_episode),
             memory_bytes: g.iter().map(|r| r.memory_bytes).max().unwrap_or(0),
+            fallbacks: g.iter().fold(Default::default(), |mut sum, r| {
+                sum.add(&r.fallbacks);
+                sum
+            }),
             paper: if first.map.starts_with("random-") {
                 paper_cell(first.size, first.density, first.agents)
             } else {
@@ -281,6 +289,30 @@ pub fn paper_cell(size: u32, density: f64, agents: usize) -> Option<PaperCell> {
 }
 
 /// The printed table.
+/// One line per cell that ran under `--step-budget-ms`: how often the budget cut a step
+/// and what it fell back to (empty without a budget).
+pub fn format_fallbacks(rows: &[SummaryRow]) -> String {
+    let mut out = String::new();
+    for r in rows.iter().filter(|r| r.fallbacks.budgeted_steps > 0) {
+        let f = &r.fallbacks;
+        out += &format!(
+            "step budget, {} {} agents: {} of {} steps cut; agent-steps on the last plan {}, \
+             before a first search {}, without the network {}; flow tables postponed {}, \
+             swap tests skipped {}\n",
+            r.label,
+            r.agents,
+            f.cut_steps,
+            f.budgeted_steps,
+            f.kept_plan,
+            f.no_plan,
+            f.no_network,
+            f.flow_postponed,
+            f.swap_skipped
+        );
+    }
+    out
+}
+
 pub fn format_table(rows: &[SummaryRow], compare_paper: bool) -> String {
     let mut s = format!(
         "{:<16} {:>5} {:>6} {:<12} {:>4} {:>5} {:>13} {:>6} {:>7} {:>7} {:>6} {:>9} {:>10} {:>9}",

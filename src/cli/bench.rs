@@ -181,6 +181,11 @@ pub struct HybridArgs {
     /// tied, where the network's draw decides (by default: every step).
     #[arg(long)]
     network_ties_only: bool,
+    /// A deadline for each step, milliseconds: work that does not fit falls back to
+    /// cheaper decisions (the last plan, the Manhattan distance before a first search, the
+    /// planner instead of the network), each counted in the results.
+    #[arg(long, value_name = "MS")]
+    step_budget_ms: Option<f64>,
 }
 
 impl HybridArgs {
@@ -207,6 +212,7 @@ impl HybridArgs {
             flow_decay: self.flow_decay,
             flow_refresh: self.flow_refresh,
             network_ties_only: self.network_ties_only,
+            step_budget_ms: self.step_budget_ms,
         }
     }
 }
@@ -314,6 +320,7 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
     } else {
         print!("{}", bench::format_table(&rows, a.compare_paper));
     }
+    print!("{}", bench::format_fallbacks(&rows));
     eprintln!(
         "{} episodes in {:.1} s on {threads} threads",
         episodes.len(),

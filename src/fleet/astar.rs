@@ -60,6 +60,7 @@ impl FleetPolicy for AStarReplanPolicy {
             expansions: self.astar.expansions,
             traffic: self.knowledge.traffic(),
             memory_bytes: self.knowledge.bytes() as u64,
+            ..PolicyStats::default()
         }
     }
 }

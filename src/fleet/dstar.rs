@@ -43,9 +43,23 @@ impl DStarFleet {
     /// Brings agent `i`'s plan up to date and returns its next cell, or `None` when its
     /// goal is unreachable on its knowledge.
     pub fn plan(&mut self, i: usize, pos: Cell, goal: Cell) -> Option<Cell> {
+        self.plan_until(i, pos, goal, None)
+            .expect("planning without a deadline finishes")
+    }
+
+    /// [`DStarFleet::plan`] that stops its search at `deadline`: `None` when it did (the
+    /// search goes on at the agent's next plan; until then it has no plan to follow).
+    pub fn plan_until(
+        &mut self,
+        i: usize,
+        pos: Cell,
+        goal: Cell,
+        deadline: Option<std::time::Instant>,
+    ) -> Option<Option<Cell>> {
         let (p, g) = (self.dims.idx(pos), self.dims.idx(goal));
         let planner = self.planners[i].get_or_insert_with(|| DStarLite::new(self.dims, p, g));
-        if planner.goal() != g {
+        if planner.goal() != g || self.knowledge.changes_lost(i) {
+            // A new goal, or changes it never took: the search starts over.
             planner.set_goal(g);
         }
         planner.move_to(p);
@@ -55,9 +69,25 @@ impl DStarFleet {
         }
         let view = self.knowledge.view(i);
         planner.notify_changed(view, &changes);
-        let next = planner.compute(view).and_then(|_| planner.next_step(view));
+        let r = planner.compute_until(view, deadline);
+        let next = r.map(|cost| cost.and_then(|_| planner.next_step(view)));
         self.knowledge.return_buffer(i, changes);
-        next.map(|n| self.dims.cell(n))
+        next.map(|n| n.map(|n| self.dims.cell(n)))
+    }
+
+    /// Agent `i`'s next cell on its last plan, without repairing it (the view's changes
+    /// stay pending for its next [`DStarFleet::plan`]): what a step out of time does.
+    /// `None` when it has no plan for `goal` yet; `Some(None)` when its plan has no next
+    /// cell from `pos` (the plan's costs may be stale: the ranking still checks walls).
+    pub fn follow(&mut self, i: usize, pos: Cell, goal: Cell) -> Option<Option<Cell>> {
+        let (p, g) = (self.dims.idx(pos), self.dims.idx(goal));
+        let planner = self.planners.get_mut(i)?.as_mut()?;
+        if planner.goal() != g || !planner.initialized() {
+            return None;
+        }
+        planner.move_to(p);
+        let next = planner.next_step(self.knowledge.view(i));
+        Some(next.map(|n| self.dims.cell(n)))
     }
 
     /// A number that changes whenever a cell of agent `i`'s view flips passability (as
@@ -90,6 +120,8 @@ impl DStarFleet {
     /// Replaces the knowledge (a durable session restored from a snapshot); plans are
     /// rebuilt from it at the next step.
     pub fn set_knowledge(&mut self, knowledge: FleetKnowledge) {
+        let mut knowledge = knowledge;
+        knowledge.restored();
         self.planners = (0..knowledge.agents()).map(|_| None).collect();
         self.epochs = (0..knowledge.agents())
             .map(|i| self.epochs.get(i).map_or(0, |e| e + 1))
@@ -111,6 +143,7 @@ impl DStarFleet {
             traffic: self.knowledge.traffic(),
             memory_bytes: (self.knowledge.bytes() + live.map(|p| p.memory_bytes()).sum::<usize>())
                 as u64,
+            ..PolicyStats::default()
         }
     }
 

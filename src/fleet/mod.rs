@@ -16,11 +16,13 @@
 
 mod astar;
 mod dstar;
+mod fallbacks;
 mod lacam;
 mod pibt;
 
 pub use astar::AStarReplanPolicy;
 pub use dstar::{DStarFleet, DStarPolicy};
+pub use fallbacks::Fallbacks;
 pub use lacam::LacamPolicy;
 pub use pibt::PibtPolicy;
 
@@ -41,6 +43,9 @@ pub struct PolicyStats {
     pub traffic: Traffic,
     /// Bytes of planner and knowledge state at the time of the call.
     pub memory_bytes: u64,
+    /// What a step budget made it fall back to, summed over its steps.
+    #[serde(default)]
+    pub fallbacks: Fallbacks,
 }
 
 /// Why a fleet policy cannot be built.

@@ -2,6 +2,7 @@
 //! chs` (and a session's `config`) turns, with the defaults chosen on tuning seeds, and the
 //! reason each action is reported with.
 
+use super::budget::{MAX_BUDGET_MS, MIN_BUDGET_MS};
 use crate::fleet::FleetError;
 use crate::learned::brain::Sampling;
 use crate::learned::encode::ObstacleSource;
@@ -119,6 +120,11 @@ pub struct HybridConfig {
     /// against 0.99, see docs/performance.md).
     #[serde(default)]
     pub network_ties_only: bool,
+    /// A deadline for each step, milliseconds (`None`: none, every step does all its work).
+    /// Work that does not fit falls back to cheaper decisions, each counted (see
+    /// [`crate::hybrid::budget`]). In [`MIN_BUDGET_MS`]..=[`MAX_BUDGET_MS`].
+    #[serde(default)]
+    pub step_budget_ms: Option<f64>,
 }
 
 /// How the inheritance ranks an agent's five options before it resolves the joint action.
@@ -197,6 +203,7 @@ impl Default for HybridConfig {
             flow_decay: DEFAULT_FLOW_DECAY,
             flow_refresh: DEFAULT_FLOW_REFRESH,
             network_ties_only: false,
+            step_budget_ms: None,
         }
     }
 }
@@ -214,6 +221,8 @@ pub enum HybridError {
     FlowDecay(f32),
     #[error("flow refresh must be at least 1 step")]
     FlowRefresh,
+    #[error("step budget must be between {MIN_BUDGET_MS} and {MAX_BUDGET_MS} ms, got {0}")]
+    StepBudget(f64),
     #[error(transparent)]
     Fleet(#[from] FleetError),
 }
@@ -235,6 +244,11 @@ impl HybridConfig {
         }
         if self.flow_refresh == 0 {
             return Err(HybridError::FlowRefresh);
+        }
+        if let Some(b) = self.step_budget_ms {
+            if !(MIN_BUDGET_MS..=MAX_BUDGET_MS).contains(&b) {
+                return Err(HybridError::StepBudget(b));
+            }
         }
         Ok(())
     }

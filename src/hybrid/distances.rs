@@ -98,6 +98,11 @@ pub struct DistanceTables {
     cache: Cache<u32>,
     /// Tables built over the lifetime (the tests count them).
     builds: u64,
+    /// Milliseconds spent building them, over the lifetime (the step budget leaves it out
+    /// of what it estimates the resolution costs).
+    pub build_ms: f64,
+    /// The average time of one build, milliseconds.
+    avg_ms: f64,
 }
 
 impl DistanceTables {
@@ -105,7 +110,14 @@ impl DistanceTables {
     fn distance(&mut self, fleet: &DStarFleet, i: usize, goal: u32, cell: u32) -> u32 {
         let epoch = fleet.view_epoch(i);
         if self.cache.current(i, goal, epoch).is_none() {
+            let t0 = std::time::Instant::now();
             let values = bfs_distances(fleet.knowledge.view(i), goal);
+            let ms = t0.elapsed().as_secs_f64() * 1e3;
+            self.build_ms += ms;
+            self.avg_ms = match self.builds {
+                0 => ms,
+                _ => self.avg_ms + 0.1 * (ms - self.avg_ms),
+            };
             let table = Table {
                 goal,
                 epoch,
@@ -147,6 +159,14 @@ pub struct FlowTables {
     search: ContraflowSearch,
     step: u64,
     budget: usize,
+    /// The step budget's deadline for rebuilds: a rebuild that would not end before it,
+    /// by the average rebuild time, is postponed.
+    deadline: Option<std::time::Instant>,
+    /// Average rebuild time, milliseconds.
+    build_ms: f64,
+    /// Tables due for a rebuild and postponed by the deadline, since the last
+    /// [`FlowTables::take_postponed`].
+    postponed: u64,
     /// Tables built over the lifetime.
     pub builds: u64,
 }
@@ -156,6 +176,17 @@ impl FlowTables {
     pub fn begin_step(&mut self, step: u64) {
         self.step = step;
         self.budget = STEP_FLOW_CELLS;
+        self.deadline = None;
+    }
+
+    /// This step's deadline for rebuilds (the step budget), `None` for none.
+    pub fn set_deadline(&mut self, deadline: Option<std::time::Instant>) {
+        self.deadline = deadline;
+    }
+
+    /// How many rebuilds [`FlowTables::stop_rebuilds`] postponed since the last call.
+    pub fn take_postponed(&mut self) -> u64 {
+        std::mem::take(&mut self.postponed)
     }
 
     /// Agent `i`'s contraflow distances to `goal` on its view, for an agent at `here`:
@@ -191,16 +222,38 @@ impl FlowTables {
             .and_then(Option::as_ref)
             .is_some_and(|t| t.goal == goal && step < t.built + refresh && covers(t));
         let cells = fleet.knowledge.view(i).dims().len();
-        if !fresh && self.budget >= cells {
+        let late = !fresh
+            && self.deadline.is_some_and(|d| {
+                std::time::Instant::now() + std::time::Duration::from_secs_f64(self.build_ms / 1e3)
+                    >= d
+            });
+        if late {
+            self.postponed += 1;
+        }
+        if !fresh && !late && self.budget >= cells {
             if self.tables.len() <= i {
                 self.tables.resize_with(i + 1, || None);
             }
             let mut around = self.tables[i].take().map(|t| t.around).unwrap_or_default();
             let view = fleet.knowledge.view(i);
-            self.search
-                .around(view, goal, flow, here, radius, &mut around);
+            let t0 = std::time::Instant::now();
+            let done =
+                self.search
+                    .around(view, goal, flow, here, radius, &mut around, self.deadline);
+            let ms = t0.elapsed().as_secs_f64() * 1e3;
             // Charged a whole map, as when a table was one (this bounds the step).
             self.budget -= cells;
+            if done.is_none() {
+                // Out of time half-way: no table until a later step rebuilds it, and no
+                // more rebuilds in this one.
+                self.postponed += 1;
+                self.deadline = Some(t0);
+                return None;
+            }
+            self.build_ms = match self.builds {
+                0 => ms,
+                _ => self.build_ms + 0.1 * (ms - self.build_ms),
+            };
             self.tables[i] = Some(FlowTable {
                 goal,
                 epoch: fleet.view_epoch(i),
@@ -231,11 +284,26 @@ pub struct KnownTerrain<'a> {
     pub fleet: &'a DStarFleet,
     pub goals: &'a [Cell],
     pub tables: RefCell<&'a mut DistanceTables>,
+    /// The step's end under a budget: past it no swap test runs (they build tables).
+    pub deadline: Option<std::time::Instant>,
+    /// Swap tests skipped because of `deadline`.
+    pub skipped: std::cell::Cell<u64>,
 }
 
 impl Terrain for KnownTerrain<'_> {
     fn blocked(&self, agent: usize, cell: u32) -> bool {
         self.fleet.knowledge.view(agent).is_blocked(cell)
+    }
+    fn in_time(&self) -> bool {
+        // A swap test may build two tables (the agent's and its partner's).
+        let test = std::time::Duration::from_secs_f64(2.0 * self.tables.borrow().avg_ms / 1e3);
+        let late = self
+            .deadline
+            .is_some_and(|d| std::time::Instant::now() + test >= d);
+        if late {
+            self.skipped.set(self.skipped.get() + 1);
+        }
+        !late
     }
     fn distance(&self, agent: usize, cell: u32) -> u32 {
         let goal = self.dims.idx(self.goals[agent]);

@@ -237,6 +237,8 @@ impl ContraflowSearch {
     /// about the cells between it and the agent instead of the whole map; it stops once
     /// every open cell of the disc is settled. The values are exactly those of the full
     /// search: a cell's distance is final when A* with a consistent heuristic settles it.
+    /// Past `deadline` (the step budget) it gives up: `None`, and `out` holds nothing.
+    #[allow(clippy::too_many_arguments)]
     pub fn around<P: Passability + ?Sized>(
         &mut self,
         map: &P,
@@ -245,7 +247,8 @@ impl ContraflowSearch {
         center: u32,
         radius: u32,
         out: &mut Around,
-    ) -> usize {
+        deadline: Option<std::time::Instant>,
+    ) -> Option<usize> {
         let dims = Dims {
             width: map.width(),
             height: map.height(),
@@ -260,7 +263,7 @@ impl ContraflowSearch {
         dist.clear();
         dist.resize(dims.len(), u32::MAX);
         if map.is_blocked(goal) {
-            return 0;
+            return Some(0);
         }
         let (cr, cc) = (center / dims.width, center % dims.width);
         let mut left = 0usize;
@@ -293,6 +296,11 @@ impl ContraflowSearch {
                     continue; // a stale entry: v was reached more cheaply since
                 }
                 settled += 1;
+                if settled % 256 == 0 && deadline.is_some_and(|d| std::time::Instant::now() >= d) {
+                    buckets.iter_mut().for_each(Vec::clear);
+                    out.values.clear();
+                    return None;
+                }
                 if manhattan(dims.width, v, center) <= radius {
                     let (r, c) = (v / dims.width, v % dims.width);
                     let k = (r + radius - cr) * side + (c + radius - cc);
@@ -321,7 +329,7 @@ impl ContraflowSearch {
         if queued > 0 {
             buckets.iter_mut().for_each(Vec::clear);
         }
-        settled
+        Some(settled)
     }
 }
 
@@ -385,7 +393,7 @@ mod tests {
             let full = contraflow_distances(map, goal, &flow);
             let center = rng.random_range(0..dims.len() as u32);
             let radius = rng.random_range(0..6);
-            search.around(map, goal, &flow, center, radius, &mut around);
+            search.around(map, goal, &flow, center, radius, &mut around, None);
             for u in 0..dims.len() as u32 {
                 let inside = manhattan(dims.width, u, center) <= radius;
                 assert_eq!(around.covers(u), inside);

@@ -42,6 +42,11 @@ pub trait Terrain {
     fn blocked(&self, agent: usize, cell: u32) -> bool;
     /// The agent's distance from `cell` to its goal on its map (`u32::MAX`: unreachable).
     fn distance(&self, agent: usize, cell: u32) -> u32;
+    /// Whether there is time left for a swap test (the step budget, see
+    /// [`super::budget`]); asked before each one.
+    fn in_time(&self) -> bool {
+        true
+    }
 }
 
 /// Reusable state: occupancy, reservations and how long each agent has been held back.
@@ -246,7 +251,7 @@ impl Inheritance {
             options.push(here);
         }
         let swap_with = match terrain {
-            Some(t) if self.swap => {
+            Some(t) if self.swap && t.in_time() => {
                 let partner = Corridors {
                     dims,
                     blocked: |u| t.blocked(i, u),

@@ -12,6 +12,7 @@
 //! that charges for oncoming traffic (`flow`), the network breaking the ties in policy
 //! mode), with the swap technique where a corridor must be passed.
 
+pub mod budget;
 mod config;
 mod distances;
 mod flow;
@@ -19,6 +20,7 @@ mod inherit;
 mod ranking;
 mod shield;
 
+use budget::{Deadlines, Estimates, Fallbacks};
 use distances::{DistanceTables, FlowTables};
 pub use flow::{contraflow_distances, Around, ContraflowSearch, FlowField, FLOW_SCALE};
 pub use inherit::{Inheritance, Terrain};
@@ -103,6 +105,13 @@ pub struct Hybrid {
     /// The fleet's recent moves, for [`HybridConfig::flow`].
     flow: FlowField,
     flow_tables: FlowTables,
+    /// [`HybridConfig::step_budget_ms`]: what the last steps cost, the agent the next
+    /// step plans first (where the last one ran out of time), the last step's fallbacks and
+    /// their sums.
+    estimates: Estimates,
+    plan_cursor: usize,
+    fallbacks: Fallbacks,
+    fallback_sums: Fallbacks,
 }
 
 impl Hybrid {
@@ -138,6 +147,10 @@ impl Hybrid {
             rng: rand::SeedableRng::seed_from_u64(setup.seed ^ 0x7a4e),
             flow: FlowField::new(cfg.flow, cfg.flow_decay),
             flow_tables: FlowTables::default(),
+            estimates: Estimates::default(),
+            plan_cursor: 0,
+            fallbacks: Fallbacks::default(),
+            fallback_sums: Fallbacks::default(),
         })
     }
 
@@ -147,6 +160,19 @@ impl Hybrid {
     }
     pub fn hybrid_stats(&self) -> HybridStats {
         self.stats
+    }
+    /// What the last step's budget made it fall back to (all zero without a budget).
+    pub fn fallbacks(&self) -> Fallbacks {
+        self.fallbacks
+    }
+    /// The fallbacks summed over every step since this controller was built or restored
+    /// (see [`Hybrid::restore_fallbacks`]).
+    pub fn fallback_sums(&self) -> Fallbacks {
+        self.fallback_sums
+    }
+    /// Puts back the sums of a durable session's snapshot.
+    pub fn restore_fallbacks(&mut self, sums: Fallbacks) {
+        self.fallback_sums = sums;
     }
     pub fn brain_ms(&self) -> f64 {
         self.brain.infer_ms
@@ -270,12 +296,55 @@ impl Hybrid {
         n
     }
 
+    /// The network's draw for `agents` (in policy mode: their proposal and the
+    /// probabilities the ranking breaks ties with).
+    fn infer(
+        &mut self,
+        obs: &FleetObs,
+        agents: &[usize],
+        reasons: &[Reason],
+        actions: &mut [Action],
+        probs: &mut [Option<[f32; 5]>],
+    ) -> Result<(), PolicyError> {
+        if agents.is_empty() {
+            return Ok(());
+        }
+        let guide: Vec<[f32; 5]> = if self.cfg.guidance != 1.0 {
+            agents.iter().map(|&i| self.guide(obs, i)).collect()
+        } else {
+            Vec::new()
+        };
+        let out = self
+            .brain
+            .decide_guided(&self.fleet.knowledge, obs, agents, &guide)?;
+        for (k, &i) in agents.iter().enumerate() {
+            if reasons[i].is_policy() {
+                actions[i] = out[k].0;
+                probs[i] = Some(out[k].1);
+            }
+        }
+        self.stats.policy_inferences += agents.len() as u64;
+        Ok(())
+    }
+
     /// One step: decisions for every agent, the shield applied.
     pub fn step(&mut self, obs: &FleetObs, actions: &mut Vec<Action>) -> Result<(), PolicyError> {
         let n = obs.len();
+        let ms = |a: std::time::Instant, b: std::time::Instant| (b - a).as_secs_f64() * 1e3;
         let t0 = std::time::Instant::now();
         self.fleet.observe(obs);
         let t1 = std::time::Instant::now();
+        let deadlines: Option<Deadlines> = self.cfg.step_budget_ms.map(|b| {
+            let live = obs.active.iter().filter(|a| **a).count();
+            self.estimates.deadlines(t0, t1, b, live)
+        });
+        let mut fb = Fallbacks {
+            budgeted_steps: deadlines.is_some() as u64,
+            ..Fallbacks::default()
+        };
+        // Agents with no plan this step because the budget ran out before their first
+        // search: they rank their moves by the Manhattan distance.
+        let mut unplanned = vec![false; n];
         while self.history.len() < n {
             self.history.push(VecDeque::new());
         }
@@ -290,7 +359,14 @@ impl Hybrid {
         let mut planned: Vec<Option<Cell>> = vec![None; n];
         let mut probs: Vec<Option<[f32; 5]>> = vec![None; n];
         let mut policy_agents = Vec::new();
-        for i in 0..n {
+        // Under a budget, planning starts where the last step ran out of time.
+        let first = match deadlines {
+            Some(_) if n > 0 => self.plan_cursor % n,
+            _ => 0,
+        };
+        let mut out_of_time = false;
+        for k in 0..n {
+            let i = (first + k) % n;
             let Some(looped) = self.advance(obs, i) else {
                 continue;
             };
@@ -302,7 +378,43 @@ impl Hybrid {
             let looped = looped && obs.positions[i] != obs.goals[i];
             // D* Lite runs for every agent, so that its plan is current whenever the agent
             // comes back from the policy (and so that inheritance can rank by it).
-            let next = self.fleet.plan(i, obs.positions[i], obs.goals[i]);
+            if let (Some(d), false) = (deadlines, out_of_time) {
+                if std::time::Instant::now() >= d.plan {
+                    out_of_time = true;
+                    self.plan_cursor = i;
+                }
+            }
+            let mut next = None;
+            if !out_of_time {
+                let until = deadlines.map(|d| d.plan);
+                match self
+                    .fleet
+                    .plan_until(i, obs.positions[i], obs.goals[i], until)
+                {
+                    Some(cell) => next = Some(cell),
+                    None => {
+                        // Its search ran out of time: it goes on at this agent's next turn.
+                        out_of_time = true;
+                        self.plan_cursor = i;
+                    }
+                }
+            }
+            let next = if let Some(next) = next {
+                next
+            } else {
+                match self.fleet.follow(i, obs.positions[i], obs.goals[i]) {
+                    Some(next) => {
+                        fb.kept_plan += 1;
+                        next
+                    }
+                    None => {
+                        fb.no_plan += 1;
+                        unplanned[i] = true;
+                        // Not "no path": it has not been searched for yet.
+                        Some(obs.positions[i])
+                    }
+                }
+            };
             planned[i] = next;
             let reason = if self.crowd(obs, i) > self.cfg.crowd_threshold {
                 Reason::Crowded
@@ -341,12 +453,20 @@ impl Hybrid {
         if progress {
             self.flow_tables.begin_step(self.stats.steps);
         }
-        let mut keys: Vec<Vec<ranking::Key>> = (0..n)
-            .map(|i| match progress && obs.active[i] && !obs.is_held(i) {
-                true => self.progress_keys(obs, i),
-                false => Vec::new(),
-            })
-            .collect();
+        self.flow_tables.set_deadline(deadlines.map(|d| d.tables));
+        let mut keys: Vec<Vec<ranking::Key>> = Vec::with_capacity(n);
+        for i in 0..n {
+            if !(progress && obs.active[i] && !obs.is_held(i)) {
+                keys.push(Vec::new());
+                continue;
+            }
+            keys.push(self.progress_keys(obs, i, unplanned[i]));
+            if unplanned[i] && reasons[i] == Reason::Dstar {
+                // Its proposal: the best move by the Manhattan distance.
+                actions[i] = ranking::best_action(&keys[i]);
+            }
+        }
+        fb.flow_postponed = self.flow_tables.take_postponed();
         let learned = self.cfg.crowd_policy == CrowdPolicy::Learned;
         for i in 0..n {
             if !obs.active[i] || obs.is_held(i) || !learned {
@@ -364,24 +484,40 @@ impl Hybrid {
         }
         let t_keys = std::time::Instant::now();
         let infer_before = self.brain.infer_ms;
-        if !policy_agents.is_empty() {
-            let guide: Vec<[f32; 5]> = if self.cfg.guidance != 1.0 {
-                policy_agents.iter().map(|&i| self.guide(obs, i)).collect()
-            } else {
-                Vec::new()
-            };
-            let out =
-                self.brain
-                    .decide_guided(&self.fleet.knowledge, obs, &policy_agents, &guide)?;
-            for (k, &i) in policy_agents.iter().enumerate() {
-                if reasons[i].is_policy() {
-                    actions[i] = out[k].0;
-                    probs[i] = Some(out[k].1);
-                }
-            }
-            self.stats.policy_inferences += policy_agents.len() as u64;
+        let mut inferred = 0;
+        let mut rest = policy_agents;
+        if deadlines.is_some()
+            && !self.estimates.network_measured()
+            && rest.len() > budget::FIRST_BATCH
+        {
+            // Under a budget, the network's cost is measured on a small batch first.
+            let later = rest.split_off(budget::FIRST_BATCH);
+            self.infer(obs, &rest, &reasons, actions, &mut probs)?;
+            self.estimates
+                .learn(0.0, 0, ms(t_keys, std::time::Instant::now()), rest.len());
+            inferred = rest.len();
+            rest = later;
         }
+        if let Some(d) = deadlines {
+            let now = std::time::Instant::now();
+            let room = self.estimates.network_room(now, d.resolve, rest.len());
+            if room < rest.len() {
+                // The ones left out take the planner's best move; which ones rotates.
+                let turn = (self.stats.steps as usize).wrapping_mul(7919) % rest.len();
+                rest.rotate_left(turn);
+                for &i in &rest[room..] {
+                    if reasons[i].is_policy() {
+                        actions[i] = ranking::best_action(&keys[i]);
+                    }
+                    fb.no_network += 1;
+                }
+                rest.truncate(room);
+            }
+        }
+        self.infer(obs, &rest, &reasons, actions, &mut probs)?;
+        inferred += rest.len();
         let t3 = std::time::Instant::now();
+        let swap_ms_before = self.tables.build_ms;
         // Each agent's own proposal (its planner's move or the policy's draw), to tell
         // where the conflict resolution overrode it.
         let proposed = actions.clone();
@@ -416,6 +552,8 @@ impl Hybrid {
                 fleet: &self.fleet,
                 goals: &obs.goals,
                 tables: std::cell::RefCell::new(&mut self.tables),
+                deadline: deadlines.map(|d| d.resolve),
+                skipped: std::cell::Cell::new(0),
             };
             let (a, _first_choice_overridden) = self.inheritance.resolve(
                 self.dims,
@@ -426,6 +564,7 @@ impl Hybrid {
                 &dist,
                 Some(&terrain),
             );
+            fb.swap_skipped = terrain.skipped.get();
             *actions = a;
             self.stats.shield_interventions += self.inheritance.interventions - before;
         } else if self.cfg.shield {
@@ -456,7 +595,6 @@ impl Hybrid {
             }
         }
         let t4 = std::time::Instant::now();
-        let ms = |a: std::time::Instant, b: std::time::Instant| (b - a).as_secs_f64() * 1e3;
         self.stats.fuse_ms += ms(t0, t1);
         self.stats.plan_ms += ms(t1, t2);
         self.stats.keys_ms += ms(t2, t_keys);
@@ -464,6 +602,19 @@ impl Hybrid {
         self.stats.infer_ms += self.brain.infer_ms - infer_before;
         self.stats.shield_ms += ms(t3, t4);
         self.stats.steps += 1;
+        if deadlines.is_some() {
+            let live = obs.active.iter().filter(|a| **a).count();
+            let swap_ms = self.tables.build_ms - swap_ms_before;
+            self.estimates.learn(
+                (ms(t3, t4) - swap_ms).max(0.0),
+                live,
+                ms(t_keys, t3),
+                inferred,
+            );
+            fb.cut_steps = fb.any() as u64;
+        }
+        self.fallbacks = fb;
+        self.fallback_sums.add(&fb);
         self.decisions = (0..n)
             .map(|i| Decision {
                 action: actions[i],
@@ -488,6 +639,9 @@ impl FleetPolicy for Hybrid {
         }
     }
     fn stats(&self) -> PolicyStats {
-        self.fleet.stats()
+        PolicyStats {
+            fallbacks: self.fallback_sums,
+            ..self.fleet.stats()
+        }
     }
 }

@@ -74,12 +74,13 @@ impl Hybrid {
 
     /// Agent `i`'s options with their [`Ranking::Progress`] keys (in [`Action::ALL`]
     /// order), its contraflow table built if due. `self.occ` must hold this step's
-    /// positions.
-    pub(super) fn progress_keys(&mut self, obs: &FleetObs, i: usize) -> Vec<Key> {
+    /// positions. An `unplanned` agent (the step budget ran out before its first search)
+    /// measures progress by the Manhattan distance, and builds no table.
+    pub(super) fn progress_keys(&mut self, obs: &FleetObs, i: usize, unplanned: bool) -> Vec<Key> {
         let here = self.dims.idx(obs.positions[i]);
         let opts = self.options(obs, i);
         let goal = self.dims.idx(obs.goals[i]);
-        let table = if self.cfg.flow > 0.0 {
+        let table = if self.cfg.flow > 0.0 && !unplanned {
             self.flow_tables.table(
                 &self.fleet,
                 &self.flow,
@@ -97,6 +98,7 @@ impl Hybrid {
         let distance = |c: u32| -> Option<u64> {
             match table {
                 Some(t) => t.get(c).map(u64::from),
+                None if unplanned => Some(dims.manhattan(c, goal) as u64),
                 None => fleet
                     .cost_to_goal(i, dims.cell(c))
                     .map(|d| d as u64 * FLOW_SCALE as u64),

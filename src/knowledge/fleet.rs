@@ -1,6 +1,14 @@
 //! The knowledge side of a fleet: each agent's grid memory and planning view, the share
 //! rounds through the shared map (with the communication range and period), and the cells
 //! each agent's planner has yet to repair.
+//!
+//! Where every agent hears everything at every step (shared mode, period 1, no range:
+//! the default), every agent's view after the share round is the shared map itself, so the
+//! agents plan on that one map (the common map) instead of a copy each: fusing a delta
+//! costs once, not once per agent, and the cells whose passability flipped are one log
+//! that each planner reads from its own cursor. The only difference from copies: where two
+//! robots report one cell differently in the same step, every agent takes the shared map's
+//! answer (the later report in agent order) instead of its own.
 
 use super::{
     Delta, Knowledge, KnowledgeError, KnowledgeMode, Learned, ShareConfig, SharedMap, Traffic,
@@ -45,6 +53,22 @@ pub struct FleetKnowledge {
     outbox: Vec<Vec<Delta>>,
     changes: Vec<Vec<u32>>,
     traffic: Traffic,
+    /// The common map: cells whose passability flipped in it, from `flip_base` on (not
+    /// stored: a restored fleet's planners start afresh).
+    #[serde(skip)]
+    flips: Vec<u32>,
+    #[serde(skip)]
+    flip_base: usize,
+    /// Per agent: the flips its planner has taken.
+    #[serde(skip)]
+    flip_cursors: Vec<usize>,
+    /// Per agent: flips it had not taken were dropped ([`FleetKnowledge::compact`]).
+    #[serde(skip)]
+    flips_lost: Vec<bool>,
+    /// Keep a copy per agent even where the common map would do
+    /// ([`FleetKnowledge::keep_copies`]).
+    #[serde(skip)]
+    copies: bool,
 }
 
 impl FleetKnowledge {
@@ -76,6 +100,11 @@ impl FleetKnowledge {
             outbox: Vec::new(),
             changes: Vec::new(),
             traffic: Traffic::default(),
+            flips: Vec::new(),
+            flip_base: 0,
+            flip_cursors: Vec::new(),
+            flips_lost: Vec::new(),
+            copies: false,
         };
         for _ in 0..agents {
             fk.add_agent();
@@ -86,8 +115,13 @@ impl FleetKnowledge {
     /// Adds an agent (returns its index). A newcomer starts with what the shared map holds.
     pub fn add_agent(&mut self) -> usize {
         self.memories.push(Knowledge::unknown(self.dims));
-        if self.cfg.mode == KnowledgeMode::Shared {
+        if self.cfg.mode == KnowledgeMode::Shared && !self.common() {
             self.views.push(self.shared.state().clone());
+        }
+        if self.common() {
+            let end = self.flip_end();
+            self.flip_cursors.resize(self.memories.len(), end);
+            self.flips_lost.resize(self.memories.len(), false);
         }
         self.cursors.push(self.shared.batch_count());
         self.outbox.push(Vec::new());
@@ -97,6 +131,43 @@ impl FleetKnowledge {
 
     pub fn config(&self) -> ShareConfig {
         self.cfg
+    }
+
+    /// Whether the agents plan on the common map (see the module's notes).
+    pub fn common(&self) -> bool {
+        self.cfg.mode == KnowledgeMode::Shared
+            && self.cfg.period == 1
+            && self.cfg.range.is_none()
+            && !self.copies
+    }
+
+    /// Keeps one copy of the map per agent where the common map would do: the reference
+    /// the common map is tested against (and measured against). Call it before the first
+    /// observation.
+    pub fn keep_copies(&mut self) {
+        if self.cfg.mode == KnowledgeMode::Shared && !self.copies {
+            self.copies = true;
+            self.views = vec![self.shared.state().clone(); self.agents()];
+            self.flip_cursors.clear();
+            self.flips_lost.clear();
+            self.flips.clear();
+        }
+    }
+
+    fn flip_end(&self) -> usize {
+        self.flip_base + self.flips.len()
+    }
+
+    /// Settles knowledge read back from a snapshot: on the common map, the per-agent
+    /// copies an earlier version stored are dropped and every agent's cursor starts at the
+    /// flip log's end (planners are rebuilt after a restore).
+    pub fn restored(&mut self) {
+        if self.common() {
+            self.views = Vec::new();
+            let end = self.flip_end();
+            self.flip_cursors = vec![end; self.agents()];
+            self.flips_lost = vec![false; self.agents()];
+        }
     }
     pub fn agents(&self) -> usize {
         self.memories.len()
@@ -117,6 +188,7 @@ impl FleetKnowledge {
     pub fn view(&self, i: usize) -> &Knowledge {
         match self.cfg.mode {
             KnowledgeMode::Full => self.truth.as_ref().expect("full mode has a map"),
+            KnowledgeMode::Shared if self.common() => self.shared.state(),
             KnowledgeMode::Shared => &self.views[i],
             KnowledgeMode::Local => &self.memories[i],
         }
@@ -124,7 +196,24 @@ impl FleetKnowledge {
 
     /// Cells whose passability flipped in agent `i`'s view since the last call.
     pub fn take_changes(&mut self, i: usize) -> Vec<u32> {
-        std::mem::take(&mut self.changes[i])
+        let mut out = std::mem::take(&mut self.changes[i]);
+        if self.common() {
+            let end = self.flip_end();
+            if let Some(c) = self.flip_cursors.get_mut(i) {
+                let from = (*c).max(self.flip_base) - self.flip_base;
+                out.extend_from_slice(&self.flips[from..]);
+                *c = end;
+            }
+            dedup_if_long(&mut out, self.dims.len());
+        }
+        out
+    }
+
+    /// Whether some of agent `i`'s changes were dropped before it took them (an agent that
+    /// did not plan for long on the common map): its planner must start over. Asking
+    /// clears it.
+    pub fn changes_lost(&mut self, i: usize) -> bool {
+        self.flips_lost.get_mut(i).is_some_and(std::mem::take)
     }
 
     /// Hands back a drained change buffer so its allocation is reused.
@@ -142,6 +231,12 @@ impl FleetKnowledge {
             KnowledgeMode::Local => {
                 if mem == Learned::Flipped {
                     self.changes[i].push(cell);
+                }
+            }
+            // The common map learns it at the share round, which comes before any planning.
+            KnowledgeMode::Shared if self.common() => {
+                if self.shared.state().would_learn(cell, blocked) != Learned::Nothing {
+                    self.outbox[i].push(Delta { cell, blocked });
                 }
             }
             KnowledgeMode::Shared => match self.views[i].learn(cell, blocked) {
@@ -210,6 +305,7 @@ impl FleetKnowledge {
                         self.changes.iter_mut().for_each(|c| c.push(d.cell));
                     }
                 }
+                KnowledgeMode::Shared if self.common() => {}
                 KnowledgeMode::Shared | KnowledgeMode::Local => {
                     let views = if self.cfg.mode == KnowledgeMode::Shared {
                         &mut self.views
@@ -224,7 +320,15 @@ impl FleetKnowledge {
                 }
             }
         }
-        if self.cfg.mode == KnowledgeMode::Shared {
+        if self.common() {
+            let flips = &mut self.flips;
+            self.shared
+                .fuse_noting(None, Cell::new(0, 0), step, cells, |c, l| {
+                    if l == Learned::Flipped {
+                        flips.push(c);
+                    }
+                });
+        } else if self.cfg.mode == KnowledgeMode::Shared {
             self.shared.fuse(None, Cell::new(0, 0), step, cells);
         }
     }
@@ -240,6 +344,7 @@ impl FleetKnowledge {
         self.traffic.share_rounds += 1;
         let listeners = active.iter().filter(|a| **a).count() as u64;
         self.traffic.full_sync_bytes += listeners * (self.dims.len() as u64).div_ceil(4);
+        let common = self.common();
         for i in 0..self.outbox.len() {
             if self.outbox[i].is_empty() {
                 continue;
@@ -247,10 +352,30 @@ impl FleetKnowledge {
             let out = std::mem::take(&mut self.outbox[i]);
             self.traffic.cells_sent += out.len() as u64;
             self.traffic.bytes_sent += out.len() as u64 * DELTA_BYTES;
-            self.shared.fuse(Some(i as u32), positions[i], step, &out);
+            if common {
+                // Each delta that taught the common map reaches every listening teammate.
+                let teammates = listeners - active.get(i).copied().unwrap_or(false) as u64;
+                let (flips, delivered) = (&mut self.flips, &mut self.traffic.cells_delivered);
+                self.shared
+                    .fuse_noting(Some(i as u32), positions[i], step, &out, |c, l| {
+                        if l != Learned::Nothing {
+                            *delivered += teammates;
+                        }
+                        if l == Learned::Flipped {
+                            flips.push(c);
+                        }
+                    });
+            } else {
+                self.shared.fuse(Some(i as u32), positions[i], step, &out);
+            }
             let mut out = out;
             out.clear();
             self.outbox[i] = out;
+        }
+        if common {
+            let end = self.shared.batch_count();
+            self.cursors.iter_mut().for_each(|c| *c = end);
+            return;
         }
         for i in 0..self.views.len() {
             if active.get(i).copied().unwrap_or(false) {
@@ -264,7 +389,9 @@ impl FleetKnowledge {
         let batches = self.shared.batch_count();
         for b in self.cursors[i]..batches {
             let batch = self.shared.batch(b);
-            if batch.sender == Some(i as u32) {
+            // Its own, or a report from outside, which every view learnt when it came
+            // (hearing it again would undo what the agent has seen since).
+            if batch.sender == Some(i as u32) || batch.sender.is_none() {
                 continue;
             }
             if let (Some(range), Some(_)) = (self.cfg.range, batch.sender) {
@@ -301,6 +428,9 @@ impl FleetKnowledge {
         if self.cfg.mode != KnowledgeMode::Shared {
             return;
         }
+        if self.common() {
+            self.compact_flips();
+        }
         if self.shared.held() > log_limit(self.dims.len()) + LOG_TAIL {
             let end = self.shared.batch_count();
             for i in 0..self.views.len() {
@@ -322,6 +452,32 @@ impl FleetKnowledge {
         self.shared.compact(upto, LOG_TAIL);
     }
 
+    /// The common map's flip log: past [`log_limit`] flips, agents that have not taken the
+    /// older half lose them (their planners start over); what every agent took is dropped.
+    fn compact_flips(&mut self) {
+        let end = self.flip_end();
+        let limit = log_limit(self.dims.len());
+        if self.flips.len() > limit {
+            let keep_from = end - limit / 2;
+            self.flips_lost.resize(self.flip_cursors.len(), false);
+            for (c, lost) in self.flip_cursors.iter_mut().zip(&mut self.flips_lost) {
+                if *c < keep_from {
+                    *c = end;
+                    *lost = true;
+                }
+            }
+        }
+        let upto = self
+            .flip_cursors
+            .iter()
+            .copied()
+            .min()
+            .unwrap_or(end)
+            .max(self.flip_base);
+        self.flips.drain(..upto - self.flip_base);
+        self.flip_base = upto;
+    }
+
     /// Bytes held by all agents' knowledge, the shared map's log and the pending changes.
     pub fn bytes(&self) -> usize {
         self.memories
@@ -330,6 +486,7 @@ impl FleetKnowledge {
             .map(|k| k.bytes())
             .sum::<usize>()
             + self.shared.log_bytes()
+            + self.flips.capacity() * 4
             + self.changes.iter().map(|c| c.capacity() * 4).sum::<usize>()
             + self
                 .outbox
@@ -385,9 +542,40 @@ mod tests {
         (env, fk)
     }
 
+    /// A report from outside is learnt by every view when it comes; hearing its batch
+    /// again at the next share round undid what the agent had seen since (the wall it
+    /// stands next to read free).
+    #[test]
+    fn an_outside_report_does_not_undo_a_newer_sighting() {
+        for copies in [true, false] {
+            let (env, mut fk) = fleet(KnowledgeMode::Shared, None);
+            if copies {
+                fk.keep_copies();
+            }
+            let mut obs = FleetObs::default();
+            env.observe(&mut obs);
+            fk.observe(&obs);
+            fk.share(0, &obs.positions, &obs.active);
+            fk.report(
+                0,
+                &[Delta {
+                    cell: 0,
+                    blocked: false,
+                }],
+            );
+            assert_eq!(fk.view(0).state(0), CellState::Free);
+            fk.observe(&obs);
+            fk.share(1, &obs.positions, &obs.active);
+            assert_eq!(fk.view(0).state(0), CellState::Blocked, "copies: {copies}");
+        }
+    }
+
     #[test]
     fn shared_mode_delivers_teammates_deltas() {
         let (env, mut fk) = fleet(KnowledgeMode::Shared, None);
+        // What each agent's own copy holds between its sensing and the share round (on
+        // the common map, its sightings reach everyone at the round).
+        fk.keep_copies();
         let mut obs = FleetObs::default();
         env.observe(&mut obs);
         fk.observe(&obs);
@@ -410,6 +598,79 @@ mod tests {
         assert_eq!(t.full_sync_bytes, 2 * 5);
         assert_eq!(fk.shared().version(), 10);
         assert_eq!(fk.shared().deltas_since(5).map(<[_]>::len), Some(5));
+    }
+
+    /// The oracle of the common map: agent by agent, the copy each agent would keep. Agents
+    /// take their changes at different paces, some stop listening (arrived), and cells are
+    /// reported changed from outside.
+    #[test]
+    fn the_common_map_is_what_every_agent_would_have_copied() {
+        use rand::{Rng, SeedableRng};
+        for seed in 0..6 {
+            let inst = Instance::random(24, 0.3, 16, seed).unwrap();
+            let dims = inst.grid.dims();
+            let mut env = Env::new(
+                &inst,
+                SimConfig {
+                    obs_radius: 2,
+                    ..Default::default()
+                },
+            )
+            .unwrap();
+            let cfg = ShareConfig::default();
+            let mut common = FleetKnowledge::new(cfg, dims, 16, None).unwrap();
+            let mut copies = common.clone();
+            copies.keep_copies();
+            assert!(common.common() && !copies.common());
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let mut obs = FleetObs::default();
+            for step in 0..80u32 {
+                env.observe(&mut obs);
+                for k in [&mut common, &mut copies] {
+                    k.observe(&obs);
+                    k.share(step, &obs.positions, &obs.active);
+                }
+                if step % 5 == 2 {
+                    let d = Delta {
+                        cell: rng.random_range(0..dims.len() as u32),
+                        blocked: rng.random_bool(0.5),
+                    };
+                    common.report(step, &[d]);
+                    copies.report(step, &[d]);
+                }
+                for i in 0..16 {
+                    if !obs.active[i] {
+                        continue;
+                    }
+                    assert_eq!(
+                        common.view(i),
+                        copies.view(i),
+                        "seed {seed} step {step} agent {i}"
+                    );
+                    if (step as usize + i) % (1 + i % 4) == 0 {
+                        let (mut a, mut b) = (common.take_changes(i), copies.take_changes(i));
+                        a.sort_unstable();
+                        a.dedup();
+                        b.sort_unstable();
+                        b.dedup();
+                        assert_eq!(a, b, "changes, seed {seed} step {step} agent {i}");
+                    }
+                }
+                assert_eq!(common.shared().version(), copies.shared().version());
+                assert_eq!(common.traffic().cells_sent, copies.traffic().cells_sent);
+                let actions: Vec<crate::grid::Action> = (0..16)
+                    .map(|_| crate::grid::Action::ALL[rng.random_range(0..5)])
+                    .collect();
+                env.step(&actions);
+            }
+            // One map instead of 16 copies (each agent's own memory is kept either way).
+            assert!(
+                common.bytes() < copies.bytes(),
+                "{} against {}",
+                common.bytes(),
+                copies.bytes()
+            );
+        }
     }
 
     #[test]

@@ -104,6 +104,19 @@ impl Knowledge {
         }
     }
 
+    /// What [`Knowledge::learn`] would say, without learning it.
+    #[inline]
+    pub fn would_learn(&self, idx: u32, blocked: bool) -> Learned {
+        let (w, b) = (idx as usize / 64, 1u64 << (idx % 64));
+        if (self.blocked[w] & b != 0) != blocked {
+            Learned::Flipped
+        } else if self.known[w] & b == 0 {
+            Learned::Confirmed
+        } else {
+            Learned::Nothing
+        }
+    }
+
     /// Number of known cells.
     pub fn known_count(&self) -> usize {
         self.known.iter().map(|w| w.count_ones() as usize).sum()

@@ -5,7 +5,7 @@
 //! bounded log; a reader asking for deltas older than the log gets `None` and takes the
 //! whole map instead.
 
-use super::Knowledge;
+use super::{Knowledge, Learned};
 use crate::grid::{Cell, Dims};
 use serde::{Deserialize, Serialize};
 
@@ -57,10 +57,22 @@ impl SharedMap {
 
     /// Fuse(M, Δ): the latest report of a cell wins. Returns the new version.
     pub fn fuse(&mut self, sender: Option<u32>, origin: Cell, step: u32, deltas: &[Delta]) -> u64 {
+        self.fuse_noting(sender, origin, step, deltas, |_, _| {})
+    }
+
+    /// [`SharedMap::fuse`], telling `noted` what each delta taught the map.
+    pub fn fuse_noting(
+        &mut self,
+        sender: Option<u32>,
+        origin: Cell,
+        step: u32,
+        deltas: &[Delta],
+        mut noted: impl FnMut(u32, Learned),
+    ) -> u64 {
         if !deltas.is_empty() {
             let start = self.version() as usize;
             for d in deltas {
-                self.state.learn(d.cell, d.blocked);
+                noted(d.cell, self.state.learn(d.cell, d.blocked));
             }
             self.log.extend_from_slice(deltas);
             self.batches.push(Batch {

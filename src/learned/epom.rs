@@ -68,6 +68,7 @@ impl FleetPolicy for EpomPolicy {
             expansions: 0,
             traffic: self.knowledge.traffic(),
             memory_bytes: self.knowledge.bytes() as u64,
+            ..PolicyStats::default()
         }
     }
 }

@@ -125,6 +125,9 @@ pub struct DStarLite {
     open: usize,
     expansions: u64,
     initialized: bool,
+    /// The last [`DStarLite::compute_until`] ran out of time before the search finished:
+    /// the costs are partial until a later call completes it.
+    unfinished: bool,
 }
 
 impl DStarLite {
@@ -142,6 +145,7 @@ impl DStarLite {
             open: 0,
             expansions: 0,
             initialized: false,
+            unfinished: false,
         }
     }
 
@@ -150,6 +154,10 @@ impl DStarLite {
     }
     pub fn start(&self) -> u32 {
         self.start
+    }
+    /// Whether a search has run to its end for the current goal (its costs mean something).
+    pub fn initialized(&self) -> bool {
+        self.initialized && !self.unfinished
     }
 
     /// Nodes expanded (made consistent) over this planner's lifetime.
@@ -195,13 +203,28 @@ impl DStarLite {
     /// Brings the search up to date and returns the cost from the agent to its goal, or
     /// `None` when the goal is unreachable on `map`.
     pub fn compute<P: Passability + ?Sized>(&mut self, map: &P) -> Option<u32> {
+        self.compute_until(map, None)
+            .expect("a search without a deadline finishes")
+    }
+
+    /// [`DStarLite::compute`] that stops at `deadline` (checked every few dozen
+    /// expansions): `None` when it did, and a later call goes on where this one stopped
+    /// (the search's queue stays consistent, so changes and moves in between are fine).
+    pub fn compute_until<P: Passability + ?Sized>(
+        &mut self,
+        map: &P,
+        deadline: Option<std::time::Instant>,
+    ) -> Option<Option<u32>> {
         if !self.initialized {
             self.initialize();
         }
-        self.compute_shortest_path(map);
+        self.unfinished = !self.compute_shortest_path(map, deadline);
+        if self.unfinished {
+            return None;
+        }
         let n = self.store.get(self.start);
         let cost = n.rhs.min(n.g);
-        (cost < INF && !map.is_blocked(self.start)).then_some(cost)
+        Some((cost < INF && !map.is_blocked(self.start)).then_some(cost))
     }
 
     /// The current estimate of the cost from `cell` to the goal (`INF` when unknown or
@@ -349,8 +372,18 @@ impl DStarLite {
         }
     }
 
-    fn compute_shortest_path<P: Passability + ?Sized>(&mut self, map: &P) {
+    /// Returns whether the search finished (`false`: `deadline` passed first).
+    fn compute_shortest_path<P: Passability + ?Sized>(
+        &mut self,
+        map: &P,
+        deadline: Option<std::time::Instant>,
+    ) -> bool {
+        let mut rounds = 0u32;
         while let Some((k_old, u)) = self.top() {
+            rounds = rounds.wrapping_add(1);
+            if rounds % 64 == 0 && deadline.is_some_and(|d| std::time::Instant::now() >= d) {
+                return false;
+            }
             let s = self.store.get(self.start);
             if k_old >= self.key(self.start, s) && s.rhs <= s.g {
                 break;
@@ -392,6 +425,7 @@ impl DStarLite {
             }
             self.compact_heap();
         }
+        true
     }
 
     /// Part of the underconsistent case: s's rhs may have depended on u's old g value.

@@ -1,0 +1,43 @@
+//! What a fleet policy under a step budget fell back to, counted so that a deadline that
+//! cuts work is seen (in `chs bench`'s results, a session's metrics and each step's answer).
+//! The hybrid's budget (`crate::hybrid::budget`) says what each fallback is.
+
+use serde::{Deserialize, Serialize};
+
+/// The fallbacks of one step, or their sums over a session (agent-steps, tables, tests).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Fallbacks {
+    /// Steps that ran under a budget (summed: how many; one step: 1).
+    pub budgeted_steps: u64,
+    /// Steps whose work did not all fit: at least one fallback below.
+    pub cut_steps: u64,
+    /// Agents that followed their last plan without repairing it.
+    pub kept_plan: u64,
+    /// Agents not yet searched for that moved by the Manhattan distance.
+    pub no_plan: u64,
+    /// Agents in policy mode that took the planner's best move instead of the network's.
+    pub no_network: u64,
+    /// Contraflow tables due for a rebuild that were not rebuilt.
+    pub flow_postponed: u64,
+    /// Swap tests skipped (their distance tables were not built).
+    pub swap_skipped: u64,
+}
+
+impl Fallbacks {
+    /// Whether anything fell back.
+    pub fn any(&self) -> bool {
+        self.kept_plan + self.no_plan + self.no_network + self.flow_postponed + self.swap_skipped
+            > 0
+    }
+
+    /// Adds one step's fallbacks.
+    pub fn add(&mut self, step: &Fallbacks) {
+        self.budgeted_steps += step.budgeted_steps;
+        self.cut_steps += step.cut_steps;
+        self.kept_plan += step.kept_plan;
+        self.no_plan += step.no_plan;
+        self.no_network += step.no_network;
+        self.flow_postponed += step.flow_postponed;
+        self.swap_skipped += step.swap_skipped;
+    }
+}
