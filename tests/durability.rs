@@ -480,10 +480,11 @@ fn an_external_session_snapshot_round_trips() {
         let r = a.step(serde_json::from_value(body).unwrap()).unwrap();
         apply(&mut env, &serde_json::to_value(&*r).unwrap(), &ids);
     }
-    let bytes = bincode::serialize(&a.snapshot_state()).unwrap();
+    let bytes = a.snapshot_state().encode().unwrap();
     let mut b =
         Session::create_as(req, common::model(), &limits, None, a.id, a.created_at).unwrap();
-    b.restore(bincode::deserialize(&bytes).unwrap()).unwrap();
+    b.restore(chs::session::SessionSnapshot::decode(&bytes).unwrap())
+        .unwrap();
     let (sa, sb) = (a.state(), b.state());
     assert_eq!(sa.session, sb.session);
     for (x, y) in sa.agents.iter().zip(&sb.agents) {

@@ -218,6 +218,15 @@ pub struct SessionConfig {
     /// when asked). 10..=60000.
     #[schema(minimum = 10, maximum = 60000)]
     pub step_interval_ms: Option<u64>,
+    /// A deadline for planning one step, milliseconds (absent = none: every step does all
+    /// its work). Work that does not fit falls back to cheaper decisions (an agent's last
+    /// plan, the Manhattan distance before its first search, the planner instead of the
+    /// network), each counted in the step's `budget` and the session's metrics. The
+    /// step's answer comes within the budget plus a slack for fusing the observations
+    /// and resolving conflicts (see docs/performance.md). With a budget, decisions depend
+    /// on the machine's speed. 0.1..=60000.
+    #[schema(minimum = 0.1, maximum = 60000)]
+    pub step_budget_ms: Option<f64>,
 }
 
 impl Default for SessionConfig {
@@ -238,6 +247,7 @@ impl Default for SessionConfig {
             execution: None,
             max_steps: None,
             step_interval_ms: None,
+            step_budget_ms: None,
         }
     }
 }
@@ -462,6 +472,29 @@ pub struct StepResponse {
     pub arrived: Vec<String>,
     /// Every agent has arrived (or a simulated episode hit its step limit).
     pub done: bool,
+    /// With `config.step_budget_ms`: what the budget made this step fall back to.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub budget: Option<BudgetFallbacks>,
+}
+
+/// What a step budget made planning fall back to: for one step, or summed over a
+/// session's steps (agent-steps, tables and tests).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct BudgetFallbacks {
+    /// Steps planned under the budget (one step: 1).
+    pub budgeted_steps: u64,
+    /// Of those, steps whose work did not all fit (one step: 0 or 1).
+    pub cut_steps: u64,
+    /// Agents that followed their last plan without repairing it.
+    pub kept_plan: u64,
+    /// Agents not searched for yet, moved by the Manhattan distance on what is known.
+    pub no_plan: u64,
+    /// Agents in policy mode that took the planner's best move instead of the network's.
+    pub no_network: u64,
+    /// Contraflow tables due for a rebuild and postponed.
+    pub flow_postponed: u64,
+    /// Swap tests (a corridor's back-off) skipped.
+    pub swap_skipped: u64,
 }
 
 /// `POST /v1/sessions/{id}/agents`: more agents.
@@ -562,6 +595,10 @@ pub struct SessionMetrics {
     /// Planning time per step: mean and worst, milliseconds.
     pub step_ms_mean: f64,
     pub step_ms_max: f64,
+    /// With `config.step_budget_ms`: the fallbacks of every step since the session was
+    /// created or recovered (counted again from there).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub budget: Option<BudgetFallbacks>,
     /// Simulated worlds: the episode's metrics (as `chs bench` reports them).
     pub episode: Option<serde_json::Value>,
 }

@@ -74,7 +74,19 @@ pub struct Metrics {
     pub inference_us: AtomicU64,
     pub ws_connections: AtomicU64,
     pub ws_lagged_events: AtomicU64,
+    /// Step budgets, all sessions: steps cut, then each fallback ([`BUDGET_KINDS`]).
+    budget_cut_steps: AtomicU64,
+    budget: [AtomicU64; BUDGET_KINDS.len()],
 }
+
+/// The fallbacks of a step budget, as `kind` labels of `chs_step_budget_fallbacks_total`.
+const BUDGET_KINDS: [&str; 5] = [
+    "kept_plan",
+    "no_plan",
+    "no_network",
+    "flow_postponed",
+    "swap_skipped",
+];
 
 impl Metrics {
     /// Records one request on `route` (the route template, not the path).
@@ -88,6 +100,22 @@ impl Metrics {
             Err(_) => return,
         };
         h.observe(seconds);
+    }
+
+    /// Counts one step's budget fallbacks.
+    pub fn record_budget(&self, f: &chs_api::BudgetFallbacks) {
+        self.budget_cut_steps
+            .fetch_add(f.cut_steps, Ordering::Relaxed);
+        let counts = [
+            f.kept_plan,
+            f.no_plan,
+            f.no_network,
+            f.flow_postponed,
+            f.swap_skipped,
+        ];
+        for (c, n) in self.budget.iter().zip(counts) {
+            c.fetch_add(n, Ordering::Relaxed);
+        }
     }
 
     /// The exposition text.
@@ -133,6 +161,26 @@ impl Metrics {
             "chs_policy_inference_seconds_total {}",
             self.inference_us.load(Ordering::Relaxed) as f64 / 1e6
         );
+        out.push_str(
+            "# HELP chs_step_budget_cut_steps_total Steps whose planning did not all fit their budget.\n\
+             # TYPE chs_step_budget_cut_steps_total counter\n",
+        );
+        let _ = writeln!(
+            out,
+            "chs_step_budget_cut_steps_total {}",
+            self.budget_cut_steps.load(Ordering::Relaxed)
+        );
+        out.push_str(
+            "# HELP chs_step_budget_fallbacks_total What step budgets fell back to, by kind.\n\
+             # TYPE chs_step_budget_fallbacks_total counter\n",
+        );
+        for (kind, c) in BUDGET_KINDS.iter().zip(&self.budget) {
+            let _ = writeln!(
+                out,
+                "chs_step_budget_fallbacks_total{{kind=\"{kind}\"}} {}",
+                c.load(Ordering::Relaxed)
+            );
+        }
         out.push_str("# HELP chs_ws_connections Open WebSocket connections.\n# TYPE chs_ws_connections gauge\n");
         let _ = writeln!(
             out,

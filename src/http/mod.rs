@@ -173,6 +173,9 @@ impl AppState {
                 metrics
                     .inference_us
                     .fetch_add((cost.inference_ms * 1e3) as u64, Ordering::Relaxed);
+                if let Some(b) = &r.budget {
+                    metrics.record_budget(b);
+                }
             }
             Ok((r, fresh))
         })

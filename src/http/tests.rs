@@ -107,6 +107,77 @@ async fn a_session_is_created_stepped_and_read() {
     assert_eq!(json_of(res).await["session"]["seq"], 1);
 }
 
+/// A session with `config.step_budget_ms` reports its fallbacks in every step's answer, in
+/// its metrics and in `/metrics`; one without has no `budget` at all; a budget out of range
+/// is a 422 naming it and creates nothing.
+#[tokio::test]
+async fn a_step_budget_is_reported_in_each_answer_and_the_metrics() {
+    let app = app(Limits::default(), &[]);
+    let mut body = two_robots();
+    body["config"] = json!({"step_budget_ms": 0.1});
+    let id = create(&app, &body, None).await;
+    let path = format!("/v1/sessions/{id}/step");
+    for seq in 1..=3 {
+        let step = json!({"seq": seq});
+        let (status, res) = send(&app, request(Method::POST, &path, Some(&step), None)).await;
+        assert_eq!(status, StatusCode::OK);
+        let budget = &json_of(res).await["budget"];
+        assert_eq!(budget["budgeted_steps"], 1, "{budget}");
+        for kind in [
+            "cut_steps",
+            "kept_plan",
+            "no_plan",
+            "no_network",
+            "flow_postponed",
+            "swap_skipped",
+        ] {
+            assert!(budget[kind].is_u64(), "{kind} in {budget}");
+        }
+    }
+    let (_, res) = send(
+        &app,
+        request(
+            Method::GET,
+            &format!("/v1/sessions/{id}/metrics"),
+            None,
+            None,
+        ),
+    )
+    .await;
+    assert_eq!(json_of(res).await["budget"]["budgeted_steps"], 3);
+    let (_, res) = send(&app, request(Method::GET, "/metrics", None, None)).await;
+    let text = String::from_utf8(
+        axum::body::to_bytes(res.into_body(), usize::MAX)
+            .await
+            .unwrap()
+            .to_vec(),
+    )
+    .unwrap();
+    assert!(text.contains("chs_step_budget_cut_steps_total "), "{text}");
+    assert!(text.contains("chs_step_budget_fallbacks_total{kind=\"no_plan\"} "));
+    let plain = create(&app, &two_robots(), None).await;
+    let step = json!({"seq": 1});
+    let (_, res) = send(
+        &app,
+        request(
+            Method::POST,
+            &format!("/v1/sessions/{plain}/step"),
+            Some(&step),
+            None,
+        ),
+    )
+    .await;
+    assert!(json_of(res).await.get("budget").is_none());
+    body["config"] = json!({"step_budget_ms": 0});
+    let p = problem(
+        &app,
+        request(Method::POST, "/v1/sessions", Some(&body), None),
+    )
+    .await;
+    assert_eq!(p.status, 422);
+    assert_eq!(p.field.as_deref(), Some("config.step_budget_ms"));
+}
+
 #[tokio::test]
 async fn malformed_json_is_400() {
     let app = app(Limits::default(), &[]);

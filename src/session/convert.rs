@@ -137,6 +137,21 @@ impl From<api::Sampling> for brain::Sampling {
     }
 }
 
+/// A budget's fallbacks on the wire.
+impl From<crate::fleet::Fallbacks> for api::BudgetFallbacks {
+    fn from(f: crate::fleet::Fallbacks) -> api::BudgetFallbacks {
+        api::BudgetFallbacks {
+            budgeted_steps: f.budgeted_steps,
+            cut_steps: f.cut_steps,
+            kept_plan: f.kept_plan,
+            no_plan: f.no_plan,
+            no_network: f.no_network,
+            flow_postponed: f.flow_postponed,
+            swap_skipped: f.swap_skipped,
+        }
+    }
+}
+
 /// The hybrid's settings a session's configuration asks for (the rest are defaults).
 impl From<&api::SessionConfig> for HybridConfig {
     fn from(cfg: &api::SessionConfig) -> HybridConfig {
@@ -147,6 +162,7 @@ impl From<&api::SessionConfig> for HybridConfig {
             shield: cfg.shield,
             inherit: cfg.shield,
             sampling: cfg.sampling.into(),
+            step_budget_ms: cfg.step_budget_ms,
             ..HybridConfig::default()
         }
     }

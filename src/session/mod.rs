@@ -28,6 +28,7 @@ mod error;
 mod events;
 mod fleet;
 mod reports;
+mod snapshot_codec;
 mod step;
 mod validate;
 mod view;
@@ -95,7 +96,9 @@ pub struct SessionSnapshot {
     world: WorldState,
     hybrid: crate::hybrid::HybridState,
     ids: Vec<String>,
-    last: Option<(u64, api::StepRequest, api::StepResponse)>,
+    /// The last acknowledged step: its seq, request and answer as JSON (see
+    /// `snapshot_codec`).
+    last: Option<(u64, String, String)>,
     decisions: Vec<Option<Decision>>,
     counters: Counters,
     running: bool,
@@ -104,6 +107,8 @@ pub struct SessionSnapshot {
     /// JSON)`: a subscriber that reconnects after a restart with `since_seq` misses nothing
     /// they and the replayed log cover.
     recent: Vec<(u64, u64, String)>,
+    /// The step budget's fallbacks, summed since the session was created.
+    fallbacks: crate::fleet::Fallbacks,
 }
 
 #[derive(serde::Serialize, serde::Deserialize)]
@@ -159,10 +164,10 @@ impl Session {
             },
             hybrid: self.hybrid.state(),
             ids: self.ids.clone(),
-            last: self
-                .last
-                .as_ref()
-                .map(|l| (l.seq, l.request.clone(), (*l.response).clone())),
+            last: self.last.as_ref().map(|l| {
+                use snapshot_codec::json;
+                (l.seq, json(&l.request), json(&*l.response))
+            }),
             decisions: self.decisions.clone(),
             counters: self.counters,
             running: self.running,
@@ -175,6 +180,7 @@ impl Session {
                     Some((*prev, *seq, String::from_utf8(m.json().to_vec()).ok()?))
                 })
                 .collect(),
+            fallbacks: self.hybrid.fallback_sums(),
         }
     }
 
@@ -199,11 +205,22 @@ impl Session {
             .map(|i| (snap.ids[i].clone(), i))
             .collect();
         self.ids = snap.ids;
-        self.last = snap.last.map(|(seq, request, response)| LastStep {
-            seq,
-            request,
-            response: Arc::new(response),
-        });
+        let decode = |what: &str, s: &str| {
+            SessionError::Internal(format!("the snapshot's last {what} does not decode: {s}"))
+        };
+        self.last = match snap.last {
+            Some((seq, request, response)) => Some(LastStep {
+                seq,
+                request: serde_json::from_str(&request)
+                    .map_err(|e| decode("request", &e.to_string()))?,
+                response: Arc::new(
+                    serde_json::from_str(&response)
+                        .map_err(|e| decode("answer", &e.to_string()))?,
+                ),
+            }),
+            None => None,
+        };
+        self.hybrid.restore_fallbacks(snap.fallbacks);
         self.decisions = snap.decisions;
         self.counters = snap.counters;
         self.running = snap.running;

@@ -375,7 +375,7 @@ impl Registry {
         .map_err(|e| format!("its creation request no longer builds: {e}"))?;
         let mut next = 0;
         if let Some((upto, bytes)) = &st.snapshot {
-            let snap: super::SessionSnapshot = bincode::deserialize(bytes)
+            let snap = super::SessionSnapshot::decode(bytes)
                 .map_err(|e| format!("its snapshot does not decode: {e}"))?;
             s.restore(snap)
                 .map_err(|e| format!("its snapshot does not restore: {e}"))?;

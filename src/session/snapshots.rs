@@ -158,7 +158,8 @@ impl Writer {
         if h.is_closed() {
             return;
         }
-        let stored = bincode::serialize(&state)
+        let stored = state
+            .encode()
             .map_err(|e| format!("encode: {e}"))
             .and_then(|bytes| {
                 self.store

@@ -352,6 +352,10 @@ impl Session {
                 .map(|&i| self.ids[i].clone())
                 .collect(),
             done: self.world.is_done(),
+            budget: self
+                .config
+                .step_budget_ms
+                .map(|_| self.hybrid.fallbacks().into()),
         }
     }
 

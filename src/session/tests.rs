@@ -421,10 +421,11 @@ fn a_snapshot_restores_the_session_it_was_taken_of() {
         s.step(step(seq + 1, reports)).unwrap();
     }
     s.remove_agent("r2").unwrap();
-    let bytes = bincode::serialize(&s.snapshot_state()).unwrap();
+    let bytes = s.snapshot_state().encode().unwrap();
     let mut back =
         Session::create_as(req, net(), &Limits::default(), None, s.id, s.created_at).unwrap();
-    back.restore(bincode::deserialize(&bytes).unwrap()).unwrap();
+    back.restore(SessionSnapshot::decode(&bytes).unwrap())
+        .unwrap();
     // Plans are not part of a snapshot: they are made again at the next step.
     let unplanned = |s: &Session| {
         let mut st = s.state();
@@ -498,8 +499,9 @@ fn a_simulated_session_snapshot_round_trips_through_bincode() {
     for _ in 0..5 {
         s.tick().unwrap();
     }
-    let bytes = bincode::serialize(&s.snapshot_state()).unwrap();
+    let bytes = s.snapshot_state().encode().unwrap();
     let mut back = Session::create_as(req, net, &limits, None, s.id, s.created_at).unwrap();
-    back.restore(bincode::deserialize(&bytes).unwrap()).unwrap();
+    back.restore(SessionSnapshot::decode(&bytes).unwrap())
+        .unwrap();
     assert_eq!(s.state().session, back.state().session);
 }

@@ -141,6 +141,15 @@ pub(super) fn check_config(c: &api::SessionConfig, world: api::World) -> Result<
             ));
         }
     }
+    if let Some(ms) = c.step_budget_ms {
+        use crate::hybrid::budget::{MAX_BUDGET_MS, MIN_BUDGET_MS};
+        if !(MIN_BUDGET_MS..=MAX_BUDGET_MS).contains(&ms) {
+            return Err(SessionError::field(
+                "config.step_budget_ms",
+                format!("step_budget_ms must be in {MIN_BUDGET_MS}..={MAX_BUDGET_MS}, got {ms}"),
+            ));
+        }
+    }
     if world == api::World::Simulated && c.execution.is_some() {
         return Err(SessionError::field(
             "config.execution",
@@ -321,6 +330,21 @@ mod tests {
             field(check_config(&clocked, api::World::External)),
             "config.step_interval_ms"
         );
+        for bad in [0.0, -1.0, 60_001.0] {
+            let budget = api::SessionConfig {
+                step_budget_ms: Some(bad),
+                ..ok.clone()
+            };
+            assert_eq!(
+                field(check_config(&budget, api::World::External)),
+                "config.step_budget_ms"
+            );
+        }
+        let budget = api::SessionConfig {
+            step_budget_ms: Some(5.0),
+            ..ok.clone()
+        };
+        assert!(check_config(&budget, api::World::External).is_ok());
         let wide = api::SessionConfig {
             share_range: Some(0),
             ..ok

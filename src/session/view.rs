@@ -176,6 +176,10 @@ impl Session {
                 self.counters.step_ms_sum / h.steps as f64
             },
             step_ms_max: self.counters.step_ms_max,
+            budget: self
+                .config
+                .step_budget_ms
+                .map(|_| self.hybrid.fallback_sums().into()),
             episode: match &self.world {
                 World::Simulated(e) => serde_json::to_value(e.metrics()).ok(),
                 World::External(_) => None,

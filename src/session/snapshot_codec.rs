@@ -1,0 +1,175 @@
+//! How a session snapshot becomes bytes in the store, and how the snapshots of earlier
+//! versions are read back.
+//!
+//! Snapshots are bincode, which has no field names: a struct that gains a field cannot
+//! read what was written before it. So a snapshot starts with a tag naming its layout
+//! ([`TAG`]), the last step's request and answer are kept as JSON (the wire's own
+//! encoding, which takes new optional fields), and the layout before the tag (version 2,
+//! what chs wrote until the step budget added `budget` to a step's answer) is still read.
+
+use super::{api, Decision, SessionSnapshot, WorldState};
+use crate::hybrid::HybridState;
+
+/// The start of a snapshot written in the current layout.
+const TAG: &[u8; 8] = b"chs-ss03";
+
+impl SessionSnapshot {
+    /// The bytes the store keeps.
+    pub fn encode(&self) -> Result<Vec<u8>, String> {
+        let mut out = TAG.to_vec();
+        bincode::serialize_into(&mut out, self).map_err(|e| e.to_string())?;
+        Ok(out)
+    }
+
+    /// Reads back [`SessionSnapshot::encode`]'s bytes, or a snapshot of the earlier layout.
+    pub fn decode(bytes: &[u8]) -> Result<Self, String> {
+        match bytes.strip_prefix(TAG) {
+            Some(rest) => bincode::deserialize(rest).map_err(|e| e.to_string()),
+            None => bincode::deserialize::<V2>(bytes)
+                .map(SessionSnapshot::from)
+                .map_err(|e| format!("{e} (read as a snapshot of the earlier layout)")),
+        }
+    }
+}
+
+/// A step's answer as version 2 stored it (before `budget`).
+#[derive(serde::Deserialize)]
+#[cfg_attr(test, derive(serde::Serialize))]
+struct StepResponseV2 {
+    seq: u64,
+    step: u32,
+    map_version: u64,
+    actions: Vec<api::AgentAction>,
+    arrived: Vec<String>,
+    done: bool,
+}
+
+/// A snapshot as version 2 stored it: the last step in bincode, no budget counters.
+#[derive(serde::Deserialize)]
+#[cfg_attr(test, derive(serde::Serialize))]
+struct V2 {
+    world: WorldState,
+    hybrid: HybridState,
+    ids: Vec<String>,
+    last: Option<(u64, api::StepRequest, StepResponseV2)>,
+    decisions: Vec<Option<Decision>>,
+    counters: super::Counters,
+    running: bool,
+    interval_ms: u64,
+    recent: Vec<(u64, u64, String)>,
+}
+
+impl From<V2> for SessionSnapshot {
+    fn from(v: V2) -> SessionSnapshot {
+        SessionSnapshot {
+            world: v.world,
+            hybrid: v.hybrid,
+            ids: v.ids,
+            last: v.last.map(|(seq, request, r)| {
+                let response = api::StepResponse {
+                    seq: r.seq,
+                    step: r.step,
+                    map_version: r.map_version,
+                    actions: r.actions,
+                    arrived: r.arrived,
+                    done: r.done,
+                    budget: None,
+                };
+                (seq, json(&request), json(&response))
+            }),
+            decisions: v.decisions,
+            counters: v.counters,
+            running: v.running,
+            interval_ms: v.interval_ms,
+            recent: v.recent,
+            fallbacks: Default::default(),
+        }
+    }
+}
+
+/// A wire type as JSON (they always encode).
+pub(super) fn json<T: serde::Serialize>(v: &T) -> String {
+    serde_json::to_string(v).expect("wire types encode as JSON")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::session::Session;
+    use std::sync::Arc;
+
+    /// A session with a last step: two robots on an open floor, stepped twice.
+    fn stepped() -> (Session, api::CreateSession) {
+        let req: api::CreateSession = serde_json::from_value(serde_json::json!({
+            "map": {"kind": "rows", "rows": ["......", "......", "......"]},
+            "agents": [
+                {"id": "a", "start": {"row": 0, "col": 0}, "goal": {"row": 2, "col": 5}},
+                {"id": "b", "start": {"row": 2, "col": 0}, "goal": {"row": 0, "col": 5}}]}))
+        .unwrap();
+        let net: Arc<dyn crate::learned::PolicyNet> =
+            Arc::new(crate::learned::FixedNet::shipped_shape());
+        let limits = api::limits::Limits::default();
+        let mut s = Session::create(req.clone(), net, &limits, None).unwrap();
+        for seq in 1..=2 {
+            let step: api::StepRequest = serde_json::from_value(serde_json::json!({
+                "seq": seq, "agents": []}))
+            .unwrap();
+            s.step(step).unwrap();
+        }
+        (s, req)
+    }
+
+    fn restored(req: api::CreateSession, like: &Session, bytes: &[u8]) -> Session {
+        let net: Arc<dyn crate::learned::PolicyNet> =
+            Arc::new(crate::learned::FixedNet::shipped_shape());
+        let limits = api::limits::Limits::default();
+        let mut s = Session::create_as(req, net, &limits, None, like.id, like.created_at).unwrap();
+        s.restore(SessionSnapshot::decode(bytes).unwrap()).unwrap();
+        s
+    }
+
+    #[test]
+    fn a_snapshot_of_the_earlier_layout_is_read_back() {
+        let (s, req) = stepped();
+        let now = s.snapshot_state();
+        // The same state as version 2 wrote it: no tag, the last step in bincode.
+        let (seq, request, response) = now.last.clone().unwrap();
+        let r: api::StepResponse = serde_json::from_str(&response).unwrap();
+        let old = V2 {
+            world: now.world,
+            hybrid: now.hybrid,
+            ids: now.ids,
+            last: Some((
+                seq,
+                serde_json::from_str(&request).unwrap(),
+                StepResponseV2 {
+                    seq: r.seq,
+                    step: r.step,
+                    map_version: r.map_version,
+                    actions: r.actions.clone(),
+                    arrived: r.arrived.clone(),
+                    done: r.done,
+                },
+            )),
+            decisions: now.decisions,
+            counters: now.counters,
+            running: now.running,
+            interval_ms: now.interval_ms,
+            recent: now.recent,
+        };
+        let bytes = bincode::serialize(&old).unwrap();
+        let back = restored(req.clone(), &s, &bytes);
+        assert_eq!(s.state().session, back.state().session);
+        assert_eq!(back.seq(), 2);
+        // And the current layout, tag first.
+        let bytes = s.snapshot_state().encode().unwrap();
+        assert!(bytes.starts_with(TAG));
+        let back = restored(req, &s, &bytes);
+        assert_eq!(s.state().session, back.state().session);
+        // Bytes of neither layout are refused with a reason, not a panic.
+        assert!(SessionSnapshot::decode(b"not a snapshot").is_err());
+        let mut cut = s.snapshot_state().encode().unwrap();
+        cut.truncate(cut.len() / 2);
+        assert!(SessionSnapshot::decode(&cut).is_err());
+    }
+}
