@@ -5,7 +5,7 @@
 //! optional demo session.
 
 use chs::session::registry::Registry;
-use chs::session::store::StoreAt;
+use chs::session::store::{Node, StoreAt};
 use chs_api::limits::Limits;
 use clap::Args;
 use std::path::PathBuf;
@@ -48,6 +48,23 @@ pub struct ServeArgs {
     /// is acknowledged), one database for several nodes. The schema is migrated at start.
     #[arg(long, env = "CHS_STORE", hide_env_values = true)]
     store: Option<String>,
+    /// This node's name in the store's leases (with --store): stable across restarts, so
+    /// that a node coming back takes back at once the sessions nobody took over. Default:
+    /// the host name.
+    #[arg(long, env = "CHS_NODE_ID")]
+    node_id: Option<String>,
+    /// Where clients reach this node (`http://10.0.0.5:8080`), with --store shared by
+    /// several nodes: a request for a session this node holds, sent to another node, is
+    /// redirected (307) here. Without it, such requests are answered 503.
+    #[arg(long, env = "CHS_ADVERTISE")]
+    advertise: Option<String>,
+    /// How long a node's leases last after its last renewal (with --store): another node
+    /// takes over the sessions of a node silent this long.
+    #[arg(long, env = "CHS_LEASE_TTL_MS", default_value_t = chs::session::store::LEASE_TTL.as_millis() as u64)]
+    lease_ttl_ms: u64,
+    /// How often a node renews its leases (at most a third of --lease-ttl-ms).
+    #[arg(long, env = "CHS_RENEW_MS", default_value_t = chs::session::store::RENEW_EVERY.as_millis() as u64)]
+    renew_ms: u64,
     /// Keep sessions in memory only (nothing survives a restart).
     #[arg(long, env = "CHS_EPHEMERAL")]
     ephemeral: bool,
@@ -105,6 +122,8 @@ pub struct ServeConfig {
     demo: bool,
     /// Where sessions are stored; `None`: in memory only (`--ephemeral`).
     store: Option<StoreAt>,
+    /// This node in a store shared with others.
+    node: Node,
     skip_broken: bool,
     tokens: Vec<String>,
     cors_origins: Vec<axum::http::HeaderValue>,
@@ -154,7 +173,19 @@ impl TryFrom<ServeArgs> for ServeConfig {
             .filter(|o| !o.trim().is_empty())
             .map(|o| origin(o.trim()))
             .collect::<Result<Vec<_>, String>>()?;
+        let defaults = Node::default();
+        let node = Node {
+            id: a.node_id.unwrap_or(defaults.id),
+            advertise: a
+                .advertise
+                .map(|s| s.trim().trim_end_matches('/').to_string())
+                .filter(|s| !s.is_empty()),
+            lease_ttl: std::time::Duration::from_millis(a.lease_ttl_ms),
+            renew_every: std::time::Duration::from_millis(a.renew_ms),
+        };
+        node.check()?;
         Ok(ServeConfig {
+            node,
             bind: a.bind,
             port: a.port,
             model: a.model,
@@ -228,7 +259,13 @@ pub fn run(c: ServeConfig) -> Result<(), String> {
     // Inside the runtime: recovered simulated sessions restart their clocks.
     let (registry, _recovered) = rt
         .block_on(async {
-            Registry::open_at(Arc::new(model), c.limits, c.store.as_ref(), c.skip_broken)
+            Registry::open_as(
+                Arc::new(model),
+                c.limits,
+                c.store.as_ref(),
+                &c.node,
+                c.skip_broken,
+            )
         })
         .map_err(|e| e.to_string())?;
     rt.block_on(async move {

@@ -4,6 +4,7 @@
 //! problem documents.
 
 pub mod error;
+mod locate;
 pub mod metrics;
 pub mod openapi;
 mod routes;
@@ -297,6 +298,8 @@ pub fn router(state: AppState) -> Router {
         .route("/assets/{file}", get(viewer::asset))
         .fallback(routes::not_found)
         .method_not_allowed_fallback(routes::method_not_allowed)
+        // Sessions held by other nodes, or to take over (a shared store only).
+        .layer(middleware::from_fn_with_state(state.clone(), locate::locate))
         .layer(middleware::from_fn_with_state(state.clone(), track))
         .layer(axum::extract::DefaultBodyLimit::max(limits.max_body_bytes as usize))
         .layer(

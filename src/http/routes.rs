@@ -63,18 +63,21 @@ fn health(s: &AppState, status: &str) -> api::Health {
     }
 }
 
-/// Readiness: the model is loaded and the server is not shutting down.
+/// Readiness: the model is loaded, the server is not shutting down and, in a cluster, its
+/// leases are renewed.
 #[utoipa::path(get, path = "/readyz", tag = "health",
     responses((status = 200, body = api::Health), (status = 503, body = api::Health)))]
 pub async fn readyz(State(s): State<AppState>) -> Response {
-    if s.draining.load(Ordering::Acquire) {
-        (
-            StatusCode::SERVICE_UNAVAILABLE,
-            Json(health(&s, "draining")),
-        )
-            .into_response()
+    let not = if s.draining.load(Ordering::Acquire) {
+        Some("draining")
+    } else if !s.registry.serving() {
+        Some("lease lapsed")
     } else {
-        Json(health(&s, "ready")).into_response()
+        None
+    };
+    match not {
+        Some(why) => (StatusCode::SERVICE_UNAVAILABLE, Json(health(&s, why))).into_response(),
+        None => Json(health(&s, "ready")).into_response(),
     }
 }
 

@@ -13,8 +13,13 @@
 //! - `delete` forgets a session so that recovery no longer sees it;
 //! - `load` returns every stored session with its bytes as they are: nothing that fails to
 //!   decode is dropped here (decoding, and reporting what does not decode, is the store's).
+//!
+//! A store shared by several nodes (PostgreSQL) also keeps leases: `renew` keeps this node's
+//! alive, and `acquire` finds, or takes over, a session another node held. The embedded
+//! store has one node, which loads everything at start: nothing to renew or acquire.
 
 use std::path::PathBuf;
+use std::time::Duration;
 
 /// A store that cannot be read or written.
 #[derive(Debug, thiserror::Error)]
@@ -72,6 +77,94 @@ pub fn redact(url: &str) -> String {
     }
 }
 
+/// This node, as the other nodes sharing its store see it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Node {
+    /// Stable across restarts: a node that comes back under the same id takes back, at
+    /// start, the leases that still name it (without waiting for them to expire).
+    pub id: String,
+    /// Where clients reach this node (`http://host:port`), for redirects to it; `None`:
+    /// it advertises none, and a session it holds cannot be redirected to.
+    pub advertise: Option<String>,
+    /// How long a renewal keeps this node's leases: another node may take them over once
+    /// this much time has passed since the last renewal (by the database's clock).
+    pub lease_ttl: Duration,
+    /// How often this node renews.
+    pub renew_every: Duration,
+}
+
+/// [`Node::lease_ttl`]'s default.
+pub const LEASE_TTL: Duration = Duration::from_secs(3);
+/// [`Node::renew_every`]'s default.
+pub const RENEW_EVERY: Duration = Duration::from_secs(1);
+
+impl Default for Node {
+    /// Named after the host (a container's hostname in compose), no address, the default
+    /// lease timing.
+    fn default() -> Node {
+        let host = std::env::var("HOSTNAME")
+            .ok()
+            .or_else(|| std::fs::read_to_string("/etc/hostname").ok())
+            .map(|h| h.trim().to_string())
+            .filter(|h| !h.is_empty())
+            .unwrap_or_else(|| "chs".into());
+        Node {
+            id: host,
+            advertise: None,
+            lease_ttl: LEASE_TTL,
+            renew_every: RENEW_EVERY,
+        }
+    }
+}
+
+impl Node {
+    /// Checks the timing: renewals must come well within the lease (at most a third of it,
+    /// so that one late renewal does not lose it), and neither may be zero.
+    pub fn check(&self) -> Result<(), String> {
+        if self.id.trim().is_empty() {
+            return Err("--node-id: empty".into());
+        }
+        if self.renew_every.is_zero() || self.lease_ttl.is_zero() {
+            return Err("--lease-ttl-ms and --renew-ms must be positive".into());
+        }
+        if self.renew_every * 3 > self.lease_ttl {
+            return Err(format!(
+                "--renew-ms {} must be at most a third of --lease-ttl-ms {}: a lease must \
+                 survive a late renewal",
+                self.renew_every.as_millis(),
+                self.lease_ttl.as_millis()
+            ));
+        }
+        if let Some(a) = &self.advertise {
+            let rest = a
+                .strip_prefix("http://")
+                .or_else(|| a.strip_prefix("https://"))
+                .unwrap_or("");
+            if rest.is_empty() || rest.contains('/') || rest.contains(char::is_whitespace) {
+                return Err(format!(
+                    "--advertise {a:?}: expected a base URL such as http://10.0.0.5:8080 \
+                     (scheme, host and port, no path)"
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What a node found of a session it does not hold.
+pub enum Acquired {
+    /// The store has no such session.
+    Unknown,
+    /// Another node holds it, its lease fresh: that node and where it is reached.
+    Elsewhere {
+        node: String,
+        address: Option<String>,
+    },
+    /// Its lease had expired (or named this node): taken (epoch + 1), and the session as
+    /// stored once the takeover committed.
+    Taken(RawStored),
+}
+
 /// One stored session as its bytes.
 pub struct RawStored {
     pub key: String,
@@ -100,11 +193,50 @@ pub trait Backend: Send + Sync {
     fn snapshot(&self, key: &str, upto: u64, state: &[u8]) -> Result<(), StoreError>;
     fn delete(&self, key: &str) -> Result<(), StoreError>;
     fn load(&self) -> Result<Vec<RawStored>, StoreError>;
+    /// Whether other nodes share this store (then sessions this node does not hold may be
+    /// held elsewhere, and leases must be renewed). The default: one node.
+    fn shared(&self) -> bool {
+        false
+    }
+    /// Renews this node's leases, within `deadline` (an error when the store did not
+    /// confirm in time). The default: nothing to renew.
+    fn renew(&self, _deadline: Duration) -> Result<(), StoreError> {
+        Ok(())
+    }
+    /// Finds a session this node does not hold, taking it over when its lease expired.
+    /// The default: a single node loaded every session at start, so it is unknown.
+    fn acquire(&self, _key: &str) -> Result<Acquired, StoreError> {
+        Ok(Acquired::Unknown)
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn node_timing_and_addresses_are_checked() {
+        let ok = Node {
+            advertise: Some("http://10.0.0.5:8080".into()),
+            ..Node::default()
+        };
+        ok.check().unwrap();
+        let late = Node {
+            renew_every: Duration::from_secs(2),
+            ..ok.clone()
+        };
+        assert!(late.check().unwrap_err().contains("at most a third"));
+        let path = Node {
+            advertise: Some("http://h:1/v1".into()),
+            ..ok.clone()
+        };
+        assert!(path.check().unwrap_err().contains("no path"));
+        let bare = Node {
+            advertise: Some("h:1".into()),
+            ..ok
+        };
+        assert!(bare.check().unwrap_err().contains("--advertise"));
+    }
 
     #[test]
     fn urls_are_checked_and_passwords_never_shown() {

@@ -33,6 +33,9 @@ pub struct Handle {
     /// may not be what it promised, so it refuses reads and changes until a restart
     /// recovers it from the store.
     pub(super) failed: AtomicBool,
+    /// This node no longer surely holds the session's lease (it could not renew in time):
+    /// it is not served from here again (the registry has let it go).
+    pub(super) released: AtomicBool,
 }
 
 impl Handle {
@@ -51,6 +54,7 @@ impl Handle {
     /// Reads the session. A session whose last change could not be stored is not served:
     /// what it holds in memory is ahead of what it promised.
     pub fn read<T>(&self, f: impl FnOnce(&Session) -> T) -> Result<T> {
+        self.held()?;
         if self.failed.load(Ordering::Acquire) {
             return Err(SessionError::Unavailable(format!(
                 "session {}: a change could not be stored; it is not served until the server \
@@ -92,7 +96,20 @@ impl Handle {
         out
     }
 
+    /// Refuses a session this node let go.
+    fn held(&self) -> Result<()> {
+        if self.released.load(Ordering::Acquire) {
+            return Err(SessionError::Unavailable(format!(
+                "session {}: this node no longer holds its lease; send the request again \
+                 (the node that holds it answers, or this one takes it back)",
+                self.id
+            )));
+        }
+        Ok(())
+    }
+
     fn writable(&self) -> Result<MutexGuard<'_, Session>> {
+        self.held()?;
         if self.failed.load(Ordering::Acquire) {
             return Err(SessionError::Unavailable(format!(
                 "session {}: an earlier change could not be stored",

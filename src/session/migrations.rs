@@ -22,6 +22,11 @@ pub const MIGRATIONS: &[(i32, &str, &str)] = &[
         "0002_leases.sql",
         include_str!("../../migrations/0002_leases.sql"),
     ),
+    (
+        3,
+        "0003_nodes.sql",
+        include_str!("../../migrations/0003_nodes.sql"),
+    ),
 ];
 
 /// The advisory lock key migrations hold ("chs mig" in ASCII).

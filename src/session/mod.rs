@@ -36,6 +36,7 @@ mod world;
 mod backend;
 mod group;
 mod handle;
+pub mod lease;
 mod migrations;
 mod postgres;
 pub mod registry;

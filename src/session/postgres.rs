@@ -16,14 +16,23 @@
 //! stops serving, as with any failed commit).
 //!
 //! Fencing (`migrations/0002_leases.sql`): each session has a lease row with an epoch. A
-//! node creating a session holds epoch 1; a node loading sessions at start takes every
-//! lease first (epoch + 1) and reads only the sessions it took. Every commit names the
+//! node creating a session holds epoch 1; a node taking a session (at start, or later on a
+//! request) raises the epoch and only then reads the session. Every commit names the
 //! epoch this node holds and locks the lease row (`FOR SHARE`) while it checks it, so a
 //! commit either lands before a takeover (which waits for the lock, and the new owner then
 //! reads it) or finds the epoch moved and writes nothing: a node whose lease was taken can
 //! never commit to that session again (its session is then taken out of service, 503).
+//!
+//! Expiry (`migrations/0003_nodes.sql`): a lease names its node, and is fresh while that
+//! node's row in `chs_nodes` is: each node renews its row (one statement, whatever the
+//! number of sessions it holds) every [`Node::renew_every`], pushing `expires_at` to the
+//! database's `now()` plus [`Node::lease_ttl`]. At start a node takes the leases that name
+//! it (its earlier life) and those whose node expired; on a request for a session it does
+//! not hold it takes the lease only when it expired, else it names the holder
+//! ([`Acquired::Elsewhere`]). A takeover is a compare-and-set on the epoch it read, so of
+//! two nodes racing for one session exactly one wins.
 
-use super::backend::{redact, Backend, RawStored, StoreError};
+use super::backend::{redact, Acquired, Backend, Node, RawStored, StoreError};
 use std::collections::{BTreeMap, HashMap};
 use std::future::Future;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -59,13 +68,26 @@ const SNAPSHOT: &str = "WITH s AS (
 const DELETE: &str = "DELETE FROM chs_sessions WHERE id = $1::text AND id IN (
         SELECT session FROM chs_leases
         WHERE session = $1::text AND epoch = $2::bigint FOR SHARE)";
-/// Takes every lease (a session without one gets one first).
+/// At start: takes the leases that name this node and those whose node expired (a session
+/// without a lease, from before schema 2, gets one first).
 const CLAIM: &[&str] = &[
     "INSERT INTO chs_leases (session, epoch, node) SELECT id, 0, $1::text FROM chs_sessions
      ON CONFLICT (session) DO NOTHING",
-    "UPDATE chs_leases SET epoch = epoch + 1, node = $1::text, renewed_at = now()
-     RETURNING session, epoch",
+    "UPDATE chs_leases l SET epoch = l.epoch + 1, node = $1::text, renewed_at = now()
+     WHERE l.node = $1::text OR NOT EXISTS (
+         SELECT 1 FROM chs_nodes n WHERE n.node = l.node AND n.expires_at > now())
+     RETURNING l.session, l.epoch",
 ];
+/// This node is alive, and reached at $2, for $3 more milliseconds (the database's clock).
+const RENEW: &str = "INSERT INTO chs_nodes (node, address, expires_at)
+    VALUES ($1::text, $2::text, now() + $3::bigint * interval '1 millisecond')
+    ON CONFLICT (node) DO UPDATE SET address = EXCLUDED.address, expires_at = EXCLUDED.expires_at";
+/// Who holds a session's lease, where that node is reached, and whether it is fresh.
+const HOLDER: &str = "SELECT l.epoch, l.node, n.address, coalesce(n.expires_at > now(), false)
+    FROM chs_leases l LEFT JOIN chs_nodes n ON n.node = l.node WHERE l.session = $1::text";
+/// Takes a lease if its epoch is still the one read ($3).
+const TAKE: &str = "UPDATE chs_leases SET epoch = epoch + 1, node = $1::text, renewed_at = now()
+    WHERE session = $2::text AND epoch = $3::bigint RETURNING epoch";
 
 /// An error and its causes, one line (tokio-postgres puts the server's message in a cause).
 pub fn chain(e: &(dyn std::error::Error + 'static)) -> String {
@@ -97,8 +119,8 @@ struct Inner {
     name: String,
     slots: Vec<Mutex<Option<Arc<Conn>>>>,
     next: AtomicUsize,
-    /// This node, as its leases name it (`host:pid`).
-    node: String,
+    /// This node, as its leases name it, and its lease timing.
+    node: Node,
     /// The lease epoch this node holds, by session.
     epochs: Mutex<HashMap<String, i64>>,
 }
@@ -114,7 +136,7 @@ impl Postgres {
     /// Connects to `url`, migrates the schema ([`super::migrations`]) and checks the
     /// store's format. Every failure names the database (without its password) and says
     /// what went wrong.
-    pub fn open(url: &str) -> Result<Postgres, StoreError> {
+    pub fn open(url: &str, node: &Node) -> Result<Postgres, StoreError> {
         let name = redact(url);
         let mut config: Config = url
             .parse()
@@ -136,7 +158,7 @@ impl Postgres {
             name,
             slots: (0..POOL).map(|_| Mutex::new(None)).collect(),
             next: AtomicUsize::new(0),
-            node: node_name(),
+            node: node.clone(),
             epochs: Mutex::new(HashMap::new()),
         });
         let pg = Postgres {
@@ -166,6 +188,9 @@ impl Postgres {
             }
             Ok(())
         })?;
+        // Alive before anything is claimed, so that no other node takes what this one is
+        // about to load.
+        pg.renew(pg.inner.node.lease_ttl)?;
         Ok(pg)
     }
 
@@ -209,17 +234,6 @@ impl Postgres {
             f(conn).await.map_err(|e| inner.failed(what, e))
         })
     }
-}
-
-/// `host:pid`, for the lease rows (which node holds a session, in words).
-fn node_name() -> String {
-    let host = std::env::var("HOSTNAME")
-        .ok()
-        .or_else(|| std::fs::read_to_string("/etc/hostname").ok())
-        .map(|h| h.trim().to_string())
-        .filter(|h| !h.is_empty())
-        .unwrap_or_else(|| "chs".into());
-    format!("{host}:{}", std::process::id())
 }
 
 impl Inner {
@@ -310,11 +324,11 @@ impl Inner {
             .transaction()
             .await
             .map_err(|e| self.failed("begin", e))?;
-        tx.execute(CLAIM[0], &[&self.node])
+        tx.execute(CLAIM[0], &[&self.node.id])
             .await
             .map_err(|e| self.failed("claim leases", e))?;
         let claimed: HashMap<String, i64> = tx
-            .query(CLAIM[1], &[&self.node])
+            .query(CLAIM[1], &[&self.node.id])
             .await
             .map_err(|e| self.failed("claim leases", e))?
             .iter()
@@ -379,6 +393,95 @@ impl Inner {
         }
         Ok(out.into_values().collect())
     }
+
+    /// [`Backend::acquire`]: the holder, or the session taken over and read.
+    async fn acquire(&self, key: &str) -> Result<Acquired, StoreError> {
+        let client = self.connect_raw().await?;
+        let k = key.to_string();
+        // Twice at most: a lost race is read again, and then names the winner.
+        for _ in 0..2 {
+            let Some(row) = client
+                .query_opt(HOLDER, &[&k])
+                .await
+                .map_err(|e| self.failed("read the lease", e))?
+            else {
+                return Ok(Acquired::Unknown);
+            };
+            let (epoch, node, address, fresh): (i64, String, Option<String>, bool) =
+                (row.get(0), row.get(1), row.get(2), row.get(3));
+            if fresh && node != self.node.id {
+                return Ok(Acquired::Elsewhere {
+                    node,
+                    address: address.filter(|a| !a.is_empty()),
+                });
+            }
+            let taken = client
+                .query_opt(TAKE, &[&self.node.id, &k, &epoch])
+                .await
+                .map_err(|e| self.failed("take the lease", e))?;
+            let Some(taken) = taken else { continue };
+            let epoch: i64 = taken.get(0);
+            let stored = self.read_one(&client, &k).await?;
+            return match stored {
+                Some(st) => {
+                    if let Ok(mut m) = self.epochs.lock() {
+                        m.insert(k, epoch);
+                    }
+                    tracing::info!(session = %key, epoch, from = %node, "lease taken over");
+                    Ok(Acquired::Taken(st))
+                }
+                None => Ok(Acquired::Unknown), // deleted meanwhile
+            };
+        }
+        Err(StoreError(format!(
+            "session {key}: its lease changed hands twice while this node read it; try again"
+        )))
+    }
+
+    /// One session's record, snapshot and log, in one consistent snapshot of the database.
+    async fn read_one(&self, client: &Client, key: &str) -> Result<Option<RawStored>, StoreError> {
+        let read = |e| self.failed("read a session", e);
+        client
+            .batch_execute("BEGIN ISOLATION LEVEL REPEATABLE READ READ ONLY")
+            .await
+            .map_err(read)?;
+        let out = async {
+            let Some(rec) = client
+                .query_opt(
+                    "SELECT record FROM chs_sessions WHERE id = $1::text",
+                    &[&key],
+                )
+                .await?
+            else {
+                return Ok(None);
+            };
+            let snapshot = client
+                .query_opt(
+                    "SELECT upto, state FROM chs_snapshots WHERE session = $1::text",
+                    &[&key],
+                )
+                .await?
+                .map(|r| (r.get::<_, i64>(0) as u64, r.get(1)));
+            let entries = client
+                .query(
+                    "SELECT n, entry FROM chs_log WHERE session = $1::text ORDER BY n",
+                    &[&key],
+                )
+                .await?
+                .iter()
+                .map(|r| (r.get::<_, i64>(0) as u64, r.get(1)))
+                .collect();
+            Ok(Some(RawStored {
+                key: key.to_string(),
+                record: rec.get(0),
+                snapshot,
+                entries,
+            }))
+        }
+        .await;
+        client.batch_execute("COMMIT").await.map_err(read)?;
+        out.map_err(read)
+    }
 }
 
 fn n64(n: u64) -> Result<i64, StoreError> {
@@ -387,7 +490,7 @@ fn n64(n: u64) -> Result<i64, StoreError> {
 
 impl Backend for Postgres {
     fn create(&self, key: &str, record: &[u8]) -> Result<(), StoreError> {
-        let (k, record, node) = (key.to_string(), record.to_vec(), self.inner.node.clone());
+        let (k, record, node) = (key.to_string(), record.to_vec(), self.inner.node.id.clone());
         self.call("create", move |c| async move {
             c.client.execute(&c.create, &[&k, &record, &node]).await
         })?;
@@ -441,6 +544,38 @@ impl Backend for Postgres {
         let inner = self.inner.clone();
         self.run(async move { inner.load().await })
     }
+
+    fn shared(&self) -> bool {
+        true
+    }
+
+    fn renew(&self, deadline: Duration) -> Result<(), StoreError> {
+        let inner = self.inner.clone();
+        let ttl = i64::try_from(inner.node.lease_ttl.as_millis()).unwrap_or(i64::MAX);
+        self.run(async move {
+            let renew = async {
+                let c = inner.conn().await?;
+                let address = inner.node.advertise.clone().unwrap_or_default();
+                c.client
+                    .execute(RENEW, &[&inner.node.id, &address, &ttl])
+                    .await
+                    .map_err(|e| inner.failed("renew the leases", e))
+            };
+            match tokio::time::timeout(deadline, renew).await {
+                Ok(r) => r.map(drop),
+                Err(_) => Err(StoreError(format!(
+                    "{}: the lease renewal was not confirmed within {} ms",
+                    inner.name,
+                    deadline.as_millis()
+                ))),
+            }
+        })
+    }
+
+    fn acquire(&self, key: &str) -> Result<Acquired, StoreError> {
+        let (inner, key) = (self.inner.clone(), key.to_string());
+        self.run(async move { inner.acquire(&key).await })
+    }
 }
 
 impl Drop for Postgres {
@@ -465,9 +600,12 @@ mod tests {
             .local_addr()
             .unwrap()
             .port();
-        let e = Postgres::open(&format!("postgres://chs:s3cret@127.0.0.1:{port}/chs"))
-            .err()
-            .expect("nothing listens there");
+        let e = Postgres::open(
+            &format!("postgres://chs:s3cret@127.0.0.1:{port}/chs"),
+            &Node::default(),
+        )
+        .err()
+        .expect("nothing listens there");
         assert!(e.0.contains("cannot connect to PostgreSQL at"), "{e}");
         assert!(e.0.contains(&format!("127.0.0.1:{port}/chs")), "{e}");
         assert!(!e.0.contains("s3cret"), "{e}");

@@ -9,8 +9,9 @@
 //! before anything of it is seen.
 
 pub use super::handle::{Handle, StepCost};
+use super::lease::Lease;
 use super::snapshots::{SnapshotSlot, Snapshotter};
-use super::store::{Entry, Record, Store, StoreAt, StoreError};
+use super::store::{Entry, Located, Node, Record, Store, StoreAt, StoreError};
 use super::{Session, SessionError};
 use crate::learned::PolicyNet;
 use chs_api as api;
@@ -75,8 +76,12 @@ pub struct Registry {
     pub model: Arc<dyn PolicyNet>,
     /// Steps taken by all sessions (for `/metrics`).
     pub steps: AtomicU64,
-    store: Option<Arc<Store>>,
+    pub(super) store: Option<Arc<Store>>,
     snapshotter: Option<Arc<Snapshotter>>,
+    /// With a store other nodes share: this node's leases ([`super::lease`]).
+    pub(super) lease: Option<Arc<Lease>>,
+    /// Takeovers run one at a time (two requests for one session take it once).
+    taking: Mutex<()>,
     /// `(owner, Idempotency-Key)` -> the session created with it. Bounded: one entry per
     /// live keyed session, plus at most `max_sessions` entries of deleted ones, each kept
     /// for [`KEY_AFTER_DELETE`] (see [`Keys::prune`]).
@@ -122,6 +127,20 @@ fn prune(keys: &mut HashMap<KeyOf, Keyed>, max: usize) {
     }
 }
 
+/// Where a session is, for a request to this node ([`Registry::locate`]).
+#[derive(Debug, PartialEq, Eq)]
+pub enum Whereabouts {
+    /// This node holds it (now, if it was just taken over).
+    Here,
+    /// No such session.
+    Unknown,
+    /// Another node holds it, its lease fresh.
+    Elsewhere {
+        node: String,
+        address: Option<String>,
+    },
+}
+
 /// What a create with an `Idempotency-Key` found.
 pub enum Created {
     New(Arc<Handle>),
@@ -132,12 +151,44 @@ pub enum Created {
 impl Registry {
     /// Sessions in memory only.
     pub fn new(model: Arc<dyn PolicyNet>, limits: Limits) -> Arc<Registry> {
-        Registry::build(model, limits, None)
+        Registry::build(model, limits, None, None)
     }
 
     /// Durable sessions in `store`; call [`Registry::recover`] before serving.
     pub fn with_store(model: Arc<dyn PolicyNet>, limits: Limits, store: Store) -> Arc<Registry> {
-        Registry::build(model, limits, Some(Arc::new(store)))
+        Registry::with_store_as(model, limits, store, &Node::default())
+    }
+
+    /// [`Registry::with_store`] as `node`: when other nodes share the store, this node
+    /// renews its leases (a thread, [`super::lease::keep`]) from now on, the first time
+    /// before this returns (an error there is only logged: the node then serves nothing
+    /// until a renewal succeeds).
+    pub fn with_store_as(
+        model: Arc<dyn PolicyNet>,
+        limits: Limits,
+        store: Store,
+        node: &Node,
+    ) -> Arc<Registry> {
+        let lease = store.shared().then(|| Arc::new(Lease::new(node.clone())));
+        let r = Registry::build(model, limits, Some(Arc::new(store)), lease);
+        if !r.shared() {
+            return r;
+        }
+        if let (Some(lease), Some(store)) = (&r.lease, &r.store) {
+            let sent = std::time::Instant::now();
+            match store.renew(node.lease_ttl / 2) {
+                Ok(()) => lease.renewed(sent),
+                Err(e) => tracing::warn!(error = %e, "lease renewal failed"),
+            }
+        }
+        let weak = Arc::downgrade(&r);
+        if let Err(e) = std::thread::Builder::new()
+            .name("chs-lease".into())
+            .spawn(move || super::lease::keep(weak))
+        {
+            tracing::error!(error = %e, "cannot start the lease thread: leases will lapse");
+        }
+        r
     }
 
     /// The registry a server starts with: in memory only when `data_dir` is `None`, else
@@ -164,10 +215,22 @@ impl Registry {
         at: Option<&StoreAt>,
         skip_broken: bool,
     ) -> std::result::Result<(Arc<Registry>, Recovery), OpenError> {
+        Registry::open_as(model, limits, at, &Node::default(), skip_broken)
+    }
+
+    /// [`Registry::open_at`] as `node` (its id, address and lease timing matter when other
+    /// nodes share the store: it then recovers only the sessions whose leases it takes).
+    pub fn open_as(
+        model: Arc<dyn PolicyNet>,
+        limits: Limits,
+        at: Option<&StoreAt>,
+        node: &Node,
+        skip_broken: bool,
+    ) -> std::result::Result<(Arc<Registry>, Recovery), OpenError> {
         let Some(at) = at else {
             return Ok((Registry::new(model, limits), Recovery::default()));
         };
-        let registry = Registry::with_store(model, limits, Store::open_at(at)?);
+        let registry = Registry::with_store_as(model, limits, Store::open_at(at, node)?, node);
         let t = std::time::Instant::now();
         let report = registry.recover().map_err(StoreError)?;
         for (id, why) in &report.broken {
@@ -189,7 +252,12 @@ impl Registry {
         Ok((registry, report))
     }
 
-    fn build(model: Arc<dyn PolicyNet>, limits: Limits, store: Option<Arc<Store>>) -> Arc<Self> {
+    fn build(
+        model: Arc<dyn PolicyNet>,
+        limits: Limits,
+        store: Option<Arc<Store>>,
+        lease: Option<Arc<Lease>>,
+    ) -> Arc<Self> {
         Arc::new(Registry {
             sessions: RwLock::new(HashMap::new()),
             serial: AtomicU64::new(0),
@@ -198,6 +266,8 @@ impl Registry {
             steps: AtomicU64::new(0),
             snapshotter: store.clone().map(Snapshotter::start),
             store,
+            lease,
+            taking: Mutex::new(()),
             keys: Mutex::new(HashMap::new()),
         })
     }
@@ -223,6 +293,7 @@ impl Registry {
             snapshots: SnapshotSlot::starting_at(covered),
             me: me.clone(),
             failed: AtomicBool::new(false),
+            released: AtomicBool::new(false),
         });
         if let Ok(mut m) = self.sessions.write() {
             m.insert(handle.id, handle.clone());
@@ -331,32 +402,105 @@ impl Registry {
             return Ok(Recovery::default());
         };
         let mut report = Recovery::default();
-        let mut max_serial = 0;
         for st in store.load().map_err(|e| e.to_string())? {
-            match self.rebuild(&st) {
-                Ok((session, serial, covered, replayed)) => {
-                    max_serial = max_serial.max(serial + 1);
-                    if let Ok(rec) = &st.record {
-                        if let (Some(k), Ok(mut keys)) = (&rec.idempotency_key, self.keys.lock()) {
-                            keys.insert(
-                                (rec.owner.clone(), k.clone()),
-                                Keyed {
-                                    id: rec.id,
-                                    request: request_hash(&rec.create),
-                                    deleted: None,
-                                },
-                            );
-                        }
-                    }
+            match self.restore(&st) {
+                Ok(replayed) => {
                     report.sessions += 1;
                     report.replayed += replayed;
-                    self.insert(session, serial, covered);
                 }
                 Err(why) => report.broken.push((st.key.clone(), why)),
             }
         }
-        self.serial.fetch_max(max_serial, Ordering::Relaxed);
         Ok(report)
+    }
+
+    /// Rebuilds one stored session and serves it; returns the entries it replayed.
+    fn restore(self: &Arc<Self>, st: &super::store::Stored) -> std::result::Result<u64, String> {
+        let (session, serial, covered, replayed) = self.rebuild(st)?;
+        self.serial.fetch_max(serial + 1, Ordering::Relaxed);
+        if let Ok(rec) = &st.record {
+            if let (Some(k), Ok(mut keys)) = (&rec.idempotency_key, self.keys.lock()) {
+                keys.insert(
+                    (rec.owner.clone(), k.clone()),
+                    Keyed {
+                        id: rec.id,
+                        request: request_hash(&rec.create),
+                        deleted: None,
+                    },
+                );
+            }
+        }
+        self.insert(session, serial, covered);
+        Ok(replayed)
+    }
+
+    /// Whether sessions this node does not hold may be held by other nodes (a shared
+    /// store): then [`Registry::locate`] finds them.
+    pub fn shared(&self) -> bool {
+        self.lease.is_some()
+    }
+
+    /// Whether this node may serve its sessions: always, unless its leases lapsed.
+    pub fn serving(&self) -> bool {
+        self.lease.as_ref().is_none_or(|l| l.serving())
+    }
+
+    /// Whether this node holds session `id` (whoever owns it).
+    pub fn holds(&self, id: Uuid) -> bool {
+        self.sessions
+            .read()
+            .map(|m| m.contains_key(&id))
+            .unwrap_or(false)
+    }
+
+    /// Where session `id` is, for a request this node got: here (taken over from the store
+    /// when its lease expired or named this node: snapshot plus log, as at start), on
+    /// another node whose lease is fresh, or nowhere. Blocking (the store); an error when
+    /// the store cannot say, or the session taken cannot be recovered (why, then).
+    pub fn locate(self: &Arc<Self>, id: Uuid) -> std::result::Result<Whereabouts, String> {
+        if self.holds(id) {
+            return Ok(Whereabouts::Here);
+        }
+        let Some(store) = self.store.as_ref().filter(|_| self.shared()) else {
+            return Ok(Whereabouts::Unknown);
+        };
+        let _one = self
+            .taking
+            .lock()
+            .map_err(|_| "the takeover lock is poisoned".to_string())?;
+        if self.holds(id) {
+            return Ok(Whereabouts::Here); // taken by the request before this one
+        }
+        if !self.serving() {
+            return Err("this node's leases lapsed; it takes no session until it renews".into());
+        }
+        match store.acquire(id).map_err(|e| e.to_string())? {
+            Located::Unknown => Ok(Whereabouts::Unknown),
+            Located::Elsewhere { node, address } => Ok(Whereabouts::Elsewhere { node, address }),
+            Located::Taken(st) => {
+                let t = std::time::Instant::now();
+                let replayed = self.restore(&st).map_err(|why| {
+                    tracing::error!(session = %id, reason = %why, "session taken over cannot be recovered");
+                    format!("session {id} cannot be recovered: {why}")
+                })?;
+                tracing::info!(session = %id, replayed, ms = t.elapsed().as_millis() as u64,
+                    "session taken over and recovered");
+                Ok(Whereabouts::Here)
+            }
+        }
+    }
+
+    /// Lets every session go (this node's leases lapsed): they are served from here only
+    /// after they are taken again. Returns how many there were.
+    pub(super) fn release_all(&self) -> usize {
+        let gone: Vec<Arc<Handle>> = match self.sessions.write() {
+            Ok(mut m) => m.drain().map(|(_, h)| h).collect(),
+            Err(_) => return 0,
+        };
+        for h in &gone {
+            h.released.store(true, Ordering::Release);
+        }
+        gone.len()
     }
 
     fn rebuild(

@@ -18,8 +18,8 @@
 //! [`Store`] holds the encodings and the rules; the bytes go to a [`Backend`]: [`Redb`] here
 //! (the default), or PostgreSQL ([`super::postgres`]) with the same contract.
 
-use super::backend::RawStored;
-pub use super::backend::{Backend, StoreAt, StoreError};
+use super::backend::{Acquired, RawStored};
+pub use super::backend::{Backend, Node, StoreAt, StoreError, LEASE_TTL, RENEW_EVERY};
 use chs_api as api;
 use redb::{Database, ReadableTable, ReadableTableMetadata, TableDefinition};
 use serde::{Deserialize, Serialize};
@@ -104,13 +104,13 @@ impl Store {
     }
 
     /// Opens the store `at` names: the embedded one in a directory, or a PostgreSQL
-    /// database (connected, its schema migrated).
-    pub fn open_at(at: &StoreAt) -> Result<Store, StoreError> {
+    /// database (connected, its schema migrated, `node` alive in it).
+    pub fn open_at(at: &StoreAt, node: &Node) -> Result<Store, StoreError> {
         match at {
             StoreAt::Dir(dir) => Store::open(dir),
-            StoreAt::Postgres(url) => {
-                Ok(Store::on(Box::new(super::postgres::Postgres::open(url)?)))
-            }
+            StoreAt::Postgres(url) => Ok(Store::on(Box::new(super::postgres::Postgres::open(
+                url, node,
+            )?))),
         }
     }
 
@@ -160,28 +160,58 @@ impl Store {
     /// Every stored session, for recovery. Fails only when the store itself cannot be read;
     /// a session whose parts do not decode comes back with the reason.
     pub fn load(&self) -> Result<Vec<Stored>, StoreError> {
-        Ok(self
-            .backend
-            .load()?
+        Ok(self.backend.load()?.into_iter().map(decode).collect())
+    }
+
+    /// Whether other nodes share this store ([`Backend::shared`]).
+    pub fn shared(&self) -> bool {
+        self.backend.shared()
+    }
+
+    /// Renews this node's leases within `deadline` ([`Backend::renew`]).
+    pub fn renew(&self, deadline: std::time::Duration) -> Result<(), StoreError> {
+        self.backend.renew(deadline)
+    }
+
+    /// Finds or takes over session `id` ([`Backend::acquire`]), decoded like [`Store::load`].
+    pub fn acquire(&self, id: Uuid) -> Result<Located, StoreError> {
+        Ok(match self.backend.acquire(&id.to_string())? {
+            Acquired::Unknown => Located::Unknown,
+            Acquired::Elsewhere { node, address } => Located::Elsewhere { node, address },
+            Acquired::Taken(raw) => Located::Taken(decode(raw)),
+        })
+    }
+}
+
+/// What [`Store::acquire`] found.
+pub enum Located {
+    Unknown,
+    /// Held by `node`, its lease fresh; reached at `address` when it advertises one.
+    Elsewhere {
+        node: String,
+        address: Option<String>,
+    },
+    /// Taken over by this node: the session as stored, to recover.
+    Taken(Stored),
+}
+
+fn decode(raw: RawStored) -> Stored {
+    Stored {
+        record: serde_json::from_slice::<Record>(&raw.record)
+            .map_err(|e| format!("its creation record does not decode: {e}")),
+        snapshot: raw.snapshot,
+        entries: raw
+            .entries
             .into_iter()
-            .map(|raw| Stored {
-                record: serde_json::from_slice::<Record>(&raw.record)
-                    .map_err(|e| format!("its creation record does not decode: {e}")),
-                snapshot: raw.snapshot,
-                entries: raw
-                    .entries
-                    .into_iter()
-                    .map(|(n, b)| {
-                        (
-                            n,
-                            serde_json::from_slice::<Entry>(&b)
-                                .map_err(|e| format!("log entry {n} does not decode: {e}")),
-                        )
-                    })
-                    .collect(),
-                key: raw.key,
+            .map(|(n, b)| {
+                (
+                    n,
+                    serde_json::from_slice::<Entry>(&b)
+                        .map_err(|e| format!("log entry {n} does not decode: {e}")),
+                )
             })
-            .collect())
+            .collect(),
+        key: raw.key,
     }
 }
 
