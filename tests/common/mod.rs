@@ -1,6 +1,7 @@
 //! A real server on an ephemeral loopback port, for the service tests.
 #![allow(dead_code)]
 
+pub mod haproxy;
 pub mod pg;
 pub mod process;
 

@@ -38,11 +38,16 @@ pub fn start(dir: &Path, extra: &[&str]) -> Result<Proc, String> {
 }
 
 /// Starts `chs serve` on a free port, storing at `at`.
+pub fn start_on(at: &StoreAt, extra: &[&str]) -> Result<Proc, String> {
+    start_port(at, 0, extra)
+}
+
+/// Starts `chs serve` on `port` (0: a free one), storing at `at`.
 // The child is waited for in `Proc::kill9`, in `Drop`, or here when it exits at start.
 #[allow(clippy::zombie_processes)]
-pub fn start_on(at: &StoreAt, extra: &[&str]) -> Result<Proc, String> {
+pub fn start_port(at: &StoreAt, port: u16, extra: &[&str]) -> Result<Proc, String> {
     let mut child = Command::new(env!("CARGO_BIN_EXE_chs"))
-        .args(["serve", "--port", "0"])
+        .args(["serve", "--port", &port.to_string()])
         .args(at.args())
         .args(extra)
         // Quiet unless the caller asks for a level.
