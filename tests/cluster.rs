@@ -9,7 +9,10 @@
 //! watcher reconnects through the proxy and resyncs. The failover pause (the longest wait
 //! of a session on the killed node between two acknowledged steps) is printed, p50 / p99.
 //!
-//! `bash scripts/cluster-test.sh` runs it (installing HAProxy when missing); without
+//! A second test pauses a node (SIGSTOP) past its lease: it stops serving on its own, the
+//! other node takes its session over, and once resumed it redirects there.
+//!
+//! `bash scripts/cluster-test.sh` runs them (installing HAProxy when missing); without
 //! PostgreSQL or HAProxy it prints why it skips.
 
 mod common;
@@ -126,9 +129,11 @@ struct Watched {
 async fn watch(addr: String, id: String, stop: Arc<AtomicBool>, seen: Arc<Mutex<Watched>>) {
     while !stop.load(Ordering::Acquire) {
         let url = format!("ws://{addr}/v1/sessions/{id}/ws");
-        let connected =
-            tokio::time::timeout(Duration::from_secs(2), tokio_tungstenite::connect_async(url))
-                .await;
+        let connected = tokio::time::timeout(
+            Duration::from_secs(2),
+            tokio_tungstenite::connect_async(url),
+        )
+        .await;
         let Ok(Ok((mut ws, _))) = connected else {
             tokio::time::sleep(Duration::from_millis(100)).await;
             continue;
@@ -210,11 +215,13 @@ fn three_nodes_behind_haproxy_lose_no_step_when_one_is_killed_every_ten_seconds(
         .map(|i| {
             let r = c
                 .post(format!("{}/v1/sessions", proxy.base))
-                .json(&json!({"map": {"kind": "rows", "rows": vec!["........"; 8]},
+                .json(
+                    &json!({"map": {"kind": "rows", "rows": vec!["........"; 8]},
                     "agents": (0..4).map(|a| json!({"id": format!("r{a}"),
                         "start": {"row": a, "col": (i + a) % 8}, "goal": {"row": 7 - a, "col": 7}}))
                         .collect::<Vec<_>>(),
-                    "config": {"on_target": "nothing"}}))
+                    "config": {"on_target": "nothing"}}),
+                )
                 .send()
                 .unwrap();
             assert_eq!(r.status(), 201);
@@ -242,7 +249,10 @@ fn three_nodes_behind_haproxy_lose_no_step_when_one_is_killed_every_ten_seconds(
         .collect();
     let watched = Arc::new(Mutex::new(Watched::default()));
     let watcher = {
-        let (addr, id) = (proxy.base.trim_start_matches("http://").to_string(), ids[0].clone());
+        let (addr, id) = (
+            proxy.base.trim_start_matches("http://").to_string(),
+            ids[0].clone(),
+        );
         let (stop, seen) = (stop.clone(), watched.clone());
         std::thread::spawn(move || {
             tokio::runtime::Builder::new_current_thread()
@@ -258,10 +268,16 @@ fn three_nodes_behind_haproxy_lose_no_step_when_one_is_killed_every_ten_seconds(
     let start = Instant::now();
     let mut kills: Vec<(Instant, String, Vec<String>)> = Vec::new();
     for k in 0..KILLS {
-        std::thread::sleep((start + KILL_EVERY * k as u32 + KILL_EVERY / 2).saturating_duration_since(Instant::now()));
+        std::thread::sleep(
+            (start + KILL_EVERY * k as u32 + KILL_EVERY / 2)
+                .saturating_duration_since(Instant::now()),
+        );
         let victim = if k == 0 {
-            pg::query(&url, &format!("SELECT node FROM chs_leases WHERE session = '{}'", ids[0]))
-                .remove(0)
+            pg::query(
+                &url,
+                &format!("SELECT node FROM chs_leases WHERE session = '{}'", ids[0]),
+            )
+            .remove(0)
         } else {
             pg::query(
                 &url,
@@ -269,8 +285,14 @@ fn three_nodes_behind_haproxy_lose_no_step_when_one_is_killed_every_ten_seconds(
             )
             .remove(0)
         };
-        let held = pg::query(&url, &format!("SELECT session FROM chs_leases WHERE node = '{victim}'"));
-        let n = nodes.iter_mut().find(|n| n.id == victim).expect("a node of ours");
+        let held = pg::query(
+            &url,
+            &format!("SELECT session FROM chs_leases WHERE node = '{victim}'"),
+        );
+        let n = nodes
+            .iter_mut()
+            .find(|n| n.id == victim)
+            .expect("a node of ours");
         n.proc.take().expect("running").kill9();
         let when = Instant::now();
         eprintln!(
@@ -281,10 +303,16 @@ fn three_nodes_behind_haproxy_lose_no_step_when_one_is_killed_every_ten_seconds(
         kills.push((when, victim.clone(), held));
         std::thread::sleep(RESTART_AFTER);
         n.start(&at);
-        eprintln!("{:>5.1} s: {victim} started again", start.elapsed().as_secs_f64());
+        eprintln!(
+            "{:>5.1} s: {victim} started again",
+            start.elapsed().as_secs_f64()
+        );
     }
     // The last failover gets its 10 s too.
-    std::thread::sleep((start + KILL_EVERY * KILLS as u32 + KILL_EVERY / 2).saturating_duration_since(Instant::now()));
+    std::thread::sleep(
+        (start + KILL_EVERY * KILLS as u32 + KILL_EVERY / 2)
+            .saturating_duration_since(Instant::now()),
+    );
     let end = Instant::now();
     stop.store(true, Ordering::Release);
     for d in drivers {
@@ -326,8 +354,14 @@ fn three_nodes_behind_haproxy_lose_no_step_when_one_is_killed_every_ten_seconds(
             .unwrap()
             .json()
             .unwrap();
-        assert_eq!(state["session"]["seq"], last, "{id}: the store has every acknowledged step");
-        assert_eq!(state["session"]["step"], last, "{id}: no step applied twice");
+        assert_eq!(
+            state["session"]["seq"], last,
+            "{id}: the store has every acknowledged step"
+        );
+        assert_eq!(
+            state["session"]["step"], last,
+            "{id}: no step applied twice"
+        );
         let counted = pg::query(
             &url,
             &format!(
@@ -347,12 +381,16 @@ fn three_nodes_behind_haproxy_lose_no_step_when_one_is_killed_every_ten_seconds(
             let e: Value = serde_json::from_str(e).unwrap();
             let seq = e["response"]["seq"].as_u64().unwrap();
             assert_eq!(
-                &e["response"], &a[seq as usize - 1].2,
+                &e["response"],
+                &a[seq as usize - 1].2,
                 "{id}: the stored answer of seq {seq} is the one acknowledged"
             );
         }
     }
-    assert!(compared > 0, "no log entry was compared with its acknowledgement");
+    assert!(
+        compared > 0,
+        "no log entry was compared with its acknowledgement"
+    );
     // The watcher reconnected after its node's kill, resynced, and heard later steps.
     let w = watched.lock().unwrap();
     assert!(w.connections >= 2, "the WebSocket never reconnected");
@@ -383,4 +421,125 @@ fn three_nodes_behind_haproxy_lose_no_step_when_one_is_killed_every_ten_seconds(
         pauses.last().unwrap()
     );
     drop(proxy);
+}
+
+/// A node paused (SIGSTOP) past its lease stops serving by itself when it resumes, before
+/// it renews: its session, taken over meanwhile by the other node, is never answered from
+/// its memory; once it renews it redirects to the new holder. Requests for a session held
+/// elsewhere are redirected (307, same path) while its holder's lease is fresh; an unknown
+/// session is 404 on every node.
+#[test]
+fn a_node_paused_past_its_lease_stops_serving_and_its_session_moves() {
+    let Some(url) = pg::fresh_database("paused") else {
+        return;
+    };
+    let at = StoreAt::Postgres(url.clone());
+    let timing = ["--lease-ttl-ms", "1500", "--renew-ms", "500"];
+    let start = |id: &str, port: u16| {
+        let advertise = format!("http://127.0.0.1:{port}");
+        let mut args = vec!["--node-id", id, "--advertise", &advertise];
+        args.extend(timing);
+        start_port(&at, port, &args).unwrap()
+    };
+    let (pa, pb) = (haproxy::free_port(), haproxy::free_port());
+    let a = start("a", pa);
+    let b = start("b", pb);
+    let c = reqwest::blocking::Client::builder()
+        .timeout(Duration::from_secs(10))
+        .redirect(reqwest::redirect::Policy::none())
+        .build()
+        .unwrap();
+    let r = c
+        .post(format!("{}/v1/sessions", a.base))
+        .json(&json!({"map": {"kind": "rows", "rows": ["......"]},
+            "agents": [{"id": "r", "start": {"row": 0, "col": 0}, "goal": {"row": 0, "col": 5}}]}))
+        .send()
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    let id = r.json::<Value>().unwrap()["session"]["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let step = |base: &str, seq: u64| {
+        c.post(format!("{base}/v1/sessions/{id}/step?x=1"))
+            .json(&json!({"seq": seq}))
+            .send()
+            .unwrap()
+    };
+    assert_eq!(step(&a.base, 1).status(), 200);
+    let moved = step(&b.base, 2);
+    assert_eq!(moved.status(), 307, "held by a, fresh");
+    assert_eq!(
+        moved.headers()["location"],
+        format!("{}/v1/sessions/{id}/step?x=1", a.base).as_str()
+    );
+    let unknown = "7f3c1f9e-0a4b-4a8e-9a53-2f6f1b1e2c3d";
+    for base in [&a.base, &b.base] {
+        let r = c
+            .get(format!("{base}/v1/sessions/{unknown}"))
+            .send()
+            .unwrap();
+        assert_eq!(r.status(), 404);
+    }
+
+    a.signal("STOP");
+    std::thread::sleep(Duration::from_millis(2500));
+    let r = step(&b.base, 2);
+    assert_eq!(
+        r.status(),
+        200,
+        "b took the session over: {}",
+        r.text().unwrap()
+    );
+    a.signal("CONT");
+    // Resumed, a still has the session in memory, and must not answer from it.
+    let r = step(&a.base, 3);
+    assert!(
+        r.status() == 503 || r.status() == 307,
+        "a answered {} after its lease lapsed",
+        r.status()
+    );
+    let t = Instant::now();
+    loop {
+        let r = step(&a.base, 3);
+        if r.status() == 307 {
+            assert!(r.headers()["location"]
+                .to_str()
+                .unwrap()
+                .starts_with(&b.base));
+            break;
+        }
+        assert_eq!(r.status(), 503, "a, before it renews");
+        assert!(t.elapsed() < Duration::from_secs(5), "a never renewed");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert_eq!(
+        c.get(format!("{}/readyz", a.base)).send().unwrap().status(),
+        200,
+        "a is ready again"
+    );
+    assert_eq!(step(&b.base, 3).status(), 200);
+    let state: Value = c
+        .get(format!("{}/v1/sessions/{id}", b.base))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    assert_eq!(
+        (&state["session"]["seq"], &state["session"]["step"]),
+        (&json!(3), &json!(3))
+    );
+    let logs = a.logs();
+    assert!(
+        logs.contains("leases not renewed in time"),
+        "a said it stopped serving: {logs}"
+    );
+    assert_eq!(
+        pg::query(
+            &url,
+            &format!("SELECT node || ' ' || epoch FROM chs_leases WHERE session = '{id}'")
+        ),
+        ["b 2"]
+    );
+    b.kill9();
 }

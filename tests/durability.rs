@@ -502,9 +502,12 @@ fn an_external_session_snapshot_round_trips() {
     );
 }
 
-/// Fencing: a second server started on the same database takes the leases of the sessions
-/// it recovers, and the first, which still holds them in memory, can never commit to them
-/// again (its step is refused with 503 and stored nowhere); the second goes on.
+/// Fencing: a second server started on the same database under the same node id (a node
+/// started again while its old process still runs) takes the leases of the sessions it
+/// recovers, and the first, which still holds them in memory, can never commit to them
+/// with its epoch again (its step is refused with 503 and stored nowhere); the second goes
+/// on. The first takes the session back only by raising the epoch, and recovering it from
+/// the store: then the second is fenced.
 #[test]
 fn postgres_a_server_whose_lease_was_taken_commits_nothing_more() {
     let Some(url) = pg::fresh_database("fenced") else {
@@ -539,19 +542,30 @@ fn postgres_a_server_whose_lease_was_taken_commits_nothing_more() {
     );
     let (st, r) = step(&b.base, 2);
     assert_eq!(st, 200, "{r}");
-    assert_eq!(step(&a.base, 3).0, 503, "and stays refused");
     let leases = pg::query(
         &url,
         &format!("SELECT epoch FROM chs_leases WHERE session = '{id}'"),
     );
     assert_eq!(leases, ["2"]);
+    // Both run under one node id (the host's), so the old one may take the session back,
+    // but only by raising the epoch again, from what the store holds (seq 2, b's step);
+    // then b is the one fenced.
+    let (st, r) = step(&a.base, 3);
+    assert_eq!(st, 200, "{r}");
+    assert_eq!(r["seq"], 3);
+    assert_eq!(step(&b.base, 4).0, 503, "b's lease was taken in turn");
+    let leases = pg::query(
+        &url,
+        &format!("SELECT epoch FROM chs_leases WHERE session = '{id}'"),
+    );
+    assert_eq!(leases, ["3"]);
     a.kill9();
     b.kill9();
     let p = start_on(&at, &[]).unwrap();
     let state = get(&c, format!("{}/v1/sessions/{id}", p.base));
     assert_eq!(
         (&state["session"]["seq"], &state["session"]["step"]),
-        (&json!(2), &json!(2))
+        (&json!(3), &json!(3))
     );
     p.kill9();
 }

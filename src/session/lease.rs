@@ -60,6 +60,9 @@ pub fn keep(registry: Weak<Registry>) {
             return;
         };
         let every = lease.node.renew_every;
+        // Before renewing: a node that slept past its deadline (paused, starved) may have
+        // lost its sessions meanwhile, even if the renewal below succeeds.
+        lapse(&r, &lease);
         let sent = Instant::now();
         match store.renew(every) {
             Ok(()) => {
@@ -70,16 +73,21 @@ pub fn keep(registry: Weak<Registry>) {
             }
             Err(e) => tracing::warn!(error = %e, "lease renewal failed"),
         }
-        if !lease.serving() && !lease.lapsed.swap(true, Ordering::AcqRel) {
-            let n = r.release_all();
-            tracing::error!(
-                sessions = n,
-                ttl_ms = lease.node.lease_ttl.as_millis() as u64,
-                "leases not renewed in time: this node stops serving the sessions it held"
-            );
-        }
+        lapse(&r, &lease);
         drop((r, store));
         let spent = sent.elapsed();
         std::thread::sleep(every.saturating_sub(spent));
+    }
+}
+
+/// Lets every session go, once per lapse, when the leases are no longer surely this node's.
+fn lapse(r: &Registry, lease: &Lease) {
+    if !lease.serving() && !lease.lapsed.swap(true, Ordering::AcqRel) {
+        let n = r.release_all();
+        tracing::error!(
+            sessions = n,
+            ttl_ms = lease.node.lease_ttl.as_millis() as u64,
+            "leases not renewed in time: this node stops serving the sessions it held"
+        );
     }
 }

@@ -82,6 +82,9 @@ pub struct Registry {
     pub(super) lease: Option<Arc<Lease>>,
     /// Takeovers run one at a time (two requests for one session take it once).
     taking: Mutex<()>,
+    /// Stored sessions that could not be recovered (at start with `--skip-broken`, or at a
+    /// takeover): reported once, then unknown here as on a single node, never taken again.
+    broken: Mutex<std::collections::HashSet<Uuid>>,
     /// `(owner, Idempotency-Key)` -> the session created with it. Bounded: one entry per
     /// live keyed session, plus at most `max_sessions` entries of deleted ones, each kept
     /// for [`KEY_AFTER_DELETE`] (see [`Keys::prune`]).
@@ -268,6 +271,7 @@ impl Registry {
             store,
             lease,
             taking: Mutex::new(()),
+            broken: Mutex::new(Default::default()),
             keys: Mutex::new(HashMap::new()),
         })
     }
@@ -408,7 +412,12 @@ impl Registry {
                     report.sessions += 1;
                     report.replayed += replayed;
                 }
-                Err(why) => report.broken.push((st.key.clone(), why)),
+                Err(why) => {
+                    if let (Ok(id), Ok(mut b)) = (Uuid::parse_str(&st.key), self.broken.lock()) {
+                        b.insert(id);
+                    }
+                    report.broken.push((st.key.clone(), why))
+                }
             }
         }
         Ok(report)
@@ -445,18 +454,22 @@ impl Registry {
         self.lease.as_ref().is_none_or(|l| l.serving())
     }
 
-    /// Whether this node holds session `id` (whoever owns it).
+    /// Whether this node holds session `id` (whoever owns it). With a shared store, a
+    /// session whose last change could not be stored (a fenced commit: another node took
+    /// it) is not held: [`Registry::locate`] lets it go and finds it again.
     pub fn holds(&self, id: Uuid) -> bool {
         self.sessions
             .read()
-            .map(|m| m.contains_key(&id))
-            .unwrap_or(false)
+            .ok()
+            .and_then(|m| m.get(&id).cloned())
+            .is_some_and(|h| !(self.shared() && h.failed.load(Ordering::Acquire)))
     }
 
     /// Where session `id` is, for a request this node got: here (taken over from the store
     /// when its lease expired or named this node: snapshot plus log, as at start), on
-    /// another node whose lease is fresh, or nowhere. Blocking (the store); an error when
-    /// the store cannot say, or the session taken cannot be recovered (why, then).
+    /// another node whose lease is fresh, or nowhere (also a stored session that cannot be
+    /// recovered: reported once, as at start). Blocking (the store); an error when the
+    /// store cannot say.
     pub fn locate(self: &Arc<Self>, id: Uuid) -> std::result::Result<Whereabouts, String> {
         if self.holds(id) {
             return Ok(Whereabouts::Here);
@@ -464,12 +477,23 @@ impl Registry {
         let Some(store) = self.store.as_ref().filter(|_| self.shared()) else {
             return Ok(Whereabouts::Unknown);
         };
+        let broken = |id| self.broken.lock().map(|b| b.contains(&id)).unwrap_or(false);
+        if broken(id) {
+            return Ok(Whereabouts::Unknown);
+        }
         let _one = self
             .taking
             .lock()
             .map_err(|_| "the takeover lock is poisoned".to_string())?;
         if self.holds(id) {
             return Ok(Whereabouts::Here); // taken by the request before this one
+        }
+        // A failed session: what the store holds is the truth, found again below (taken
+        // back from the store, or redirected to the node that fenced it).
+        let failed = self.sessions.write().ok().and_then(|mut m| m.remove(&id));
+        if let Some(h) = failed {
+            h.released.store(true, Ordering::Release);
+            tracing::warn!(session = %id, "a session whose change could not be stored is let go, and found again in the store");
         }
         if !self.serving() {
             return Err("this node's leases lapsed; it takes no session until it renews".into());
@@ -479,10 +503,18 @@ impl Registry {
             Located::Elsewhere { node, address } => Ok(Whereabouts::Elsewhere { node, address }),
             Located::Taken(st) => {
                 let t = std::time::Instant::now();
-                let replayed = self.restore(&st).map_err(|why| {
-                    tracing::error!(session = %id, reason = %why, "session taken over cannot be recovered");
-                    format!("session {id} cannot be recovered: {why}")
-                })?;
+                let replayed = match self.restore(&st) {
+                    Ok(n) => n,
+                    Err(why) => {
+                        // As at start with --skip-broken: reported, left in the store.
+                        tracing::error!(session = %id, reason = %why,
+                            "stored session cannot be recovered");
+                        if let Ok(mut b) = self.broken.lock() {
+                            b.insert(id);
+                        }
+                        return Ok(Whereabouts::Unknown);
+                    }
+                };
                 tracing::info!(session = %id, replayed, ms = t.elapsed().as_millis() as u64,
                     "session taken over and recovered");
                 Ok(Whereabouts::Here)

@@ -91,6 +91,16 @@ impl Proc {
     /// SIGKILL: no shutdown, no flush.
     pub fn kill9(self) {}
 
+    /// Sends `signal` (`STOP`, `CONT`, ...) with kill(1).
+    pub fn signal(&self, signal: &str) {
+        let st = Command::new("kill")
+            .arg(format!("-{signal}"))
+            .arg(self.child.id().to_string())
+            .status()
+            .unwrap();
+        assert!(st.success(), "kill -{signal} failed");
+    }
+
     /// Kills the server and returns everything it printed (stdout and stderr).
     pub fn logs(mut self) -> String {
         let _ = self.child.kill();
