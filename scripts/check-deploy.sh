@@ -3,7 +3,9 @@
 # on one):
 # 1. docker/docker-compose.yml through a real Compose parser (docker-compose 1.29's
 #    `config`, from PyPI into .tools/venv), and the service's port, volume, restart policy,
-#    healthcheck and required token in what it resolved;
+#    healthcheck and required token in what it resolved; the same for the cluster's
+#    docker/docker-compose.cluster.yml (three nodes, PostgreSQL, HAProxy), and
+#    docker/haproxy.cfg through `haproxy -c` when HAProxy is installed;
 # 2. docker/Dockerfile's build stage runs the same set-up and build commands as the
 #    README's run command (scripts/run.sh), those commands produce every file the runtime
 #    stage copies, and the `prebuilt` target copies the same files from the checkout.
@@ -39,6 +41,57 @@ assert svc["environment"]["CHS_TOKENS"] == "check-deploy", "the token is not tak
 assert svc["build"].get("target") == "runtime", svc["build"]
 print("check-deploy: compose file valid (service chs, port 8080, volume chs-data, healthcheck, token required)")
 PY
+# The cluster: docker/docker-compose.cluster.yml through the same parser, refused without
+# its secrets, and in what it resolved: three nodes on the one PostgreSQL, each with its own
+# node id and advertised address, HAProxy in front, every service with a healthcheck.
+cluster=docker/docker-compose.cluster.yml
+for missing in CHS_TOKENS CHS_DB_PASSWORD; do
+  if env CHS_TOKENS=t CHS_DB_PASSWORD=p "$missing=" "$VENV/bin/docker-compose" -f "$cluster" config >/dev/null 2>&1; then
+    die "$cluster starts without $missing"
+  fi
+done
+resolved=$(CHS_TOKENS=check-deploy CHS_DB_PASSWORD=pw "$VENV/bin/docker-compose" -f "$cluster" config) \
+  || die "$cluster is not a valid Compose file"
+"$VENV/bin/python" - "$resolved" <<'PY' || die "the cluster compose file lacks something the cluster needs"
+import sys, yaml
+doc = yaml.safe_load(sys.argv[1])
+s = doc["services"]
+assert set(s) == {"postgres", "chs1", "chs2", "chs3", "proxy"}, sorted(s)
+for name, svc in s.items():
+    assert svc.get("healthcheck", {}).get("test"), f"{name} has no healthcheck"
+    assert svc["restart"] == "unless-stopped", name
+ids, ads = set(), set()
+for n in ("chs1", "chs2", "chs3"):
+    e = s[n]["environment"]
+    assert e["CHS_STORE"] == "postgres://chs:pw@postgres:5432/chs", e["CHS_STORE"]
+    assert e["CHS_TOKENS"] == "check-deploy"
+    ids.add(e["CHS_NODE_ID"]); ads.add(e["CHS_ADVERTISE"])
+    assert s[n]["depends_on"]["postgres"]["condition"] == "service_healthy", n
+    assert s[n]["build"]["dockerfile"] == "docker/Dockerfile"
+    assert s[n]["healthcheck"]["test"] == ["CMD", "chs", "healthcheck"]
+assert len(ids) == 3 and len(ads) == 3, (ids, ads)
+p = s["proxy"]
+assert p["build"]["dockerfile"] == "docker/Dockerfile.cluster" and p["build"]["target"] == "haproxy"
+assert {p["environment"][f"CHS_NODE{i}"] for i in (1, 2, 3)} == {"chs1:8080", "chs2:8080", "chs3:8080"}
+assert all(p["depends_on"][n]["condition"] == "service_healthy" for n in ("chs1", "chs2", "chs3"))
+assert any(x["target"] == 8080 for x in p["ports"]), p["ports"]
+assert s["postgres"]["build"]["target"] == "postgres"
+assert any(v.startswith("chs-postgres:/var/lib/chs-postgres") for v in s["postgres"]["volumes"])
+print("check-deploy: cluster compose file valid (postgres, chs1..3 on it with their own node ids and addresses, proxy; healthchecks; secrets required)")
+PY
+# The proxy's configuration through HAProxy's own check, when HAProxy is installed.
+if command -v haproxy >/dev/null || [ -x /usr/sbin/haproxy ]; then
+  HAPROXY=$(command -v haproxy || echo /usr/sbin/haproxy)
+  CHS_PROXY_BIND=127.0.0.1:8080 CHS_NODE1=127.0.0.1:8081 CHS_NODE2=127.0.0.1:8082 CHS_NODE3=127.0.0.1:8083 \
+    "$HAPROXY" -c -q -f docker/haproxy.cfg || die "docker/haproxy.cfg is refused by $HAPROXY"
+  echo "check-deploy: docker/haproxy.cfg valid for $("$HAPROXY" -v | head -1)"
+else
+  echo "check-deploy: haproxy not installed: docker/haproxy.cfg checked by the cluster test only"
+fi
+# The cluster images' files exist where their Dockerfile copies them from.
+for src in $(awk '/^COPY /{print $2}' docker/Dockerfile.cluster); do
+  [ -e "$src" ] || die "docker/Dockerfile.cluster copies $src, which does not exist"
+done
 # The build stage's commands, in order, must be the README's.
 build_cmds=$(awk '/^FROM .* AS build/{b=1;next} /^FROM /{b=0} b' docker/Dockerfile \
   | tr '\n' ' ' | sed 's/\\ */ /g' | grep -o 'bash scripts/setup.sh\|cargo build --release --locked --bin chs' | tr '\n' ';')

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The whole test suite, as the README and CI run it: set-up, then every Rust test
 # (unit, property, integration with the real server, doc tests; the durability tests on
-# PostgreSQL too, through scripts/pg.sh), the benchmarks built but
+# PostgreSQL too, through scripts/pg.sh; the cluster with HAProxy through
+# scripts/cluster-test.sh), the benchmarks built but
 # not run, schemathesis against the live server, the deployment checks, and the compose
 # deployment on the real Docker Engine (skipped, saying so, when none answers).
 set -euo pipefail
@@ -11,6 +12,9 @@ cargo test --all-targets
 # The durability and crash tests again on the PostgreSQL store, beside a throwaway server
 # (scripts/pg.sh installs Debian's postgresql when missing; SKIP when it cannot be had).
 bash scripts/pg.sh cargo test --test durability --test crash postgres
+# The cluster on loopback: real PostgreSQL, three chs nodes, the real HAProxy, a node killed
+# every 10 s for 60 s (about 80 s; HAProxy from Debian's packages, SKIP when it cannot be had).
+bash scripts/cluster-test.sh
 cargo test --doc
 cargo bench --no-run --quiet
 # The live API against its own OpenAPI document (no 5xx, every response per the spec).
