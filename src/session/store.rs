@@ -178,7 +178,7 @@ impl Store {
         Ok(match self.backend.acquire(&id.to_string())? {
             Acquired::Unknown => Located::Unknown,
             Acquired::Elsewhere { node, address } => Located::Elsewhere { node, address },
-            Acquired::Taken(raw) => Located::Taken(decode(raw)),
+            Acquired::Taken(raw) => Located::Taken(Box::new(decode(raw))),
         })
     }
 }
@@ -192,7 +192,7 @@ pub enum Located {
         address: Option<String>,
     },
     /// Taken over by this node: the session as stored, to recover.
-    Taken(Stored),
+    Taken(Box<Stored>),
 }
 
 fn decode(raw: RawStored) -> Stored {
