@@ -14,9 +14,14 @@ use std::sync::atomic::Ordering;
 #[allow(dead_code)]
 #[derive(utoipa::IntoResponses)]
 pub enum Failures {
+    /// In a cluster: the session is held by another node; the same request goes to
+    /// `Location` (that node's address, the same path and query).
+    #[response(status = 307, content_type = "application/problem+json",
+        headers(("location" = String, description = "The same route on the node holding the session")))]
+    Moved(#[to_schema] api::Problem),
     /// Malformed JSON.
     #[response(status = 400, content_type = "application/problem+json")]
-    Malformed(#[to_schema] api::Problem),
+    Malformed(api::Problem),
     /// Authentication is on and no valid bearer token was sent.
     #[response(status = 401, content_type = "application/problem+json")]
     Unauthorized(api::Problem),
