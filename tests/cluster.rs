@@ -10,7 +10,9 @@
 //! of a session on the killed node between two acknowledged steps) is printed, p50 / p99.
 //!
 //! A second test pauses a node (SIGSTOP) past its lease: it stops serving on its own, the
-//! other node takes its session over, and once resumed it redirects there.
+//! other node takes its session over, and once resumed it redirects there. A third kills
+//! the node of a simulated world stepping on its clock, which nobody asks for: another
+//! node adopts it and its clock runs on there.
 //!
 //! `bash scripts/cluster-test.sh` runs them (installing HAProxy when missing); without
 //! PostgreSQL or HAProxy it prints why it skips.
@@ -540,6 +542,108 @@ fn a_node_paused_past_its_lease_stops_serving_and_its_session_moves() {
             &format!("SELECT node || ' ' || epoch FROM chs_leases WHERE session = '{id}'")
         ),
         ["b 2"]
+    );
+    b.kill9();
+}
+
+/// A simulated world stepping on its own clock is asked for by nobody: when its node dies,
+/// a live node adopts it once the dead node has been expired for a lease more, and its
+/// clock runs on there (its log grows with no request); then it answers there, every step
+/// once.
+#[test]
+fn a_clock_driven_session_of_a_dead_node_is_adopted_and_steps_on() {
+    let Some(url) = pg::fresh_database("adopted") else {
+        return;
+    };
+    let at = StoreAt::Postgres(url.clone());
+    let start = |id: &str, port: u16| {
+        let advertise = format!("http://127.0.0.1:{port}");
+        let args = [
+            "--node-id",
+            id,
+            "--advertise",
+            &advertise,
+            "--lease-ttl-ms",
+            "1500",
+            "--renew-ms",
+            "500",
+        ];
+        start_port(&at, port, &args).unwrap()
+    };
+    let a = start("a", haproxy::free_port());
+    let b = start("b", haproxy::free_port());
+    let c = client();
+    let r = c
+        .post(format!("{}/v1/sessions", a.base))
+        .json(
+            &json!({"world": "simulated", "map": {"kind": "generate", "generator": "random",
+            "width": 16, "height": 16, "density": 0.2, "seed": 5},
+            "random_agents": {"count": 6, "seed": 5},
+            "config": {"on_target": "restart", "max_steps": 0, "step_interval_ms": 50}}),
+        )
+        .send()
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    let id = r.json::<Value>().unwrap()["session"]["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let logged = || {
+        pg::query(
+            &url,
+            &format!(
+                "SELECT greatest((SELECT max(n) + 1 FROM chs_log WHERE session = '{id}'),
+                    (SELECT upto FROM chs_snapshots WHERE session = '{id}'), 0)"
+            ),
+        )[0]
+        .parse::<u64>()
+        .unwrap()
+    };
+    let holder = || {
+        pg::query(
+            &url,
+            &format!("SELECT node FROM chs_leases WHERE session = '{id}'"),
+        )
+    };
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(logged() > 0, "its clock steps it on a");
+    a.kill9();
+    let killed = Instant::now();
+    let at_kill = logged();
+    // Lease (1.5 s after a's last renewal) plus the grace of one more lease, plus a
+    // renewal round of b: about 3.5 s.
+    while holder() != ["b"] {
+        assert!(
+            killed.elapsed() < Duration::from_secs(10),
+            "b never adopted the session"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let adopted_after = killed.elapsed();
+    std::thread::sleep(Duration::from_millis(1000));
+    let later = logged();
+    assert!(
+        later > at_kill + 5,
+        "its clock runs on b with no request: {at_kill} entries at the kill, {later} now"
+    );
+    let state: Value = c
+        .get(format!("{}/v1/sessions/{id}", b.base))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    let seq = state["session"]["seq"].as_u64().unwrap();
+    assert!(
+        seq >= later,
+        "b serves it from where it stepped: seq {seq}, logged {later}"
+    );
+    assert_eq!(
+        state["session"]["step"], state["session"]["seq"],
+        "every step once"
+    );
+    eprintln!(
+        "adopted {:.1} s after the kill; {at_kill} entries then, {later} 1 s after",
+        adopted_after.as_secs_f64()
     );
     b.kill9();
 }

@@ -208,6 +208,13 @@ pub trait Backend: Send + Sync {
     fn acquire(&self, _key: &str) -> Result<Acquired, StoreError> {
         Ok(Acquired::Unknown)
     }
+    /// Takes over at most `max` sessions of nodes expired for longer than `grace` (sessions
+    /// nobody asked for since their node died: a simulated world's clock, an idle fleet),
+    /// and returns them as stored. Nodes adopting at once split them (each session goes to
+    /// exactly one). The default: a single node has no one to adopt from.
+    fn adopt(&self, _grace: Duration, _max: usize) -> Result<Vec<RawStored>, StoreError> {
+        Ok(Vec::new())
+    }
 }
 
 #[cfg(test)]

@@ -6,7 +6,10 @@
 //! own, before any other node may take its sessions (its deadline is counted from before
 //! it sent the renewal, the database's from when it ran it): every session it held is let
 //! go, its `/readyz` turns 503, and the sessions are taken again (epoch + 1, recovered
-//! from the store) on their next request once it renews again. Should it still try to
+//! from the store) on their next request once it renews again. After each renewal the
+//! node also adopts a few sessions whose node has been expired for a whole lease more:
+//! those nobody asked for (a request takes a session over as soon as its lease expires),
+//! such as a simulated world stepping on its own clock. Should it still try to
 //! commit, its commits are fenced by the epoch ([`super::postgres`]): the lease timing
 //! gives liveness, the epoch gives safety.
 
@@ -15,6 +18,10 @@ use super::store::Node;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Mutex, Weak};
 use std::time::Instant;
+
+/// Sessions of expired nodes adopted per renewal, at most (a few per node and second, so
+/// that the live nodes share them).
+pub const ADOPT_AT_ONCE: usize = 4;
 
 /// How long this node may still serve: renewed by [`keep`].
 pub struct Lease {
@@ -69,6 +76,9 @@ pub fn keep(registry: Weak<Registry>) {
                 lease.renewed(sent);
                 if lease.lapsed.swap(false, Ordering::AcqRel) {
                     tracing::warn!("leases renewed again: sessions are taken back on request");
+                }
+                if let Err(e) = r.adopt_orphans(ADOPT_AT_ONCE) {
+                    tracing::warn!(error = %e, "adopting the sessions of expired nodes failed");
                 }
             }
             Err(e) => tracing::warn!(error = %e, "lease renewal failed"),

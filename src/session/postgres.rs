@@ -30,7 +30,9 @@
 //! it (its earlier life) and those whose node expired; on a request for a session it does
 //! not hold it takes the lease only when it expired, else it names the holder
 //! ([`Acquired::Elsewhere`]). A takeover is a compare-and-set on the epoch it read, so of
-//! two nodes racing for one session exactly one wins.
+//! two nodes racing for one session exactly one wins. Sessions nobody asks for (a
+//! simulated world stepping on its clock) are adopted by the live nodes once their node
+//! has been expired for a lease more ([`Backend::adopt`], `FOR UPDATE SKIP LOCKED`).
 
 use super::backend::{redact, Acquired, Backend, Node, RawStored, StoreError};
 use std::collections::{BTreeMap, HashMap};
@@ -85,6 +87,17 @@ const RENEW: &str = "INSERT INTO chs_nodes (node, address, expires_at)
 /// Who holds a session's lease, where that node is reached, and whether it is fresh.
 const HOLDER: &str = "SELECT l.epoch, l.node, n.address, coalesce(n.expires_at > now(), false)
     FROM chs_leases l LEFT JOIN chs_nodes n ON n.node = l.node WHERE l.session = $1::text";
+/// Takes at most $3 leases of nodes expired for more than $2 ms (rows another node is
+/// taking at the same moment are skipped, so each goes to one node).
+const ADOPT: &str =
+    "UPDATE chs_leases l SET epoch = l.epoch + 1, node = $1::text, renewed_at = now()
+    WHERE l.session IN (
+        SELECT o.session FROM chs_leases o
+        WHERE o.node <> $1::text AND NOT EXISTS (
+            SELECT 1 FROM chs_nodes n WHERE n.node = o.node
+            AND n.expires_at > now() - $2::bigint * interval '1 millisecond')
+        LIMIT $3::bigint FOR UPDATE SKIP LOCKED)
+    RETURNING l.session, l.epoch";
 /// Takes a lease if its epoch is still the one read ($3).
 const TAKE: &str = "UPDATE chs_leases SET epoch = epoch + 1, node = $1::text, renewed_at = now()
     WHERE session = $2::text AND epoch = $3::bigint RETURNING epoch";
@@ -438,6 +451,30 @@ impl Inner {
         )))
     }
 
+    /// [`Backend::adopt`]: the leases taken, then each session read.
+    async fn adopt(&self, grace: Duration, max: usize) -> Result<Vec<RawStored>, StoreError> {
+        let client = self.connect_raw().await?;
+        let grace = i64::try_from(grace.as_millis()).unwrap_or(i64::MAX);
+        let max = i64::try_from(max).unwrap_or(i64::MAX);
+        let taken: Vec<(String, i64)> = client
+            .query(ADOPT, &[&self.node.id, &grace, &max])
+            .await
+            .map_err(|e| self.failed("adopt leases", e))?
+            .iter()
+            .map(|r| (r.get(0), r.get(1)))
+            .collect();
+        let mut out = Vec::new();
+        for (key, epoch) in taken {
+            if let Some(st) = self.read_one(&client, &key).await? {
+                if let Ok(mut m) = self.epochs.lock() {
+                    m.insert(key.clone(), epoch);
+                }
+                out.push(st);
+            }
+        }
+        Ok(out)
+    }
+
     /// One session's record, snapshot and log, in one consistent snapshot of the database.
     async fn read_one(&self, client: &Client, key: &str) -> Result<Option<RawStored>, StoreError> {
         let read = |e| self.failed("read a session", e);
@@ -575,6 +612,11 @@ impl Backend for Postgres {
     fn acquire(&self, key: &str) -> Result<Acquired, StoreError> {
         let (inner, key) = (self.inner.clone(), key.to_string());
         self.run(async move { inner.acquire(&key).await })
+    }
+
+    fn adopt(&self, grace: Duration, max: usize) -> Result<Vec<RawStored>, StoreError> {
+        let inner = self.inner.clone();
+        self.run(async move { inner.adopt(grace, max).await })
     }
 }
 

@@ -185,9 +185,14 @@ impl Registry {
             }
         }
         let weak = Arc::downgrade(&r);
+        // Adopted simulated sessions start their clocks on the server's runtime.
+        let rt = tokio::runtime::Handle::try_current().ok();
         if let Err(e) = std::thread::Builder::new()
             .name("chs-lease".into())
-            .spawn(move || super::lease::keep(weak))
+            .spawn(move || {
+                let _rt = rt.as_ref().map(|h| h.enter());
+                super::lease::keep(weak)
+            })
         {
             tracing::error!(error = %e, "cannot start the lease thread: leases will lapse");
         }
@@ -520,6 +525,45 @@ impl Registry {
                 Ok(Whereabouts::Here)
             }
         }
+    }
+
+    /// Takes over (at most `max`) sessions of nodes that have been expired for longer than
+    /// a lease, which nobody asked for meanwhile, and serves them (a simulated world's clock
+    /// runs again here). Returns how many were recovered.
+    pub(super) fn adopt_orphans(
+        self: &Arc<Self>,
+        max: usize,
+    ) -> std::result::Result<usize, String> {
+        let (Some(store), Some(lease)) = (&self.store, &self.lease) else {
+            return Ok(0);
+        };
+        let _one = self
+            .taking
+            .lock()
+            .map_err(|_| "the takeover lock is poisoned".to_string())?;
+        if !self.serving() {
+            return Ok(0);
+        }
+        let mut n = 0;
+        for st in store
+            .adopt(lease.node.lease_ttl, max)
+            .map_err(|e| e.to_string())?
+        {
+            match self.restore(&st) {
+                Ok(_) => {
+                    n += 1;
+                    tracing::info!(session = %st.key, "session of an expired node adopted");
+                }
+                Err(why) => {
+                    tracing::error!(session = %st.key, reason = %why,
+                        "stored session cannot be recovered");
+                    if let (Ok(id), Ok(mut b)) = (Uuid::parse_str(&st.key), self.broken.lock()) {
+                        b.insert(id);
+                    }
+                }
+            }
+        }
+        Ok(n)
     }
 
     /// Lets every session go (this node's leases lapsed): they are served from here only

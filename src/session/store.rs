@@ -183,6 +183,18 @@ impl Store {
     }
 }
 
+impl Store {
+    /// Adopts sessions of long-expired nodes ([`Backend::adopt`]), decoded.
+    pub fn adopt(&self, grace: std::time::Duration, max: usize) -> Result<Vec<Stored>, StoreError> {
+        Ok(self
+            .backend
+            .adopt(grace, max)?
+            .into_iter()
+            .map(decode)
+            .collect())
+    }
+}
+
 /// What [`Store::acquire`] found.
 pub enum Located {
     Unknown,
