@@ -249,6 +249,12 @@ pub fn run(c: ServeConfig) -> Result<(), String> {
     if c.store.is_none() {
         tracing::warn!("--ephemeral: sessions are kept in memory only");
     }
+    if c.node.advertise.is_some() && !matches!(c.store, Some(StoreAt::Postgres(_))) {
+        tracing::warn!(
+            "--advertise is for nodes sharing a PostgreSQL store (--store): ignored on a \
+             single node's own store"
+        );
+    }
     if c.tokens.is_empty() {
         tracing::warn!(
             "no --token / CHS_TOKENS: the service is open to anyone who can reach {}:{}",
