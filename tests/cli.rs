@@ -186,6 +186,22 @@ fn serve_refuses_to_start_without_what_it_needs() {
         "data directory",
     );
     assert_clean_failure(&["healthcheck", "--port", "1"], "cannot connect");
+    // The cluster's flags: a lease that a late renewal would lose, an address with a path.
+    assert_clean_failure(
+        &["serve", "--port", "0", "--ephemeral", "--renew-ms", "2000"],
+        "at most a third of --lease-ttl-ms",
+    );
+    assert_clean_failure(
+        &[
+            "serve",
+            "--port",
+            "0",
+            "--ephemeral",
+            "--advertise",
+            "http://10.0.0.5:8080/v1",
+        ],
+        "--advertise",
+    );
 }
 
 /// `--on-target restart` is judged by throughput: the lifelong table has no SR column, the
