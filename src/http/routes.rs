@@ -14,9 +14,14 @@ use std::sync::atomic::Ordering;
 #[allow(dead_code)]
 #[derive(utoipa::IntoResponses)]
 pub enum Failures {
+    /// In a cluster: the session is held by another node; the same request goes to
+    /// `Location` (that node's address, the same path and query).
+    #[response(status = 307, content_type = "application/problem+json",
+        headers(("location" = String, description = "The same route on the node holding the session")))]
+    Moved(#[to_schema] api::Problem),
     /// Malformed JSON.
     #[response(status = 400, content_type = "application/problem+json")]
-    Malformed(#[to_schema] api::Problem),
+    Malformed(api::Problem),
     /// Authentication is on and no valid bearer token was sent.
     #[response(status = 401, content_type = "application/problem+json")]
     Unauthorized(api::Problem),
@@ -63,18 +68,21 @@ fn health(s: &AppState, status: &str) -> api::Health {
     }
 }
 
-/// Readiness: the model is loaded and the server is not shutting down.
+/// Readiness: the model is loaded, the server is not shutting down and, in a cluster, its
+/// leases are renewed.
 #[utoipa::path(get, path = "/readyz", tag = "health",
     responses((status = 200, body = api::Health), (status = 503, body = api::Health)))]
 pub async fn readyz(State(s): State<AppState>) -> Response {
-    if s.draining.load(Ordering::Acquire) {
-        (
-            StatusCode::SERVICE_UNAVAILABLE,
-            Json(health(&s, "draining")),
-        )
-            .into_response()
+    let not = if s.draining.load(Ordering::Acquire) {
+        Some("draining")
+    } else if !s.registry.serving() {
+        Some("lease lapsed")
     } else {
-        Json(health(&s, "ready")).into_response()
+        None
+    };
+    match not {
+        Some(why) => (StatusCode::SERVICE_UNAVAILABLE, Json(health(&s, why))).into_response(),
+        None => Json(health(&s, "ready")).into_response(),
     }
 }
 

@@ -37,6 +37,7 @@ mod world;
 mod backend;
 mod group;
 mod handle;
+pub mod lease;
 mod migrations;
 mod postgres;
 pub mod registry;
