@@ -93,6 +93,15 @@ for p in chs pibt; do
   life 1 "life-lorr-$p" --lorr 140x500 --agents 1000 --policy "$p"
 done
 lifelong+=("Lifelong on a generated LoRR-style 140x500 warehouse, 1,000 robots (soft, radius 5, 256 steps, one seed)=$out/life-lorr-chs.json+$out/life-lorr-pibt.json")
+# Under a deadline (#20): wfi_warehouse with a 5 ms step budget, and 10,000 robots on the
+# LoRR-style floor with 500 ms (decisions then depend on the machine's speed).
+if [ -f "$MAPS/wfi_warehouse.pogema.txt" ]; then
+  life "$LIFE_SEEDS" life-wfi-budget --map "$MAPS/wfi_warehouse.pogema.txt" --agents 128,192 --policy chs \
+    --step-budget-ms 5 --label "step budget 5 ms"
+  lifelong+=("Lifelong on wfi_warehouse with a 5 ms step budget=$out/life-wfi-budget.json")
+fi
+life 1 life-lorr-10k --lorr 140x500 --agents 10000 --policy chs --step-budget-ms 500 --label "step budget 500 ms"
+lifelong+=("Lifelong on the LoRR-style 140x500 warehouse, 10,000 robots, 500 ms step budget (one seed)=$out/life-lorr-10k.json")
 python3 scripts/results.py docs/results.md \
   "CHS on 40x40 (the paper's table)=$out/chs40.json,docs/charts/chs40" \
   "Other instances (seeds 100-199), 40x40, 30 %=$out/heldout40.json" \

@@ -16,7 +16,18 @@ pub struct DStarFleet {
     /// Per agent: how many times its view changed passability (for caches built on it).
     epochs: Vec<u64>,
     retired_expansions: u64,
+    /// Per agent: its planner's bytes after its last plan; and their sum.
+    bytes: Vec<usize>,
+    total_bytes: usize,
+    /// [`PLANNERS_BYTES`], or what [`DStarFleet::set_memory_cap`] set.
+    cap: usize,
 }
+
+/// The most memory all planners of a fleet hold together. Past it, the planners holding
+/// the most (agents other than the one just planned) are dropped and search afresh at
+/// their next plan: a planner keeps the tiles its search touched, about a whole map for a
+/// far goal, and 10,000 of them on a 500 x 140 floor would not fit in memory.
+pub const PLANNERS_BYTES: usize = 2 << 30;
 
 impl DStarFleet {
     pub fn new(setup: &PolicySetup) -> Result<Self, FleetError> {
@@ -26,6 +37,9 @@ impl DStarFleet {
             planners: (0..setup.agents).map(|_| None).collect(),
             epochs: vec![0; setup.agents],
             retired_expansions: 0,
+            bytes: vec![0; setup.agents],
+            total_bytes: 0,
+            cap: PLANNERS_BYTES,
         })
     }
 
@@ -35,6 +49,7 @@ impl DStarFleet {
             self.knowledge.add_agent();
             self.planners.push(None);
             self.epochs.push(0);
+            self.bytes.push(0);
         }
         self.knowledge.observe(obs);
         self.knowledge.share(obs.step, &obs.positions, &obs.active);
@@ -71,8 +86,30 @@ impl DStarFleet {
         planner.notify_changed(view, &changes);
         let r = planner.compute_until(view, deadline);
         let next = r.map(|cost| cost.and_then(|_| planner.next_step(view)));
+        let bytes = planner.memory_bytes();
         self.knowledge.return_buffer(i, changes);
+        self.total_bytes = self.total_bytes - self.bytes[i] + bytes;
+        self.bytes[i] = bytes;
+        while self.total_bytes > self.cap {
+            let Some(j) = (0..self.bytes.len())
+                .filter(|&j| j != i && self.bytes[j] > 0)
+                .max_by_key(|&j| self.bytes[j])
+            else {
+                break;
+            };
+            self.retire(j);
+        }
         next.map(|n| n.map(|n| self.dims.cell(n)))
+    }
+
+    /// Caps the planners' memory at `bytes` instead of [`PLANNERS_BYTES`].
+    pub fn set_memory_cap(&mut self, bytes: usize) {
+        self.cap = bytes;
+    }
+
+    /// Bytes all planners hold (as of each one's last plan).
+    pub fn planner_bytes(&self) -> usize {
+        self.total_bytes
     }
 
     /// Agent `i`'s next cell on its last plan, without repairing it (the view's changes
@@ -123,6 +160,8 @@ impl DStarFleet {
         let mut knowledge = knowledge;
         knowledge.restored();
         self.planners = (0..knowledge.agents()).map(|_| None).collect();
+        self.bytes = vec![0; knowledge.agents()];
+        self.total_bytes = 0;
         self.epochs = (0..knowledge.agents())
             .map(|i| self.epochs.get(i).map_or(0, |e| e + 1))
             .collect();
@@ -133,6 +172,9 @@ impl DStarFleet {
     pub fn retire(&mut self, i: usize) {
         if let Some(p) = self.planners[i].take() {
             self.retired_expansions += p.expansions();
+        }
+        if let Some(b) = self.bytes.get_mut(i) {
+            self.total_bytes -= std::mem::take(b);
         }
     }
 
@@ -191,5 +233,49 @@ impl FleetPolicy for DStarPolicy {
     }
     fn stats(&self) -> PolicyStats {
         self.fleet.stats()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::maps::Instance;
+    use crate::sim::{Env, SimConfig};
+
+    /// Past the cap the largest planners go, and their agents plan again from scratch to
+    /// the same next cells as an uncapped fleet.
+    #[test]
+    fn the_planners_memory_cap_drops_the_largest_and_they_plan_again() {
+        let inst = Instance::random(48, 0.2, 24, 5).unwrap();
+        let env = Env::new(&inst, SimConfig::default()).unwrap();
+        let setup = PolicySetup {
+            dims: inst.grid.dims(),
+            collision: crate::sim::CollisionSystem::Priority,
+            on_target: crate::sim::OnTarget::Finish,
+            agents: 24,
+            share: Default::default(),
+            known: None,
+            seed: 0,
+        };
+        let (mut free, mut capped) = (
+            DStarFleet::new(&setup).unwrap(),
+            DStarFleet::new(&setup).unwrap(),
+        );
+        let mut obs = FleetObs::default();
+        env.observe(&mut obs);
+        free.observe(&obs);
+        capped.observe(&obs);
+        let plan_all = |f: &mut DStarFleet| -> Vec<Option<Cell>> {
+            (0..24)
+                .map(|i| f.plan(i, obs.positions[i], obs.goals[i]))
+                .collect()
+        };
+        let all = plan_all(&mut free);
+        let one = free.planner_bytes() / 24;
+        capped.set_memory_cap(4 * one);
+        assert_eq!(plan_all(&mut capped), all);
+        assert!(capped.planner_bytes() <= 4 * one + free.bytes.iter().max().unwrap());
+        assert!(capped.planners.iter().filter(|p| p.is_some()).count() < 24);
+        assert_eq!(plan_all(&mut capped), all, "dropped planners search again");
     }
 }

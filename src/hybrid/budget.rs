@@ -10,8 +10,9 @@
 //!   initial searches are spread over its first steps this way instead of stalling one;
 //! - **contraflow tables**: no table is rebuilt past its deadline; the agent ranks by D*
 //!   Lite's costs until its turn comes (`flow_postponed`);
-//! - **the network**: the agents in policy mode that fit go through it; the others take
-//!   the planner's best move (`no_network`);
+//! - **the network**: the agents in policy mode that fit go through it, in batches of at
+//!   most [`MAX_BATCH`] with the clock checked between; the others take the planner's
+//!   best move (`no_network`);
 //! - **the swap technique**: no swap test (they build distance tables) once the resolution
 //!   is behind its schedule (`swap_skipped`); the inheritance still resolves every
 //!   conflict.
@@ -59,6 +60,9 @@ pub(super) struct Estimates {
 
 /// The network's first batch under a budget, which measures its cost.
 pub(super) const FIRST_BATCH: usize = 16;
+/// The most agents in one batch under a budget: the clock is checked between batches, so
+/// a batch slower than its estimate overruns by one batch at most.
+pub(super) const MAX_BATCH: usize = 256;
 
 /// Weight of the newest step in the averages.
 const ALPHA: f64 = 0.25;

@@ -484,7 +484,6 @@ impl Hybrid {
         }
         let t_keys = std::time::Instant::now();
         let infer_before = self.brain.infer_ms;
-        let mut inferred = 0;
         let mut rest = policy_agents;
         if deadlines.is_some()
             && !self.estimates.network_measured()
@@ -495,27 +494,42 @@ impl Hybrid {
             self.infer(obs, &rest, &reasons, actions, &mut probs)?;
             self.estimates
                 .learn(0.0, 0, ms(t_keys, std::time::Instant::now()), rest.len());
-            inferred = rest.len();
             rest = later;
         }
-        if let Some(d) = deadlines {
-            let now = std::time::Instant::now();
-            let room = self.estimates.network_room(now, d.resolve, rest.len());
-            if room < rest.len() {
-                // The ones left out take the planner's best move; which ones rotates.
-                let turn = (self.stats.steps as usize).wrapping_mul(7919) % rest.len();
-                rest.rotate_left(turn);
-                for &i in &rest[room..] {
+        match deadlines {
+            None => {
+                self.infer(obs, &rest, &reasons, actions, &mut probs)?;
+            }
+            Some(d) => {
+                // Which agents go first rotates; batches of a bounded size, each only if
+                // the estimate says it ends before the resolution must start.
+                if !rest.is_empty() {
+                    let turn = (self.stats.steps as usize).wrapping_mul(7919) % rest.len();
+                    rest.rotate_left(turn);
+                }
+                let mut done = 0;
+                while done < rest.len() {
+                    let now = std::time::Instant::now();
+                    let want = (rest.len() - done).min(budget::MAX_BATCH);
+                    let room = self.estimates.network_room(now, d.resolve, want);
+                    if room == 0 {
+                        break;
+                    }
+                    let t = std::time::Instant::now();
+                    self.infer(obs, &rest[done..done + room], &reasons, actions, &mut probs)?;
+                    self.estimates
+                        .learn(0.0, 0, ms(t, std::time::Instant::now()), room);
+                    done += room;
+                }
+                for &i in &rest[done..] {
+                    // Left out: the planner's best move.
                     if reasons[i].is_policy() {
                         actions[i] = ranking::best_action(&keys[i]);
                     }
                     fb.no_network += 1;
                 }
-                rest.truncate(room);
             }
         }
-        self.infer(obs, &rest, &reasons, actions, &mut probs)?;
-        inferred += rest.len();
         let t3 = std::time::Instant::now();
         let swap_ms_before = self.tables.build_ms;
         // Each agent's own proposal (its planner's move or the policy's draw), to tell
@@ -605,12 +619,8 @@ impl Hybrid {
         if deadlines.is_some() {
             let live = obs.active.iter().filter(|a| **a).count();
             let swap_ms = self.tables.build_ms - swap_ms_before;
-            self.estimates.learn(
-                (ms(t3, t4) - swap_ms).max(0.0),
-                live,
-                ms(t_keys, t3),
-                inferred,
-            );
+            self.estimates
+                .learn((ms(t3, t4) - swap_ms).max(0.0), live, 0.0, 0);
             fb.cut_steps = fb.any() as u64;
         }
         self.fallbacks = fb;

@@ -55,9 +55,12 @@ impl TileStore {
         }
     }
 
+    /// Forgets every node and hands the tiles' memory back (a new goal's search touches
+    /// other tiles; a fleet of planners that kept every tile they ever touched would
+    /// grow towards one whole map per agent).
     fn clear(&mut self) {
         self.table.iter_mut().for_each(|t| *t = NO_TILE);
-        self.pool.clear();
+        self.pool = Vec::new();
     }
 
     #[inline]
@@ -282,7 +285,7 @@ impl DStarLite {
 
     fn initialize(&mut self) {
         self.store.clear();
-        self.heap.clear();
+        self.heap = BinaryHeap::new();
         self.open = 0;
         self.km = 0;
         self.last = self.start;
