@@ -28,6 +28,9 @@ pub fn log_limit(cells: usize) -> usize {
     (4 * cells).max(65_536)
 }
 
+/// The largest change buffer kept for reuse, in cells.
+const KEPT_BUFFER: usize = 4096;
+
 /// A change list longer than the map (an agent that does not plan while a cell keeps
 /// flipping) is reduced to each cell once: the planner only needs which cells changed.
 fn dedup_if_long(changes: &mut Vec<u32>, cells: usize) {
@@ -217,8 +220,11 @@ impl FleetKnowledge {
     }
 
     /// Hands back a drained change buffer so its allocation is reused.
+    /// A buffer grown past [`KEPT_BUFFER`] is dropped instead (one agent's first plan on
+    /// a big discovered floor takes tens of thousands of changes; 10,000 agents keeping
+    /// such buffers held most of a gigabyte).
     pub fn return_buffer(&mut self, i: usize, mut buf: Vec<u32>) {
-        if self.changes[i].is_empty() {
+        if self.changes[i].is_empty() && buf.capacity() <= KEPT_BUFFER {
             buf.clear();
             self.changes[i] = buf;
         }
