@@ -14,8 +14,11 @@ pub struct Limits {
     pub max_cells: u64,
     /// Agents per session (`--max-agents`).
     pub max_agents: u64,
-    /// Agents times cells per session (`--max-agent-cells`): each agent keeps its own view
-    /// of the map, so this bounds a session's memory (2^26: about 32 MiB of views).
+    /// Agents times cells per session (`--max-agent-cells`): each agent keeps its own grid
+    /// memory (2 bits a cell, and a copy of the map where the common map does not apply:
+    /// a share period above 1 or a range), so this bounds a session's knowledge (2^30:
+    /// 256 MiB of memories; 10,000 robots on a 500 x 140 floor are 7 x 10^8). Its D* Lite
+    /// planners are capped apart, at 2 GiB together.
     pub max_agent_cells: u64,
     /// Sessions per server (`--max-sessions`).
     pub max_sessions: u64,
@@ -36,8 +39,8 @@ impl Default for Limits {
         Limits {
             max_body_bytes: 4 << 20,
             max_cells: 1 << 20,
-            max_agents: 2048,
-            max_agent_cells: 1 << 26,
+            max_agents: 10_000,
+            max_agent_cells: 1 << 30,
             max_sessions: 256,
             max_concurrency: 512,
             request_timeout_ms: 30_000,

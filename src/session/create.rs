@@ -126,7 +126,7 @@ fn fleet_size(req: &api::CreateSession, grid: &Grid, limits: &Limits) -> Result<
             "agents",
             format!(
                 "{total} agents on {cells} cells is {} agent-cells; this server allows at \
-                 most {} per session (each agent keeps its own view of the map)",
+                 most {} per session (each agent keeps its own memory of the map)",
                 total.max(1) * cells,
                 limits.max_agent_cells
             ),
