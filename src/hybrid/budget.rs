@@ -7,7 +7,9 @@
 //!   agent cut once is among the first the next step). Past the planning deadline an agent
 //!   follows its last plan without repairing it (`kept_plan`), or, before its first search,
 //!   ranks its moves by the Manhattan distance on its knowledge (`no_plan`). A big fleet's
-//!   initial searches are spread over its first steps this way instead of stalling one;
+//!   initial searches are spread over its first steps this way instead of stalling one.
+//!   Planning gets at least 5 % of the budget even when fusing used it all, so every agent
+//!   is searched for in turn;
 //! - **contraflow tables**: no table is rebuilt past its deadline; the agent ranks by D*
 //!   Lite's costs until its turn comes (`flow_postponed`);
 //! - **the network**: the agents in policy mode that fit go through it, in batches of at
@@ -34,6 +36,10 @@ pub const MAX_BUDGET_MS: f64 = 60_000.0;
 /// Share of the time left after fusing (and the resolution's reserve) that planning may
 /// use; the ranking's tables and the network share the rest.
 const PLAN_SHARE: f64 = 0.6;
+/// Planning gets at least this share of the budget after fusing, even when fusing used it
+/// up: every agent is searched for in turn however late the steps run (the slack grows by
+/// this much at most).
+const MIN_PLAN_SHARE: f64 = 0.05;
 
 /// The deadlines of one step.
 #[derive(Clone, Copy, Debug)]
@@ -85,8 +91,9 @@ impl Estimates {
             .unwrap_or(start)
             .max(fused);
         let left = resolve.saturating_duration_since(fused);
-        let plan = fused + left.mul_f64(PLAN_SHARE);
-        let tables = plan + left.mul_f64((1.0 - PLAN_SHARE) / 2.0);
+        let least = fused + Duration::from_secs_f64(budget_ms * MIN_PLAN_SHARE / 1e3);
+        let plan = (fused + left.mul_f64(PLAN_SHARE)).max(least);
+        let tables = (fused + left.mul_f64(PLAN_SHARE + (1.0 - PLAN_SHARE) / 2.0)).max(plan);
         Deadlines {
             plan,
             tables,
@@ -147,9 +154,11 @@ mod tests {
         assert_eq!(d.resolve, t0 + Duration::from_micros(3750));
         assert!(fused <= d.plan && d.plan <= d.tables && d.tables <= d.resolve);
         assert_eq!(d.plan, fused + Duration::from_micros(1650));
-        // Fusing past the budget: every deadline is already past, none before fusing.
+        // Fusing past the budget: planning still gets 5 % of it (0.25 ms), the rest none.
         let late = e.deadlines(t0, t0 + Duration::from_millis(9), 5.0, 100);
-        assert!(late.plan == late.resolve && late.resolve == t0 + Duration::from_millis(9));
+        assert_eq!(late.resolve, t0 + Duration::from_millis(9));
+        assert_eq!(late.plan, t0 + Duration::from_micros(9250));
+        assert_eq!(late.tables, late.plan);
     }
 
     #[test]

@@ -522,9 +522,14 @@ impl Hybrid {
                     done += room;
                 }
                 for &i in &rest[done..] {
-                    // Left out: the planner's best move.
+                    // Left out: the planner's move (the best by the ranking's keys).
                     if reasons[i].is_policy() {
-                        actions[i] = ranking::best_action(&keys[i]);
+                        actions[i] = match (keys[i].is_empty(), planned[i]) {
+                            (true, Some(n)) => {
+                                Action::between(obs.positions[i], n).unwrap_or(Action::Wait)
+                            }
+                            _ => ranking::best_action(&keys[i]),
+                        };
                     }
                     fb.no_network += 1;
                 }
