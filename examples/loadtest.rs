@@ -8,6 +8,11 @@
 //!    schedule (open loop: latency counts from the scheduled time, so a late answer also
 //!    delays the next ones' clocks): p50 / p99 step latency, steps per second, CPU use.
 //!
+//! 4. `--warehouse N` robots in one external session on a generated LoRR-style 140 x 500
+//!    warehouse (`config.step_budget_ms` = `--budget MS`, default 500), stepped `--steps`
+//!    times over HTTP with positions and windows: round trip p50 / p99 / max, the request's
+//!    size, the budget's fallbacks and the process's peak memory. Run it with `--parts 4`.
+//!
 //! `--pool N` sets the inference sessions of the model (0: one per core), `--workers N` the
 //! session operations the server runs at once (0: its default), `--durable 1` commits every
 //! step to a redb store under `target/tmp` (default: memory only); `--parts 3` runs
@@ -40,6 +45,8 @@ struct Args {
     durable: usize,
     rate: usize,
     parts: String,
+    warehouse: usize,
+    budget: usize,
 }
 
 fn args() -> Args {
@@ -54,6 +61,8 @@ fn args() -> Args {
         durable: 0,
         rate: 0,
         parts: "123".into(),
+        warehouse: 10_000,
+        budget: 500,
     };
     let v: Vec<String> = std::env::args().skip(1).collect();
     for w in v.chunks(2) {
@@ -72,6 +81,8 @@ fn args() -> Args {
             "--durable" => a.durable = n,
             "--rate" => a.rate = n,
             "--parts" => a.parts = n.to_string(),
+            "--warehouse" => a.warehouse = n,
+            "--budget" => a.budget = n,
             f => panic!("unknown flag {f}"),
         }
     }
@@ -236,6 +247,49 @@ fn main() {
         }
         let secs = t.elapsed().as_secs_f64();
         println!("WebSocket, {} robots, one controller: {:.0} steps/s ({} steps in {:.2} s)", a.fleet, a.steps as f64 / secs, a.steps, secs);
+        }
+        if a.parts.contains('4') {
+        // 4. A warehouse fleet in one external session under a step budget.
+        let floor = chs::maps::lorr_warehouse(&chs::maps::LorrSpec::large(1)).unwrap();
+        let (starts, goals) = floor.place(a.warehouse, 1).unwrap();
+        let inst = Instance { grid: floor.grid, starts, goals };
+        let ids: Vec<String> = (0..a.warehouse).map(|i| format!("r{i}")).collect();
+        let agents: Vec<Value> = (0..a.warehouse)
+            .map(|i| json!({"id": ids[i], "start": {"row": inst.starts[i].row, "col": inst.starts[i].col},
+                "goal": {"row": inst.goals[i].row, "col": inst.goals[i].col}}))
+            .collect();
+        let rows: Vec<String> = inst.grid.to_ascii_rows().iter().map(|r| r.replace('@', "#")).collect();
+        let body = json!({"map": {"kind": "rows", "rows": rows}, "agents": agents,
+            "config": {"on_target": "nothing", "step_budget_ms": a.budget}});
+        let t = Instant::now();
+        let resp = c.post(format!("{base}/v1/sessions")).json(&body).send().await.unwrap();
+        assert!(resp.status().is_success(), "the warehouse session is refused: {}", resp.text().await.unwrap());
+        let r: Value = resp.json().await.unwrap();
+        let created_ms = t.elapsed().as_secs_f64() * 1e3;
+        let id = r["session"]["id"].as_str().unwrap().to_string();
+        let mut env = Env::new(&inst, SimConfig { on_target: chs::sim::OnTarget::Nothing, max_steps: u32::MAX, ..SimConfig::default() }).unwrap();
+        let mut obs = FleetObs::default();
+        let (mut rtt, mut bytes, mut arrived) = (Vec::new(), 0, 0usize);
+        for seq in 1..=a.steps as u64 {
+            let text = json!({"seq": seq, "agents": reports(&env, &ids, &mut obs)}).to_string();
+            bytes = text.len();
+            let t = Instant::now();
+            let resp = c.post(format!("{base}/v1/sessions/{id}/step"))
+                .header("content-type", "application/json").body(text).send().await.unwrap();
+            assert!(resp.status().is_success(), "step {seq}: {}", resp.text().await.unwrap());
+            let resp: Value = resp.json().await.unwrap();
+            rtt.push(t.elapsed().as_secs_f64() * 1e3);
+            arrived += resp["arrived"].as_array().map_or(0, |v| v.len());
+            apply(&mut env, &resp, &ids);
+        }
+        let m: Value = c.get(format!("{base}/v1/sessions/{id}/metrics")).send().await.unwrap().json().await.unwrap();
+        let max = rtt.iter().copied().fold(0.0, f64::max);
+        println!(
+            "warehouse over HTTP, {} robots on 140 x 500, budget {} ms, {} steps, request {} KB: created in {:.0} ms; round trip p50 {:.0} ms, p99 {:.0} ms, max {:.0} ms (planning inside: mean {:.0} ms, max {:.0} ms); {} arrivals; fallbacks {}; peak RSS {} MB",
+            a.warehouse, a.budget, a.steps, bytes / 1024, created_ms, pct(&mut rtt.clone(), 0.5), pct(&mut rtt, 0.99), max,
+            m["step_ms_mean"].as_f64().unwrap_or(0.0), m["step_ms_max"].as_f64().unwrap_or(0.0), arrived,
+            m["budget"], chs::bench::peak_rss_bytes().unwrap_or(0) / 1_000_000
+        );
         }
         if !a.parts.contains('3') {
             return;
