@@ -13,6 +13,8 @@
 //!    times over HTTP with positions and windows: round trip p50 / p99 / max, the request's
 //!    size, the budget's fallbacks and the process's peak memory. Run it with `--parts 4`.
 //!
+//! `--budget MS` also gives the sessions of parts 1 and 2 that step budget (default: none).
+//!
 //! `--pool N` sets the inference sessions of the model (0: one per core), `--workers N` the
 //! session operations the server runs at once (0: its default), `--durable 1` commits every
 //! step to a redb store under `target/tmp` (default: memory only); `--parts 3` runs
@@ -62,7 +64,7 @@ fn args() -> Args {
         rate: 0,
         parts: "123".into(),
         warehouse: 10_000,
-        budget: 500,
+        budget: 0,
     };
     let v: Vec<String> = std::env::args().skip(1).collect();
     for w in v.chunks(2) {
@@ -120,8 +122,9 @@ fn apply(env: &mut Env, resp: &Value, ids: &[String]) {
     }
 }
 
-/// A 64 x 64 floor at 20 % obstacles with `n` robots, lifelong goals.
-fn external_session(n: usize) -> (Instance, Value, Vec<String>) {
+/// A 64 x 64 floor at 20 % obstacles with `n` robots, lifelong goals; `budget_ms` > 0
+/// sets `config.step_budget_ms`.
+fn external_session(n: usize, budget_ms: usize) -> (Instance, Value, Vec<String>) {
     let inst = Instance::random(64, 0.2, n, 11).unwrap();
     let ids: Vec<String> = (0..n).map(|i| format!("r{i}")).collect();
     let agents: Vec<Value> = (0..n)
@@ -131,8 +134,11 @@ fn external_session(n: usize) -> (Instance, Value, Vec<String>) {
         })
         .collect();
     let rows = vec![".".repeat(64); 64];
-    let body = json!({"map": {"kind": "rows", "rows": rows}, "agents": agents,
+    let mut body = json!({"map": {"kind": "rows", "rows": rows}, "agents": agents,
         "config": {"on_target": "nothing"}});
+    if budget_ms > 0 {
+        body["config"]["step_budget_ms"] = json!(budget_ms);
+    }
     (inst, body, ids)
 }
 
@@ -198,7 +204,7 @@ fn main() {
         let c = reqwest::Client::new();
         if a.parts.contains('1') {
         // 1. HTTP round trip, external session.
-        let (inst, body, ids) = external_session(a.fleet);
+        let (inst, body, ids) = external_session(a.fleet, a.budget);
         let r: Value = c.post(format!("{base}/v1/sessions")).json(&body).send().await.unwrap().json().await.unwrap();
         let id = r["session"]["id"].as_str().unwrap().to_string();
         let mut env = Env::new(&inst, SimConfig { on_target: chs::sim::OnTarget::Nothing, max_steps: u32::MAX, ..SimConfig::default() }).unwrap();
@@ -217,14 +223,15 @@ fn main() {
         }
         let m: Value = c.get(format!("{base}/v1/sessions/{id}/metrics")).send().await.unwrap().json().await.unwrap();
         println!(
-            "HTTP step round trip, {} robots, {} steps, request {} KB: p50 {:.2} ms, p99 {:.2} ms (planning inside: mean {:.2} ms, max {:.2} ms)",
+            "HTTP step round trip, {} robots, {} steps, request {} KB: p50 {:.2} ms, p99 {:.2} ms (planning inside: mean {:.2} ms, max {:.2} ms){}",
             a.fleet, a.steps, bytes / 1024, pct(&mut rtt.clone(), 0.5), pct(&mut rtt, 0.99),
-            m["step_ms_mean"].as_f64().unwrap_or(0.0), m["step_ms_max"].as_f64().unwrap_or(0.0)
+            m["step_ms_mean"].as_f64().unwrap_or(0.0), m["step_ms_max"].as_f64().unwrap_or(0.0),
+            if a.budget > 0 { format!("; step budget {} ms, fallbacks {}", a.budget, m["budget"]) } else { String::new() }
         );
         }
         if a.parts.contains('2') {
         // 2. WebSocket throughput, same kind of session.
-        let (inst, body, ids) = external_session(a.fleet);
+        let (inst, body, ids) = external_session(a.fleet, a.budget);
         let r: Value = c.post(format!("{base}/v1/sessions")).json(&body).send().await.unwrap().json().await.unwrap();
         let id = r["session"]["id"].as_str().unwrap().to_string();
         let mut obs = FleetObs::default();
@@ -259,8 +266,9 @@ fn main() {
                 "goal": {"row": inst.goals[i].row, "col": inst.goals[i].col}}))
             .collect();
         let rows: Vec<String> = inst.grid.to_ascii_rows().iter().map(|r| r.replace('@', "#")).collect();
+        let budget = if a.budget > 0 { a.budget } else { 500 };
         let body = json!({"map": {"kind": "rows", "rows": rows}, "agents": agents,
-            "config": {"on_target": "nothing", "step_budget_ms": a.budget}});
+            "config": {"on_target": "nothing", "step_budget_ms": budget}});
         let t = Instant::now();
         let resp = c.post(format!("{base}/v1/sessions")).json(&body).send().await.unwrap();
         assert!(resp.status().is_success(), "the warehouse session is refused: {}", resp.text().await.unwrap());
@@ -286,7 +294,7 @@ fn main() {
         let max = rtt.iter().copied().fold(0.0, f64::max);
         println!(
             "warehouse over HTTP, {} robots on 140 x 500, budget {} ms, {} steps, request {} KB: created in {:.0} ms; round trip p50 {:.0} ms, p99 {:.0} ms, max {:.0} ms (planning inside: mean {:.0} ms, max {:.0} ms); {} arrivals; fallbacks {}; peak RSS {} MB",
-            a.warehouse, a.budget, a.steps, bytes / 1024, created_ms, pct(&mut rtt.clone(), 0.5), pct(&mut rtt, 0.99), max,
+            a.warehouse, budget, a.steps, bytes / 1024, created_ms, pct(&mut rtt.clone(), 0.5), pct(&mut rtt, 0.99), max,
             m["step_ms_mean"].as_f64().unwrap_or(0.0), m["step_ms_max"].as_f64().unwrap_or(0.0), arrived,
             m["budget"], chs::bench::peak_rss_bytes().unwrap_or(0) / 1_000_000
         );
