@@ -277,16 +277,29 @@ fn a_loop_and_a_missing_path_hand_over_to_the_policy() {
 
 /// One 64-step `chs` episode on a 16x16 map with 24 agents, under `priority` collisions.
 fn episode(seed: u64, model: &Arc<PolicyModel>, cfg: HybridConfig) -> chs::sim::EpisodeMetrics {
-    let inst = Instance::random(16, 0.2, 24, seed).unwrap();
+    run_episode(16, 24, 64, seed, model, cfg).0
+}
+
+/// One `chs` episode on a `size` x `size` map at 20 % with `agents` agents, `max_steps`
+/// steps under `priority` collisions: its metrics, steps and counters.
+fn run_episode(
+    size: u32,
+    agents: usize,
+    max_steps: u32,
+    seed: u64,
+    model: &Arc<PolicyModel>,
+    cfg: HybridConfig,
+) -> (chs::sim::EpisodeMetrics, u32, chs::fleet::PolicyStats) {
+    let inst = Instance::random(size, 0.2, agents, seed).unwrap();
     let sim = SimConfig {
         obs_radius: 4,
         on_target: OnTarget::Finish,
         collision: CollisionSystem::Priority,
-        max_steps: 64,
+        max_steps,
         seed,
     };
     let share = ShareConfig::default();
-    let (metrics, ..) = chs::bench::run_episode(
+    let (metrics, steps, _, _, stats) = chs::bench::run_episode(
         &inst,
         sim,
         PolicyKind::Chs,
@@ -296,7 +309,7 @@ fn episode(seed: u64, model: &Arc<PolicyModel>, cfg: HybridConfig) -> chs::sim::
         cfg,
     )
     .unwrap();
-    metrics
+    (metrics, steps, stats)
 }
 
 #[test]
@@ -321,37 +334,18 @@ fn the_shield_leaves_no_conflicts_in_any_episode() {
     assert!(total > 0, "the ablation must show what the shield removes");
 }
 
-/// A `chs` episode of [`episode`]'s kind on a bigger floor (32x32, 96 agents), with its
-/// counters.
+/// A `chs` episode of [`episode`]'s kind on a bigger floor (32x32, 96 agents, 160 steps)
+/// under a step budget, with its counters.
 fn budgeted_episode(
     seed: u64,
     model: &Arc<PolicyModel>,
     budget: Option<f64>,
 ) -> (chs::sim::EpisodeMetrics, u32, chs::fleet::PolicyStats) {
-    let inst = Instance::random(32, 0.2, 96, seed).unwrap();
-    let sim = SimConfig {
-        obs_radius: 4,
-        on_target: OnTarget::Finish,
-        collision: CollisionSystem::Priority,
-        max_steps: 160,
-        seed,
-    };
     let cfg = HybridConfig {
         step_budget_ms: budget,
         ..Default::default()
     };
-    let share = ShareConfig::default();
-    let (metrics, steps, _, _, stats) = chs::bench::run_episode(
-        &inst,
-        sim,
-        PolicyKind::Chs,
-        share,
-        Default::default(),
-        Some(model.clone()),
-        cfg,
-    )
-    .unwrap();
-    (metrics, steps, stats)
+    run_episode(32, 96, 160, seed, model, cfg)
 }
 
 /// A budget the steps never reach decides exactly what no budget decides (the network
