@@ -1,6 +1,6 @@
 //! What a fleet policy under a step budget fell back to, counted so that a deadline that
 //! cuts work is seen (in `chs bench`'s results, a session's metrics and each step's answer).
-//! The hybrid's budget (`crate::hybrid::budget`) says what each fallback is.
+//! What each fallback is, the hybrid controller's step budget says (its `budget` module).
 
 use serde::{Deserialize, Serialize};
 

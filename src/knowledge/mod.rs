@@ -7,6 +7,7 @@
 //! whose passability flipped in its view are exactly what its D* Lite repairs.
 
 mod fleet;
+mod flips;
 mod shared;
 
 pub use fleet::{log_limit, FleetKnowledge, LOG_TAIL};
