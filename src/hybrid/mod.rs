@@ -17,6 +17,7 @@ mod config;
 mod distances;
 mod flow;
 mod inherit;
+mod network;
 mod ranking;
 mod shield;
 
@@ -296,37 +297,6 @@ impl Hybrid {
         n
     }
 
-    /// The network's draw for `agents` (in policy mode: their proposal and the
-    /// probabilities the ranking breaks ties with).
-    fn infer(
-        &mut self,
-        obs: &FleetObs,
-        agents: &[usize],
-        reasons: &[Reason],
-        actions: &mut [Action],
-        probs: &mut [Option<[f32; 5]>],
-    ) -> Result<(), PolicyError> {
-        if agents.is_empty() {
-            return Ok(());
-        }
-        let guide: Vec<[f32; 5]> = if self.cfg.guidance != 1.0 {
-            agents.iter().map(|&i| self.guide(obs, i)).collect()
-        } else {
-            Vec::new()
-        };
-        let out = self
-            .brain
-            .decide_guided(&self.fleet.knowledge, obs, agents, &guide)?;
-        for (k, &i) in agents.iter().enumerate() {
-            if reasons[i].is_policy() {
-                actions[i] = out[k].0;
-                probs[i] = Some(out[k].1);
-            }
-        }
-        self.stats.policy_inferences += agents.len() as u64;
-        Ok(())
-    }
-
     /// One step: decisions for every agent, the shield applied.
     pub fn step(&mut self, obs: &FleetObs, actions: &mut Vec<Action>) -> Result<(), PolicyError> {
         let n = obs.len();
@@ -484,57 +454,18 @@ impl Hybrid {
         }
         let t_keys = std::time::Instant::now();
         let infer_before = self.brain.infer_ms;
-        let mut rest = policy_agents;
-        if deadlines.is_some()
-            && !self.estimates.network_measured()
-            && rest.len() > budget::FIRST_BATCH
-        {
-            // Under a budget, the network's cost is measured on a small batch first.
-            let later = rest.split_off(budget::FIRST_BATCH);
-            self.infer(obs, &rest, &reasons, actions, &mut probs)?;
-            self.estimates
-                .learn(0.0, 0, ms(t_keys, std::time::Instant::now()), rest.len());
-            rest = later;
-        }
-        match deadlines {
-            None => {
-                self.infer(obs, &rest, &reasons, actions, &mut probs)?;
-            }
-            Some(d) => {
-                // Which agents go first rotates; batches of a bounded size, each only if
-                // the estimate says it ends before the resolution must start.
-                if !rest.is_empty() {
-                    let turn = (self.stats.steps as usize).wrapping_mul(7919) % rest.len();
-                    rest.rotate_left(turn);
-                }
-                let mut done = 0;
-                while done < rest.len() {
-                    let now = std::time::Instant::now();
-                    let want = (rest.len() - done).min(budget::MAX_BATCH);
-                    let room = self.estimates.network_room(now, d.resolve, want);
-                    if room == 0 {
-                        break;
-                    }
-                    let t = std::time::Instant::now();
-                    self.infer(obs, &rest[done..done + room], &reasons, actions, &mut probs)?;
-                    self.estimates
-                        .learn(0.0, 0, ms(t, std::time::Instant::now()), room);
-                    done += room;
-                }
-                for &i in &rest[done..] {
-                    // Left out: the planner's move (the best by the ranking's keys).
-                    if reasons[i].is_policy() {
-                        actions[i] = match (keys[i].is_empty(), planned[i]) {
-                            (true, Some(n)) => {
-                                Action::between(obs.positions[i], n).unwrap_or(Action::Wait)
-                            }
-                            _ => ranking::best_action(&keys[i]),
-                        };
-                    }
-                    fb.no_network += 1;
-                }
+        let left_out =
+            self.network(obs, policy_agents, deadlines, &reasons, actions, &mut probs)?;
+        for &i in &left_out {
+            // Left out by the budget: the planner's move (the best by the ranking's keys).
+            if reasons[i].is_policy() {
+                actions[i] = match (keys[i].is_empty(), planned[i]) {
+                    (true, Some(n)) => Action::between(obs.positions[i], n).unwrap_or(Action::Wait),
+                    _ => ranking::best_action(&keys[i]),
+                };
             }
         }
+        fb.no_network = left_out.len() as u64;
         let t3 = std::time::Instant::now();
         let swap_ms_before = self.tables.build_ms;
         // Each agent's own proposal (its planner's move or the policy's draw), to tell
