@@ -226,11 +226,7 @@ fn three_nodes_behind_haproxy_lose_no_step_when_one_is_killed_every_ten_seconds(
                 )
                 .send()
                 .unwrap();
-            assert_eq!(r.status(), 201);
-            r.json::<Value>().unwrap()["session"]["id"]
-                .as_str()
-                .unwrap()
-                .to_string()
+            common::created(r)
         })
         .collect();
     let spread = pg::query(
@@ -457,11 +453,7 @@ fn a_node_paused_past_its_lease_stops_serving_and_its_session_moves() {
             "agents": [{"id": "r", "start": {"row": 0, "col": 0}, "goal": {"row": 0, "col": 5}}]}))
         .send()
         .unwrap();
-    assert_eq!(r.status(), 201);
-    let id = r.json::<Value>().unwrap()["session"]["id"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let id = common::created(r);
     let step = |base: &str, seq: u64| {
         c.post(format!("{base}/v1/sessions/{id}/step?x=1"))
             .json(&json!({"seq": seq}))
@@ -583,11 +575,7 @@ fn a_clock_driven_session_of_a_dead_node_is_adopted_and_steps_on() {
         )
         .send()
         .unwrap();
-    assert_eq!(r.status(), 201);
-    let id = r.json::<Value>().unwrap()["session"]["id"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let id = common::created(r);
     let logged = || {
         pg::query(
             &url,

@@ -416,11 +416,7 @@ fn tokens_kept_out(at: &StoreAt, secret: &str) {
         .json(&json!({"map": {"kind": "rows", "rows": ["...."]}}))
         .send()
         .unwrap();
-    assert_eq!(r.status(), 201);
-    let id = r.json::<Value>().unwrap()["session"]["id"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let id = common::created(r);
     // The query form (browsers' WebSocket handshake, the one route that takes it; this
     // one has no upgrade headers, so it is refused past authentication), a wrong token,
     // and no token.

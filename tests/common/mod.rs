@@ -126,6 +126,15 @@ pub async fn decode(r: reqwest::Response) -> (u16, Value) {
 }
 
 /// A small open map with a wall in the middle.
+/// The id of the session a create answered, after checking it was created (201).
+pub fn created(r: reqwest::blocking::Response) -> String {
+    assert_eq!(r.status(), 201, "the session was not created");
+    r.json::<Value>().unwrap()["session"]["id"]
+        .as_str()
+        .unwrap()
+        .to_string()
+}
+
 pub fn rows_map() -> Value {
     json!({"kind": "rows", "rows": [
         "........",
