@@ -62,5 +62,9 @@ cp training/runs/epom-r1/epom.onnx training/runs/epom-r1/epom.json \
 cd "$repo/training"
 python3 -m chs_train.replay "$repo/models/epom_fixture.json"
 python3 -m chs_train.bench --onnx "$repo/models/epom.onnx" --rounds 5 --json runs/epom-r1/latency.jsonl
+# The shipped default: the int8 copy (GRU lowered to matrix products, int8 weights), checked
+# against the float32 model (chs_train/quantize.py); it needs ONNX Runtime only.
+python3 -m chs_train.quantize --source "$repo/models/epom.onnx" --out "$repo/models/epom-int8.onnx" \
+    --fixture "$repo/models/epom-int8_fixture.json"
 
-echo "reproduce: models/epom.onnx rebuilt in $(( $(date +%s) - start )) s"
+echo "reproduce: models/epom.onnx and models/epom-int8.onnx rebuilt in $(( $(date +%s) - start )) s"

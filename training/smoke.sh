@@ -68,5 +68,10 @@ python3 -m chs_train.export --checkpoint "$work/run-extras/last.pt" \
     --out "$work/epom.onnx" --fixture "$work/epom_fixture.json"
 python3 -m chs_train.replay "$work/epom_fixture.json" "$work/epom.onnx"
 python3 -m chs_train.bench --onnx "$work/epom.onnx" --runs 20 --warmup 3
+# The int8 copy; a few synthetic steps leave the logits nearly flat, so its action agreement
+# with float32 is not judged here (the shipped model's is, by the quantize step itself).
+python3 -m chs_train.quantize --source "$work/epom.onnx" --out "$work/epom-int8.onnx" \
+    --fixture "$work/epom-int8_fixture.json" --min-agreement 0
+python3 -m chs_train.replay "$work/epom-int8_fixture.json" "$work/epom-int8.onnx"
 
 echo "smoke: OK in $(python3 -c "print(f'{$(date +%s.%N) - $start:.1f}')") s"

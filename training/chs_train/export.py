@@ -27,10 +27,9 @@ import onnx
 import onnxruntime as ort
 import torch
 
+from .inputs import INPUT_NAMES, OUTPUT_NAMES, random_obs
 from .model import NUM_ACTIONS, NUM_SCALARS, OBS_CHANNELS, EpomPolicy, PolicyConfig
 
-INPUT_NAMES = ["obs", "scalars", "hidden"]
-OUTPUT_NAMES = ["logits", "value", "hidden_out"]
 OPSET = 18
 PARITY_BATCHES = (1, 3, 17)
 TRACE_BATCH = 2
@@ -44,22 +43,6 @@ def load_policy(checkpoint: str | Path) -> tuple[EpomPolicy, dict]:
     model = EpomPolicy(PolicyConfig(**ckpt["config"]))
     model.load_state_dict(ckpt["model"])
     return model.eval(), ckpt
-
-
-def random_obs(rng: np.random.Generator, lead: tuple, window: int) -> np.ndarray:
-    """Seeded 0/1 observations shaped like real ones: obstacles, sparse agents with the agent
-    itself at the centre, and a single goal cell. Parity is tested on in-distribution inputs
-    because float32 rounding grows with activation size: on dense all-channel noise both
-    PyTorch and ONNX Runtime drift ~1e-5 from the float64 result, and so from each other."""
-    r = window // 2
-    obs = np.zeros(lead + (OBS_CHANNELS, window, window), np.float32)
-    obs[..., 0, :, :] = rng.random(lead + (window, window)) < 0.2
-    obs[..., 1, :, :] = rng.random(lead + (window, window)) < 0.05
-    obs[..., 1, r, r] = 1
-    goal = obs[..., 2, :, :].reshape(-1, window * window)
-    goal[np.arange(len(goal)), rng.integers(0, window * window, len(goal))] = 1
-    obs[..., 2, :, :] = goal.reshape(lead + (window, window))
-    return obs
 
 
 def random_inputs(config: PolicyConfig, batch: int, seed: int) -> dict[str, np.ndarray]:

@@ -21,9 +21,10 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
+from .inputs import OBS_CHANNELS
+
 NUM_ACTIONS = 5
 NUM_SCALARS = 4
-OBS_CHANNELS = 3
 
 
 @dataclass(frozen=True)
