@@ -18,7 +18,7 @@ RUN useradd --system --uid 10001 --user-group --home-dir /var/lib/chs --no-creat
  && mkdir -p /var/lib/chs /usr/local/lib/chs /usr/local/share/chs \
  && chown chs:chs /var/lib/chs
 ENV ORT_DYLIB_PATH=/usr/local/lib/chs/libonnxruntime.so.1.32.0 \
-    CHS_MODEL=/usr/local/share/chs/epom.onnx \
+    CHS_MODEL=/usr/local/share/chs/epom-int8.onnx \
     CHS_BIND=0.0.0.0 \
     CHS_PORT=8080 \
     CHS_DATA_DIR=/var/lib/chs \
@@ -40,7 +40,7 @@ FROM base AS prebuilt
 ARG CHS_BINARY=target/release/chs
 COPY ${CHS_BINARY} /usr/local/bin/chs
 COPY .ort/lib/libonnxruntime.so.1.32.0 /usr/local/lib/chs/libonnxruntime.so.1.32.0
-COPY models/epom.onnx /usr/local/share/chs/epom.onnx
+COPY models/epom-int8.onnx /usr/local/share/chs/epom-int8.onnx
 
 # The source build runs the same commands as the README (scripts/setup.sh fetches the ONNX
 # Runtime library from the PyPI wheel; cargo builds the release binary), then drops the
@@ -59,4 +59,4 @@ RUN bash scripts/setup.sh \
 FROM base AS runtime
 COPY --from=build /src/target/release/chs /usr/local/bin/chs
 COPY --from=build /src/.ort/lib/libonnxruntime.so.1.32.0 /usr/local/lib/chs/libonnxruntime.so.1.32.0
-COPY --from=build /src/models/epom.onnx /usr/local/share/chs/epom.onnx
+COPY --from=build /src/models/epom-int8.onnx /usr/local/share/chs/epom-int8.onnx

@@ -145,14 +145,14 @@ fn external_session(n: usize, budget_ms: usize) -> (Instance, Value, Vec<String>
 fn main() {
     let a = args();
     let model = Arc::new(
-        PolicyModel::load(std::path::Path::new("models/epom.onnx"), &{
+        PolicyModel::load(std::path::Path::new(chs::learned::onnx::SHIPPED_MODEL), &{
             let mut o = LoadOptions::default();
             if a.pool > 0 {
                 o.sessions = a.pool;
             }
             o
         })
-        .expect("models/epom.onnx loads (run scripts/setup.sh)"),
+        .expect("the shipped model loads (run scripts/setup.sh)"),
     );
     let pool = model.sessions();
     let server_rt = tokio::runtime::Builder::new_multi_thread()
@@ -180,8 +180,12 @@ fn main() {
     } else {
         chs::http::default_workers()
     };
-    let state = chs::http::AppState::new(registry, Vec::new(), "models/epom.onnx".into())
-        .with_workers(workers);
+    let state = chs::http::AppState::new(
+        registry,
+        Vec::new(),
+        chs::learned::onnx::SHIPPED_MODEL.into(),
+    )
+    .with_workers(workers);
     let listener = server_rt
         .block_on(tokio::net::TcpListener::bind("127.0.0.1:0"))
         .unwrap();

@@ -101,7 +101,7 @@ fn mutate(mut v: Vec<u8>, edits: &[Edit]) -> Vec<u8> {
 fn model() -> Arc<chs::learned::onnx::PolicyModel> {
     static M: OnceLock<Arc<chs::learned::onnx::PolicyModel>> = OnceLock::new();
     M.get_or_init(|| {
-        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/epom.onnx");
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join(chs::learned::onnx::SHIPPED_MODEL);
         Arc::new(chs::learned::onnx::PolicyModel::load(&p, &Default::default()).unwrap())
     })
     .clone()

@@ -33,7 +33,11 @@ async fn websocket_clients_step_under_load_without_errors() {
     let _ = std::fs::remove_dir_all(&dir);
     let store = chs::session::store::Store::open(&dir).unwrap();
     let registry = Registry::with_store(common::model(), Limits::default(), store);
-    let state = AppState::new(registry, Vec::new(), "models/epom.onnx".into());
+    let state = AppState::new(
+        registry,
+        Vec::new(),
+        chs::learned::onnx::SHIPPED_MODEL.into(),
+    );
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();

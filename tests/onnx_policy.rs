@@ -67,6 +67,9 @@ impl FixtureTensor {
 }
 
 struct Fixture {
+    /// The largest difference the fixture allows (its `tolerance`): 1e-5 for a float32
+    /// model against PyTorch, looser for the int8 copy.
+    tolerance: f32,
     window: usize,
     hidden: usize,
     batch: usize,
@@ -112,6 +115,7 @@ fn fixture_at(path: &Path, model: &str) -> Fixture {
         FixtureTensor { shape, data }
     };
     let f = Fixture {
+        tolerance: doc["tolerance"].as_f64().expect("fixture has a tolerance") as f32,
         window: doc["window"].as_u64().unwrap() as usize,
         hidden: doc["hidden"].as_u64().unwrap() as usize,
         batch: 0,
@@ -145,20 +149,56 @@ fn assert_close(name: &str, got: &[f32], want: &[f32], tol: f32) {
     assert!(d <= tol, "{name}: max abs diff {d:e} > {tol:e}");
 }
 
-/// The shipped policy replays the fixture its export wrote (PyTorch's outputs) to 1e-5.
+/// The float32 policy replays the fixture its export wrote (PyTorch's outputs) to 1e-5.
 #[test]
-fn shipped_model_matches_its_fixture() {
-    let (model, fx) = shipped(&LoadOptions::default());
+fn float_model_matches_its_fixture() {
+    let (model, fx) = shipped("epom.onnx", &LoadOptions::default());
     assert_eq!((model.window(), model.hidden()), (fx.window, fx.hidden));
+    assert_eq!(fx.tolerance, TOLERANCE);
     replays(&model, &fx, &mut Inference::new());
 }
 
-/// The shipped policy loaded with `opts`, and the fixture its export wrote.
-fn shipped(opts: &LoadOptions) -> (PolicyModel, Fixture) {
+/// The int8 copy (`python3 -m chs_train.quantize`) replays the outputs ONNX Runtime gave it
+/// in Python, and chooses the float32 model's action on the float fixture's rows.
+#[test]
+fn int8_model_matches_its_fixture_and_the_float_actions() {
+    let (int8, fx) = shipped("epom-int8.onnx", &LoadOptions::default());
+    assert_eq!((int8.window(), int8.hidden()), (fx.window, fx.hidden));
+    assert!(
+        fx.tolerance <= 1e-3,
+        "the int8 fixture's tolerance {}",
+        fx.tolerance
+    );
+    replays(&int8, &fx, &mut Inference::new());
+    let (_, float_fx) = shipped("epom.onnx", &LoadOptions::default());
+    let mut out = Inference::new();
+    int8.infer(
+        float_fx.batch,
+        &float_fx.obs.data,
+        &float_fx.scalars.data,
+        &float_fx.hidden_in.data,
+        &mut out,
+    )
+    .unwrap();
+    let argmax = |l: &[f32]| (0..l.len()).max_by(|&a, &b| l[a].total_cmp(&l[b])).unwrap();
+    for r in 0..float_fx.batch {
+        assert_eq!(
+            argmax(out.logits_of(r)),
+            argmax(float_fx.logits.row(r)),
+            "row {r}: int8 logits {:?}, float32 {:?}",
+            out.logits_of(r),
+            float_fx.logits.row(r)
+        );
+    }
+}
+
+/// A shipped policy (`models/<name>`) loaded with `opts`, and the fixture written with it.
+fn shipped(name: &str, opts: &LoadOptions) -> (PolicyModel, Fixture) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
-    let fx = fixture_at(&root.join("epom_fixture.json"), "epom.onnx");
-    let model = PolicyModel::load(&root.join("epom.onnx"), opts)
-        .unwrap_or_else(|e| panic!("loading the shipped policy: {e}"));
+    let stem = name.strip_suffix(".onnx").unwrap();
+    let fx = fixture_at(&root.join(format!("{stem}_fixture.json")), name);
+    let model = PolicyModel::load(&root.join(name), opts)
+        .unwrap_or_else(|e| panic!("loading the shipped policy {name}: {e}"));
     (model, fx)
 }
 
@@ -173,19 +213,22 @@ fn replays(model: &PolicyModel, fx: &Fixture, out: &mut Inference) {
             out,
         )
         .unwrap();
-    assert_close("logits", &out.logits, &fx.logits.data, TOLERANCE);
-    assert_close("value", &out.value, &fx.value.data, TOLERANCE);
-    assert_close("hidden_out", &out.hidden, &fx.hidden_out.data, TOLERANCE);
+    assert_close("logits", &out.logits, &fx.logits.data, fx.tolerance);
+    assert_close("value", &out.value, &fx.value.data, fx.tolerance);
+    assert_close("hidden_out", &out.hidden, &fx.hidden_out.data, fx.tolerance);
 }
 
 /// A pool of sessions gives every thread the fixture's answer, with inferences running at
 /// once on several threads (each holds a session of its own while it runs).
 #[test]
 fn a_pool_of_sessions_answers_every_thread_alike() {
-    let (model, fx) = shipped(&LoadOptions {
-        sessions: 3,
-        ..LoadOptions::default()
-    });
+    let (model, fx) = shipped(
+        "epom-int8.onnx",
+        &LoadOptions {
+            sessions: 3,
+            ..LoadOptions::default()
+        },
+    );
     assert_eq!(model.sessions(), 3);
     std::thread::scope(|scope| {
         for _ in 0..4 {
@@ -197,10 +240,13 @@ fn a_pool_of_sessions_answers_every_thread_alike() {
             });
         }
     });
-    let (one, _) = shipped(&LoadOptions {
-        sessions: 0,
-        ..LoadOptions::default()
-    });
+    let (one, _) = shipped(
+        "epom-int8.onnx",
+        &LoadOptions {
+            sessions: 0,
+            ..LoadOptions::default()
+        },
+    );
     assert_eq!(one.sessions(), 1, "0 sessions is taken as 1");
 }
 

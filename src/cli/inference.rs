@@ -9,7 +9,7 @@ use std::path::PathBuf;
 
 #[derive(Args)]
 pub struct InferenceArgs {
-    #[arg(long, default_value = "models/epom.onnx")]
+    #[arg(long, default_value = chs::learned::onnx::SHIPPED_MODEL)]
     model: PathBuf,
     #[arg(long, value_delimiter = ',', default_value = "1,8,32,128,512")]
     batch: Vec<usize>,

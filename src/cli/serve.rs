@@ -22,7 +22,7 @@ pub struct ServeArgs {
     #[arg(long, env = "CHS_PORT", default_value_t = 8080)]
     port: u16,
     /// The learned policy. The server refuses to start without a loadable model.
-    #[arg(long, env = "CHS_MODEL", default_value = "models/epom.onnx")]
+    #[arg(long, env = "CHS_MODEL", default_value = chs::learned::onnx::SHIPPED_MODEL)]
     model: PathBuf,
     /// ONNX Runtime intra-op threads per inference (sessions already run in parallel).
     #[arg(long, env = "CHS_ORT_THREADS", default_value_t = 1)]

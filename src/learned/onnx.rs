@@ -52,6 +52,12 @@ use super::PolicyError;
 /// `cargo run` / `cargo test`).
 pub const ORT_DYLIB_ENV: &str = "ORT_DYLIB_PATH";
 
+/// The policy the service and `chs bench` load unless told otherwise (`--model`,
+/// `CHS_MODEL`), relative to the repository root: the int8 copy of `models/epom.onnx` (its
+/// GRU lowered to matrix products, the projection and GRU weights int8; `models/README.md`).
+/// `models/epom.onnx` is the float32 export it was made from.
+pub const SHIPPED_MODEL: &str = "models/epom-int8.onnx";
+
 /// How [`PolicyModel::load`] finds ONNX Runtime and configures the session.
 ///
 /// Exists because the library location differs between a development checkout (`.ort/lib/`,

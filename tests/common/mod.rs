@@ -22,7 +22,7 @@ pub struct Server {
 }
 
 pub fn model() -> Arc<PolicyModel> {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/epom.onnx");
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(chs::learned::onnx::SHIPPED_MODEL);
     Arc::new(PolicyModel::load(&path, &LoadOptions::default()).expect("the shipped model loads"))
 }
 
@@ -33,7 +33,7 @@ impl Server {
 
     pub async fn with(limits: Limits, tokens: Vec<String>) -> Server {
         let registry = Registry::new(model(), limits);
-        let state = AppState::new(registry, tokens, "models/epom.onnx".into());
+        let state = AppState::new(registry, tokens, chs::learned::onnx::SHIPPED_MODEL.into());
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let addr = listener.local_addr().unwrap();
         let (tx, rx) = tokio::sync::oneshot::channel::<()>();

@@ -11,7 +11,7 @@ rewrites an `export.py` model in two passes, each checked:
    the source to 1e-5 (max abs difference) on every output at batch 1, 3, 17 and 128, or the
    command fails.
 2. **quantize**: ONNX Runtime's dynamic quantization gives the projection and the two GRU
-   products int8 weights (per tensor, symmetric) and int8 activations scaled per call
+   products int8 weights (per output channel, 7-bit) and uint8 activations scaled per call
    (`DynamicQuantizeMatMul`, VNNI where the CPU has it). The convolutions, the small scalar
    MLP and the heads stay float32: static int8 convolutions were slower here and moved the
    argmax on about 7 % of rows. The int8 model is an approximation of the float one: this
@@ -47,8 +47,9 @@ MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
 PARITY_BATCHES = (1, 3, 17, 128)
 # The products worth int8: the projection and the GRU's two (nodes of the lowered graph).
 QUANTIZED_NODES = ("node_linear_2", "gru_x", "gru_h")
-# 7-bit weights: u8 x s8 products summed in pairs then fit in int16, so CPUs without VNNI
-# (AVX2 `vpmaddubsw`, which saturates) compute exactly what VNNI CPUs do.
+# 7-bit weights: a pair of u8 x s8 products then fits in int16, so CPUs without VNNI (AVX2's
+# `vpmaddubsw`, which saturates the pair's sum) do not clip where VNNI CPUs would not (ONNX
+# Runtime's advice for such CPUs). Only a VNNI CPU was measured here.
 REDUCE_RANGE = True
 PER_CHANNEL = True
 

@@ -1,7 +1,7 @@
 """Fixtures for the chs-client tests: one live `chs serve` for the whole run.
 
 The tests exist to check the client against the real service, not a mock: they start
-`target/debug/chs serve --port 0 --ephemeral --model models/epom.onnx` (or $CHS_BIN),
+`target/debug/chs serve --port 0 --ephemeral --model models/epom-int8.onnx` (or $CHS_BIN),
 read the URL it prints, and stop it at the end. Every test also has a hard time limit
 (SIGALRM, $CHS_TEST_TIMEOUT seconds, 120 by default) so a hung socket fails the test
 instead of the CI run.
@@ -17,7 +17,7 @@ from chs_client import LocalServer
 
 ROOT = Path(__file__).resolve().parents[3]
 BIN = os.environ.get("CHS_BIN", str(ROOT / "target" / "debug" / "chs"))
-MODEL = os.environ.get("CHS_MODEL", str(ROOT / "models" / "epom.onnx"))
+MODEL = os.environ.get("CHS_MODEL", str(ROOT / "models" / "epom-int8.onnx"))
 TEST_TIMEOUT = int(os.environ.get("CHS_TEST_TIMEOUT", "120"))
 
 

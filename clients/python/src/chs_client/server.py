@@ -23,7 +23,7 @@ _LISTENING = re.compile(r"listening on (http://[0-9.:\[\]a-zA-Z-]+)")
 
 
 class LocalServer:
-    """`with LocalServer("target/debug/chs", model="models/epom.onnx") as srv:` gives
+    """`with LocalServer("target/debug/chs", model="models/epom-int8.onnx") as srv:` gives
     `srv.url` and `srv.client()`. `start_timeout` bounds the wait for the listening line;
     the server's log (stderr) is kept in `srv.log_path`."""
 
