@@ -1,6 +1,7 @@
 //! One full `chs` step for 128 agents on 40x40 at 30 % (observation fusion, D* Lite
-//! updates, policy inference for the agents that need it, shield), with both hidden-state
-//! upkeep options. Uses `models/epom.onnx` (the tiny test model when it is missing).
+//! updates, policy inference for the agents that need it, shield), the default and its
+//! variants (which agents go through the network, hidden-state upkeep, swap, flow). Uses the shipped int8 policy (`SHIPPED_MODEL`, the tiny test model when it
+//! is missing), and the float32 export it was made from for one variant.
 //! Run: `cargo bench --bench hybrid`.
 
 use chs::fleet::PolicySetup;
@@ -14,9 +15,9 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use std::sync::Arc;
 use std::time::Duration;
 
-fn model() -> Arc<PolicyModel> {
+fn model(name: &str) -> Arc<PolicyModel> {
     let root = env!("CARGO_MANIFEST_DIR");
-    let shipped = format!("{root}/models/epom.onnx");
+    let shipped = format!("{root}/{name}");
     let path = if std::path::Path::new(&shipped).exists() {
         shipped
     } else {
@@ -27,24 +28,32 @@ fn model() -> Arc<PolicyModel> {
 }
 
 fn step(c: &mut Criterion) {
-    let m = model();
+    let m = model(chs::learned::onnx::SHIPPED_MODEL);
+    let float32 = model("models/epom.onnx");
     let mut group = c.benchmark_group("chs_step");
     group
         .sample_size(30)
         .measurement_time(Duration::from_secs(4))
         .warm_up_time(Duration::from_millis(500));
     let variants = [
+        // The shipped defaults: the int8 model, only agents with a tied best option through
+        // the network, their state advanced on demand.
+        ("default", HybridConfig::default()),
+        // The default configuration with the float32 model.
+        ("learned_float32", HybridConfig::default()),
         (
-            "learned_ondemand",
+            // Every agent in policy mode through the network (the default before
+            // 2026-12-21), with the shipped int8 model and with the float32 one.
+            "learned_every_crowded",
             HybridConfig {
-                upkeep: HiddenUpkeep::OnDemand,
+                network_ties_only: false,
                 ..Default::default()
             },
         ),
         (
-            "learned_ties_only",
+            "learned_every_crowded_float32",
             HybridConfig {
-                network_ties_only: true,
+                network_ties_only: false,
                 ..Default::default()
             },
         ),
@@ -79,6 +88,11 @@ fn step(c: &mut Criterion) {
         ),
     ];
     for (name, cfg) in variants {
+        let m = if name.ends_with("float32") {
+            float32.clone()
+        } else {
+            m.clone()
+        };
         let inst = Instance::random(40, 0.3, 128, 5).unwrap();
         let setup = PolicySetup {
             dims: inst.grid.dims(),
@@ -125,7 +139,10 @@ fn step(c: &mut Criterion) {
         });
         done.add(&h.hybrid_stats());
         let t = &done;
-        let steps = t.steps.max(1.0);
+        if t.steps == 0.0 {
+            continue; // filtered out on the command line
+        }
+        let steps = t.steps;
         eprintln!(
             "split per step ({name}, {steps} steps): fuse {:.3} ms, switching + D* Lite {:.3} ms, ranking keys + flow tables {:.3} ms, policy {:.3} ms (ONNX Runtime {:.3} ms), resolve {:.3} ms; network agents per step {:.1}",
             t.fuse / steps,

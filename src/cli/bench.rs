@@ -96,7 +96,7 @@ pub struct BenchArgs {
     #[arg(long)]
     plot: Option<PathBuf>,
     /// The learned policy (ONNX) for `epom` and `chs`.
-    #[arg(long, default_value = "models/epom.onnx")]
+    #[arg(long, default_value = chs::learned::onnx::SHIPPED_MODEL)]
     model: PathBuf,
     /// ONNX Runtime intra-op threads.
     #[arg(long, default_value_t = 1)]
@@ -178,8 +178,9 @@ pub struct HybridArgs {
     #[arg(long, default_value_t = chs::hybrid::DEFAULT_FLOW_REFRESH)]
     flow_refresh: u32,
     /// An agent in policy mode goes through the network only when its best option is
-    /// tied, where the network's draw decides (by default: every step).
-    #[arg(long)]
+    /// tied, where the network's draw decides; `false`: every agent in policy mode, every
+    /// step (the default before 2026-12-21).
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set, value_name = "BOOL")]
     network_ties_only: bool,
     /// A deadline for each step, milliseconds: work that does not fit falls back to
     /// cheaper decisions (the last plan, the Manhattan distance before a first search, the

@@ -114,10 +114,13 @@ pub struct HybridConfig {
     /// mode goes through the network only when its best (progress, free) class holds two
     /// or more options, the only case in which the network's tie-break decides its first
     /// choice; otherwise its lower options' ties are drawn uniformly, as for an agent in
-    /// planner mode, and its recurrent state is not advanced. Off: every agent in policy
-    /// mode goes through the network every step (the default: on the paper's 40x40 table
-    /// the switch cut the 128-agent step 2.4x but gave SR 0.98 in the 30 %, 128-agent cell
-    /// against 0.99, see docs/performance.md).
+    /// planner mode, and its recurrent state is not advanced. On by default since
+    /// 2026-12-21: it runs the network for about 7 instead of 33 agents of a crowded
+    /// 128-agent step, and over 800 held-out episodes of the two hardest paper cells it
+    /// solved 791 to 794 of them whichever way it and the model were set (docs/results.md,
+    /// models/README.md). Off: every agent in policy mode goes through the network every
+    /// step (a configuration deserialized without the field reads as off, the default it
+    /// was written under).
     #[serde(default)]
     pub network_ties_only: bool,
     /// A deadline for each step, milliseconds (`None`: none, every step does all its work).
@@ -202,7 +205,7 @@ impl Default for HybridConfig {
             flow: DEFAULT_FLOW,
             flow_decay: DEFAULT_FLOW_DECAY,
             flow_refresh: DEFAULT_FLOW_REFRESH,
-            network_ties_only: false,
+            network_ties_only: true,
             step_budget_ms: None,
         }
     }
