@@ -7,8 +7,8 @@
 //! goal on its view (unknown cells count as free, as D* Lite plans), built the first time a
 //! swap test asks for it and kept until the view flips a cell or the goal changes. A flow
 //! table ([`super::flow`]) holds only the cells its agent can reach before it is rebuilt
-//! (a search that stops once they are settled), is rebuilt when it is `refresh` steps old
-//! or the goal changes, since the traffic it weighs changes every step, and is not used
+//! (a search that stops once they are settled), is rebuilt every `refresh` steps (the
+//! agents in turn, spread by index over those steps) or when the goal changes, since the traffic it weighs changes every step, and is not used
 //! while the view is newer than it (rebuilding every agent's table whenever its view flipped a cell, at every step
 //! while the map is being discovered, made the step 7x slower on 80x80).
 
@@ -140,13 +140,27 @@ impl DistanceTables {
 /// it rebuilds a table once its agent has walked this far).
 const MAX_FLOW_RADIUS: u32 = 32;
 
-/// One agent's contraflow table: for which goal, view epoch and step it was built.
+/// One agent's contraflow table: for which goal and view epoch it was built, and the step
+/// from which it is due for a rebuild.
 #[derive(Clone, Debug)]
 struct FlowTable {
     goal: u32,
     epoch: u64,
-    built: u64,
+    due: u64,
     around: Around,
+}
+
+/// The step after `step` at which agent `i`'s table is next due: the agents' rebuilds are
+/// spread over the `refresh` steps by index (agent `i` at the steps `s` with
+/// `s % refresh == i % refresh`), so that a fleet whose tables were all built together, at
+/// its first step, does not rebuild them all together again every `refresh` steps (on 64 x 64
+/// with 128 agents that made every fourth step 3-4 ms instead of 1). A table thus lives
+/// between 1 and `refresh` steps, `refresh` once in phase.
+fn due_after(step: u64, refresh: u64, i: usize) -> u64 {
+    let refresh = refresh.max(1);
+    let phase = i as u64 % refresh;
+    let next = step + 1;
+    next + (phase + refresh - next % refresh) % refresh
 }
 
 /// The contraflow tables of the ranking, one per agent, with this step's rebuild budget.
@@ -190,7 +204,7 @@ impl FlowTables {
     }
 
     /// Agent `i`'s contraflow distances to `goal` on its view, for an agent at `here`:
-    /// rebuilt when the goal changed, the table is `refresh` steps old or `here` is near
+    /// rebuilt when the goal changed, the table is due (see [`due_after`]) or `here` is near
     /// the edge of what it covers, budget permitting, but not when the view flips a cell. `None` while the table is
     /// older than the agent's view or does not cover `here` and its neighbours (or there is
     /// none and the budget is spent): the caller then ranks by D* Lite's costs, which are
@@ -220,7 +234,7 @@ impl FlowTables {
             .tables
             .get(i)
             .and_then(Option::as_ref)
-            .is_some_and(|t| t.goal == goal && step < t.built + refresh && covers(t));
+            .is_some_and(|t| t.goal == goal && step < t.due && covers(t));
         let cells = fleet.knowledge.view(i).dims().len();
         let late = !fresh
             && self.deadline.is_some_and(|d| {
@@ -257,7 +271,7 @@ impl FlowTables {
             self.tables[i] = Some(FlowTable {
                 goal,
                 epoch: fleet.view_epoch(i),
-                built: step,
+                due: due_after(step, refresh, i),
                 around,
             });
             self.builds += 1;
@@ -409,6 +423,28 @@ mod tests {
         let other = fleet.knowledge.view(0).dims().idx(Cell::new(0, 6));
         assert_eq!(at_start(&mut tables, &fleet, 5, other), 6 * k);
         assert_eq!(tables.builds, 3);
+    }
+
+    #[test]
+    fn rebuilds_are_spread_over_the_refresh_period_by_agent() {
+        // Agent i is due at the steps s with s % 4 == i % 4, always after the build step.
+        for i in 0..8 {
+            let mut at = 0;
+            let mut dues = Vec::new();
+            for _ in 0..3 {
+                at = due_after(at, 4, i);
+                dues.push(at);
+            }
+            let first = if i % 4 == 0 { 4 } else { (i % 4) as u64 };
+            assert_eq!(dues, [first, first + 4, first + 8], "agent {i}");
+        }
+        // Built off its phase (a new goal at step 5), agent 1 is due at its next phase step.
+        assert_eq!(due_after(5, 4, 1), 9);
+        assert_eq!(due_after(6, 4, 1), 9);
+        // Every step is some agent's turn, and refresh 1 rebuilds everyone every step.
+        let due: std::collections::BTreeSet<u64> = (0..4).map(|i| due_after(0, 4, i)).collect();
+        assert_eq!(due.into_iter().collect::<Vec<_>>(), [1, 2, 3, 4]);
+        assert!((0..5).all(|i| due_after(7, 1, i) == 8));
     }
 
     #[test]
