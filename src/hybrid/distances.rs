@@ -150,12 +150,12 @@ struct FlowTable {
     around: Around,
 }
 
-/// The step after `step` at which agent `i`'s table is next due: the agents' rebuilds are
+/// The step after `step` at which agent `i`'s first table is due: the agents' turns are
 /// spread over the `refresh` steps by index (agent `i` at the steps `s` with
 /// `s % refresh == i % refresh`), so that a fleet whose tables were all built together, at
 /// its first step, does not rebuild them all together again every `refresh` steps (on 64 x 64
-/// with 128 agents that made every fourth step 3-4 ms instead of 1). A table thus lives
-/// between 1 and `refresh` steps, `refresh` once in phase.
+/// with 128 agents that made every fourth step 3-4 ms instead of 1). A first table lives
+/// between 1 and `refresh` steps; the later ones `refresh` steps from when they are built.
 fn due_after(step: u64, refresh: u64, i: usize) -> u64 {
     let refresh = refresh.max(1);
     let phase = i as u64 % refresh;
@@ -248,6 +248,7 @@ impl FlowTables {
             if self.tables.len() <= i {
                 self.tables.resize_with(i + 1, || None);
             }
+            let first = self.tables[i].is_none();
             let mut around = self.tables[i].take().map(|t| t.around).unwrap_or_default();
             let view = fleet.knowledge.view(i);
             let t0 = std::time::Instant::now();
@@ -271,7 +272,13 @@ impl FlowTables {
             self.tables[i] = Some(FlowTable {
                 goal,
                 epoch: fleet.view_epoch(i),
-                due: due_after(step, refresh, i),
+                // The first table's life is cut to the agent's turn; later ones keep
+                // the turn they are built at.
+                due: if first {
+                    due_after(step, refresh, i)
+                } else {
+                    step + refresh
+                },
                 around,
             });
             self.builds += 1;
@@ -445,6 +452,49 @@ mod tests {
         let due: std::collections::BTreeSet<u64> = (0..4).map(|i| due_after(0, 4, i)).collect();
         assert_eq!(due.into_iter().collect::<Vec<_>>(), [1, 2, 3, 4]);
         assert!((0..5).all(|i| due_after(7, 1, i) == 8));
+    }
+
+    #[test]
+    fn a_fleet_rebuilds_its_flow_tables_one_turn_at_a_time() {
+        // Four agents standing still on an open floor, all tables built at step 0: then one
+        // rebuild a step (agents 1, 2, 3, 0, 1, ...), not four every fourth step.
+        let grid = parse_ascii("........\n........\n........\n........").unwrap();
+        let dims = grid.dims();
+        let starts: Vec<Cell> = (0..4).map(|c| Cell::new(0, 2 * c)).collect();
+        let goals: Vec<Cell> = (0..4).map(|c| Cell::new(3, 2 * c + 1)).collect();
+        let inst = Instance {
+            grid,
+            starts: starts.clone(),
+            goals: goals.clone(),
+        };
+        let env = Env::new(&inst, SimConfig::default()).unwrap();
+        let setup = PolicySetup {
+            dims,
+            collision: SimConfig::default().collision,
+            on_target: SimConfig::default().on_target,
+            agents: 4,
+            share: Default::default(),
+            known: None,
+            seed: 0,
+        };
+        let mut fleet = DStarFleet::new(&setup).unwrap();
+        step_and_observe(&env, &mut fleet);
+        let flow = FlowField::new(1.0, 0.95);
+        let mut tables = FlowTables::default();
+        let mut per_step = Vec::new();
+        for step in 0..=8 {
+            tables.begin_step(step);
+            let before = tables.builds;
+            for i in 0..4 {
+                let (g, h) = (dims.idx(goals[i]), dims.idx(starts[i]));
+                assert!(
+                    tables.table(&fleet, &flow, 4, i, g, h).is_some(),
+                    "agent {i} at step {step}"
+                );
+            }
+            per_step.push(tables.builds - before);
+        }
+        assert_eq!(per_step, [4, 1, 1, 1, 1, 1, 1, 1, 1]);
     }
 
     #[test]
