@@ -6,7 +6,7 @@ cd "$(dirname "$0")/.."
 SEEDS=${SEEDS:-100}
 # Ablations and the 80x80 maps use fewer instances per cell to keep the run near 30 minutes.
 ABL_SEEDS=${ABL_SEEDS:-50}
-MODEL=${MODEL:-models/epom.onnx}
+MODEL=${MODEL:-models/epom-int8.onnx}
 [ "${QUICK:-0}" = 1 ] && SEEDS=10 && ABL_SEEDS=5
 cargo build --release --quiet
 chs=./target/release/chs
@@ -29,6 +29,21 @@ run ref40soft --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy pi
 # from 1000 on (1000-1299, checked on 2000-2299), and this shows how far the table's
 # numbers carry.
 bench "$SEEDS" heldout40 --first-seed 100 --size 40 --density 0.3 --agents 64,128 --policy chs,pibt,lacam
+# What the network costs and buys (issues 15 and 20), on 400 instances of each of the two
+# hardest cells that no tuning and no choice of default used (seeds 3000-3399; the default
+# of 2026-12-21, the int8 model with only tied agents through the network, was chosen on
+# seeds 100-499): the default, the network for every crowded agent (the default before),
+# the float32 model, and the planner instead of the network.
+NET_SEEDS=${NET_SEEDS:-400}
+[ "${QUICK:-0}" = 1 ] && NET_SEEDS=10
+for cell in "40 128" "20 64"; do
+  read -r size agents <<< "$cell"
+  net=(--first-seed 3000 --size "$size" --density 0.3 --agents "$agents" --policy chs)
+  bench "$NET_SEEDS" "net$size" "${net[@]}"
+  bench "$NET_SEEDS" "net$size-every" "${net[@]}" --network-ties-only false --label "network for every crowded agent"
+  MODEL=models/epom.onnx bench "$NET_SEEDS" "net$size-f32" "${net[@]}" --label "float32 model"
+  bench "$NET_SEEDS" "net$size-planner" "${net[@]}" --crowd-policy planner --label "planner in crowds"
+done
 # The hardest cell again with a longer step limit (not the paper's protocol): do the
 # failures there clear slowly or lock for good?
 run long40 --size 40 --density 0.3 --agents 128 --policy chs,pibt --max-steps 1000 --label "1000-step limit"
@@ -105,6 +120,8 @@ lifelong+=("Lifelong on the LoRR-style 140x500 warehouse, 10,000 robots, 500 ms 
 python3 scripts/results.py docs/results.md \
   "CHS on 40x40 (the paper's table)=$out/chs40.json,docs/charts/chs40" \
   "Other instances (seeds 100-199), 40x40, 30 %=$out/heldout40.json" \
+  "The network's part, 40x40, 30 %, 128 agents, 400 new instances (seeds 3000-3399)=$out/net40.json+$out/net40-every.json+$out/net40-f32.json+$out/net40-planner.json" \
+  "The network's part, 20x20, 30 %, 64 agents, 400 new instances (seeds 3000-3399)=$out/net20.json+$out/net20-every.json+$out/net20-f32.json+$out/net20-planner.json" \
   "The 30 % cell with a 1000-step limit (not the paper's protocol)=$out/long40.json" \
   "CHS without the crowd switch on 40x40=$out/chs40-loops.json,docs/charts/chs40-loops" \
   "Full-information references on 40x40=$out/ref40.json" \
