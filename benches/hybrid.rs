@@ -1,7 +1,8 @@
 //! One full `chs` step for 128 agents on 40x40 at 30 % (observation fusion, D* Lite
 //! updates, policy inference for the agents that need it, shield), the default and its
-//! variants (which agents go through the network, hidden-state upkeep, swap, flow). Uses the shipped int8 policy (`SHIPPED_MODEL`, the tiny test model when it
-//! is missing), and the float32 export it was made from for one variant.
+//! variants (which agents go through the network, hidden-state upkeep, swap, flow). Uses
+//! the shipped int8 policy (`SHIPPED_MODEL`; the tiny test model when it is missing), and
+//! for the `*_float32` variants the float32 export it was made from.
 //! Run: `cargo bench --bench hybrid`.
 
 use chs::fleet::PolicySetup;

@@ -8,9 +8,10 @@
 //! swap test asks for it and kept until the view flips a cell or the goal changes. A flow
 //! table ([`super::flow`]) holds only the cells its agent can reach before it is rebuilt
 //! (a search that stops once they are settled), is rebuilt every `refresh` steps (the
-//! agents in turn, spread by index over those steps) or when the goal changes, since the traffic it weighs changes every step, and is not used
-//! while the view is newer than it (rebuilding every agent's table whenever its view flipped a cell, at every step
-//! while the map is being discovered, made the step 7x slower on 80x80).
+//! agents in turn, spread by index over those steps) or when the goal changes, since the
+//! traffic it weighs changes every step, and is not used while the view is newer than it
+//! (rebuilding every agent's table whenever its view flipped a cell, at every step while
+//! the map is being discovered, made the step 7x slower on 80x80).
 
 use super::flow::{Around, ContraflowSearch, FlowField};
 use super::inherit::Terrain;
