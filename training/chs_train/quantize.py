@@ -20,7 +20,8 @@ rewrites an `export.py` model in two passes, each checked:
 
 It writes `<out>.onnx`, `<out>.json` (the source's metadata plus `quantized`, `source_sha256`
 and the agreement) and a Rust replay fixture of the int8 model's own outputs (ONNX Runtime in
-Python against ONNX Runtime from Rust, 1e-4):
+Python against ONNX Runtime from Rust, 1e-3: the same library, but another CPU may take
+another int8 kernel, and a wiring error shows as 0.1 or more):
 
     PYTHONPATH=training python3 -m chs_train.quantize --source models/epom.onnx \\
         --out models/epom-int8.onnx --fixture models/epom-int8_fixture.json
@@ -237,7 +238,7 @@ def main(argv=None) -> None:
         q.metadata_props.add(key=k, value=v)
     onnx.save(q, str(args.out))
     args.out.with_suffix(".json").write_text(json.dumps({**meta_json, **extra}, indent=2) + "\n")
-    write_fixture(args.fixture, args.out, session(args.out), window, hidden, 1e-4, args.seed)
+    write_fixture(args.fixture, args.out, session(args.out), window, hidden, 1e-3, args.seed)
     print(f"quantize: {args.out} ({args.out.stat().st_size} bytes): lowering max abs diff {lowered_diff:.2e}, "
           f"int8 picks the float32 action on {agree:.4f} of rollout rows")
 
