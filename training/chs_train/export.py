@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import hashlib
 import json
 import logging
 import warnings
@@ -27,7 +26,7 @@ import onnx
 import onnxruntime as ort
 import torch
 
-from .inputs import INPUT_NAMES, OUTPUT_NAMES, random_obs
+from .inputs import INPUT_NAMES, OUTPUT_NAMES, random_obs, step_inputs, write_fixture_doc
 from .model import NUM_ACTIONS, NUM_SCALARS, OBS_CHANNELS, EpomPolicy, PolicyConfig
 
 OPSET = 18
@@ -47,12 +46,7 @@ def load_policy(checkpoint: str | Path) -> tuple[EpomPolicy, dict]:
 
 def random_inputs(config: PolicyConfig, batch: int, seed: int) -> dict[str, np.ndarray]:
     """Seeded single-step inputs: realistic obs, scalars and hidden uniform in [-1, 1]."""
-    rng = np.random.default_rng(seed)
-    return {
-        "obs": random_obs(rng, (batch,), config.window),
-        "scalars": rng.uniform(-1, 1, (batch, NUM_SCALARS)).astype(np.float32),
-        "hidden": rng.uniform(-1, 1, (batch, config.hidden)).astype(np.float32),
-    }
+    return step_inputs(np.random.default_rng(seed), batch, config.window, config.hidden)
 
 
 @torch.no_grad()
@@ -178,30 +172,10 @@ def check_rollout(model: EpomPolicy, path: Path, tolerance: float, seed: int, ba
 
 
 def write_fixture(model: EpomPolicy, model_path: Path, fixture: Path, tolerance: float, seed: int) -> None:
-    """Inputs (batch 3) and PyTorch outputs, flattened row-major with shapes, for a Rust replay test.
-
-    Values are written as the exact decimal of each float32, so parsing them back as f32
-    reproduces the bits. model_sha256 ties the fixture to the ONNX file it was made with.
-    """
+    """Inputs (batch 3) and PyTorch's outputs for the Rust replay test."""
     inputs = random_inputs(model.config, 3, seed)
-    outputs = torch_outputs(model, inputs)
-
-    def pack(arrays):
-        return {k: {"shape": list(v.shape), "data": [float(x) for x in v.ravel()]} for k, v in arrays.items()}
-
-    doc = {
-        "format": "chs-epom-fixture",
-        "version": 1,
-        "model": model_path.name,
-        "model_sha256": hashlib.sha256(model_path.read_bytes()).hexdigest(),
-        "tolerance": tolerance,
-        "window": model.config.window,
-        "hidden": model.config.hidden,
-        "inputs": pack(inputs),
-        "outputs": pack(outputs),
-    }
-    fixture.parent.mkdir(parents=True, exist_ok=True)
-    fixture.write_text(json.dumps(doc) + "\n")
+    write_fixture_doc(fixture, model_path, tolerance, model.config.window, model.config.hidden,
+                      inputs, torch_outputs(model, inputs))
     print(f"fixture: {fixture}")
 
 

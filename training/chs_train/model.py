@@ -21,10 +21,9 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
-from .inputs import OBS_CHANNELS
+from .inputs import NUM_SCALARS, OBS_CHANNELS
 
 NUM_ACTIONS = 5
-NUM_SCALARS = 4
 
 
 @dataclass(frozen=True)

@@ -42,7 +42,7 @@ import onnxruntime as ort
 from onnx import helper, numpy_helper
 from onnxruntime.quantization import QuantType, quantize_dynamic
 
-from .inputs import INPUT_NAMES, OUTPUT_NAMES, random_obs
+from .inputs import OUTPUT_NAMES, step_inputs, write_fixture_doc
 
 MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
 PARITY_BATCHES = (1, 3, 17, 128)
@@ -72,7 +72,7 @@ def lower_gru(src: onnx.ModelProto) -> onnx.ModelProto:
     # The GRU's features: the tensor that the Unsqueeze in front of it reads.
     producers = {o: n for n in g.node for o in n.output}
     features = producers[producers[gru.input[0]].input[0]].input[0]
-    hidden = INPUT_NAMES[2]
+    hidden = "hidden"  # the graph input the GRU state comes in by
     w_ih = numpy_helper.to_array(inits["gru.weight_ih_l0"])  # [3H, F], PyTorch order r, z, n
     w_hh = numpy_helper.to_array(inits["gru.weight_hh_l0"])  # [3H, H]
     h = w_hh.shape[1]
@@ -132,19 +132,11 @@ def session(path: Path) -> ort.InferenceSession:
     return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
 
 
-def inputs(window: int, hidden: int, batch: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    return {
-        "obs": random_obs(rng, (batch,), window),
-        "scalars": rng.uniform(-1, 1, (batch, 4)).astype(np.float32),
-        "hidden": rng.uniform(-1, 1, (batch, hidden)).astype(np.float32),
-    }
-
-
 def max_diff(a: ort.InferenceSession, b: ort.InferenceSession, window: int, hidden: int, seed: int) -> float:
     rng = np.random.default_rng(seed)
     worst = 0.0
     for batch in PARITY_BATCHES:
-        feed = inputs(window, hidden, batch, rng)
+        feed = step_inputs(rng, batch, window, hidden)
         for x, y in zip(a.run(OUTPUT_NAMES, feed), b.run(OUTPUT_NAMES, feed)):
             worst = max(worst, float(np.abs(x - y).max()))
     return worst
@@ -159,34 +151,11 @@ def agreement(a: ort.InferenceSession, b: ort.InferenceSession, window: int, hid
     hb = ha.copy()
     same = 0
     for _ in range(steps):
-        feed = inputs(window, hidden, batch, rng)
+        feed = step_inputs(rng, batch, window, hidden)
         la, _, ha = a.run(OUTPUT_NAMES, {**feed, "hidden": ha})
         lb, _, hb = b.run(OUTPUT_NAMES, {**feed, "hidden": hb})
         same += int((la.argmax(1) == lb.argmax(1)).sum())
     return same / (batch * steps)
-
-
-def write_fixture(path: Path, model_path: Path, s: ort.InferenceSession, window: int, hidden: int,
-                  tolerance: float, seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    feed = inputs(window, hidden, 3, rng)
-    outs = dict(zip(OUTPUT_NAMES, s.run(OUTPUT_NAMES, feed)))
-
-    def pack(arrays):
-        return {k: {"shape": list(v.shape), "data": [float(x) for x in v.astype(np.float32).reshape(-1)]}
-                for k, v in arrays.items()}
-
-    path.write_text(json.dumps({
-        "format": "chs-epom-fixture",
-        "version": 1,
-        "model": model_path.name,
-        "model_sha256": hashlib.sha256(model_path.read_bytes()).hexdigest(),
-        "tolerance": tolerance,
-        "window": window,
-        "hidden": hidden,
-        "inputs": pack(feed),
-        "outputs": pack(outs),
-    }) + "\n")
 
 
 def main(argv=None) -> None:
@@ -209,12 +178,13 @@ def main(argv=None) -> None:
     window, hidden = int(meta["window"]), int(meta["hidden"])
     with tempfile.TemporaryDirectory() as tmp:
         lowered_path = args.lowered or Path(tmp) / "lowered.onnx"
-        onnx.save(lower_gru(src), str(lowered_path))
+        lowered = lower_gru(src)
+        onnx.save(lowered, str(lowered_path))
         source_s, lowered_s = session(args.source), session(lowered_path)
         lowered_diff = max_diff(source_s, lowered_s, window, hidden, args.seed)
         if lowered_diff > 1e-5:
             raise SystemExit(f"quantize: LOWERING CHANGED THE FUNCTION, max abs diff {lowered_diff:.3e} > 1e-5")
-        excluded = [n.name for n in onnx.load(str(lowered_path)).graph.node
+        excluded = [n.name for n in lowered.graph.node
                     if n.op_type in ("Gemm", "MatMul") and n.name not in QUANTIZED_NODES]
         quantize_dynamic(str(lowered_path), str(args.out), op_types_to_quantize=["Gemm", "MatMul"],
                          nodes_to_exclude=excluded, weight_type=QuantType.QInt8, per_channel=PER_CHANNEL,
@@ -238,7 +208,10 @@ def main(argv=None) -> None:
         q.metadata_props.add(key=k, value=v)
     onnx.save(q, str(args.out))
     args.out.with_suffix(".json").write_text(json.dumps({**meta_json, **extra}, indent=2) + "\n")
-    write_fixture(args.fixture, args.out, session(args.out), window, hidden, 1e-3, args.seed)
+    # The int8 session's outputs do not depend on the metadata just written.
+    feed = step_inputs(np.random.default_rng(args.seed), 3, window, hidden)
+    write_fixture_doc(args.fixture, args.out, 1e-3, window, hidden, feed,
+                      dict(zip(OUTPUT_NAMES, int8.run(OUTPUT_NAMES, feed))))
     print(f"quantize: {args.out} ({args.out.stat().st_size} bytes): lowering max abs diff {lowered_diff:.2e}, "
           f"int8 picks the float32 action on {agree:.4f} of rollout rows")
 
