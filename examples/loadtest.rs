@@ -1,7 +1,8 @@
 //! Service benchmark on loopback (what `docs/performance.md` reports):
 //!
 //! 1. HTTP step round trip of one external session with 128 robots (reports with
-//!    positions and windows, the engine's simulator standing in for the floor): p50 / p99.
+//!    positions and windows, the engine's simulator standing in for the floor): p50 / p99,
+//!    and the six slowest steps with their seq (where the tail comes from).
 //! 2. The same session driven over one WebSocket: steps per second.
 //! 3. `--sessions` simulated sessions of `--agents` agents, each stepped by its own client
 //!    as fast as it answers (closed loop), or with `--rate HZ` every 1/HZ s on a fixed
@@ -226,6 +227,10 @@ fn main() {
             apply(&mut env, &resp, &ids);
         }
         let m: Value = c.get(format!("{base}/v1/sessions/{id}/metrics")).send().await.unwrap().json().await.unwrap();
+        let mut slowest: Vec<(usize, f64)> = rtt.iter().copied().enumerate().map(|(i, ms)| (i + 1, ms)).collect();
+        slowest.sort_by(|x, y| y.1.total_cmp(&x.1));
+        let slowest: Vec<String> = slowest.iter().take(6).map(|(seq, ms)| format!("seq {seq} {ms:.1} ms")).collect();
+        println!("HTTP step round trip, slowest steps: {}", slowest.join(", "));
         println!(
             "HTTP step round trip, {} robots, {} steps, request {} KB: p50 {:.2} ms, p99 {:.2} ms (planning inside: mean {:.2} ms, max {:.2} ms){}",
             a.fleet, a.steps, bytes / 1024, pct(&mut rtt.clone(), 0.5), pct(&mut rtt, 0.99),
