@@ -277,36 +277,11 @@ pub struct BodyLimit(pub u64, pub u64);
 #[cfg(test)]
 mod tests {
     use super::*;
-    use chs_api as api;
 
     /// Status, type and (field, agent) of an error's problem document.
     fn doc(e: ApiError) -> (u16, String, Option<String>, Option<String>, String) {
         let p = e.problem();
         (p.status, p.kind, p.field, p.agent, p.detail)
-    }
-
-    /// The straight decoding and the mended one agree: integral floats, duplicate keys
-    /// (the last wins, as in a `Value`), and a wrong field named by its path.
-    #[test]
-    fn decode_mends_integral_floats_and_names_the_failing_field() {
-        let plain: api::StepRequest = decode(br#"{"seq": 3}"#).unwrap();
-        let float: api::StepRequest = decode(br#"{"seq": 3.0}"#).unwrap();
-        let twice: api::StepRequest = decode(br#"{"seq": 1, "seq": 3}"#).unwrap();
-        assert_eq!((plain.seq, float.seq, twice.seq), (3, 3, 3));
-        assert_eq!(plain, float);
-        let (status, _, field, _, detail) =
-            doc(decode::<api::StepRequest>(br#"{"seq": 3.5}"#).unwrap_err());
-        assert_eq!((status, field.as_deref()), (422, Some("seq")), "{detail}");
-        let (status, ..) = doc(decode::<api::StepRequest>(b"{\"seq\": ").unwrap_err());
-        assert_eq!(status, 400);
-        let (status, _, field, ..) = doc(decode::<api::StepRequest>(
-            br#"{"seq": 1, "agents": [{"id": "a", "position": {"row": 1.0, "col": -1}}]}"#,
-        )
-        .unwrap_err());
-        assert_eq!(
-            (status, field.as_deref()),
-            (422, Some("agents[0].position.col"))
-        );
     }
 
     #[test]
@@ -458,10 +433,11 @@ mod tests {
         #[derive(serde::Deserialize, Debug)]
         #[serde(deny_unknown_fields)]
         struct Body {
-            #[allow(dead_code)]
             n: u32,
         }
-        assert!(decode::<Body>(br#"{"n": 3.0}"#).is_ok());
+        assert_eq!(decode::<Body>(br#"{"n": 3.0}"#).unwrap().n, 3);
+        // A repeated key fails the straight decoding; the `Value` path keeps the last.
+        assert_eq!(decode::<Body>(br#"{"n": 1, "n": 3}"#).unwrap().n, 3);
         match decode::<Body>(br#"{"n": 3.5}"#).unwrap_err() {
             ApiError::Unprocessable { field, .. } => assert_eq!(field.as_deref(), Some("n")),
             other => panic!("{other:?}"),
@@ -474,5 +450,13 @@ mod tests {
             decode::<Body>(br#"{"m": 1}"#),
             Err(ApiError::Unprocessable { .. })
         ));
+        // A nested field is named by its path.
+        let step = br#"{"seq": 1, "agents": [{"id": "a", "position": {"row": 1.0, "col": -1}}]}"#;
+        match decode::<chs_api::StepRequest>(step).unwrap_err() {
+            ApiError::Unprocessable { field, .. } => {
+                assert_eq!(field.as_deref(), Some("agents[0].position.col"))
+            }
+            other => panic!("{other:?}"),
+        }
     }
 }
