@@ -6,12 +6,13 @@
 //! `RwLock` held only to look up, insert or remove.
 //!
 //! Every change goes through a [`Handle`] (`handle.rs`), which commits it to the store
-//! before anything of it is seen.
+//! before anything of it is seen. Rebuilding stored sessions is in `registry/recovery.rs`;
+//! which node serves a session when several share a store, in `registry/takeover.rs`.
 
 pub use super::handle::{Handle, StepCost};
 use super::lease::Lease;
 use super::snapshots::{SnapshotSlot, Snapshotter};
-use super::store::{Entry, Located, Node, Record, Store, StoreAt, StoreError};
+use super::store::{Node, Record, Store, StoreAt, StoreError};
 use super::{Session, SessionError};
 use crate::learned::PolicyNet;
 use chs_api as api;
@@ -22,6 +23,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, RwLock, Weak};
 use std::time::Duration;
 use uuid::Uuid;
+
+pub use takeover::Whereabouts;
 
 type Result<T> = std::result::Result<T, SessionError>;
 
@@ -128,20 +131,6 @@ fn prune(keys: &mut HashMap<KeyOf, Keyed>, max: usize) {
             keys.remove(&key);
         }
     }
-}
-
-/// Where a session is, for a request to this node ([`Registry::locate`]).
-#[derive(Debug, PartialEq, Eq)]
-pub enum Whereabouts {
-    /// This node holds it (now, if it was just taken over).
-    Here,
-    /// No such session.
-    Unknown,
-    /// Another node holds it, its lease fresh.
-    Elsewhere {
-        node: String,
-        address: Option<String>,
-    },
 }
 
 /// What a create with an `Idempotency-Key` found.
@@ -404,50 +393,6 @@ impl Registry {
         Ok(Created::New(self.insert(session, serial, 0)))
     }
 
-    /// Rebuilds every stored session: snapshot, then the log after it. A session that
-    /// cannot be rebuilt is reported (by id, with the reason) and left in the store.
-    pub fn recover(self: &Arc<Self>) -> std::result::Result<Recovery, String> {
-        let Some(store) = &self.store else {
-            return Ok(Recovery::default());
-        };
-        let mut report = Recovery::default();
-        for st in store.load().map_err(|e| e.to_string())? {
-            match self.restore(&st) {
-                Ok(replayed) => {
-                    report.sessions += 1;
-                    report.replayed += replayed;
-                }
-                Err(why) => {
-                    if let (Ok(id), Ok(mut b)) = (Uuid::parse_str(&st.key), self.broken.lock()) {
-                        b.insert(id);
-                    }
-                    report.broken.push((st.key.clone(), why))
-                }
-            }
-        }
-        Ok(report)
-    }
-
-    /// Rebuilds one stored session and serves it; returns the entries it replayed.
-    fn restore(self: &Arc<Self>, st: &super::store::Stored) -> std::result::Result<u64, String> {
-        let (session, serial, covered, replayed) = self.rebuild(st)?;
-        self.serial.fetch_max(serial + 1, Ordering::Relaxed);
-        if let Ok(rec) = &st.record {
-            if let (Some(k), Ok(mut keys)) = (&rec.idempotency_key, self.keys.lock()) {
-                keys.insert(
-                    (rec.owner.clone(), k.clone()),
-                    Keyed {
-                        id: rec.id,
-                        request: request_hash(&rec.create),
-                        deleted: None,
-                    },
-                );
-            }
-        }
-        self.insert(session, serial, covered);
-        Ok(replayed)
-    }
-
     /// Whether sessions this node does not hold may be held by other nodes (a shared
     /// store): then [`Registry::locate`] finds them.
     pub fn shared(&self) -> bool {
@@ -457,178 +402,6 @@ impl Registry {
     /// Whether this node may serve its sessions: always, unless its leases lapsed.
     pub fn serving(&self) -> bool {
         self.lease.as_ref().is_none_or(|l| l.serving())
-    }
-
-    /// Whether this node holds session `id` (whoever owns it). With a shared store, a
-    /// session whose last change could not be stored (a fenced commit: another node took
-    /// it) is not held: [`Registry::locate`] lets it go and finds it again.
-    pub fn holds(&self, id: Uuid) -> bool {
-        self.sessions
-            .read()
-            .ok()
-            .and_then(|m| m.get(&id).cloned())
-            .is_some_and(|h| !(self.shared() && h.failed.load(Ordering::Acquire)))
-    }
-
-    /// Where session `id` is, for a request this node got: here (taken over from the store
-    /// when its lease expired or named this node: snapshot plus log, as at start), on
-    /// another node whose lease is fresh, or nowhere (also a stored session that cannot be
-    /// recovered: reported once, as at start). Blocking (the store); an error when the
-    /// store cannot say.
-    pub fn locate(self: &Arc<Self>, id: Uuid) -> std::result::Result<Whereabouts, String> {
-        if self.holds(id) {
-            return Ok(Whereabouts::Here);
-        }
-        let Some(store) = self.store.as_ref().filter(|_| self.shared()) else {
-            return Ok(Whereabouts::Unknown);
-        };
-        let broken = |id| self.broken.lock().map(|b| b.contains(&id)).unwrap_or(false);
-        if broken(id) {
-            return Ok(Whereabouts::Unknown);
-        }
-        let _one = self
-            .taking
-            .lock()
-            .map_err(|_| "the takeover lock is poisoned".to_string())?;
-        if self.holds(id) {
-            return Ok(Whereabouts::Here); // taken by the request before this one
-        }
-        // A failed session: what the store holds is the truth, found again below (taken
-        // back from the store, or redirected to the node that fenced it).
-        let failed = self.sessions.write().ok().and_then(|mut m| m.remove(&id));
-        if let Some(h) = failed {
-            h.released.store(true, Ordering::Release);
-            tracing::warn!(session = %id, "a session whose change could not be stored is let go, and found again in the store");
-        }
-        if !self.serving() {
-            return Err("this node's leases lapsed; it takes no session until it renews".into());
-        }
-        match store.acquire(id).map_err(|e| e.to_string())? {
-            Located::Unknown => Ok(Whereabouts::Unknown),
-            Located::Elsewhere { node, address } => Ok(Whereabouts::Elsewhere { node, address }),
-            Located::Taken(st) => {
-                let t = std::time::Instant::now();
-                let replayed = match self.restore(&st) {
-                    Ok(n) => n,
-                    Err(why) => {
-                        // As at start with --skip-broken: reported, left in the store.
-                        tracing::error!(session = %id, reason = %why,
-                            "stored session cannot be recovered");
-                        if let Ok(mut b) = self.broken.lock() {
-                            b.insert(id);
-                        }
-                        return Ok(Whereabouts::Unknown);
-                    }
-                };
-                tracing::info!(session = %id, replayed, ms = t.elapsed().as_millis() as u64,
-                    "session taken over and recovered");
-                Ok(Whereabouts::Here)
-            }
-        }
-    }
-
-    /// Takes over (at most `max`) sessions of nodes that have been expired for longer than
-    /// a lease, which nobody asked for meanwhile, and serves them (a simulated world's clock
-    /// runs again here). Returns how many were recovered.
-    pub(super) fn adopt_orphans(
-        self: &Arc<Self>,
-        max: usize,
-    ) -> std::result::Result<usize, String> {
-        let (Some(store), Some(lease)) = (&self.store, &self.lease) else {
-            return Ok(0);
-        };
-        let _one = self
-            .taking
-            .lock()
-            .map_err(|_| "the takeover lock is poisoned".to_string())?;
-        if !self.serving() {
-            return Ok(0);
-        }
-        let mut n = 0;
-        for st in store
-            .adopt(lease.node.lease_ttl, max)
-            .map_err(|e| e.to_string())?
-        {
-            match self.restore(&st) {
-                Ok(_) => {
-                    n += 1;
-                    tracing::info!(session = %st.key, "session of an expired node adopted");
-                }
-                Err(why) => {
-                    tracing::error!(session = %st.key, reason = %why,
-                        "stored session cannot be recovered");
-                    if let (Ok(id), Ok(mut b)) = (Uuid::parse_str(&st.key), self.broken.lock()) {
-                        b.insert(id);
-                    }
-                }
-            }
-        }
-        Ok(n)
-    }
-
-    /// Lets every session go (this node's leases lapsed): they are served from here only
-    /// after they are taken again. Returns how many there were.
-    pub(super) fn release_all(&self) -> usize {
-        let gone: Vec<Arc<Handle>> = match self.sessions.write() {
-            Ok(mut m) => m.drain().map(|(_, h)| h).collect(),
-            Err(_) => return 0,
-        };
-        for h in &gone {
-            h.released.store(true, Ordering::Release);
-        }
-        gone.len()
-    }
-
-    fn rebuild(
-        &self,
-        st: &super::store::Stored,
-    ) -> std::result::Result<(Session, u64, u64, u64), String> {
-        let rec = st.record.as_ref().map_err(|e| e.clone())?;
-        let mut s = Session::create_as(
-            rec.create.clone(),
-            self.model.clone(),
-            &self.limits,
-            rec.owner.clone(),
-            rec.id,
-            rec.created_at,
-        )
-        .map_err(|e| format!("its creation request no longer builds: {e}"))?;
-        let mut next = 0;
-        if let Some((upto, bytes)) = &st.snapshot {
-            let snap = super::SessionSnapshot::decode(bytes)
-                .map_err(|e| format!("its snapshot does not decode: {e}"))?;
-            s.restore(snap)
-                .map_err(|e| format!("its snapshot does not restore: {e}"))?;
-            next = *upto;
-        }
-        let covered = next;
-        let mut replayed = 0;
-        for (n, e) in &st.entries {
-            if *n < next {
-                continue;
-            }
-            if *n != next {
-                return Err(format!("log entry {next} is missing (found {n})"));
-            }
-            let e = e.as_ref().map_err(|e| e.clone())?;
-            let r = match e.clone() {
-                Entry::Step {
-                    request,
-                    actions,
-                    response,
-                } => s.replay_step(request, &actions, response).map(|_| ()),
-                Entry::AddAgents(a) => s.add_agents(a).map(|_| ()),
-                Entry::RemoveAgent { agent } => s.remove_agent(&agent).map(|_| ()),
-                Entry::SetGoal { agent, goal } => s.set_goal(&agent, goal).map(|_| ()),
-                Entry::Cells(c) => s.update_cells(c).map(|_| ()),
-                Entry::Clock(c) => s.set_clock(c).map(|_| ()),
-            };
-            r.map_err(|err| format!("log entry {n} does not replay: {err}"))?;
-            next += 1;
-            replayed += 1;
-        }
-        s.logged = next;
-        Ok((s, rec.serial, covered, replayed))
     }
 
     /// The session `id` if the caller may see it (`owner` is the caller's token key when
@@ -729,5 +502,7 @@ async fn clock(handle: Weak<Handle>, registry: Weak<Registry>) {
     }
 }
 
+mod recovery;
+mod takeover;
 #[cfg(test)]
 mod tests;

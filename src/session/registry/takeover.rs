@@ -1,0 +1,145 @@
+//! Which node serves a session when several share one store: this one (now, after taking
+//! it over from the store), another one whose lease is fresh, or none. Also the sessions
+//! of expired nodes adopted here, and every session let go when this node's leases lapse.
+
+use super::{Handle, Registry};
+use crate::session::store::Located;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use uuid::Uuid;
+
+/// Where a session is, for a request to this node ([`Registry::locate`]).
+#[derive(Debug, PartialEq, Eq)]
+pub enum Whereabouts {
+    /// This node holds it (now, if it was just taken over).
+    Here,
+    /// No such session.
+    Unknown,
+    /// Another node holds it, its lease fresh.
+    Elsewhere {
+        node: String,
+        address: Option<String>,
+    },
+}
+
+impl Registry {
+    /// Whether this node holds session `id` (whoever owns it). With a shared store, a
+    /// session whose last change could not be stored (a fenced commit: another node took
+    /// it) is not held: [`Registry::locate`] lets it go and finds it again.
+    pub fn holds(&self, id: Uuid) -> bool {
+        self.sessions
+            .read()
+            .ok()
+            .and_then(|m| m.get(&id).cloned())
+            .is_some_and(|h| !(self.shared() && h.failed.load(Ordering::Acquire)))
+    }
+
+    /// Where session `id` is, for a request this node got: here (taken over from the store
+    /// when its lease expired or named this node: snapshot plus log, as at start), on
+    /// another node whose lease is fresh, or nowhere (also a stored session that cannot be
+    /// recovered: reported once, as at start). Blocking (the store); an error when the
+    /// store cannot say.
+    pub fn locate(self: &Arc<Self>, id: Uuid) -> std::result::Result<Whereabouts, String> {
+        if self.holds(id) {
+            return Ok(Whereabouts::Here);
+        }
+        let Some(store) = self.store.as_ref().filter(|_| self.shared()) else {
+            return Ok(Whereabouts::Unknown);
+        };
+        let broken = |id| self.broken.lock().map(|b| b.contains(&id)).unwrap_or(false);
+        if broken(id) {
+            return Ok(Whereabouts::Unknown);
+        }
+        let _one = self
+            .taking
+            .lock()
+            .map_err(|_| "the takeover lock is poisoned".to_string())?;
+        if self.holds(id) {
+            return Ok(Whereabouts::Here); // taken by the request before this one
+        }
+        // A failed session: what the store holds is the truth, found again below (taken
+        // back from the store, or redirected to the node that fenced it).
+        let failed = self.sessions.write().ok().and_then(|mut m| m.remove(&id));
+        if let Some(h) = failed {
+            h.released.store(true, Ordering::Release);
+            tracing::warn!(session = %id, "a session whose change could not be stored is let go, and found again in the store");
+        }
+        if !self.serving() {
+            return Err("this node's leases lapsed; it takes no session until it renews".into());
+        }
+        match store.acquire(id).map_err(|e| e.to_string())? {
+            Located::Unknown => Ok(Whereabouts::Unknown),
+            Located::Elsewhere { node, address } => Ok(Whereabouts::Elsewhere { node, address }),
+            Located::Taken(st) => {
+                let t = std::time::Instant::now();
+                let replayed = match self.restore(&st) {
+                    Ok(n) => n,
+                    Err(why) => {
+                        // As at start with --skip-broken: reported, left in the store.
+                        tracing::error!(session = %id, reason = %why,
+                            "stored session cannot be recovered");
+                        if let Ok(mut b) = self.broken.lock() {
+                            b.insert(id);
+                        }
+                        return Ok(Whereabouts::Unknown);
+                    }
+                };
+                tracing::info!(session = %id, replayed, ms = t.elapsed().as_millis() as u64,
+                    "session taken over and recovered");
+                Ok(Whereabouts::Here)
+            }
+        }
+    }
+
+    /// Takes over (at most `max`) sessions of nodes that have been expired for longer than
+    /// a lease, which nobody asked for meanwhile, and serves them (a simulated world's clock
+    /// runs again here). Returns how many were recovered.
+    pub(in crate::session) fn adopt_orphans(
+        self: &Arc<Self>,
+        max: usize,
+    ) -> std::result::Result<usize, String> {
+        let (Some(store), Some(lease)) = (&self.store, &self.lease) else {
+            return Ok(0);
+        };
+        let _one = self
+            .taking
+            .lock()
+            .map_err(|_| "the takeover lock is poisoned".to_string())?;
+        if !self.serving() {
+            return Ok(0);
+        }
+        let mut n = 0;
+        for st in store
+            .adopt(lease.node.lease_ttl, max)
+            .map_err(|e| e.to_string())?
+        {
+            match self.restore(&st) {
+                Ok(_) => {
+                    n += 1;
+                    tracing::info!(session = %st.key, "session of an expired node adopted");
+                }
+                Err(why) => {
+                    tracing::error!(session = %st.key, reason = %why,
+                        "stored session cannot be recovered");
+                    if let (Ok(id), Ok(mut b)) = (Uuid::parse_str(&st.key), self.broken.lock()) {
+                        b.insert(id);
+                    }
+                }
+            }
+        }
+        Ok(n)
+    }
+
+    /// Lets every session go (this node's leases lapsed): they are served from here only
+    /// after they are taken again. Returns how many there were.
+    pub(in crate::session) fn release_all(&self) -> usize {
+        let gone: Vec<Arc<Handle>> = match self.sessions.write() {
+            Ok(mut m) => m.drain().map(|(_, h)| h).collect(),
+            Err(_) => return 0,
+        };
+        for h in &gone {
+            h.released.store(true, Ordering::Release);
+        }
+        gone.len()
+    }
+}
