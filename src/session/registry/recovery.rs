@@ -24,20 +24,25 @@ impl Registry {
                     report.sessions += 1;
                     report.replayed += replayed;
                 }
-                Err(why) => {
-                    if let (Ok(id), Ok(mut b)) = (Uuid::parse_str(&st.key), self.broken.lock()) {
-                        b.insert(id);
-                    }
-                    report.broken.push((st.key.clone(), why))
-                }
+                Err(why) => report.broken.push((st.key.clone(), why)),
             }
         }
         Ok(report)
     }
 
-    /// Rebuilds one stored session and serves it; returns the entries it replayed.
+    /// Rebuilds one stored session and serves it; returns the entries it replayed. A
+    /// session that cannot be rebuilt is marked broken (it stays in the store, and this
+    /// node does not try it again).
     pub(super) fn restore(self: &Arc<Self>, st: &Stored) -> std::result::Result<u64, String> {
-        let (session, serial, covered, replayed) = self.rebuild(st)?;
+        let (session, serial, covered, replayed) = match self.rebuild(st) {
+            Ok(rebuilt) => rebuilt,
+            Err(why) => {
+                if let (Ok(id), Ok(mut b)) = (Uuid::parse_str(&st.key), self.broken.lock()) {
+                    b.insert(id);
+                }
+                return Err(why);
+            }
+        };
         self.serial.fetch_max(serial + 1, Ordering::Relaxed);
         if let Ok(rec) = &st.record {
             if let (Some(k), Ok(mut keys)) = (&rec.idempotency_key, self.keys.lock()) {

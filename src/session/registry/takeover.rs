@@ -78,9 +78,6 @@ impl Registry {
                         // As at start with --skip-broken: reported, left in the store.
                         tracing::error!(session = %id, reason = %why,
                             "stored session cannot be recovered");
-                        if let Ok(mut b) = self.broken.lock() {
-                            b.insert(id);
-                        }
                         return Ok(Whereabouts::Unknown);
                     }
                 };
@@ -121,9 +118,6 @@ impl Registry {
                 Err(why) => {
                     tracing::error!(session = %st.key, reason = %why,
                         "stored session cannot be recovered");
-                    if let (Ok(id), Ok(mut b)) = (Uuid::parse_str(&st.key), self.broken.lock()) {
-                        b.insert(id);
-                    }
                 }
             }
         }
