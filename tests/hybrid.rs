@@ -474,3 +474,58 @@ fn guidance_must_be_positive() {
         assert!(err.to_string().contains("guidance"), "{err}");
     }
 }
+
+#[test]
+fn a_robot_parked_on_its_goal_steps_aside_for_one_still_on_its_way() {
+    // A corridor with one side pocket. Robot P is parked on its goal in the middle, above
+    // the pocket; robot M must pass it to reach the far end. Arrived robots stay
+    // (`on_target = nothing`), as on a real floor. P must yield (PIBT's priority of an
+    // agent on its goal starts again) whatever the agents' fixed tie-break, so the two
+    // index orders are both tried: before the fix one of them left M waiting behind P
+    // until the step limit.
+    let inst_for = |parked_first: bool| {
+        let grid = parse_ascii(".......\n###.###\n").unwrap();
+        let (m, p) = (
+            (Cell::new(0, 0), Cell::new(0, 6)),
+            (Cell::new(0, 3), Cell::new(0, 3)),
+        );
+        let ((s0, g0), (s1, g1)) = if parked_first { (p, m) } else { (m, p) };
+        Instance {
+            grid,
+            starts: vec![s0, s1],
+            goals: vec![g0, g1],
+        }
+    };
+    for parked_first in [false, true] {
+        for collision in [CollisionSystem::Priority, CollisionSystem::Simultaneous] {
+            let inst = inst_for(parked_first);
+            let sim = SimConfig {
+                collision,
+                on_target: OnTarget::Nothing,
+                max_steps: 64,
+                ..Default::default()
+            };
+            let mut env = chs::sim::Env::new(&inst, sim).unwrap();
+            let mut s = setup(&inst.grid, 2);
+            s.collision = collision;
+            s.on_target = OnTarget::Nothing;
+            let mut h = Hybrid::new(&s, model(), HybridConfig::default()).unwrap();
+            let (mut obs, mut actions) = (FleetObs::default(), Vec::new());
+            while !env.is_done() {
+                env.observe(&mut obs);
+                h.step(&obs, &mut actions).unwrap();
+                env.step(&actions);
+            }
+            let m = env.metrics();
+            assert_eq!(
+                m.isr, 1.0,
+                "parked first: {parked_first}, {collision:?}: not both home in 64 steps"
+            );
+            assert!(
+                env.step_count() < 20,
+                "parked first: {parked_first}, {collision:?}: {} steps",
+                env.step_count()
+            );
+        }
+    }
+}

@@ -5,9 +5,11 @@
 //! The rankings come from the caller (the hybrid's [`super::Ranking`]: by default progress
 //! on the agent's plan with the network's or uniform random ties, as PIBT ranks; or the
 //! agent's own choice first). Priorities are PIBT's: the time since the agent got its
-//! current goal, ties broken by a fixed random draw per agent, so the order is stable from
-//! step to step (two agents in a corridor do not take turns pushing each other back) and
-//! an agent's priority only grows until it reaches its goal, so nobody waits forever. When
+//! current goal (0 while it stands on it, so that a robot parked on its goal yields to
+//! those still on their way), ties broken by a fixed random draw per agent, so the order
+//! is stable from step to step (two agents in a corridor do not take turns pushing each
+//! other back) and an agent's priority only grows until it reaches its goal, so nobody
+//! waits forever. When
 //! an agent wants a cell that another occupies, that agent inherits the priority and must
 //! move out of the way (or the first agent tries its next option). The result has no
 //! vertex or swap conflict and never enters a cell that the mover knows blocked (the
@@ -137,7 +139,10 @@ impl Inheritance {
         self.goal_idx.clear();
         self.goal_idx.extend(goals.iter().map(|g| dims.idx(*g)));
         for i in 0..n {
-            if !active[i] || self.goals[i] != goals[i] {
+            if !active[i] || self.goals[i] != goals[i] || positions[i] == goals[i] {
+                // A new goal, or standing on it: PIBT's priority starts again (an agent
+                // parked on its goal yields to everyone still on the way, who may push it
+                // aside; it gains priority again once it is off its goal).
                 self.age[i] = 0;
                 self.goals[i] = goals[i];
             } else {
