@@ -1,6 +1,8 @@
 //! One full `chs` step for 128 agents on 40x40 at 30 % (observation fusion, D* Lite
-//! updates, policy inference for the agents that need it, shield), the default and its
-//! variants (which agents go through the network, hidden-state upkeep, swap, flow). Uses
+//! updates, the ranking and its contraflow tables, policy inference for the agents that
+//! need it when the network is in the loop, conflict resolution), the default (no
+//! network) and its variants (the network in the loop and which agents go through it,
+//! hidden-state upkeep, swap, flow). Uses
 //! the shipped int8 policy (`SHIPPED_MODEL`; the tiny test model when it is missing), and
 //! for the `*_float32` variants the float32 export it was made from.
 //! Run: `cargo bench --bench hybrid`.
@@ -36,54 +38,54 @@ fn step(c: &mut Criterion) {
         .sample_size(30)
         .measurement_time(Duration::from_secs(4))
         .warm_up_time(Duration::from_millis(500));
+    // The network in the loop: the default with the learned policy breaking the ties.
+    let learned = HybridConfig {
+        crowd_policy: CrowdPolicy::Learned,
+        ..Default::default()
+    };
     let variants = [
-        // The shipped defaults: the int8 model, only agents with a tied best option through
-        // the network, their state advanced on demand.
+        // The shipped default: no network, the planner's moves ranked by progress, ties
+        // drawn uniformly.
         ("default", HybridConfig::default()),
-        // The default configuration with the float32 model.
-        ("learned_float32", HybridConfig::default()),
+        // The network in the loop: the int8 model, only agents with a tied best option
+        // through it, their state advanced on demand (the default until 2026-12-22).
+        ("learned", learned),
+        // The same with the float32 model.
+        ("learned_float32", learned),
         (
             // Every agent in policy mode through the network (the default before
             // 2026-12-21), with the shipped int8 model and with the float32 one.
             "learned_every_crowded",
             HybridConfig {
                 network_ties_only: false,
-                ..Default::default()
+                ..learned
             },
         ),
         (
             "learned_every_crowded_float32",
             HybridConfig {
                 network_ties_only: false,
-                ..Default::default()
+                ..learned
             },
         ),
         (
             "learned_all",
             HybridConfig {
                 upkeep: HiddenUpkeep::All,
-                ..Default::default()
+                ..learned
             },
         ),
         (
-            "learned_no_swap",
+            "no_swap",
             HybridConfig {
                 swap: false,
                 ..Default::default()
             },
         ),
         (
-            "learned_no_flow",
+            "no_flow",
             HybridConfig {
                 flow: 0.0,
-                ..Default::default()
-            },
-        ),
-        (
-            "planner_inherit",
-            HybridConfig {
-                inherit: true,
-                crowd_policy: CrowdPolicy::Planner,
                 ..Default::default()
             },
         ),

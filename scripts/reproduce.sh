@@ -30,19 +30,33 @@ run ref40soft --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy pi
 # numbers carry.
 bench "$SEEDS" heldout40 --first-seed 100 --size 40 --density 0.3 --agents 64,128 --policy chs,pibt,lacam
 # What the network costs and buys (issues 15 and 20), on 400 instances of each of the two
-# hardest cells that no tuning and no choice of default used (seeds 3000-3399; the default
-# of 2026-12-21, the int8 model with only tied agents through the network, was chosen on
-# seeds 100-499): the default, the network for every crowded agent (the default before),
-# the float32 model, and the planner instead of the network.
+# hardest cells that no tuning and no choice of default used (seeds 3000-3399; the network's
+# variants were chosen on seeds 100-499, the experts were tried on 1000-1099): the default
+# (no network, ties drawn uniformly), the network breaking the ties (the default until
+# 2026-12-22; int8, only tied agents), for every crowded agent, the float32 model, and what
+# a network could buy at best: full-information LaCAM or PIBT deciding where the network
+# would (chs-expert, chs-pibt), breaking the ties or proposing a move the inheritance
+# verifies (--ranking proposal), beside the network proposing.
 NET_SEEDS=${NET_SEEDS:-400}
 [ "${QUICK:-0}" = 1 ] && NET_SEEDS=10
+netrows=()
 for cell in "40 128" "20 64"; do
   read -r size agents <<< "$cell"
-  net=(--first-seed 3000 --size "$size" --density 0.3 --agents "$agents" --policy chs)
-  bench "$NET_SEEDS" "net$size" "${net[@]}"
-  bench "$NET_SEEDS" "net$size-every" "${net[@]}" --network-ties-only false --label "network for every crowded agent"
-  MODEL=models/epom.onnx bench "$NET_SEEDS" "net$size-f32" "${net[@]}" --label "float32 model"
-  bench "$NET_SEEDS" "net$size-planner" "${net[@]}" --crowd-policy planner --label "planner in crowds"
+  net=(--first-seed 3000 --size "$size" --density 0.3 --agents "$agents")
+  bench "$NET_SEEDS" "net$size" "${net[@]}" --policy chs
+  bench "$NET_SEEDS" "net$size-ties" "${net[@]}" --policy chs --crowd-policy learned --label "network breaks ties"
+  bench "$NET_SEEDS" "net$size-every" "${net[@]}" --policy chs --crowd-policy learned --network-ties-only false --label "network for every crowded agent"
+  MODEL=models/epom.onnx bench "$NET_SEEDS" "net$size-f32" "${net[@]}" --policy chs --crowd-policy learned --label "float32 network breaks ties"
+  bench "$NET_SEEDS" "net$size-lacam" "${net[@]}" --policy chs-expert --label "LaCAM (full information) breaks ties"
+  bench "$NET_SEEDS" "net$size-pibt" "${net[@]}" --policy chs-pibt --label "PIBT (full information) breaks ties"
+  bench "$NET_SEEDS" "net$size-propose" "${net[@]}" --policy chs --crowd-policy learned --ranking proposal --label "network proposes"
+  bench "$NET_SEEDS" "net$size-lacam-propose" "${net[@]}" --policy chs-expert --ranking proposal --label "LaCAM proposes"
+  bench "$NET_SEEDS" "net$size-pibt-propose" "${net[@]}" --policy chs-pibt --ranking proposal --label "PIBT proposes"
+  rows=""
+  for v in "" -ties -every -f32 -lacam -pibt -propose -lacam-propose -pibt-propose; do
+    rows+="${rows:++}$out/net$size$v.json"
+  done
+  netrows+=("$rows")
 done
 # The hardest cell again with a longer step limit (not the paper's protocol): do the
 # failures there clear slowly or lock for good?
@@ -58,18 +72,18 @@ for k in full shared local; do
 done
 # Loop-detection ablation, hidden-state upkeep and shield on 40x40 at 30 %.
 abl loop40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-loop-detection --label "no loop detection"
-abl upkeep40-all --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --upkeep all --label "upkeep all"
+abl upkeep40-all --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --crowd-policy learned --upkeep all --label "upkeep all"
 abl inherit40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-inherit --label "waits, no inheritance"
 abl shield40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-inherit --no-shield --label "no shield, no inheritance"
-abl planner40 --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --crowd-policy planner --label "planner in crowds"
+abl learned40 --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --crowd-policy learned --label "network breaks ties"
 abl choice40 --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --ranking choice --label "own choice first"
-abl guide40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --ranking choice --guidance 1 --label "own choice first, unguided policy (the paper's EPOM)"
+abl guide40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --crowd-policy learned --ranking choice --guidance 1 --label "own choice first, unguided policy (the paper's EPOM)"
 abl retry40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-retry --label "no retry of refused moves"
 abl reshuffle40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-reshuffle --label "no reshuffle"
 abl swap40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-swap --label "no swap"
 abl flow40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --flow 0 --label "no contraflow"
 abl nearer40-off --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --no-nearer-first --label "no nearer-first"
-abl argmax40 --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs,epom --sampling argmax --label "argmax"
+abl argmax40 --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs,epom --crowd-policy learned --sampling argmax --label "argmax"
 abl chs40soft --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs,epom,dstar --collision soft --label "soft"
 # Real robots (simultaneous execution): the paper's table planned for robots that move at
 # once, and the 30 %, 64-agent cell with robots failing to move at random or frozen.
@@ -78,6 +92,9 @@ run delay40-0 --size 40 --density 0.3 --agents 64 --policy chs,pibt --collision 
 run delay40-1 --size 40 --density 0.3 --agents 64 --policy chs,pibt --collision simultaneous --delay 0.1 --label "delay 0.1"
 run delay40-3 --size 40 --density 0.3 --agents 64 --policy chs,pibt --collision simultaneous --delay 0.3 --label "delay 0.3"
 run freeze40-4 --size 40 --density 0.3 --agents 64 --policy chs,pibt --collision simultaneous --freeze 4 --label "freeze 4"
+# Arrived robots stay on their goals (on_target nothing, as on a real floor) and the robots
+# move at once: success is every robot on its goal at the same time.
+run stay40 --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs,pibt --on-target nothing --collision simultaneous --label "arrived robots stay"
 # Lifelong (--on-target restart, #20): throughput, step times and memory. One worker thread
 # and one process per policy, so that each episode's peak RSS is its own. POGEMA's
 # wfi_warehouse with its start and target pools (pogema-benchmark's protocol: soft
@@ -99,7 +116,10 @@ if [ -f "$MAPS/wfi_warehouse.pogema.txt" ] && [ -f "$MAPS/warehouse-10-20-10-2-1
     life "$LIFE_SEEDS" "life-wfi-$p" --map "$MAPS/wfi_warehouse.pogema.txt" --agents 32,64,96,128,160,192 --policy "$p"
     life 8 "life-wh-$p" --map "$MAPS/warehouse-10-20-10-2-1.map" --agents 128,256,512 --policy "$p"
   done
-  lifelong+=("Lifelong on POGEMA's wfi_warehouse (soft collisions, radius 5, 256 steps, its start and target pools)=$out/life-wfi-chs.json+$out/life-wfi-pibt.json")
+  # The network in the loop (issue 15 asks for 5 % more throughput from it).
+  life "$LIFE_SEEDS" life-wfi-learned --map "$MAPS/wfi_warehouse.pogema.txt" --agents 64,128,192 --policy chs \
+    --crowd-policy learned --label "network breaks ties"
+  lifelong+=("Lifelong on POGEMA's wfi_warehouse (soft collisions, radius 5, 256 steps, its start and target pools)=$out/life-wfi-chs.json+$out/life-wfi-learned.json+$out/life-wfi-pibt.json")
   lifelong+=("Lifelong on the MovingAI warehouse-10-20-10-2-1 (soft, radius 5, 256 steps, 8 seeds)=$out/life-wh-chs.json+$out/life-wh-pibt.json")
 else
   echo "== lifelong sections skipped: no $MAPS/wfi_warehouse.pogema.txt or warehouse-10-20-10-2-1.map" >&2
@@ -120,8 +140,8 @@ lifelong+=("Lifelong on the LoRR-style 140x500 warehouse, 10,000 robots, 500 ms 
 python3 scripts/results.py docs/results.md \
   "CHS on 40x40 (the paper's table)=$out/chs40.json,docs/charts/chs40" \
   "Other instances (seeds 100-199), 40x40, 30 %=$out/heldout40.json" \
-  "The network's part, 40x40, 30 %, 128 agents, 400 new instances (seeds 3000-3399)=$out/net40.json+$out/net40-every.json+$out/net40-f32.json+$out/net40-planner.json" \
-  "The network's part, 20x20, 30 %, 64 agents, 400 new instances (seeds 3000-3399)=$out/net20.json+$out/net20-every.json+$out/net20-f32.json+$out/net20-planner.json" \
+  "The network's part, 40x40, 30 %, 128 agents, 400 new instances (seeds 3000-3399)=${netrows[0]}" \
+  "The network's part, 20x20, 30 %, 64 agents, 400 new instances (seeds 3000-3399)=${netrows[1]}" \
   "The 30 % cell with a 1000-step limit (not the paper's protocol)=$out/long40.json" \
   "CHS without the crowd switch on 40x40=$out/chs40-loops.json,docs/charts/chs40-loops" \
   "Full-information references on 40x40=$out/ref40.json" \
@@ -131,23 +151,24 @@ python3 scripts/results.py docs/results.md \
   "Shared-map ablation, 80x80, 30 %: shared=$out/map80-shared.json" \
   "Shared-map ablation, 80x80, 30 %: local=$out/map80-local.json" \
   "Loop detection off, 40x40, 30 %=$out/loop40-off.json" \
-  "Hidden-state upkeep for every agent, 40x40, 30 %=$out/upkeep40-all.json" \
+  "The network in the loop with hidden-state upkeep for every agent, 40x40, 30 %=$out/upkeep40-all.json" \
   "Waits instead of priority inheritance, 40x40, 30 %=$out/inherit40-off.json" \
   "Shield and inheritance off, 40x40, 30 %=$out/shield40-off.json" \
-  "The planner instead of the network in crowds, 40x40, 30 %=$out/planner40.json" \
+  "The network breaking the ties in crowds (the default until 2026-12-22), 40x40, 30 %=$out/learned40.json" \
   "Inheritance ranking each agent's own choice first, 40x40, 30 %=$out/choice40.json" \
-  "Own choice first, without D* Lite's guidance of the policy, 40x40, 30 %=$out/guide40-off.json" \
+  "The network's own choice first, without D* Lite's guidance of the policy, 40x40, 30 %=$out/guide40-off.json" \
   "Inheritance without retrying refused moves, 40x40, 30 %=$out/retry40-off.json" \
   "Inheritance without reshuffling stalled priorities, 40x40, 30 %=$out/reshuffle40-off.json" \
   "Inheritance without nearer-goal-first, 40x40, 30 %=$out/nearer40-off.json" \
   "Inheritance without the swap technique, 40x40, 30 %=$out/swap40-off.json" \
   "Progress ranked by D* Lite's costs instead of contraflow-aware distances, 40x40, 30 %=$out/flow40-off.json" \
-  "Argmax instead of sampled actions, 40x40, 30 %=$out/argmax40.json" \
+  "The network in the loop, argmax instead of sampled actions, 40x40, 30 %=$out/argmax40.json" \
   "The whole 40x40 grid under soft collisions=$out/chs40soft.json" \
   "Trains: chs planned for simultaneous execution, 40x40=$out/trains40.json" \
   "Real robots failing to move, 40x40, 30 %, 64 agents, simultaneous execution: no delay=$out/delay40-0.json" \
   "Real robots failing to move: each robot fails a step with probability 0.1=$out/delay40-1.json" \
   "Real robots failing to move: each robot fails a step with probability 0.3=$out/delay40-3.json" \
   "Real robots failing to move: 4 robots frozen for 20 steps each=$out/freeze40-4.json" \
+  "Arrived robots stay on their goals (on_target nothing), simultaneous execution, 40x40=$out/stay40.json" \
   "${lifelong[@]}"
 echo "wrote docs/results.md (seeds per cell: $SEEDS, ablations: $ABL_SEEDS)" >&2

@@ -6,8 +6,10 @@
 use crate::fleet::{
     AStarReplanPolicy, DStarPolicy, FleetError, FleetPolicy, LacamPolicy, PibtPolicy, PolicySetup,
 };
-use crate::hybrid::{Hybrid, HybridConfig, HybridError};
+use crate::grid::Action;
+use crate::hybrid::{Adviser, CrowdPolicy, Hybrid, HybridConfig, HybridError};
 use crate::learned::{EpomPolicy, PolicyNet};
+use crate::sim::FleetObs;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
@@ -24,6 +26,13 @@ pub enum PolicyKind {
     Epom,
     /// The CHS hybrid: D* Lite, the learned policy when crowded / looping / no path, shield.
     Chs,
+    /// Research, not a controller: `chs` with full-information LaCAM deciding wherever the
+    /// network would (replanned from where the fleet stands), to measure what a network
+    /// that imitated that expert perfectly could buy (`hybrid::Adviser`).
+    ChsExpert,
+    /// Research, as `chs-expert`, with full-information PIBT (one step at a time) as the
+    /// expert.
+    ChsPibt,
 }
 
 impl PolicyKind {
@@ -35,12 +44,17 @@ impl PolicyKind {
             PolicyKind::Lacam => "lacam",
             PolicyKind::Epom => "epom",
             PolicyKind::Chs => "chs",
+            PolicyKind::ChsExpert => "chs-expert",
+            PolicyKind::ChsPibt => "chs-pibt",
         }
     }
 
     /// Whether the policy needs the learned model.
     pub fn needs_model(self) -> bool {
-        matches!(self, PolicyKind::Epom | PolicyKind::Chs)
+        matches!(
+            self,
+            PolicyKind::Epom | PolicyKind::Chs | PolicyKind::ChsExpert | PolicyKind::ChsPibt
+        )
     }
 }
 
@@ -64,6 +78,17 @@ pub enum BuildError {
     Hybrid(#[from] HybridError),
 }
 
+/// A full-information policy as the hybrid's adviser ([`PolicyKind::ChsExpert`],
+/// [`PolicyKind::ChsPibt`]).
+struct Expert(Box<dyn FleetPolicy>, Vec<Action>);
+
+impl Adviser for Expert {
+    fn advise(&mut self, obs: &FleetObs) -> &[Action] {
+        self.0.act(obs, &mut self.1);
+        &self.1
+    }
+}
+
 /// Builds the policy `kind`.
 pub fn build(
     kind: PolicyKind,
@@ -75,13 +100,27 @@ pub fn build(
         PolicyKind::AstarReplan => Box::new(AStarReplanPolicy::new(setup)?),
         PolicyKind::Pibt => Box::new(PibtPolicy::new(setup)?),
         PolicyKind::Lacam => Box::new(LacamPolicy::new(setup)?),
-        PolicyKind::Epom | PolicyKind::Chs => {
+        PolicyKind::Epom | PolicyKind::Chs | PolicyKind::ChsExpert | PolicyKind::ChsPibt => {
             let net = learned.net.clone().ok_or(BuildError::NeedsModel)?;
             let cfg = learned.hybrid;
-            if kind == PolicyKind::Epom {
-                Box::new(EpomPolicy::new(setup, net, cfg.obstacles, cfg.sampling)?)
-            } else {
-                Box::new(Hybrid::new(setup, net, cfg)?)
+            match kind {
+                PolicyKind::Epom => {
+                    Box::new(EpomPolicy::new(setup, net, cfg.obstacles, cfg.sampling)?)
+                }
+                PolicyKind::ChsExpert | PolicyKind::ChsPibt => {
+                    let expert: Box<dyn FleetPolicy> = match kind {
+                        PolicyKind::ChsPibt => Box::new(PibtPolicy::new(setup)?),
+                        _ => Box::new(LacamPolicy::new(setup)?),
+                    };
+                    let adviser = Box::new(Expert(expert, Vec::new()));
+                    // The adviser stands in for the network, so the network's part runs.
+                    let cfg = HybridConfig {
+                        crowd_policy: CrowdPolicy::Learned,
+                        ..cfg
+                    };
+                    Box::new(Hybrid::new(setup, net, cfg)?.with_adviser(adviser))
+                }
+                _ => Box::new(Hybrid::new(setup, net, cfg)?),
             }
         }
     })

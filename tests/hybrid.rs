@@ -475,6 +475,47 @@ fn guidance_must_be_positive() {
     }
 }
 
+/// An adviser that always says wait.
+struct AlwaysWait(Vec<Action>);
+
+impl chs::hybrid::Adviser for AlwaysWait {
+    fn advise(&mut self, obs: &FleetObs) -> &[Action] {
+        self.0 = vec![Action::Wait; obs.len()];
+        &self.0
+    }
+}
+
+#[test]
+fn a_proposal_comes_first_and_an_adviser_stands_in_for_the_network() {
+    // Two agents far apart, each with a free step nearer its goal, both in policy mode
+    // (threshold 0, range 9: the other one counts as near). The adviser proposes waiting.
+    // Under the progress ranking its word only breaks ties, so both take a step nearer;
+    // under `proposal` the proposal comes first, and with no conflict both wait.
+    let grid = parse_ascii(&"..........\n".repeat(10)).unwrap();
+    let pos = vec![Cell::new(0, 0), Cell::new(9, 9)];
+    let goals = vec![Cell::new(0, 5), Cell::new(9, 4)];
+    let moves = |ranking: Ranking| {
+        let cfg = HybridConfig {
+            crowd_threshold: 0,
+            crowd_range: 9,
+            crowd_policy: chs::hybrid::CrowdPolicy::Learned,
+            network_ties_only: false,
+            ranking,
+            ..Default::default()
+        };
+        let mut h = Hybrid::new(&setup(&grid, 2), model(), cfg)
+            .unwrap()
+            .with_adviser(Box::new(AlwaysWait(Vec::new())));
+        let mut actions = Vec::new();
+        h.step(&observe(&grid, &pos, &goals, 0), &mut actions)
+            .unwrap();
+        assert!(h.decisions().iter().all(|d| d.reason == Reason::Crowded));
+        actions
+    };
+    assert_eq!(moves(Ranking::Progress), vec![Action::Right, Action::Left]);
+    assert_eq!(moves(Ranking::Proposal), vec![Action::Wait, Action::Wait]);
+}
+
 #[test]
 fn a_robot_parked_on_its_goal_steps_aside_for_one_still_on_its_way() {
     // A corridor with one side pocket. Robot P is parked on its goal in the middle, above

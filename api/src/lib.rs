@@ -154,6 +154,21 @@ pub enum Execution {
     Sequential,
 }
 
+/// What decides for an agent in policy mode (crowded, looping or without a path).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum CrowdPolicy {
+    /// The default: the agent's planner, its moves ranked by progress towards its goal on
+    /// a distance that charges for oncoming traffic, ties drawn at random, the conflict
+    /// resolved by priority inheritance.
+    #[default]
+    Planner,
+    /// The same, with the learned policy breaking the ties among an agent's best moves
+    /// (the paper's network in the loop). It was measured to shorten no episode
+    /// (docs/results.md, "The network's part"), and costs time.
+    Learned,
+}
+
 /// How the learned policy picks an action.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "lowercase")]
@@ -201,6 +216,9 @@ pub struct SessionConfig {
     pub share_range: Option<u32>,
     /// Resolve conflicts in the joint action before it is returned.
     pub shield: bool,
+    /// What decides for an agent in policy mode.
+    pub crowd_policy: CrowdPolicy,
+    /// How the learned policy draws (with `crowd_policy` `learned`).
     pub sampling: Sampling,
     /// Seeds the policy's sampling (and the simulated world's new goals).
     pub seed: u64,
@@ -240,6 +258,7 @@ impl Default for SessionConfig {
             share_period: 1,
             share_range: None,
             shield: true,
+            crowd_policy: CrowdPolicy::Planner,
             sampling: Sampling::Sample,
             seed: 0,
             on_target: OnTarget::Finish,
@@ -328,8 +347,9 @@ pub enum Mode {
     /// The agent's planner chose the executed action: its D* Lite plan's next move (a wait
     /// where its window shows a robot in that cell). `reason` is `dstar`.
     Planner,
-    /// The learned policy chose it: the action the network drew (the agent is crowded,
-    /// looping or without a path; `reason` says which).
+    /// The agent is in policy mode (crowded, looping or without a path; `reason` says
+    /// which) and its own proposal was carried out: its best move by the progress
+    /// ranking, or with `crowd_policy` `learned` the move the network drew.
     Policy,
     /// The fleet's conflict resolution chose it instead of the agent's own proposal:
     /// priority inheritance (ranking the agent's moves by progress towards its goal, on a

@@ -134,7 +134,7 @@ pub struct HybridArgs {
     #[arg(long)]
     no_inherit: bool,
     /// What drives an agent in policy mode: the learned policy or D* Lite (no network).
-    #[arg(long, value_enum, default_value_t = CrowdPolicy::Learned)]
+    #[arg(long, value_enum, default_value_t = CrowdPolicy::Planner)]
     crowd_policy: CrowdPolicy,
     #[arg(long, value_enum, default_value_t = Sampling::Sample)]
     sampling: Sampling,

@@ -148,6 +148,17 @@ pub enum Ranking {
     /// The agent's own choice first: the policy's sampled action then the rest by its
     /// probability, or D* Lite's planned move then the rest by cost-to-goal.
     Choice,
+    /// The policy proposes and the inheritance verifies: an agent in policy mode puts its
+    /// draw first (every such agent goes through the network), and the rest, like every
+    /// agent in planner mode, in the order of [`Ranking::Progress`].
+    Proposal,
+}
+
+impl Ranking {
+    /// Whether the options are ordered by the progress keys (and the contraflow tables).
+    pub fn by_progress(self) -> bool {
+        matches!(self, Ranking::Progress | Ranking::Proposal)
+    }
 }
 
 fn default_guidance() -> f32 {
@@ -175,10 +186,13 @@ fn yes() -> bool {
 #[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum CrowdPolicy {
-    /// The learned recurrent policy (the paper's EPOM).
-    #[default]
+    /// The learned recurrent policy (the paper's EPOM): under [`Ranking::Progress`] it
+    /// breaks the ties among an agent's best moves. Measured to buy nothing over
+    /// [`CrowdPolicy::Planner`] (docs/results.md, models/README.md), so it is a switch.
     Learned,
-    /// No network: D* Lite's move, with the conflict resolved by inheritance (or waits).
+    /// No network, the default: D* Lite's move, with the conflict resolved by inheritance
+    /// (or waits), ties drawn uniformly.
+    #[default]
     Planner,
 }
 
@@ -192,7 +206,7 @@ impl Default for HybridConfig {
             upkeep: HiddenUpkeep::OnDemand,
             shield: true,
             inherit: true,
-            crowd_policy: CrowdPolicy::Learned,
+            crowd_policy: CrowdPolicy::Planner,
             sampling: Sampling::Sample,
             obstacles: ObstacleSource::Memory,
             follow_lower_only: false,

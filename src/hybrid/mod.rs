@@ -12,6 +12,7 @@
 //! that charges for oncoming traffic (`flow`), the network breaking the ties in policy
 //! mode), with the swap technique where a corridor must be passed.
 
+mod adviser;
 pub mod budget;
 mod config;
 mod distances;
@@ -21,6 +22,7 @@ mod network;
 mod ranking;
 mod shield;
 
+pub use adviser::Adviser;
 use budget::{Deadlines, Estimates, Fallbacks};
 use distances::{DistanceTables, FlowTables};
 pub use flow::{contraflow_distances, Around, ContraflowSearch, FlowField, FLOW_SCALE};
@@ -113,6 +115,8 @@ pub struct Hybrid {
     plan_cursor: usize,
     fallbacks: Fallbacks,
     fallback_sums: Fallbacks,
+    /// Decides in place of the network when set ([`Hybrid::with_adviser`]).
+    adviser: Option<Box<dyn Adviser>>,
 }
 
 impl Hybrid {
@@ -152,7 +156,15 @@ impl Hybrid {
             plan_cursor: 0,
             fallbacks: Fallbacks::default(),
             fallback_sums: Fallbacks::default(),
+            adviser: None,
         })
+    }
+
+    /// The hybrid with `adviser` deciding for the agents it would run through the network
+    /// (research: see [`Adviser`]).
+    pub fn with_adviser(mut self, adviser: Box<dyn Adviser>) -> Self {
+        self.adviser = Some(adviser);
+        self
     }
 
     /// The decisions of the last step (one per agent of its observation).
@@ -419,7 +431,7 @@ impl Hybrid {
         let t2 = std::time::Instant::now();
         // The progress ranking's keys (and the contraflow tables they read), before
         // inference: they tell which agents the network can help.
-        let progress = self.cfg.inherit && self.cfg.ranking == Ranking::Progress;
+        let progress = self.cfg.inherit && self.cfg.ranking.by_progress();
         if progress {
             self.flow_tables.begin_step(self.stats.steps);
         }
@@ -530,7 +542,7 @@ impl Hybrid {
             .map(|i| obs.active[i] && actions[i] != proposed[i])
             .collect();
         // The traffic record only feeds the progress ranking.
-        if self.cfg.flow > 0.0 && self.cfg.inherit && self.cfg.ranking == Ranking::Progress {
+        if self.cfg.flow > 0.0 && self.cfg.inherit && self.cfg.ranking.by_progress() {
             let from: Vec<u32> = (0..n)
                 .map(|i| match obs.active[i] {
                     true => self.dims.idx(obs.positions[i]),

@@ -68,6 +68,18 @@ impl Hybrid {
         if agents.is_empty() {
             return Ok(());
         }
+        if let Some(adviser) = self.adviser.as_mut() {
+            let advice = adviser.advise(obs);
+            for &i in agents {
+                if reasons[i].is_policy() {
+                    let a = advice[i];
+                    actions[i] = a;
+                    probs[i] = Some(super::adviser::advice_probs(a));
+                }
+            }
+            self.stats.policy_inferences += agents.len() as u64;
+            return Ok(());
+        }
         let guide: Vec<[f32; 5]> = if self.cfg.guidance != 1.0 {
             agents.iter().map(|&i| self.guide(obs, i)).collect()
         } else {

@@ -139,7 +139,7 @@ impl Hybrid {
     ) -> Vec<Cell> {
         use rand::Rng;
         match (self.cfg.ranking, policy) {
-            (Ranking::Progress, _) => {
+            (Ranking::Progress | Ranking::Proposal, _) => {
                 let mut keyed: Vec<(i32, bool, f32, u32)> = keys
                     .into_iter()
                     .filter(|k| match policy {
@@ -158,7 +158,19 @@ impl Hybrid {
                     })
                     .collect();
                 keyed.sort_by(|x, y| (x.0, x.1).cmp(&(y.0, y.1)).then(x.2.total_cmp(&y.2)));
-                keyed.into_iter().map(|k| self.dims.cell(k.3)).collect()
+                let mut cells: Vec<Cell> = keyed.into_iter().map(|k| self.dims.cell(k.3)).collect();
+                if let (Ranking::Proposal, Some((chosen, _))) = (self.cfg.ranking, policy) {
+                    // The proposal first, if it is an option at all.
+                    let here = obs.positions[i];
+                    let want = self
+                        .dims
+                        .step(self.dims.idx(here), chosen)
+                        .map(|c| self.dims.cell(c));
+                    if let Some(k) = cells.iter().position(|&c| Some(c) == want) {
+                        cells[..=k].rotate_right(1);
+                    }
+                }
+                cells
             }
             (Ranking::Choice, Some((chosen, p))) => {
                 let mut opts = self.options(obs, i);

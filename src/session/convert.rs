@@ -161,6 +161,10 @@ impl From<&api::SessionConfig> for HybridConfig {
             loop_detection: cfg.loop_detection,
             shield: cfg.shield,
             inherit: cfg.shield,
+            crowd_policy: match cfg.crowd_policy {
+                api::CrowdPolicy::Planner => hybrid::CrowdPolicy::Planner,
+                api::CrowdPolicy::Learned => hybrid::CrowdPolicy::Learned,
+            },
             sampling: cfg.sampling.into(),
             step_budget_ms: cfg.step_budget_ms,
             ..HybridConfig::default()
