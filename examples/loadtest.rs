@@ -14,6 +14,11 @@
 //!    times over HTTP with positions and windows: round trip p50 / p99 / max, the request's
 //!    size, the budget's fallbacks and the process's peak memory. Run it with `--parts 4`.
 //!
+//! 5. Part 1's session stepped in this process, without HTTP: the mean time per step of
+//!    decoding the request, the session's step (report checks, fusing, planning, the
+//!    answer) and encoding the answer, so that part 1's round trip can be split into the
+//!    server's work and the transport. Run it with `--parts 5`.
+//!
 //! `--budget MS` also gives the sessions of parts 1 and 2 that step budget (default: none).
 //!
 //! `--pool N` sets the inference sessions of the model (0: one per core), `--workers N` the
@@ -143,6 +148,40 @@ fn external_session(n: usize, budget_ms: usize) -> (Instance, Value, Vec<String>
     (inst, body, ids)
 }
 
+/// Part 5: part 1's session and requests, stepped in this process (no HTTP).
+fn in_process(a: &Args, model: Arc<PolicyModel>, limits: &Limits) {
+    let (inst, body, ids) = external_session(a.fleet, a.budget);
+    let req: chs_api::CreateSession = serde_json::from_value(body).unwrap();
+    let mut s = chs::session::Session::create(req, model, limits, None).unwrap();
+    let sim = SimConfig {
+        on_target: chs::sim::OnTarget::Nothing,
+        max_steps: u32::MAX,
+        ..SimConfig::default()
+    };
+    let mut env = Env::new(&inst, sim).unwrap();
+    let mut obs = FleetObs::default();
+    let (mut decode, mut step, mut encode) = (0.0, 0.0, 0.0);
+    for seq in 1..=a.steps as u64 {
+        let text = json!({"seq": seq, "agents": reports(&env, &ids, &mut obs)}).to_string();
+        let t0 = Instant::now();
+        let r: chs_api::StepRequest = serde_json::from_str(&text).unwrap();
+        let t1 = Instant::now();
+        let resp = s.step(r).unwrap();
+        let t2 = Instant::now();
+        let out = serde_json::to_vec(&*resp).unwrap();
+        let t3 = Instant::now();
+        let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+        (decode, step, encode) = (decode + ms(t0, t1), step + ms(t1, t2), encode + ms(t2, t3));
+        assert!(!out.is_empty());
+        chs::session::apply_response(&mut env, &resp, &ids);
+    }
+    let n = a.steps as f64;
+    println!(
+        "in process, no HTTP, {} robots, {} steps: per step decode {:.3} ms, session step {:.3} ms, encode {:.3} ms",
+        a.fleet, a.steps, decode / n, step / n, encode / n
+    );
+}
+
 fn main() {
     let a = args();
     let model = Arc::new(
@@ -164,6 +203,9 @@ fn main() {
         max_sessions: (a.sessions as u64 + 16).max(256),
         ..Limits::default()
     };
+    if a.parts.contains('5') {
+        in_process(&a, model.clone(), &limits);
+    }
     // `--durable 1`: every step committed (fsync) to a redb store under target/tmp.
     let dir = std::path::PathBuf::from(format!("target/tmp/loadtest-{}", std::process::id()));
     let registry = if a.durable > 0 {
