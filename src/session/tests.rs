@@ -505,3 +505,32 @@ fn a_simulated_session_snapshot_round_trips_through_bincode() {
         .unwrap();
     assert_eq!(s.state().session, back.state().session);
 }
+
+#[test]
+fn the_network_decides_only_when_the_session_asks_for_it() {
+    // Every robot counts as crowded (threshold 0, range 10), so each has a policy mode to
+    // be decided. By default the planner decides and the network never runs; with
+    // `crowd_policy: learned` it breaks the ties among the robots' best moves.
+    let inferences = |crowd_policy: api::CrowdPolicy| {
+        let mut req = request(api::World::Simulated, Vec::new());
+        req.random_agents = Some(api::RandomFleet { count: 6, seed: 2 });
+        req.config.crowd_threshold = 0;
+        req.config.crowd_range = 10;
+        req.config.crowd_policy = crowd_policy;
+        let mut s = create(req).unwrap();
+        for _ in 0..4 {
+            if s.tick().is_err() {
+                break; // the episode ended
+            }
+        }
+        let m = s.metrics();
+        assert!(m.crowded_steps > 0, "nobody was crowded: {m:?}");
+        m.policy_inferences
+    };
+    assert_eq!(inferences(api::CrowdPolicy::Planner), 0);
+    assert!(inferences(api::CrowdPolicy::Learned) > 0);
+    assert_eq!(
+        api::SessionConfig::default().crowd_policy,
+        api::CrowdPolicy::Planner
+    );
+}
