@@ -196,7 +196,8 @@ def main():
             p = r.get("paper")
             why = []
             if r["sr"] < 0.99:
-                why.append(f"SR {r['sr']:.2f} < 0.99")
+                # Three decimals: 0.9875 would print as 0.99 and read as no miss.
+                why.append(f"SR {r['sr']:.3f} < 0.99")
             if p and r["el"] > p["chs_el"]:
                 why.append(f"EL {r['el']:.1f} > paper CHS {p['chs_el']:.1f}")
             if r["conflicts"] > 0:
@@ -291,7 +292,7 @@ def explain(chs_rows, episodes):
         failed = [(s, e["agents"] - e["goals_reached"]) for s, e in sorted(mine.items()) if e["csr"] < 1]
         seeds = ", ".join(f"{s} ({k} left)" for s, k in failed)
         line = (
-            f"- {title}, density {r['density']:.2f}, {r['agents']} agents: SR {r['sr']:.2f}; "
+            f"- {title}, density {r['density']:.2f}, {r['agents']} agents: SR {r['sr']:.3f}; "
             f"failed instances (seed, agents still out at the step limit): {seeds}."
         )
         others = []
