@@ -79,13 +79,22 @@ pub enum BuildError {
 }
 
 /// A full-information policy as the hybrid's adviser ([`PolicyKind::ChsExpert`],
-/// [`PolicyKind::ChsPibt`]).
-struct Expert(Box<dyn FleetPolicy>, Vec<Action>);
+/// [`PolicyKind::ChsPibt`]): its joint action for the step, computed once however many
+/// batches of agents ask (a step budget splits the network's agents into batches, and a
+/// policy acting twice on one step would take itself for stuck).
+struct Expert {
+    policy: Box<dyn FleetPolicy>,
+    actions: Vec<Action>,
+    step: Option<u32>,
+}
 
 impl Adviser for Expert {
     fn advise(&mut self, obs: &FleetObs) -> &[Action] {
-        self.0.act(obs, &mut self.1);
-        &self.1
+        if self.step != Some(obs.step) {
+            self.policy.act(obs, &mut self.actions);
+            self.step = Some(obs.step);
+        }
+        &self.actions
     }
 }
 
@@ -112,7 +121,11 @@ pub fn build(
                         PolicyKind::ChsPibt => Box::new(PibtPolicy::new(setup)?),
                         _ => Box::new(LacamPolicy::new(setup)?),
                     };
-                    let adviser = Box::new(Expert(expert, Vec::new()));
+                    let adviser = Box::new(Expert {
+                        policy: expert,
+                        actions: Vec::new(),
+                        step: None,
+                    });
                     // The adviser stands in for the network, so the network's part runs.
                     let cfg = HybridConfig {
                         crowd_policy: CrowdPolicy::Learned,
