@@ -1,16 +1,17 @@
 //! The CHS hybrid controller (the paper's Algorithms 1 and 2) with a collision shield.
 //!
 //! Per agent and step: more than `crowd_threshold` other active agents within Chebyshev
-//! `crowd_range` -> the learned policy (`policy:crowded`); otherwise incremental D* Lite on
-//! the agent's knowledge; no path -> policy (`policy:no_path`); a loop (`x_t == x_{t-2}`,
-//! which also fires after waiting twice, but not for a robot parked on its goal) -> policy
-//! (`policy:loop`). A held robot (`FleetObs::held`) stands still and cannot be pushed.
-//! Every action carries its mode and reason so a user can see why an agent did what it
-//! did. The shield then
+//! `crowd_range` -> policy mode (`policy:crowded`); otherwise incremental D* Lite on the
+//! agent's knowledge; no path -> policy (`policy:no_path`); a loop (`x_t == x_{t-2}`, which
+//! also fires after waiting twice, but not for a robot parked on its goal) -> policy
+//! (`policy:loop`). In policy mode the planner's ranking decides by default
+//! ([`CrowdPolicy::Planner`]); with [`CrowdPolicy::Learned`] the network breaks its ties.
+//! A held robot (`FleetObs::held`) stands still and cannot be pushed. Every action carries
+//! its mode and reason so a user can see why an agent did what it did. The shield then
 //! makes the joint action conflict-free: by default priority inheritance over each agent's
 //! ranked options ([`Ranking`]: progress towards its goal first, measured on a distance
-//! that charges for oncoming traffic (`flow`), the network breaking the ties in policy
-//! mode), with the swap technique where a corridor must be passed.
+//! that charges for oncoming traffic (`flow`), ties drawn at random or by the network),
+//! with the swap technique where a corridor must be passed.
 
 mod adviser;
 pub mod budget;
@@ -158,13 +159,6 @@ impl Hybrid {
             fallback_sums: Fallbacks::default(),
             adviser: None,
         })
-    }
-
-    /// The hybrid with `adviser` deciding for the agents it would run through the network
-    /// (research: see [`Adviser`]).
-    pub fn with_adviser(mut self, adviser: Box<dyn Adviser>) -> Self {
-        self.adviser = Some(adviser);
-        self
     }
 
     /// The decisions of the last step (one per agent of its observation).
