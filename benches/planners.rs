@@ -89,7 +89,8 @@ fn replan(c: &mut Criterion) {
 
 /// One table from the goal over the whole map: the swap technique's BFS and the ranking's
 /// contraflow search, the latter with an empty traffic record and with a busy one (every
-/// cell left in a random direction by several agents recently).
+/// cell left in a random direction by several agents recently), and the ranking's table as
+/// it is built, the contraflow distances of the disc around an agent far from its goal.
 fn tables(c: &mut Criterion) {
     use chs::grid::Action;
     use chs::hybrid::{ContraflowSearch, FlowField};
@@ -99,7 +100,7 @@ fn tables(c: &mut Criterion) {
         .measurement_time(Duration::from_secs(3))
         .warm_up_time(Duration::from_millis(300));
     for size in [40u32, 256] {
-        let (grid, _, goal, _) = setup(size);
+        let (grid, start, goal, _) = setup(size);
         let d = grid.dims();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
         let mut busy = FlowField::new(1.0, 0.95);
@@ -123,6 +124,14 @@ fn tables(c: &mut Criterion) {
             group.bench_with_input(BenchmarkId::new(name, size), &size, |b, _| {
                 b.iter(|| search.run(&grid, goal, &flow, &mut out))
             });
+            // What the ranking builds: the disc of radius 4 (the refresh) around an
+            // agent at the far end of the map from its goal.
+            let mut disc = chs::hybrid::Around::default();
+            group.bench_with_input(
+                BenchmarkId::new(format!("{name}_around_r4"), size),
+                &size,
+                |b, _| b.iter(|| search.around(&grid, goal, &flow, start, 4, &mut disc, None)),
+            );
         }
     }
     group.finish();

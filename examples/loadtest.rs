@@ -161,6 +161,7 @@ fn in_process(a: &Args, model: Arc<PolicyModel>, limits: &Limits) {
     let mut env = Env::new(&inst, sim).unwrap();
     let mut obs = FleetObs::default();
     let (mut decode, mut step, mut encode) = (0.0, 0.0, 0.0);
+    let mut steps = Vec::new();
     for seq in 1..=a.steps as u64 {
         let text = json!({"seq": seq, "agents": reports(&env, &ids, &mut obs)}).to_string();
         let t0 = Instant::now();
@@ -172,10 +173,18 @@ fn in_process(a: &Args, model: Arc<PolicyModel>, limits: &Limits) {
         let t3 = Instant::now();
         let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
         (decode, step, encode) = (decode + ms(t0, t1), step + ms(t1, t2), encode + ms(t2, t3));
+        steps.push((seq, ms(t1, t2)));
         assert!(!out.is_empty());
         chs::session::apply_response(&mut env, &resp, &ids);
     }
     let n = a.steps as f64;
+    steps.sort_by(|x, y| y.1.total_cmp(&x.1));
+    let slowest: Vec<String> = steps
+        .iter()
+        .take(6)
+        .map(|(seq, ms)| format!("seq {seq} {ms:.1} ms"))
+        .collect();
+    println!("in process, slowest session steps: {}", slowest.join(", "));
     println!(
         "in process, no HTTP, {} robots, {} steps: per step decode {:.3} ms, session step {:.3} ms, encode {:.3} ms",
         a.fleet, a.steps, decode / n, step / n, encode / n
