@@ -221,16 +221,9 @@ impl FlowTables {
     ) -> Option<&Around> {
         let step = self.step;
         let radius = (refresh.min(MAX_FLOW_RADIUS as u64) as u32).max(1);
-        // Covers `here` and every neighbour of it.
-        let covers = |t: &FlowTable| {
-            t.around.covers(here)
-                && fleet
-                    .knowledge
-                    .view(i)
-                    .dims()
-                    .manhattan(here, t.around.center())
-                    < radius
-        };
+        // Covers `here` and every open neighbour of it (the ball holds every cell within
+        // `radius` moves of its centre).
+        let covers = |t: &FlowTable| t.around.depth(here).is_some_and(|d| d < radius);
         let fresh = self
             .tables
             .get(i)

@@ -141,6 +141,8 @@ pub struct ContraflowSearch {
     buckets: Vec<Vec<u32>>,
     /// [`ContraflowSearch::around`]'s queue: rows and columns (see [`pack`]).
     near: Vec<Vec<u64>>,
+    /// [`ContraflowSearch::around`]'s breadth-first search of the ball.
+    ball: Vec<u64>,
     /// [`ContraflowSearch::around`]'s tentative distances, each with the number of the
     /// search that set it (an older number: not reached yet).
     dist: Vec<(u32, u32)>,
@@ -200,35 +202,51 @@ impl ContraflowSearch {
     }
 }
 
-/// What [`ContraflowSearch::around`] settles: the cells within Manhattan `radius` of
-/// `center`, their exact contraflow distances in a square of side `2 * radius + 1`.
+/// What [`ContraflowSearch::around`] settles: the cells an agent at `center` can reach in
+/// at most `radius` moves on the view the table was built on (the *ball*), their exact
+/// contraflow distances, in a square of side `2 * radius + 1`.
 #[derive(Clone, Debug, Default)]
 pub struct Around {
     width: u32,
     center: u32,
     radius: u32,
     values: Vec<u32>,
+    /// Moves from the centre, per cell of the square (`u32::MAX`: not in the ball).
+    depth: Vec<u32>,
 }
 
 impl Around {
-    /// Whether `cell` lies within the settled disc (its value is exact).
-    pub fn covers(&self, cell: u32) -> bool {
-        self.width > 0 && manhattan(self.width, cell, self.center) <= self.radius
-    }
-
-    /// The exact distance of a covered `cell` (`None` when unreachable or not covered).
-    pub fn get(&self, cell: u32) -> Option<u32> {
-        if !self.covers(cell) {
+    /// `cell`'s place in the square, if it lies within Manhattan `radius` of the centre.
+    fn slot(&self, cell: u32) -> Option<usize> {
+        if self.width == 0 || manhattan(self.width, cell, self.center) > self.radius {
             return None;
         }
         let side = 2 * self.radius + 1;
         let (r, c) = (cell / self.width, cell % self.width);
         let (r0, c0) = (self.center / self.width, self.center % self.width);
-        let k = (r + self.radius - r0) * side + (c + self.radius - c0);
-        Some(self.values[k as usize]).filter(|&d| d != u32::MAX)
+        Some(((r + self.radius - r0) * side + (c + self.radius - c0)) as usize)
     }
 
-    /// The disc's centre.
+    /// The moves from the centre to `cell` on the view the table was built on, when
+    /// `cell` is in the ball (its value is exact).
+    pub fn depth(&self, cell: u32) -> Option<u32> {
+        let k = self.slot(cell)?;
+        self.depth.get(k).copied().filter(|&d| d != u32::MAX)
+    }
+
+    /// Whether `cell` lies in the ball (its value is exact).
+    pub fn covers(&self, cell: u32) -> bool {
+        self.depth(cell).is_some()
+    }
+
+    /// The exact distance of a covered `cell` (`None` when unreachable or not covered).
+    pub fn get(&self, cell: u32) -> Option<u32> {
+        let k = self.slot(cell)?;
+        self.depth.get(k).filter(|&&d| d != u32::MAX)?;
+        Some(self.values[k]).filter(|&d| d != u32::MAX)
+    }
+
+    /// The ball's centre.
     pub fn center(&self) -> u32 {
         self.center
     }
@@ -246,14 +264,15 @@ fn manhattan(width: u32, a: u32, b: u32) -> u32 {
 }
 
 impl ContraflowSearch {
-    /// The contraflow distances of [`contraflow_distances`], but only of the cells within
-    /// Manhattan `radius` of `center` (the ones an agent at `center` can ask about in its
-    /// next `radius` steps), into `out`; returns how many cells the search settled. An A*
-    /// from the goal towards that disc (`h` = the Manhattan distance to the disc in
-    /// steps, consistent since every move costs at least a step), so that a far goal costs
-    /// about the cells between it and the agent instead of the whole map; it stops once
-    /// every open cell of the disc is settled. The values are exactly those of the full
-    /// search: a cell's distance is final when A* with a consistent heuristic settles it.
+    /// The contraflow distances of [`contraflow_distances`], but only of the cells that an
+    /// agent at `center` can reach in `radius` moves on `map` (the ones it can ask about in
+    /// its next `radius` steps: the [`Around`] ball), into `out`; returns how many cells
+    /// the search settled. An A* from the goal towards the ball (`h` = the Manhattan
+    /// distance to the disc of `radius` round `center`, in steps: consistent, since every
+    /// move costs at least a step), so that a far goal costs about the cells between it
+    /// and the agent instead of the whole map; it stops once every cell of the ball is
+    /// settled. The values are exactly those of the full search: a cell's distance is
+    /// final when A* with a consistent heuristic settles it.
     /// Past `deadline` (the step budget) it gives up: `None`, and `out` holds nothing.
     ///
     /// This is the largest part of a step (a quarter of its agents rebuild a table each
@@ -288,17 +307,45 @@ impl ContraflowSearch {
         self.search += 1;
         let stamp = self.search;
         let dist = &mut self.dist;
-        if map.is_blocked(goal) {
-            return Some(0);
-        }
         let (cr, cc) = (center / w, center % w);
-        let mut left = 0usize;
-        for r in cr.saturating_sub(radius)..=(cr + radius).min(height - 1) {
-            for c in cc.saturating_sub(radius)..=(cc + radius).min(w - 1) {
-                if r.abs_diff(cr) + c.abs_diff(cc) <= radius && !map.is_blocked(r * w + c) {
+        let kof = |r: u32, c: u32| ((r + radius - cr) * side + (c + radius - cc)) as usize;
+        // The ball: a breadth-first search of `radius` moves from the centre (which is
+        // where the agent stands, so it is expanded even if the view says blocked). Only
+        // its open cells are settled; a cell of the Manhattan disc behind a wall is not,
+        // since the agent cannot stand on it before the next rebuild, and settling it
+        // could take the search round the wall or, for a closed pocket, over the whole map.
+        out.depth.clear();
+        out.depth.resize((side * side) as usize, u32::MAX);
+        out.depth[kof(cr, cc)] = 0;
+        let ball = &mut self.ball;
+        ball.clear();
+        ball.push(pack(cr, cc));
+        let mut left = usize::from(!map.is_blocked(center));
+        let mut head = 0;
+        while head < ball.len() {
+            let (r, c) = ((ball[head] >> 32) as u32, ball[head] as u32);
+            head += 1;
+            let d = out.depth[kof(r, c)];
+            if d == radius {
+                continue;
+            }
+            let steps = [
+                (r > 0).then(|| (r - 1, c)),
+                (r + 1 < height).then(|| (r + 1, c)),
+                (c > 0).then(|| (r, c - 1)),
+                (c + 1 < w).then(|| (r, c + 1)),
+            ];
+            for (nr, nc) in steps.into_iter().flatten() {
+                let k = kof(nr, nc);
+                if out.depth[k] == u32::MAX && !map.is_blocked(nr * w + nc) {
+                    out.depth[k] = d + 1;
+                    ball.push(pack(nr, nc));
                     left += 1;
                 }
             }
+        }
+        if left == 0 || map.is_blocked(goal) {
+            return Some(0);
         }
         let h =
             |r: u32, c: u32| FLOW_SCALE * (r.abs_diff(cr) + c.abs_diff(cc)).saturating_sub(radius);
@@ -335,11 +382,13 @@ impl ContraflowSearch {
                     return None;
                 }
                 if r.abs_diff(cr) + c.abs_diff(cc) <= radius {
-                    let k = (r + radius - cr) * side + (c + radius - cc);
-                    out.values[k as usize] = g;
-                    left -= 1;
-                    if left == 0 {
-                        break 'search;
+                    let k = kof(r, c);
+                    if out.depth[k] != u32::MAX {
+                        out.values[k] = g;
+                        left -= 1;
+                        if left == 0 {
+                            break 'search;
+                        }
                     }
                 }
                 // The moves u -> v from the neighbours in action order (up, down, left,
@@ -444,9 +493,25 @@ mod tests {
             let center = rng.random_range(0..dims.len() as u32);
             let radius = rng.random_range(0..6);
             search.around(map, goal, &flow, center, radius, &mut around, None);
+            // The ball: what a walk of `radius` moves from the centre reaches.
+            let mut depth = vec![u32::MAX; dims.len()];
+            depth[center as usize] = 0;
+            let mut queue = std::collections::VecDeque::from([center]);
+            while let Some(v) = queue.pop_front() {
+                for a in Action::MOVES {
+                    match dims.step(v, a) {
+                        Some(u) if !map.is_blocked(u) && depth[u as usize] == u32::MAX => {
+                            depth[u as usize] = depth[v as usize] + 1;
+                            queue.push_back(u);
+                        }
+                        _ => {}
+                    }
+                }
+            }
             for u in 0..dims.len() as u32 {
-                let inside = manhattan(dims.width, u, center) <= radius;
-                assert_eq!(around.covers(u), inside);
+                let inside = depth[u as usize] <= radius;
+                assert_eq!(around.covers(u), inside, "trial {trial} cell {u}");
+                assert_eq!(around.depth(u), Some(depth[u as usize]).filter(|_| inside));
                 if inside {
                     let want = Some(full[u as usize]).filter(|&d| d != u32::MAX);
                     assert_eq!(around.get(u), want, "trial {trial} cell {u}");
