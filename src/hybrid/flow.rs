@@ -39,6 +39,15 @@ pub struct FlowField {
     extra: Vec<[u16; 4]>,
 }
 
+/// `x.round() as u16` for `x` in `0..=u16::MAX`, without the library call `round` is on
+/// the baseline x86-64 target (it was a tenth of the traffic record's time): the fraction
+/// `x - trunc(x)` is exact below 2^23, so halves round up exactly as `round` does.
+#[inline]
+fn round_half_up(x: f32) -> u16 {
+    let t = x as u16;
+    t + u16::from(x - t as f32 >= 0.5)
+}
+
 /// `Up`, `Down`, `Left`, `Right` as 0..4 (`Wait` has no direction).
 fn direction(a: Action) -> Option<usize> {
     (a != Action::Wait).then(|| a.index() as usize - 1)
@@ -63,9 +72,13 @@ impl FlowField {
             self.out = vec![[0.0; 4]; dims.len()];
             self.extra = vec![[0; 4]; dims.len()];
         }
+        // A cell nobody left lately holds zeros, and they stay zeros (most of a big floor:
+        // its shelves and the aisles nobody took).
         for cell in &mut self.out {
-            for x in cell.iter_mut() {
-                *x *= self.decay;
+            if *cell != [0.0; 4] {
+                for x in cell.iter_mut() {
+                    *x *= self.decay;
+                }
             }
         }
         for (&u, &a) in from.iter().zip(actions) {
@@ -76,8 +89,12 @@ impl FlowField {
         let scale = self.weight * FLOW_SCALE as f32;
         let cap = (MAX_EXTRA_STEPS * FLOW_SCALE) as f32;
         for (e, o) in self.extra.iter_mut().zip(&self.out) {
+            if *o == [0.0; 4] {
+                *e = [0; 4];
+                continue;
+            }
             for d in 0..4 {
-                e[d] = (o[d] * scale).round().clamp(0.0, cap) as u16;
+                e[d] = round_half_up((o[d] * scale).clamp(0.0, cap));
             }
         }
     }
@@ -517,6 +534,18 @@ mod tests {
                     assert_eq!(around.get(u), want, "trial {trial} cell {u}");
                 }
             }
+        }
+    }
+
+    #[test]
+    fn the_traffic_record_rounds_as_round_does() {
+        let mut x = 0.0f32;
+        while x <= 1100.0 {
+            assert_eq!(round_half_up(x), x.round() as u16, "{x}");
+            x = f32::from_bits(x.to_bits() + 997);
+        }
+        for x in [0.5, 1.5, 2.5, 0.49999997, 1023.5, 1024.0, 16.0, 15.999999] {
+            assert_eq!(round_half_up(x), x.round() as u16, "{x}");
         }
     }
 
