@@ -162,7 +162,11 @@ impl Dims {
     /// The up-to-four in-bounds neighbours of `idx`, in action order (up, down, left, right).
     #[inline]
     pub fn neighbors(self, idx: u32) -> Neighbors {
-        let (r, c) = (idx / self.width, idx % self.width);
+        self.neighbors_at(idx, idx / self.width, idx % self.width)
+    }
+    /// [`Dims::neighbors`] of `idx`, whose row `r` and column `c` the caller knows.
+    #[inline]
+    pub fn neighbors_at(self, idx: u32, r: u32, c: u32) -> Neighbors {
         let mut n = Neighbors {
             cells: [0; 4],
             len: 0,
@@ -362,6 +366,44 @@ impl Passability for Grid {
     }
 }
 
+/// Division by one divisor fixed in advance, without the divide instruction, for the
+/// searches that turn a flat index into its row and column at every node (Lemire, Kaser
+/// and Kurz, "Faster remainder by direct computation", 2019: with `m = ceil(2^64 / d)`,
+/// `n / d` is the high word of `m * n` for every 32-bit `n`).
+#[derive(Clone, Copy, Debug)]
+pub struct FastDiv {
+    d: u32,
+    m: u64,
+}
+
+impl FastDiv {
+    /// Division by `d` (at least 1).
+    pub fn new(d: u32) -> Self {
+        assert!(d > 0, "division by zero");
+        FastDiv {
+            d,
+            // For d = 1 this wraps to 0; `div` then answers n itself.
+            m: (u64::MAX / d as u64).wrapping_add(1),
+        }
+    }
+
+    /// `n / d`.
+    #[inline]
+    pub fn div(self, n: u32) -> u32 {
+        if self.d == 1 {
+            return n;
+        }
+        ((self.m as u128 * n as u128) >> 64) as u32
+    }
+
+    /// `(n / d, n % d)`: a flat index's row and column when `d` is the width.
+    #[inline]
+    pub fn div_rem(self, n: u32) -> (u32, u32) {
+        let q = self.div(n);
+        (q, n - q * self.d)
+    }
+}
+
 /// Breadth-first distances from `from` on any [`Passability`] (unit edge costs).
 ///
 /// The swap technique builds one of these per agent over its whole view whenever the view
@@ -407,6 +449,40 @@ pub fn bfs_distances<P: Passability + ?Sized>(map: &P, from: u32) -> Vec<u32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fast_division_is_division() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let edges = [
+            0,
+            1,
+            2,
+            3,
+            7,
+            8,
+            255,
+            256,
+            4095,
+            4096,
+            65535,
+            65536,
+            u32::MAX - 1,
+            u32::MAX,
+        ];
+        let mut divisors: Vec<u32> = edges.iter().copied().filter(|&d| d > 0).collect();
+        divisors.extend((0..200).map(|_| rng.random_range(1..=u32::MAX)));
+        divisors.extend((0..200).map(|_| rng.random_range(1..5000)));
+        for d in divisors {
+            let f = FastDiv::new(d);
+            let mut ns: Vec<u32> = edges.to_vec();
+            ns.extend((0..200).map(|_| rng.random::<u32>()));
+            ns.extend([d - 1, d, d.wrapping_add(1), d.wrapping_mul(3)]);
+            for n in ns {
+                assert_eq!(f.div_rem(n), (n / d, n % d), "{n} / {d}");
+            }
+        }
+    }
 
     #[test]
     fn breadth_first_distances_match_a_plain_search() {

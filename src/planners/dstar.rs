@@ -9,7 +9,7 @@
 //! pays for the corridor, not the map (a 16 KiB tile table plus 1 KiB per touched tile).
 
 use super::INF;
-use crate::grid::{Dims, Passability};
+use crate::grid::{Dims, FastDiv, Neighbors, Passability};
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
@@ -37,7 +37,8 @@ const FRESH: Node = Node {
 /// Node state in lazily allocated 8x8 tiles.
 #[derive(Clone, Debug)]
 struct TileStore {
-    dims: Dims,
+    /// Division by the width (a node's row and column at every access).
+    div: FastDiv,
     tiles_w: u32,
     table: Vec<u32>,
     pool: Vec<[Node; TILE]>,
@@ -48,7 +49,7 @@ impl TileStore {
         let tiles_w = dims.width.div_ceil(1 << TILE_BITS);
         let tiles_h = dims.height.div_ceil(1 << TILE_BITS);
         TileStore {
-            dims,
+            div: FastDiv::new(dims.width.max(1)),
             tiles_w,
             table: vec![NO_TILE; (tiles_w * tiles_h) as usize],
             pool: Vec::new(),
@@ -65,7 +66,7 @@ impl TileStore {
 
     #[inline]
     fn slot(&self, idx: u32) -> (usize, usize) {
-        let (r, c) = (idx / self.dims.width, idx % self.dims.width);
+        let (r, c) = self.div.div_rem(idx);
         let tile = (r >> TILE_BITS) * self.tiles_w + (c >> TILE_BITS);
         let mask = (1 << TILE_BITS) - 1;
         let off = ((r & mask) << TILE_BITS) | (c & mask);
@@ -119,6 +120,9 @@ fn add(a: u32, b: u32) -> u32 {
 #[derive(Clone, Debug)]
 pub struct DStarLite {
     dims: Dims,
+    /// Division by the width: every expansion turns indices into rows and columns, and
+    /// the divide instruction was a large part of a search.
+    div: FastDiv,
     start: u32,
     last: u32,
     goal: u32,
@@ -139,6 +143,7 @@ impl DStarLite {
     pub fn new(dims: Dims, start: u32, goal: u32) -> Self {
         DStarLite {
             dims,
+            div: FastDiv::new(dims.width.max(1)),
             start,
             last: start,
             goal,
@@ -183,7 +188,7 @@ impl DStarLite {
     /// queued keys valid lower bounds without reordering the queue.
     pub fn move_to(&mut self, start: u32) {
         if start != self.start {
-            self.km += self.dims.manhattan(self.last, start);
+            self.km += self.manhattan(self.last, start);
             self.last = start;
             self.start = start;
         }
@@ -197,7 +202,7 @@ impl DStarLite {
         }
         for &x in cells {
             self.refresh(map, x);
-            for s in self.dims.neighbors(x) {
+            for s in self.neighbors(x) {
                 self.refresh(map, s);
             }
         }
@@ -271,7 +276,7 @@ impl DStarLite {
             return None;
         }
         let mut best = (INF, u);
-        for v in self.dims.neighbors(u) {
+        for v in self.neighbors(u) {
             if map.is_blocked(v) {
                 continue;
             }
@@ -294,10 +299,24 @@ impl DStarLite {
         self.update_vertex(self.goal);
     }
 
+    /// [`Dims::neighbors`] without dividing.
+    #[inline]
+    fn neighbors(&self, u: u32) -> Neighbors {
+        let (r, c) = self.div.div_rem(u);
+        self.dims.neighbors_at(u, r, c)
+    }
+
+    /// [`Dims::manhattan`] without dividing.
+    #[inline]
+    fn manhattan(&self, a: u32, b: u32) -> u32 {
+        let ((ar, ac), (br, bc)) = (self.div.div_rem(a), self.div.div_rem(b));
+        ar.abs_diff(br) + ac.abs_diff(bc)
+    }
+
     #[inline]
     fn key(&self, s: u32, n: Node) -> (u32, u32) {
         let m = n.g.min(n.rhs);
-        (add(add(m, self.dims.manhattan(self.start, s)), self.km), m)
+        (add(add(m, self.manhattan(self.start, s)), self.km), m)
     }
 
     #[inline]
@@ -316,7 +335,7 @@ impl DStarLite {
         }
         let mut rhs = INF;
         if !map.is_blocked(s) {
-            for v in self.dims.neighbors(s) {
+            for v in self.neighbors(s) {
                 if !map.is_blocked(v) {
                     rhs = rhs.min(add(1, self.store.get(v).g));
                 }
@@ -406,7 +425,7 @@ impl DStarLite {
                 self.open -= 1;
                 self.heap.pop();
                 let gu = n.rhs;
-                for s in self.dims.neighbors(u) {
+                for s in self.neighbors(u) {
                     if s == self.goal {
                         continue;
                     }
@@ -422,7 +441,7 @@ impl DStarLite {
                 let g_old = n.g;
                 self.store.get_mut(u).g = INF;
                 self.refresh_if(map, u, u, g_old);
-                for s in self.dims.neighbors(u) {
+                for s in self.neighbors(u) {
                     self.refresh_if(map, s, u, g_old);
                 }
             }
