@@ -382,14 +382,14 @@ impl FastDiv {
         assert!(d > 0, "division by zero");
         FastDiv {
             d,
-            // For d = 1 this wraps to 0; `div` then answers n itself.
+            // For d = 1 this wraps to 0; `quotient` then answers n itself.
             m: (u64::MAX / d as u64).wrapping_add(1),
         }
     }
 
     /// `n / d`.
     #[inline]
-    pub fn div(self, n: u32) -> u32 {
+    pub fn quotient(self, n: u32) -> u32 {
         if self.d == 1 {
             return n;
         }
@@ -399,7 +399,7 @@ impl FastDiv {
     /// `(n / d, n % d)`: a flat index's row and column when `d` is the width.
     #[inline]
     pub fn div_rem(self, n: u32) -> (u32, u32) {
-        let q = self.div(n);
+        let q = self.quotient(n);
         (q, n - q * self.d)
     }
 }
