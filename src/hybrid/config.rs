@@ -245,6 +245,12 @@ pub enum HybridError {
 }
 
 impl HybridConfig {
+    /// Whether the traffic record is kept: it only feeds the progress ranking's
+    /// contraflow tables.
+    pub fn records_traffic(&self) -> bool {
+        self.flow > 0.0 && self.inherit && self.ranking.by_progress()
+    }
+
     /// Checks every setting's range (what [`crate::hybrid::Hybrid::new`] refuses).
     pub fn validate(&self) -> Result<(), HybridError> {
         if self.loop_lag == 0 {

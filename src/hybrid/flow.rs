@@ -65,13 +65,32 @@ impl FlowField {
         }
     }
 
+    /// [`FlowField::new`], sized and written for a map of `dims` when it will be kept
+    /// (`used`; [`FlowField::prepare`]).
+    pub fn for_map(weight: f32, decay: f32, dims: Dims, used: bool) -> Self {
+        let mut flow = FlowField::new(weight, decay);
+        if used {
+            flow.prepare(dims);
+        }
+        flow
+    }
+
+    /// Sizes the (empty) record for a map of `dims` and writes it once, so that the first
+    /// step neither allocates it nor takes its page faults: on a 340 x 164 floor that was
+    /// about a millisecond of a 1,000-robot first step, which no step budget can cut.
+    pub fn prepare(&mut self, dims: Dims) {
+        if self.out.len() != dims.len() {
+            self.out.clear();
+            self.out.resize(dims.len(), [0.0; 4]);
+            self.extra.clear();
+            self.extra.resize(dims.len(), [0; 4]);
+        }
+    }
+
     /// Decays the record and adds one step's moves: `from[k]` is the cell agent `k` left
     /// (`u32::MAX` for an inactive agent), `actions[k]` what it was sent.
     pub fn record(&mut self, dims: Dims, from: &[u32], actions: &[Action]) {
-        if self.out.len() != dims.len() {
-            self.out = vec![[0.0; 4]; dims.len()];
-            self.extra = vec![[0; 4]; dims.len()];
-        }
+        self.prepare(dims);
         // A cell nobody left lately holds zeros, and they stay zeros (most of a big floor:
         // its shelves and the aisles nobody took).
         for cell in &mut self.out {

@@ -151,7 +151,7 @@ impl Hybrid {
             occ: vec![u32::MAX; setup.dims.len()],
             index_order: setup.collision == CollisionSystem::Priority,
             rng: rand::SeedableRng::seed_from_u64(setup.seed ^ 0x7a4e),
-            flow: FlowField::new(cfg.flow, cfg.flow_decay),
+            flow: FlowField::for_map(cfg.flow, cfg.flow_decay, setup.dims, cfg.records_traffic()),
             flow_tables: FlowTables::default(),
             estimates: Estimates::default(),
             plan_cursor: 0,
@@ -246,7 +246,8 @@ impl Hybrid {
         // Tables were built on the knowledge and at the step counts just replaced.
         self.tables = DistanceTables::default();
         self.flow_tables = FlowTables::default();
-        self.flow = FlowField::new(self.cfg.flow, self.cfg.flow_decay);
+        let used = self.cfg.records_traffic();
+        self.flow = FlowField::for_map(self.cfg.flow, self.cfg.flow_decay, self.dims, used);
     }
 
     /// Forgets agent `i`'s plan, recurrent state and history (new goal, removal).
@@ -535,8 +536,7 @@ impl Hybrid {
         let shielded: Vec<bool> = (0..n)
             .map(|i| obs.active[i] && actions[i] != proposed[i])
             .collect();
-        // The traffic record only feeds the progress ranking.
-        if self.cfg.flow > 0.0 && self.cfg.inherit && self.cfg.ranking.by_progress() {
+        if self.cfg.records_traffic() {
             let from: Vec<u32> = (0..n)
                 .map(|i| match obs.active[i] {
                     true => self.dims.idx(obs.positions[i]),
