@@ -505,9 +505,14 @@ mod tests {
             }
             dist
         }
+        use rand::{Rng, SeedableRng};
         for seed in 0..30 {
             let (h, w) = [(1, 17), (13, 31), (24, 24), (40, 3)][seed as usize % 4];
-            let g = crate::maps::random_grid(h, w, 0.3, seed).unwrap();
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let rows: Vec<Vec<bool>> = (0..h)
+                .map(|_| (0..w).map(|_| rng.random_bool(0.3)).collect())
+                .collect();
+            let g = Grid::from_bool_rows(&rows).unwrap();
             for from in [0, g.dims().len() as u32 / 2, g.dims().len() as u32 - 1] {
                 assert_eq!(
                     bfs_distances(&g, from),

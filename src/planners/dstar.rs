@@ -120,8 +120,8 @@ fn add(a: u32, b: u32) -> u32 {
 #[derive(Clone, Debug)]
 pub struct DStarLite {
     dims: Dims,
-    /// Division by the width: every expansion turns indices into rows and columns, and
-    /// the divide instruction was a large part of a search.
+    /// Division by the width: every expansion turns several indices into rows and
+    /// columns, and this keeps the divide instruction out of them.
     div: FastDiv,
     start: u32,
     last: u32,
