@@ -119,7 +119,10 @@ if [ -f "$MAPS/wfi_warehouse.pogema.txt" ] && [ -f "$MAPS/warehouse-10-20-10-2-1
   # The network in the loop (issue 15 asks for 5 % more throughput from it).
   life "$LIFE_SEEDS" life-wfi-learned --map "$MAPS/wfi_warehouse.pogema.txt" --agents 64,128,192 --policy chs \
     --crowd-policy learned --label "network breaks ties"
-  lifelong+=("Lifelong on POGEMA's wfi_warehouse (soft collisions, radius 5, 256 steps, its start and target pools)=$out/life-wfi-chs.json+$out/life-wfi-learned.json+$out/life-wfi-pibt.json")
+  # Options ranked by progress class alone, ties drawn (the default until 2026-12-22).
+  life "$LIFE_SEEDS" life-wfi-ungraded --map "$MAPS/wfi_warehouse.pogema.txt" --agents 64,128,192 --policy chs \
+    --graded false --label "ungraded, the default until 2026-12-22"
+  lifelong+=("Lifelong on POGEMA's wfi_warehouse (soft collisions, radius 5, 256 steps, its start and target pools)=$out/life-wfi-chs.json+$out/life-wfi-learned.json+$out/life-wfi-ungraded.json+$out/life-wfi-pibt.json")
   lifelong+=("Lifelong on the MovingAI warehouse-10-20-10-2-1 (soft, radius 5, 256 steps, 8 seeds)=$out/life-wh-chs.json+$out/life-wh-pibt.json")
 else
   echo "== lifelong sections skipped: no $MAPS/wfi_warehouse.pogema.txt or warehouse-10-20-10-2-1.map" >&2

@@ -182,6 +182,11 @@ pub struct HybridArgs {
     /// step (the default before 2026-12-21).
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set, value_name = "BOOL")]
     network_ties_only: bool,
+    /// Under the progress ranking and `--on-target restart`, order each agent's options by
+    /// their contraflow distance to its goal, nearer first; `false`: by progress class
+    /// alone, ties drawn (the default before 2026-12-22).
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set, value_name = "BOOL")]
+    graded: bool,
     /// A deadline for each step, milliseconds: work that does not fit falls back to
     /// cheaper decisions (the last plan, the Manhattan distance before a first search, the
     /// planner instead of the network), each counted in the results.
@@ -213,6 +218,7 @@ impl HybridArgs {
             flow_decay: self.flow_decay,
             flow_refresh: self.flow_refresh,
             network_ties_only: self.network_ties_only,
+            graded: self.graded,
             step_budget_ms: self.step_budget_ms,
         }
     }

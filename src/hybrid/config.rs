@@ -123,6 +123,20 @@ pub struct HybridConfig {
     /// was written under).
     #[serde(default)]
     pub network_ties_only: bool,
+    /// Under [`Ranking::Progress`], an agent's options are ordered by their contraflow
+    /// distance to its goal (nearer first), not only by whether they make progress: of
+    /// two moves that both bring it nearer, the one on the lane with less oncoming
+    /// traffic comes first, and an agent pushed out of its cell backs off where it loses
+    /// least. Free cells first, then the draw (the network's in policy mode), decide only
+    /// between options equally near. Without it the first choice among forward moves was
+    /// a coin toss. For lifelong fleets (`on_target: restart`) only: where each robot has
+    /// one goal (`finish`, `nothing`), the order of a pushed agent's options made the last
+    /// jams of an episode last longer (fewer solved instances at 40x40, 30 %, measured
+    /// 2026-12-22), so those rank as before. On by default since 2026-12-22
+    /// (docs/results.md); a configuration deserialized without the field reads as off,
+    /// the default it was written under.
+    #[serde(default)]
+    pub graded: bool,
     /// A deadline for each step, milliseconds (`None`: none, every step does all its work).
     /// Work that does not fit falls back to cheaper decisions, each counted (see
     /// [`crate::hybrid::budget`]). In [`MIN_BUDGET_MS`]..=[`MAX_BUDGET_MS`].
@@ -220,6 +234,7 @@ impl Default for HybridConfig {
             flow_decay: DEFAULT_FLOW_DECAY,
             flow_refresh: DEFAULT_FLOW_REFRESH,
             network_ties_only: true,
+            graded: true,
             step_budget_ms: None,
         }
     }

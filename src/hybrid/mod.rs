@@ -10,7 +10,8 @@
 //! its mode and reason so a user can see why an agent did what it did. The shield then
 //! makes the joint action conflict-free: by default priority inheritance over each agent's
 //! ranked options ([`Ranking`]: progress towards its goal first, measured on a distance
-//! that charges for oncoming traffic (`flow`), ties drawn at random or by the network),
+//! that charges for oncoming traffic (`flow`), in lifelong fleets nearer on it first
+//! (`graded`), ties drawn at random or by the network),
 //! with the swap technique where a corridor must be passed.
 
 mod adviser;
@@ -118,6 +119,8 @@ pub struct Hybrid {
     fallback_sums: Fallbacks,
     /// Decides in place of the network when set ([`Hybrid::with_adviser`]).
     adviser: Option<Box<dyn Adviser>>,
+    /// [`HybridConfig::graded`], for lifelong fleets (`on_target: restart`) only.
+    graded: bool,
 }
 
 impl Hybrid {
@@ -158,6 +161,7 @@ impl Hybrid {
             fallbacks: Fallbacks::default(),
             fallback_sums: Fallbacks::default(),
             adviser: None,
+            graded: cfg.graded && setup.on_target == OnTarget::Restart,
         })
     }
 

@@ -1,8 +1,9 @@
 //! Each agent's ranked options for the inheritance ([`Ranking`]), and which agents in
 //! policy mode the network can help at all.
 //!
-//! Under [`Ranking::Progress`] an agent's options are ordered by progress class, then free
-//! cells first, and only the remaining ties are drawn, from the network's probabilities in
+//! Under [`Ranking::Progress`] an agent's options are ordered by progress class, then (with
+//! [`HybridConfig::graded`]) by the distance to the goal they leave it at, then free cells
+//! first, and only the remaining ties are drawn, from the network's probabilities in
 //! policy mode. The keys are computed before inference, so that an agent whose best class
 //! has a single option (the network cannot change its first choice) need not go through
 //! the network ([`HybridConfig::network_ties_only`]).
@@ -12,32 +13,38 @@ use crate::grid::{Action, Cell, Passability};
 use crate::sim::FleetObs;
 
 /// One option of an agent under [`Ranking::Progress`]: progress class (-1 a step nearer
-/// the goal, 0 staying, 1 a step away or unknown), taken (someone stands there who will
-/// still be there when this agent moves), the move and the cell it leads to.
+/// the goal, 0 staying, 1 a step away or unknown), the distance to the goal from the cell
+/// it leads to when graded (0 when not: then the class alone orders), taken (someone
+/// stands there who will still be there when this agent moves), the move and the cell.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(super) struct Key {
     progress: i32,
+    near: u64,
     taken: bool,
     action: Action,
     cell: u32,
 }
 
-/// Whether the best (progress, taken) class of `keys` holds two or more options: the
-/// only case in which the network's tie-break decides the agent's first choice.
+impl Key {
+    /// What orders the options before the draw: best first.
+    fn class(&self) -> (i32, u64, bool) {
+        (self.progress, self.near, self.taken)
+    }
+}
+
+/// Whether the best (progress, distance, taken) class of `keys` holds two or more options:
+/// the only case in which the network's tie-break decides the agent's first choice.
 pub(super) fn best_class_tied(keys: &[Key]) -> bool {
-    let Some(best) = keys.iter().map(|k| (k.progress, k.taken)).min() else {
+    let Some(best) = keys.iter().map(Key::class).min() else {
         return false;
     };
-    keys.iter()
-        .filter(|k| (k.progress, k.taken) == best)
-        .count()
-        > 1
+    keys.iter().filter(|k| k.class() == best).count() > 1
 }
 
 /// The move of the first option of `keys`' best class (waiting when there is none).
 pub(super) fn best_action(keys: &[Key]) -> Action {
     keys.iter()
-        .min_by_key(|k| (k.progress, k.taken))
+        .min_by_key(|k| k.class())
         .map_or(Action::Wait, |k| k.action)
 }
 
@@ -75,7 +82,8 @@ impl Hybrid {
     /// Agent `i`'s options with their [`Ranking::Progress`] keys (in [`Action::ALL`]
     /// order), its contraflow table built if due. `self.occ` must hold this step's
     /// positions. An `unplanned` agent (the step budget ran out before its first search)
-    /// measures progress by the Manhattan distance, and builds no table.
+    /// measures progress by the Manhattan distance, and builds no table. Graded
+    /// ([`HybridConfig::graded`]) in lifelong fleets.
     pub(super) fn progress_keys(&mut self, obs: &FleetObs, i: usize, unplanned: bool) -> Vec<Key> {
         let here = self.dims.idx(obs.positions[i]);
         let opts = self.options(obs, i);
@@ -92,6 +100,7 @@ impl Hybrid {
         } else {
             None
         };
+        let graded = self.graded;
         let (fleet, dims) = (&self.fleet, self.dims);
         // The contraflow distance when there is a table, else D* Lite's cost (in the same
         // units, so that either compares exactly).
@@ -107,7 +116,8 @@ impl Hybrid {
         let d0 = distance(here);
         opts.iter()
             .map(|&(action, c)| {
-                let progress = match (c == here, d0, distance(c)) {
+                let to = if c == here { d0 } else { distance(c) };
+                let progress = match (c == here, d0, to) {
                     (true, _, _) | (_, None, _) => 0,
                     (false, Some(_), None) => 1,
                     (false, Some(from), Some(to)) => to.cmp(&from) as i32,
@@ -116,8 +126,11 @@ impl Hybrid {
                 // works and its cell counts as free.
                 let o = self.occ[c as usize];
                 let taken = c != here && o != u32::MAX && !(self.index_order && (o as usize) < i);
+                // Graded: nearer first within the class, an unknown distance last.
+                let near = if graded { to.unwrap_or(u64::MAX) } else { 0 };
                 Key {
                     progress,
+                    near,
                     taken,
                     action,
                     cell: c,
@@ -140,7 +153,7 @@ impl Hybrid {
         use rand::Rng;
         match (self.cfg.ranking, policy) {
             (Ranking::Progress | Ranking::Proposal, _) => {
-                let mut keyed: Vec<(i32, bool, f32, u32)> = keys
+                let mut keyed: Vec<((i32, u64, bool), f32, u32)> = keys
                     .into_iter()
                     .filter(|k| match policy {
                         Some((_, p)) => {
@@ -154,11 +167,11 @@ impl Hybrid {
                         let w = policy.map_or(0.0, |(_, p)| {
                             p[k.action.index() as usize].max(f32::MIN_POSITIVE).ln()
                         });
-                        (k.progress, k.taken, -(w - (-u.ln()).ln()), k.cell)
+                        (k.class(), -(w - (-u.ln()).ln()), k.cell)
                     })
                     .collect();
-                keyed.sort_by(|x, y| (x.0, x.1).cmp(&(y.0, y.1)).then(x.2.total_cmp(&y.2)));
-                let mut cells: Vec<Cell> = keyed.into_iter().map(|k| self.dims.cell(k.3)).collect();
+                keyed.sort_by(|x, y| x.0.cmp(&y.0).then(x.1.total_cmp(&y.1)));
+                let mut cells: Vec<Cell> = keyed.into_iter().map(|k| self.dims.cell(k.2)).collect();
                 if let (Ranking::Proposal, Some((chosen, _))) = (self.cfg.ranking, policy) {
                     // The proposal first, if it is an option at all.
                     let here = obs.positions[i];
@@ -201,5 +214,92 @@ pub(super) fn needs_network(cfg: &HybridConfig, keys: Option<&[Key]>) -> bool {
     match keys {
         Some(k) if cfg.network_ties_only && cfg.ranking == Ranking::Progress => best_class_tied(k),
         _ => true,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{Hybrid, HybridConfig};
+    use crate::fleet::PolicySetup;
+    use crate::grid::{Action, Cell};
+    use crate::knowledge::{KnowledgeMode, ShareConfig};
+    use crate::learned::FixedNet;
+    use crate::maps::{parse_ascii, Instance};
+    use crate::sim::{CollisionSystem, Env, FleetObs, OnTarget, SimConfig};
+    use std::sync::Arc;
+
+    /// The first move of a lone lifelong agent at the top left of two lanes that meet at
+    /// both ends, its goal at the far end of the bottom one, after a robot came left
+    /// along the top lane: right and down both bring it nearer, but the way on from the
+    /// right meets that traffic.
+    fn first_move(graded: bool, on_target: OnTarget, seed: u64) -> Action {
+        let grid = parse_ascii("......\n.####.\n......").unwrap();
+        let dims = grid.dims();
+        let inst = Instance {
+            grid: grid.clone(),
+            starts: vec![Cell::new(0, 0)],
+            goals: vec![Cell::new(2, 5)],
+        };
+        let sim = SimConfig {
+            obs_radius: 4,
+            on_target,
+            collision: CollisionSystem::Soft,
+            max_steps: 8,
+            seed,
+        };
+        let env = Env::new(&inst, sim).unwrap();
+        let setup = PolicySetup {
+            dims,
+            collision: CollisionSystem::Soft,
+            on_target,
+            agents: 1,
+            share: ShareConfig {
+                mode: KnowledgeMode::Full,
+                period: 1,
+                range: None,
+            },
+            known: Some(&grid),
+            seed,
+        };
+        let cfg = HybridConfig {
+            graded,
+            ..HybridConfig::default()
+        };
+        let mut h = Hybrid::new(&setup, Arc::new(FixedNet::shipped_shape()), cfg).unwrap();
+        // One robot came left through the top lane a while ago: half a step more that way,
+        // so that the move right still brings the agent nearer, only less.
+        h.flow
+            .record(dims, &[dims.idx(Cell::new(0, 3))], &[Action::Left]);
+        for _ in 0..14 {
+            h.flow.record(dims, &[], &[]);
+        }
+        let mut obs = FleetObs::default();
+        env.observe(&mut obs);
+        let mut actions = Vec::new();
+        h.step(&obs, &mut actions).unwrap();
+        actions[0]
+    }
+
+    #[test]
+    fn graded_options_take_the_lane_without_oncoming_traffic() {
+        for seed in 0..16 {
+            assert_eq!(
+                first_move(true, OnTarget::Restart, seed),
+                Action::Down,
+                "seed {seed}"
+            );
+        }
+        // By progress class alone both forward moves tie, and the draw takes either.
+        let ungraded: Vec<Action> = (0..16)
+            .map(|seed| first_move(false, OnTarget::Restart, seed))
+            .collect();
+        assert!(ungraded.contains(&Action::Right) && ungraded.contains(&Action::Down));
+        // Where every robot has one goal, options are ranked as before.
+        for on_target in [OnTarget::Finish, OnTarget::Nothing] {
+            let once: Vec<Action> = (0..16)
+                .map(|seed| first_move(true, on_target, seed))
+                .collect();
+            assert!(once.contains(&Action::Right), "{on_target:?}");
+        }
     }
 }
