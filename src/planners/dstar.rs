@@ -39,6 +39,8 @@ const FRESH: Node = Node {
 struct TileStore {
     /// Division by the width (a node's row and column at every access).
     div: FastDiv,
+    width: u32,
+    height: u32,
     tiles_w: u32,
     table: Vec<u32>,
     pool: Vec<[Node; TILE]>,
@@ -50,6 +52,8 @@ impl TileStore {
         let tiles_h = dims.height.div_ceil(1 << TILE_BITS);
         TileStore {
             div: FastDiv::new(dims.width.max(1)),
+            width: dims.width,
+            height: dims.height,
             tiles_w,
             table: vec![NO_TILE; (tiles_w * tiles_h) as usize],
             pool: Vec::new(),
@@ -90,6 +94,29 @@ impl TileStore {
             self.pool.push([FRESH; TILE]);
         }
         &mut self.pool[self.table[t] as usize][o]
+    }
+
+    /// Whether no node within two moves of `idx` was ever written: every node there is
+    /// [`FRESH`], so a change at `idx` cannot alter any of them (see
+    /// [`DStarLite::notify_changed`]). The cells within two moves lie in the 5 x 5 square
+    /// round `idx`, which spans at most 2 x 2 tiles.
+    #[inline]
+    fn untouched_near(&self, idx: u32) -> bool {
+        let (r, c) = self.div.div_rem(idx);
+        let tile_rows =
+            (r.saturating_sub(2) >> TILE_BITS)..=((r + 2).min(self.height - 1) >> TILE_BITS);
+        let (c0, c1) = (
+            c.saturating_sub(2) >> TILE_BITS,
+            (c + 2).min(self.width - 1) >> TILE_BITS,
+        );
+        for tr in tile_rows {
+            for tc in c0..=c1 {
+                if self.table[(tr * self.tiles_w + tc) as usize] != NO_TILE {
+                    return false;
+                }
+            }
+        }
+        true
     }
 
     fn bytes(&self) -> usize {
@@ -196,11 +223,21 @@ impl DStarLite {
 
     /// Cells whose passability changed in `map` since the previous call. Only these cells
     /// and their neighbours are touched; the repair happens in the next [`DStarLite::compute`].
+    ///
+    /// A change far from everything this search has touched is skipped: the cell and its
+    /// neighbours would get `rhs` from nodes within two moves of the change, and when all
+    /// of those are untouched (infinite, not queued) nothing changes. In a fleet sharing
+    /// one map every agent hears of every agent's discoveries, most of them far from its
+    /// own search; refreshing each one read 25 nodes and was most of the step after the
+    /// first on a map being discovered.
     pub fn notify_changed<P: Passability + ?Sized>(&mut self, map: &P, cells: &[u32]) {
         if !self.initialized {
             return;
         }
         for &x in cells {
+            if self.store.untouched_near(x) {
+                continue;
+            }
             self.refresh(map, x);
             for s in self.neighbors(x) {
                 self.refresh(map, s);
@@ -462,7 +499,7 @@ impl DStarLite {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::grid::Grid;
+    use crate::grid::{Cell, Grid};
     use crate::maps::random_grid;
     use crate::planners::AStar;
     use proptest::prelude::*;
@@ -486,7 +523,10 @@ mod tests {
         got
     }
 
-    fn run_episode(seed: u64, ops: usize, side: u32) {
+    /// A random map and agent; `near` puts the goal within that many moves (as the crow
+    /// flies) of the start, so that the search stays in a few tiles and most changes fall
+    /// far from it (where [`DStarLite::notify_changed`] skips them).
+    fn run_episode(seed: u64, ops: usize, side: u32, near: Option<u32>) {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let density = rng.random_range(0.0..0.35);
         let mut map = random_grid(side, side, density, seed).unwrap();
@@ -498,7 +538,15 @@ mod tests {
             return;
         }
         let start = free[rng.random_range(0..free.len())];
-        let goal = free[rng.random_range(0..free.len())];
+        let close: Vec<u32> = match near {
+            Some(r) => free
+                .iter()
+                .copied()
+                .filter(|&c| d.manhattan(start, c) <= r)
+                .collect(),
+            None => free.clone(),
+        };
+        let goal = close[rng.random_range(0..close.len())];
         let mut p = DStarLite::new(d, start, goal);
         let mut astar = AStar::default();
         check(&mut p, &map, &mut astar);
@@ -568,7 +616,34 @@ mod tests {
         #![proptest_config(ProptestConfig::with_cases(200))]
         #[test]
         fn matches_fresh_astar_after_random_changes_and_moves(seed in any::<u64>(), ops in 1usize..40, side in 3u32..14) {
-            run_episode(seed, ops, side);
+            run_episode(seed, ops, side, None);
         }
+
+        /// Big maps with a near goal: most changes are skipped as far from the search,
+        /// the rest repaired, and the plan is still A*'s.
+        #[test]
+        fn matches_fresh_astar_when_most_changes_are_far(seed in any::<u64>(), ops in 1usize..40, side in 17u32..48) {
+            run_episode(seed, ops, side, Some(6));
+        }
+    }
+
+    #[test]
+    fn a_change_is_skipped_only_far_from_what_the_search_touched() {
+        // A corridor search in the top-left corner of a 40 x 40 floor.
+        let map = random_grid(40, 40, 0.0, 1).unwrap();
+        let d = map.dims();
+        let mut p = DStarLite::new(d, d.idx(Cell::new(1, 1)), d.idx(Cell::new(1, 4)));
+        assert_eq!(p.compute(&map), Some(3));
+        assert!(
+            !p.store.untouched_near(d.idx(Cell::new(1, 2))),
+            "on the path"
+        );
+        // Two moves from the tile the search wrote in (rows and columns 0-7).
+        assert!(!p.store.untouched_near(d.idx(Cell::new(9, 3))));
+        assert!(!p.store.untouched_near(d.idx(Cell::new(3, 9))));
+        // Three moves away and beyond: no node within two moves was ever written.
+        assert!(p.store.untouched_near(d.idx(Cell::new(10, 3))));
+        assert!(p.store.untouched_near(d.idx(Cell::new(30, 30))));
+        assert!(p.store.untouched_near(d.idx(Cell::new(39, 39))));
     }
 }
