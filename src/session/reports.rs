@@ -30,6 +30,28 @@ pub(super) fn parse_window(
         ));
     }
     for (r, row) in rows.iter().enumerate() {
+        // The usual row, `side` ASCII cells of '.', '#', '@', 'T' or '?', byte by byte
+        // (128 robots' 9 x 9 windows are 10,368 cells a step); anything else takes the
+        // checking path below, which names what is wrong.
+        let bytes = row.as_bytes();
+        if bytes.len() == side {
+            let cells = &mut out[r * side..(r + 1) * side];
+            let mut plain = true;
+            for (o, &b) in cells.iter_mut().zip(bytes) {
+                *o = match b {
+                    b'.' => 0,
+                    b'#' | b'@' | b'T' => 1,
+                    b'?' => NOT_SENSED,
+                    _ => {
+                        plain = false;
+                        break;
+                    }
+                };
+            }
+            if plain {
+                continue;
+            }
+        }
         if row.chars().count() != side {
             return Err(SessionError::agent(
                 format!("{field}[{r}]"),
@@ -271,6 +293,58 @@ mod tests {
         assert_eq!(
             e.to_string(),
             "agent \"a\" has finished; give it a new goal before it moves"
+        );
+    }
+
+    /// The byte-by-byte path reads what the checking path reads, and every malformed row
+    /// (a stray character, a short row, a non-ASCII cell) gets the error naming it.
+    #[test]
+    fn windows_parse_cell_by_cell_and_name_a_bad_row() {
+        let rows = |r: &[&str]| r.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let mut out = [9u8; 9];
+        parse_window(
+            &rows(&[".#?", "@T.", "..."]),
+            3,
+            "agents[0].window",
+            "a",
+            &mut out,
+        )
+        .unwrap();
+        assert_eq!(out, [0, 1, NOT_SENSED, 1, 1, 0, 0, 0, 0]);
+        let detail = |r: &[&str]| {
+            let mut out = [0u8; 9];
+            match parse_window(&rows(r), 3, "agents[0].window", "a", &mut out) {
+                Err(SessionError::Invalid {
+                    field,
+                    agent,
+                    detail,
+                }) => {
+                    assert_eq!(agent.as_deref(), Some("a"));
+                    format!("{}: {detail}", field.unwrap_or_default())
+                }
+                other => panic!("{r:?} was not refused: {other:?}"),
+            }
+        };
+        assert_eq!(
+            detail(&["...", ".x.", "..."]),
+            "agents[0].window[1]: window row 1, column 1: 'x' is not '.', '#' or '?'"
+        );
+        assert_eq!(
+            detail(&["...", "..", "..."]),
+            "agents[0].window[1]: window row 1 has 2 cells; it must have 3"
+        );
+        // Three bytes, two cells: the byte length alone does not make a row.
+        assert_eq!(
+            detail(&["...", "\u{e9}.", "..."]),
+            "agents[0].window[1]: window row 1 has 2 cells; it must have 3"
+        );
+        assert_eq!(
+            detail(&["..\u{e9}", "...", "..."]),
+            "agents[0].window[0]: window row 0, column 2: '\u{e9}' is not '.', '#' or '?'"
+        );
+        assert_eq!(
+            detail(&["...", "..."]),
+            "agents[0].window: the window has 2 rows; with obs_radius 1 it must have 3"
         );
     }
 }
