@@ -14,13 +14,13 @@ use std::collections::HashMap;
 pub(super) fn parse_window(
     rows: &[String],
     side: usize,
-    field: &str,
+    field: &dyn Fn() -> String,
     id: &str,
     out: &mut [u8],
 ) -> Result<()> {
     if rows.len() != side {
         return Err(SessionError::agent(
-            field,
+            field(),
             id,
             format!(
                 "the window has {} rows; with obs_radius {} it must have {side}",
@@ -54,7 +54,7 @@ pub(super) fn parse_window(
         }
         if row.chars().count() != side {
             return Err(SessionError::agent(
-                format!("{field}[{r}]"),
+                format!("{}[{r}]", field()),
                 id,
                 format!(
                     "window row {r} has {} cells; it must have {side}",
@@ -69,7 +69,7 @@ pub(super) fn parse_window(
                 '?' => NOT_SENSED,
                 _ => {
                     return Err(SessionError::agent(
-                        format!("{field}[{r}]"),
+                        format!("{}[{r}]", field()),
                         id,
                         format!("window row {r}, column {c}: {ch:?} is not '.', '#' or '?'"),
                     ))
@@ -108,17 +108,19 @@ pub(super) fn check_reports(
     let mut goals = Vec::new();
     let dims = x.grid.dims();
     for (k, a) in reports.iter().enumerate() {
-        let field = format!("agents[{k}]");
+        // The field's name is only written out for an error (two strings per robot and
+        // step otherwise).
+        let field = || format!("agents[{k}]");
         let i = *index.get(&a.id).ok_or_else(|| {
             SessionError::agent(
-                format!("{field}.id"),
+                format!("{}.id", field()),
                 &a.id,
                 format!("agent {:?} is not in this session", a.id),
             )
         })?;
         if seen[i] {
             return Err(SessionError::agent(
-                format!("{field}.id"),
+                format!("{}.id", field()),
                 &a.id,
                 format!("agent {:?} is reported twice", a.id),
             ));
@@ -127,7 +129,7 @@ pub(super) fn check_reports(
         let p = Cell::from(a.position);
         let fail = |detail: String| {
             Err(SessionError::agent(
-                format!("{field}.position"),
+                format!("{}.position", field()),
                 &a.id,
                 detail,
             ))
@@ -159,7 +161,7 @@ pub(super) fn check_reports(
         }
         if let Some(rows) = &a.window {
             let out = &mut windows[i * side * side..(i + 1) * side * side];
-            parse_window(rows, side, &format!("{field}.window"), &a.id, out)?;
+            parse_window(rows, side, &|| format!("{}.window", field()), &a.id, out)?;
         }
     }
     let mut at: HashMap<Cell, usize> = HashMap::new();
@@ -301,19 +303,13 @@ mod tests {
     #[test]
     fn windows_parse_cell_by_cell_and_name_a_bad_row() {
         let rows = |r: &[&str]| r.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let field = || "agents[0].window".to_string();
         let mut out = [9u8; 9];
-        parse_window(
-            &rows(&[".#?", "@T.", "..."]),
-            3,
-            "agents[0].window",
-            "a",
-            &mut out,
-        )
-        .unwrap();
+        parse_window(&rows(&[".#?", "@T.", "..."]), 3, &field, "a", &mut out).unwrap();
         assert_eq!(out, [0, 1, NOT_SENSED, 1, 1, 0, 0, 0, 0]);
         let detail = |r: &[&str]| {
             let mut out = [0u8; 9];
-            match parse_window(&rows(r), 3, "agents[0].window", "a", &mut out) {
+            match parse_window(&rows(r), 3, &field, "a", &mut out) {
                 Err(SessionError::Invalid {
                     field,
                     agent,
