@@ -222,9 +222,19 @@ pub fn reports_of(env: &Env, ids: &[String], obs: &mut FleetObs) -> Vec<chs_api:
 /// Carries out a step's answer in `env` (robots not in it wait).
 pub fn apply_response(env: &mut Env, resp: &chs_api::StepResponse, ids: &[String]) {
     let mut actions = vec![crate::grid::Action::Wait; env.agents()];
+    // By id, through an index (a scan of `ids` per action was quadratic: 10^8 string
+    // comparisons a step for 10,000 robots).
+    let slot: std::collections::HashMap<&str, usize> = ids
+        .iter()
+        .enumerate()
+        .rev()
+        .map(|(k, id)| (id.as_str(), k))
+        .collect();
     for a in &resp.actions {
-        if let Some(k) = ids.iter().position(|i| *i == a.id) {
-            actions[k] = crate::grid::Action::from_index(a.action).unwrap_or_default();
+        if let Some(&k) = slot.get(a.id.as_str()) {
+            if k < actions.len() {
+                actions[k] = crate::grid::Action::from_index(a.action).unwrap_or_default();
+            }
         }
     }
     env.step(&actions);
