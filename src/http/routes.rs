@@ -277,10 +277,13 @@ pub async fn step(
     c: Caller,
     Path(id): Path<String>,
     ApiJson(req): ApiJson<api::StepRequest>,
-) -> Result<Json<api::StepResponse>, ApiError> {
+) -> Result<Response, ApiError> {
     let h = s.session(&id, &c)?;
     let (r, _) = s.step(h, Some(req)).await?;
-    Ok(Json((*r).clone()))
+    // Written out from the answer the session keeps for a retry, not from a copy of it.
+    let body = serde_json::to_vec(&*r)
+        .map_err(|e| ApiError::Internal(format!("encoding the step answer: {e}")))?;
+    Ok(([(header::CONTENT_TYPE, "application/json")], body).into_response())
 }
 
 /// Adds agents to a running session (all or none).
