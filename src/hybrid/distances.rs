@@ -5,7 +5,10 @@
 //! those between the agent and its goal; the swap test also asks about the cells behind
 //! an agent and along another agent's corridor. A BFS table is one search from the agent's
 //! goal on its view (unknown cells count as free, as D* Lite plans), built the first time a
-//! swap test asks for it and kept until the view flips a cell or the goal changes. A flow
+//! swap test asks for it and kept until the view flips a cell or the goal changes. Where
+//! every agent plans on the common map, a BFS table belongs to its goal, not to an agent:
+//! agents with the same goal (a warehouse's few stations) share it, and it follows the
+//! map's flips instead of being dropped at each one (see [`DistanceTables::follow`]). A flow
 //! table ([`super::flow`]) holds only the cells its agent can reach before it is rebuilt
 //! (a search that stops once they are settled), is rebuilt every `refresh` steps (the
 //! agents in turn, spread by index over those steps) or when the goal changes, since the
@@ -16,7 +19,7 @@
 use super::flow::{Around, ContraflowSearch, FlowField};
 use super::inherit::Terrain;
 use crate::fleet::DStarFleet;
-use crate::grid::{bfs_distances, Cell, Dims, Passability};
+use crate::grid::{bfs_distances, Cell, Dims, Passability, UNREACHABLE};
 use std::cell::RefCell;
 use std::collections::VecDeque;
 
@@ -93,10 +96,51 @@ impl<V> Cache<V> {
     }
 }
 
+/// BFS tables by goal on the common map, with their build order for eviction.
+#[derive(Clone, Debug, Default)]
+struct ByGoal {
+    /// Each goal's table and the bound below which its values are still exact.
+    tables: std::collections::HashMap<u32, (Table<u32>, u32)>,
+    order: VecDeque<u32>,
+    /// The common map's version the tables have followed up to.
+    seen: u64,
+}
+
+impl ByGoal {
+    /// `goal`'s distance from `cell` if its table knows it exactly on the common map.
+    fn exact(&self, goal: u32, cell: u32) -> Option<u32> {
+        let (t, below) = self.tables.get(&goal)?;
+        let d = t.values[cell as usize];
+        // Walls that appeared never connect what was unreachable.
+        (d < *below || d == UNREACHABLE).then_some(d)
+    }
+
+    fn store(&mut self, dims: Dims, table: Table<u32>) {
+        let goal = table.goal;
+        if !self.tables.contains_key(&goal) {
+            while self.order.len() >= Cache::<u32>::capacity(dims) {
+                if let Some(old) = self.order.pop_front() {
+                    self.tables.remove(&old);
+                }
+            }
+            self.order.push_back(goal);
+        }
+        self.tables.insert(goal, (table, UNREACHABLE));
+    }
+
+    fn clear(&mut self) {
+        self.tables.clear();
+        self.order.clear();
+    }
+}
+
 /// The cached BFS tables of the swap technique.
 #[derive(Clone, Debug, Default)]
 pub struct DistanceTables {
+    /// Per agent, on views of their own.
     cache: Cache<u32>,
+    /// Per goal, on the common map.
+    by_goal: ByGoal,
     /// Tables built over the lifetime (the tests count them).
     builds: u64,
     /// Milliseconds spent building them, over the lifetime (the step budget leaves it out
@@ -109,29 +153,87 @@ pub struct DistanceTables {
 impl DistanceTables {
     /// Agent `i`'s distance from `cell` to `goal` on its view.
     fn distance(&mut self, fleet: &DStarFleet, i: usize, goal: u32, cell: u32) -> u32 {
+        let view = fleet.knowledge.view(i);
+        if let Some(version) = fleet.knowledge.common_version() {
+            self.follow(fleet);
+            if let Some(d) = self.by_goal.exact(goal, cell) {
+                return d;
+            }
+            let table = self.build(view, goal, version);
+            let d = table.values[cell as usize];
+            self.by_goal.store(view.dims(), table);
+            return d;
+        }
         let epoch = fleet.view_epoch(i);
         if self.cache.current(i, goal, epoch).is_none() {
-            let t0 = std::time::Instant::now();
-            let values = bfs_distances(fleet.knowledge.view(i), goal);
-            let ms = t0.elapsed().as_secs_f64() * 1e3;
-            self.build_ms += ms;
-            self.avg_ms = match self.builds {
-                0 => ms,
-                _ => self.avg_ms + 0.1 * (ms - self.avg_ms),
-            };
-            let table = Table {
-                goal,
-                epoch,
-                values,
-            };
-            self.cache.store(i, fleet.knowledge.view(i).dims(), table);
-            self.builds += 1;
+            let table = self.build(view, goal, epoch);
+            self.cache.store(i, view.dims(), table);
         }
         let t = self.cache.current(i, goal, epoch).expect("built above");
         t.values[cell as usize]
     }
 
-    /// Forgets agent `i`'s table (it left or got a new goal).
+    /// Brings the goals' tables up to the common map's flips since they last looked (the
+    /// hybrid calls it at every step, before the log drops what the planners have read). A
+    /// cell that became blocked at distance `d` from a goal changes no distance below `d`
+    /// (a shortest path from a nearer cell only crosses nearer cells, and walls only make
+    /// paths longer), so the table stays exact below the nearest such cell and is rebuilt
+    /// only when asked about a cell beyond it. A cell that became free can shorten paths
+    /// anywhere: the table is dropped. Exactly the values a fresh search would give, at the
+    /// cost of reading each flip once per table; the map flips cells somewhere at almost
+    /// every step while it is discovered, and dropping every table then was most of the
+    /// swap technique's cost on big floors.
+    pub fn follow(&mut self, fleet: &DStarFleet) {
+        let Some(version) = fleet.knowledge.common_version() else {
+            return;
+        };
+        if version == self.by_goal.seen {
+            return;
+        }
+        let view = fleet.knowledge.view(0);
+        match fleet.knowledge.common_flips_since(self.by_goal.seen) {
+            Some(flips) => {
+                let mut freed = Vec::new();
+                for (&goal, (t, below)) in self.by_goal.tables.iter_mut() {
+                    for &x in flips {
+                        if view.is_blocked(x) {
+                            *below = (*below).min(t.values[x as usize]);
+                        } else {
+                            freed.push(goal);
+                            break;
+                        }
+                    }
+                }
+                for goal in freed {
+                    self.by_goal.tables.remove(&goal);
+                    self.by_goal.order.retain(|&g| g != goal);
+                }
+            }
+            None => self.by_goal.clear(),
+        }
+        self.by_goal.seen = version;
+    }
+
+    /// One table: the BFS from `goal` on `view`, timed.
+    fn build(&mut self, view: &crate::knowledge::Knowledge, goal: u32, epoch: u64) -> Table<u32> {
+        let t0 = std::time::Instant::now();
+        let values = bfs_distances(view, goal);
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
+        self.build_ms += ms;
+        self.avg_ms = match self.builds {
+            0 => ms,
+            _ => self.avg_ms + 0.1 * (ms - self.avg_ms),
+        };
+        self.builds += 1;
+        Table {
+            goal,
+            epoch,
+            values,
+        }
+    }
+
+    /// Forgets agent `i`'s table (it left or got a new goal). A table of the common map
+    /// belongs to its goal and stays for the others heading there.
     pub fn forget(&mut self, i: usize) {
         self.cache.forget(i);
     }
@@ -391,9 +493,77 @@ mod tests {
         step_and_observe(&env, &mut fleet);
         assert_eq!(tables.distance(&fleet, 0, goal, start), 7);
         assert_eq!(tables.builds, 2);
+        // On the common map the table is the goal's: forgetting the agent keeps it.
         tables.forget(0);
         assert_eq!(tables.distance(&fleet, 0, goal, start), 7);
-        assert_eq!(tables.builds, 3);
+        assert_eq!(tables.builds, 2);
+    }
+
+    /// Two agents heading to one goal, (3, 0), from either end of the top row of
+    /// `walled`'s map, with the knowledge set-up `share`; each has seen (radius 2) its own
+    /// end of the wall, both planned once.
+    fn two_to_one_goal(share: crate::knowledge::ShareConfig) -> (DStarFleet, u32, [u32; 2]) {
+        let grid = parse_ascii(".......\n.......\n@@@@@@.\n.......").unwrap();
+        let dims = grid.dims();
+        let inst = Instance {
+            grid,
+            starts: vec![Cell::new(0, 0), Cell::new(0, 6)],
+            // The simulator wants goals of their own; both plan for (3, 0) below.
+            goals: vec![Cell::new(3, 0), Cell::new(3, 1)],
+        };
+        let sim = SimConfig {
+            obs_radius: 2,
+            ..SimConfig::default()
+        };
+        let env = Env::new(&inst, sim.clone()).unwrap();
+        let setup = PolicySetup {
+            dims,
+            collision: sim.collision,
+            on_target: sim.on_target,
+            agents: 2,
+            share,
+            known: None,
+            seed: 0,
+        };
+        let mut fleet = DStarFleet::new(&setup).unwrap();
+        let mut obs = FleetObs::default();
+        env.observe(&mut obs);
+        fleet.observe(&obs);
+        for i in 0..2 {
+            fleet.plan(i, obs.positions[i], inst.goals[0]);
+        }
+        let starts = [dims.idx(inst.starts[0]), dims.idx(inst.starts[1])];
+        (fleet, dims.idx(inst.goals[0]), starts)
+    }
+
+    #[test]
+    fn agents_with_one_goal_share_its_table_on_the_common_map_only() {
+        use crate::knowledge::{KnowledgeMode, ShareConfig};
+        let at = |fleet: &DStarFleet, r, c| fleet.knowledge.view(0).dims().idx(Cell::new(r, c));
+        // The common map knows both ends of the wall (row 2, columns 0-2 and 4-5): one BFS
+        // for both agents, exact for each.
+        let (fleet, goal, [a, b]) = two_to_one_goal(ShareConfig::default());
+        assert!(fleet.knowledge.common_version().is_some());
+        let mut tables = DistanceTables::default();
+        assert_eq!(tables.distance(&fleet, 0, goal, a), 9);
+        assert_eq!(tables.distance(&fleet, 1, goal, b), 9);
+        assert_eq!(tables.distance(&fleet, 1, goal, at(&fleet, 1, 2)), 6);
+        assert_eq!(tables.distance(&fleet, 0, goal, at(&fleet, 1, 2)), 6);
+        assert_eq!(tables.builds, 1, "one goal, one table");
+        // Views of their own (local knowledge): one table per agent, each on its own view.
+        // From (1, 2) agent 0 knows the wall below, agent 1 does not.
+        let local = ShareConfig {
+            mode: KnowledgeMode::Local,
+            ..ShareConfig::default()
+        };
+        let (fleet, goal, [a, b]) = two_to_one_goal(local);
+        assert!(fleet.knowledge.common_version().is_none());
+        let mut tables = DistanceTables::default();
+        assert_eq!(tables.distance(&fleet, 0, goal, a), 9);
+        assert_eq!(tables.distance(&fleet, 1, goal, b), 9);
+        assert_eq!(tables.distance(&fleet, 0, goal, at(&fleet, 1, 2)), 6);
+        assert_eq!(tables.distance(&fleet, 1, goal, at(&fleet, 1, 2)), 4);
+        assert_eq!(tables.builds, 2);
     }
 
     #[test]
@@ -489,6 +659,73 @@ mod tests {
             per_step.push(tables.builds - before);
         }
         assert_eq!(per_step, [4, 1, 1, 1, 1, 1, 1, 1, 1]);
+    }
+
+    /// The goals' tables follow the common map's flips: whatever the map does (walls
+    /// appearing near and far, cells freed, flips dropped from the log before the tables
+    /// saw them), every answer is the fresh BFS's, and most answers come without one.
+    #[test]
+    fn goal_tables_that_follow_the_flips_answer_as_a_fresh_search() {
+        use crate::knowledge::Delta;
+        use rand::{Rng, SeedableRng};
+        let (mut asked, mut built) = (0u64, 0u64);
+        for seed in 0..20u64 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let dims = Dims {
+                width: 14,
+                height: 11,
+            };
+            let setup = PolicySetup {
+                dims,
+                collision: Default::default(),
+                on_target: Default::default(),
+                agents: 3,
+                share: Default::default(),
+                known: None,
+                seed,
+            };
+            let mut fleet = DStarFleet::new(&setup).unwrap();
+            let goals: Vec<u32> = (0..3)
+                .map(|_| rng.random_range(0..dims.len() as u32))
+                .collect();
+            let mut tables = DistanceTables::default();
+            for round in 0..40u32 {
+                let deltas: Vec<Delta> = (0..rng.random_range(0..4))
+                    .map(|_| Delta {
+                        cell: rng.random_range(0..dims.len() as u32),
+                        blocked: rng.random_bool(0.85),
+                    })
+                    .collect();
+                fleet.knowledge.report(round, &deltas);
+                if round % 9 == 8 {
+                    // Every planner reads the flips and the log drops them unseen.
+                    for i in 0..3 {
+                        let c = fleet.knowledge.take_changes(i);
+                        fleet.knowledge.return_buffer(i, c);
+                    }
+                    fleet.knowledge.compact(&[Cell::new(0, 0); 3]);
+                } else {
+                    tables.follow(&fleet);
+                }
+                for _ in 0..6 {
+                    let (i, cell) = (
+                        rng.random_range(0..3),
+                        rng.random_range(0..dims.len() as u32),
+                    );
+                    let fresh = bfs_distances(fleet.knowledge.view(i), goals[i])[cell as usize];
+                    let before = tables.builds;
+                    assert_eq!(
+                        tables.distance(&fleet, i, goals[i], cell),
+                        fresh,
+                        "seed {seed}, round {round}, goal {}, cell {cell}",
+                        goals[i]
+                    );
+                    asked += 1;
+                    built += tables.builds - before;
+                }
+            }
+        }
+        assert!(built * 3 < asked, "{built} searches for {asked} answers");
     }
 
     #[test]

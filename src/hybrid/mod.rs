@@ -428,6 +428,10 @@ impl Hybrid {
             }
         }
         let t2 = std::time::Instant::now();
+        if self.cfg.inherit {
+            // The swap tables follow this step's flips while the log still holds them.
+            self.tables.follow(&self.fleet);
+        }
         // The progress ranking's keys (and the contraflow tables they read), before
         // inference: they tell which agents the network can help.
         let progress = self.cfg.inherit && self.cfg.ranking.by_progress();

@@ -132,6 +132,24 @@ impl FleetKnowledge {
             && !self.copies
     }
 
+    /// On the common map, a number that changes whenever a cell of it flips passability
+    /// (every agent's view is that map, so what was computed on it with the same number
+    /// still holds for any agent); `None` where agents plan on views of their own.
+    pub fn common_version(&self) -> Option<u64> {
+        self.common().then(|| self.flips.end() as u64)
+    }
+
+    /// On the common map, the cells that flipped since [`FleetKnowledge::common_version`]
+    /// was `version`, in order; `None` off the common map or when the log no longer holds
+    /// them all (it keeps them until every agent's planner has read them, at least until
+    /// the next step's observation).
+    pub fn common_flips_since(&self, version: u64) -> Option<&[u32]> {
+        if !self.common() {
+            return None;
+        }
+        self.flips.since(usize::try_from(version).ok()?)
+    }
+
     /// Keeps one copy of the map per agent where the common map would do: the reference
     /// the common map is tested against (and measured against). Call it before the first
     /// observation.

@@ -18,7 +18,8 @@ pub(super) struct FlipLog {
 }
 
 impl FlipLog {
-    fn end(&self) -> usize {
+    /// How many flips were ever written (it only grows: dropping read flips moves `base`).
+    pub(super) fn end(&self) -> usize {
         self.base + self.flips.len()
     }
 
@@ -35,6 +36,13 @@ impl FlipLog {
         self.cursors.clear();
         self.lost.clear();
         self.grow(agents);
+    }
+
+    /// The flips written since position `from` (an earlier [`FlipLog::end`]), or `None`
+    /// when some of them were dropped already.
+    pub(super) fn since(&self, from: usize) -> Option<&[u32]> {
+        let k = from.checked_sub(self.base)?;
+        self.flips.get(k..)
     }
 
     pub fn push(&mut self, cell: u32) {
