@@ -437,19 +437,24 @@ mod tests {
     use crate::maps::{parse_ascii, Instance};
     use crate::sim::{Env, FleetObs, SimConfig};
 
-    /// A wall between the agent (top left) and its goal (bottom left), open on the right;
-    /// the agent's sensor (radius 1) has not seen it at the start. Returns the world, the
-    /// fleet after its first observation and plan, the goal and the start.
-    fn walled() -> (Env, DStarFleet, u32, u32) {
+    /// A wall between the top rows and the bottom one, open on the right, with agents at
+    /// `starts` bound for `goals`, sensing `radius` round them; the fleet knows nothing yet.
+    fn behind_a_wall(
+        starts: Vec<Cell>,
+        goals: Vec<Cell>,
+        radius: u32,
+        share: crate::knowledge::ShareConfig,
+    ) -> (Env, DStarFleet) {
         let grid = parse_ascii(".......\n.......\n@@@@@@.\n.......").unwrap();
         let dims = grid.dims();
+        let agents = starts.len();
         let inst = Instance {
             grid,
-            starts: vec![Cell::new(0, 0)],
-            goals: vec![Cell::new(3, 0)],
+            starts,
+            goals,
         };
         let sim = SimConfig {
-            obs_radius: 1,
+            obs_radius: radius,
             ..SimConfig::default()
         };
         let env = Env::new(&inst, sim.clone()).unwrap();
@@ -457,15 +462,23 @@ mod tests {
             dims,
             collision: sim.collision,
             on_target: sim.on_target,
-            agents: 1,
-            share: Default::default(),
+            agents,
+            share,
             known: None,
             seed: 0,
         };
-        let mut fleet = DStarFleet::new(&setup).unwrap();
-        let (goal, start) = (dims.idx(inst.goals[0]), dims.idx(inst.starts[0]));
+        (env, DStarFleet::new(&setup).unwrap())
+    }
+
+    /// One agent at the top left behind the wall from its goal at the bottom left; its
+    /// sensor (radius 1) has not seen the wall at the start. Returns the world, the fleet
+    /// after its first observation and plan, the goal and the start.
+    fn walled() -> (Env, DStarFleet, u32, u32) {
+        let (start, goal) = (Cell::new(0, 0), Cell::new(3, 0));
+        let (env, mut fleet) = behind_a_wall(vec![start], vec![goal], 1, Default::default());
+        let dims = fleet.knowledge.view(0).dims();
         step_and_observe(&env, &mut fleet);
-        (env, fleet, goal, start)
+        (env, fleet, dims.idx(goal), dims.idx(start))
     }
 
     /// The fleet observes the world and plans.
@@ -503,37 +516,22 @@ mod tests {
     /// `walled`'s map, with the knowledge set-up `share`; each has seen (radius 2) its own
     /// end of the wall, both planned once.
     fn two_to_one_goal(share: crate::knowledge::ShareConfig) -> (DStarFleet, u32, [u32; 2]) {
-        let grid = parse_ascii(".......\n.......\n@@@@@@.\n.......").unwrap();
-        let dims = grid.dims();
-        let inst = Instance {
-            grid,
-            starts: vec![Cell::new(0, 0), Cell::new(0, 6)],
-            // The simulator wants goals of their own; both plan for (3, 0) below.
-            goals: vec![Cell::new(3, 0), Cell::new(3, 1)],
-        };
-        let sim = SimConfig {
-            obs_radius: 2,
-            ..SimConfig::default()
-        };
-        let env = Env::new(&inst, sim.clone()).unwrap();
-        let setup = PolicySetup {
-            dims,
-            collision: sim.collision,
-            on_target: sim.on_target,
-            agents: 2,
-            share,
-            known: None,
-            seed: 0,
-        };
-        let mut fleet = DStarFleet::new(&setup).unwrap();
+        let starts = vec![Cell::new(0, 0), Cell::new(0, 6)];
+        // The simulator wants goals of their own; both plan for (3, 0) below.
+        let goal = Cell::new(3, 0);
+        let (env, mut fleet) = behind_a_wall(starts.clone(), vec![goal, Cell::new(3, 1)], 2, share);
+        let dims = fleet.knowledge.view(0).dims();
         let mut obs = FleetObs::default();
         env.observe(&mut obs);
         fleet.observe(&obs);
         for i in 0..2 {
-            fleet.plan(i, obs.positions[i], inst.goals[0]);
+            fleet.plan(i, obs.positions[i], goal);
         }
-        let starts = [dims.idx(inst.starts[0]), dims.idx(inst.starts[1])];
-        (fleet, dims.idx(inst.goals[0]), starts)
+        (
+            fleet,
+            dims.idx(goal),
+            [dims.idx(starts[0]), dims.idx(starts[1])],
+        )
     }
 
     #[test]

@@ -321,26 +321,30 @@ mod tests {
                 other => panic!("{r:?} was not refused: {other:?}"),
             }
         };
-        assert_eq!(
-            detail(&["...", ".x.", "..."]),
-            "agents[0].window[1]: window row 1, column 1: 'x' is not '.', '#' or '?'"
-        );
-        assert_eq!(
-            detail(&["...", "..", "..."]),
-            "agents[0].window[1]: window row 1 has 2 cells; it must have 3"
-        );
-        // Three bytes, two cells: the byte length alone does not make a row.
-        assert_eq!(
-            detail(&["...", "\u{e9}.", "..."]),
-            "agents[0].window[1]: window row 1 has 2 cells; it must have 3"
-        );
-        assert_eq!(
-            detail(&["..\u{e9}", "...", "..."]),
-            "agents[0].window[0]: window row 0, column 2: '\u{e9}' is not '.', '#' or '?'"
-        );
-        assert_eq!(
-            detail(&["...", "..."]),
-            "agents[0].window: the window has 2 rows; with obs_radius 1 it must have 3"
-        );
+        for (rows, error) in [
+            (
+                &["...", ".x.", "..."][..],
+                "agents[0].window[1]: window row 1, column 1: 'x' is not '.', '#' or '?'",
+            ),
+            (
+                &["...", "..", "..."],
+                "agents[0].window[1]: window row 1 has 2 cells; it must have 3",
+            ),
+            // Three bytes, two cells: the byte length alone does not make a row.
+            (
+                &["...", "\u{e9}.", "..."],
+                "agents[0].window[1]: window row 1 has 2 cells; it must have 3",
+            ),
+            (
+                &["..\u{e9}", "...", "..."],
+                "agents[0].window[0]: window row 0, column 2: '\u{e9}' is not '.', '#' or '?'",
+            ),
+            (
+                &["...", "..."],
+                "agents[0].window: the window has 2 rows; with obs_radius 1 it must have 3",
+            ),
+        ] {
+            assert_eq!(detail(rows), error);
+        }
     }
 }
