@@ -10,6 +10,17 @@ use crate::knowledge::NOT_SENSED;
 use chs_api as api;
 use std::collections::HashMap;
 
+/// A window cell's byte in `out` of [`parse_window`]: free, blocked, or not sensed.
+#[inline]
+fn window_cell(ch: char) -> Option<u8> {
+    match ch {
+        '.' => Some(0),
+        '#' | '@' | 'T' => Some(1),
+        '?' => Some(NOT_SENSED),
+        _ => None,
+    }
+}
+
 /// Parses one reported window into `out` (one byte a cell).
 pub(super) fn parse_window(
     rows: &[String],
@@ -38,15 +49,14 @@ pub(super) fn parse_window(
             let cells = &mut out[r * side..(r + 1) * side];
             let mut plain = true;
             for (o, &b) in cells.iter_mut().zip(bytes) {
-                *o = match b {
-                    b'.' => 0,
-                    b'#' | b'@' | b'T' => 1,
-                    b'?' => NOT_SENSED,
-                    _ => {
+                // A byte past ASCII reads as a Latin-1 character, which no cell is.
+                match window_cell(b as char) {
+                    Some(v) => *o = v,
+                    None => {
                         plain = false;
                         break;
                     }
-                };
+                }
             }
             if plain {
                 continue;
@@ -63,18 +73,13 @@ pub(super) fn parse_window(
             ));
         }
         for (c, ch) in row.chars().enumerate() {
-            out[r * side + c] = match ch {
-                '.' => 0,
-                '#' | '@' | 'T' => 1,
-                '?' => NOT_SENSED,
-                _ => {
-                    return Err(SessionError::agent(
-                        format!("{}[{r}]", field()),
-                        id,
-                        format!("window row {r}, column {c}: {ch:?} is not '.', '#' or '?'"),
-                    ))
-                }
-            };
+            out[r * side + c] = window_cell(ch).ok_or_else(|| {
+                SessionError::agent(
+                    format!("{}[{r}]", field()),
+                    id,
+                    format!("window row {r}, column {c}: {ch:?} is not '.', '#' or '?'"),
+                )
+            })?;
         }
     }
     Ok(())
