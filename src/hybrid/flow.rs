@@ -12,7 +12,7 @@
 //! cell, decayed every step. A table ([`contraflow_distances`]) is one shortest-path search from
 //! an agent's goal on its view (unknown cells free, as D* Lite plans) where the move
 //! `u -> v` costs `1 + weight * (recent moves v -> u)`; the hybrid keeps one per agent in
-//! [`super::distances::FlowTables`].
+//! [`super::flow_tables::FlowTables`].
 
 use crate::grid::{Action, Dims, Passability};
 

@@ -19,6 +19,7 @@ pub mod budget;
 mod config;
 mod distances;
 mod flow;
+mod flow_tables;
 mod inherit;
 mod network;
 mod ranking;
@@ -26,8 +27,9 @@ mod shield;
 
 pub use adviser::Adviser;
 use budget::{Deadlines, Estimates, Fallbacks};
-use distances::{DistanceTables, FlowTables};
+use distances::DistanceTables;
 pub use flow::{contraflow_distances, Around, ContraflowSearch, FlowField, FLOW_SCALE};
+use flow_tables::FlowTables;
 pub use inherit::{Inheritance, Terrain};
 pub use shield::Shield;
 
