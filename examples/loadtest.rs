@@ -122,15 +122,11 @@ fn reports(env: &Env, ids: &[String], obs: &mut FleetObs) -> Vec<Value> {
         .collect()
 }
 
-/// The controller's side of a step: the answer decoded into its type (as a client would,
-/// and once: decoding it into a `Value` first cost the round trip 0.24 ms of 1.6 for 128
-/// robots), then carried out on the floor.
+/// The controller's side of a step: the answer decoded into its type, as a client would,
+/// and once (decoding it into a `Value` first cost the round trip 0.24 ms of 1.6 for 128
+/// robots); `chs::session::apply_response` then carries it out on the floor.
 fn decode(body: &[u8]) -> chs_api::StepResponse {
     serde_json::from_slice(body).expect("a step answer")
-}
-
-fn apply(env: &mut Env, resp: &chs_api::StepResponse, ids: &[String]) {
-    chs::session::apply_response(env, resp, ids);
 }
 
 /// A 64 x 64 floor at 20 % obstacles with `n` robots, lifelong goals; `budget_ms` > 0
@@ -281,7 +277,7 @@ fn main() {
                 .header("content-type", "application/json").body(text).send().await.unwrap().bytes().await.unwrap();
             let resp = decode(&body);
             rtt.push(t.elapsed().as_secs_f64() * 1e3);
-            apply(&mut env, &resp, &ids);
+            chs::session::apply_response(&mut env, &resp, &ids);
         }
         let m: Value = c.get(format!("{base}/v1/sessions/{id}/metrics")).send().await.unwrap().json().await.unwrap();
         let mut slowest: Vec<(usize, f64)> = rtt.iter().copied().enumerate().map(|(i, ms)| (i + 1, ms)).collect();
@@ -313,7 +309,7 @@ fn main() {
                 let v: Value = serde_json::from_str(&t).unwrap();
                 if v["type"] == "step_result" {
                     let r = serde_json::from_value(v["result"].clone()).expect("a step answer");
-                    apply(&mut env, &r, &ids);
+                    chs::session::apply_response(&mut env, &r, &ids);
                     break;
                 }
                 assert_ne!(v["type"], "error", "{v}");
@@ -355,7 +351,7 @@ fn main() {
             let resp = decode(&resp.bytes().await.unwrap());
             rtt.push(t.elapsed().as_secs_f64() * 1e3);
             arrived += resp.arrived.len();
-            apply(&mut env, &resp, &ids);
+            chs::session::apply_response(&mut env, &resp, &ids);
         }
         let m: Value = c.get(format!("{base}/v1/sessions/{id}/metrics")).send().await.unwrap().json().await.unwrap();
         let max = rtt.iter().copied().fold(0.0, f64::max);
