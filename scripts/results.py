@@ -160,6 +160,10 @@ def main():
         "step of the cell, the slowest step) and the peak resident memory of the process during",
         "an episode (`VmHWM`, reset before each episode: with one worker thread it is that",
         "episode's peak, the model and the runtime included).",
+        "The defaults were tuned on other seeds than these tables': 1000-1299 and 2000-2299 at",
+        "40x40 (the progress ranking, the contraflow weight), 1000-1031 on wfi_warehouse and",
+        "1048-1143 at 40x40 (the graded ranking of lifelong fleets, 2026-12-22); no table here",
+        "uses them.",
         "",
     ]
     chs_rows = []
