@@ -1058,3 +1058,22 @@ async fn an_idempotency_key_makes_session_creation_safe_to_retry() {
     assert_eq!(st, 409, "the keyed session was deleted");
     s.stop().await;
 }
+
+/// A MovingAI text whose header declares more cells than it holds (here 4 billion rows in
+/// about 150 bytes) is a 422 naming the map text, and the server keeps serving.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_map_header_larger_than_its_text_is_refused_and_the_server_lives() {
+    let s = Server::start().await;
+    let text = "type octile\nheight 4294967295\nwidth 4294967295\nmap\n..\n..\n";
+    let body = json!({
+        "map": {"kind": "movingai", "text": text},
+        "agents": [{"id": "r1", "start": {"row": 0, "col": 0}, "goal": {"row": 1, "col": 1}}],
+    });
+    let (st, p) = s.post("/v1/sessions", &body).await;
+    assert_eq!(st, 422, "{p}");
+    assert_eq!(p["field"], "map.text", "{p}");
+    assert!(p["detail"].as_str().unwrap().contains("declares"), "{p}");
+    let (st, _) = s.get("/v1/sessions").await;
+    assert_eq!(st, 200, "the server still answers");
+    s.stop().await;
+}

@@ -66,6 +66,18 @@ pub fn parse_map(text: &str) -> Result<Grid, MapError> {
     }
     let height = height.ok_or_else(|| MapError::new(map_line, "missing 'height' header"))?;
     let width = width.ok_or_else(|| MapError::new(map_line, "missing 'width' header"))?;
+    // The header is only a claim: every declared cell must be in the text before anything
+    // is sized by it (a 150-byte text may declare 4 billion rows).
+    let declared = height as u64 * width as u64;
+    if declared > text.len() as u64 {
+        return Err(MapError::new(
+            map_line,
+            format!(
+                "the header declares {height} x {width} = {declared} cells, but the text has only {} bytes",
+                text.len()
+            ),
+        ));
+    }
     let mut rows = Vec::with_capacity(height as usize);
     let mut row_width = Some(width as usize);
     let mut last_line = map_line;
@@ -289,5 +301,15 @@ mod tests {
         let short = "version 1\n0\tm.map\t4\t3\t2\n";
         assert!(parse_scen(short, None).unwrap_err().message.contains("9"));
         assert_eq!(parse_scen("0\tm\n", None).unwrap_err().line, 1);
+    }
+
+    #[test]
+    fn a_header_larger_than_its_text_is_refused_before_anything_is_sized() {
+        // About 60 bytes declaring 4 billion rows: refused, not allocated.
+        let text = "type octile\nheight 4294967295\nwidth 4294967295\nmap\n..\n";
+        let e = parse_map(text).unwrap_err();
+        assert!(e.message.contains("declares"), "{e}");
+        let e = parse_map("type octile\nheight 4294967295\nwidth 1\nmap\n.\n").unwrap_err();
+        assert!(e.message.contains("only"), "{e}");
     }
 }
