@@ -141,9 +141,6 @@ pub struct HybridArgs {
     /// What the policy's obstacle channel reads.
     #[arg(long, value_enum, default_value_t = ObstacleSource::Memory)]
     policy_obstacles: ObstacleSource,
-    /// Under `priority` collisions, never plan a move into a higher-index agent's cell.
-    #[arg(long)]
-    follow_lower_only: bool,
     /// D* Lite's guidance of the learned policy: a move one step nearer the goal on the
     /// agent's plan gets its probability multiplied by this weight (1: unguided, the
     /// paper's EPOM).
@@ -207,7 +204,6 @@ impl HybridArgs {
             crowd_policy: self.crowd_policy,
             sampling: self.sampling,
             obstacles: self.policy_obstacles,
-            follow_lower_only: self.follow_lower_only,
             guidance: self.guidance,
             retry: !self.no_retry,
             reshuffle: !self.no_reshuffle,

@@ -66,9 +66,6 @@ pub struct HybridConfig {
     pub crowd_policy: CrowdPolicy,
     pub sampling: Sampling,
     pub obstacles: ObstacleSource,
-    /// Under `priority` execution, never plan a move into a higher-index agent's cell (it
-    /// would be refused); experimental, off by default.
-    pub follow_lower_only: bool,
     /// D* Lite's guidance of the learned policy (beyond the paper; 1 = none, the paper's
     /// EPOM): before an action is drawn, the probability of a move that brings the agent
     /// one step nearer its goal on its D* Lite plan is multiplied by this weight, and one
@@ -223,7 +220,6 @@ impl Default for HybridConfig {
             crowd_policy: CrowdPolicy::Planner,
             sampling: Sampling::Sample,
             obstacles: ObstacleSource::Memory,
-            follow_lower_only: false,
             guidance: DEFAULT_GUIDANCE,
             retry: true,
             reshuffle: true,

@@ -56,6 +56,8 @@ pub trait Terrain {
 pub struct Inheritance {
     occ_now: Vec<u32>,
     occ_next: Vec<u32>,
+    /// Scratch occupancy for carrying the plan out in index order.
+    exec: Vec<u32>,
     next: Vec<u32>,
     held: Vec<u32>,
     age: Vec<u32>,
@@ -67,8 +69,12 @@ pub struct Inheritance {
     pub rotations: bool,
     /// Whether the executor moves agents one at a time in index order (POGEMA's
     /// `priority`): then an agent can follow only a lower-index agent out of its cell,
-    /// and entering a higher-index agent's cell would be refused.
-    pub follow_lower_only: bool,
+    /// and a move into a higher-index agent's cell is refused. The plan is made as if
+    /// following were free (so a robot of high priority still pushes a later robot out
+    /// of its way), then carried out in index order here: a move the order refuses is
+    /// answered as a wait, so every announced move is executed, and it is retried first
+    /// at the next step (`retry`), when the cell has been vacated.
+    pub index_order: bool,
     /// Whether the executor refuses every move into a cell occupied at the start of the
     /// step (`block_both`): then no agent is planned into one.
     pub never_follow: bool,
@@ -223,6 +229,9 @@ impl Inheritance {
             .map(|i| if active[i] { self.next[i] } else { pos[i] })
             .collect();
         self.refused.record(&pos, &sent);
+        if self.index_order {
+            self.carry_out_in_index_order(&pos, active);
+        }
         let mut actions = vec![Action::Wait; n];
         let mut overridden = vec![false; n];
         for &i in &order {
@@ -240,6 +249,37 @@ impl Inheritance {
             }
         }
         (actions, overridden)
+    }
+
+    /// Carries the plan out as an executor that moves agents one at a time in index order
+    /// does: a move succeeds only into a cell empty at that moment. A refused move becomes
+    /// a wait (and so does a move behind it); its reservation is dropped.
+    fn carry_out_in_index_order(&mut self, pos: &[u32], active: &[bool]) {
+        if self.exec.len() != self.occ_now.len() {
+            self.exec = vec![NONE; self.occ_now.len()];
+        }
+        let live = || (0..pos.len()).filter(|&i| active[i]);
+        for i in live() {
+            self.exec[pos[i] as usize] = i as u32;
+        }
+        for i in live() {
+            let (from, to) = (pos[i], self.next[i]);
+            if to == from {
+                continue;
+            }
+            if self.exec[to as usize] == NONE {
+                self.exec[from as usize] = NONE;
+                self.exec[to as usize] = i as u32;
+            } else {
+                if self.occ_next[to as usize] == i as u32 {
+                    self.occ_next[to as usize] = NONE;
+                }
+                self.next[i] = from;
+            }
+        }
+        for i in live() {
+            self.exec[self.next[i] as usize] = NONE;
+        }
     }
 
     fn plan(
@@ -286,9 +326,6 @@ impl Inheritance {
             if j != NONE && j as usize != i && self.next[j as usize] == here {
                 continue;
             }
-            if self.follow_lower_only && j != NONE && j as usize > i {
-                continue;
-            }
             if self.never_follow && j != NONE && j as usize != i {
                 continue; // the executor refuses every move into an occupied cell
             }
@@ -331,6 +368,7 @@ impl Inheritance {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sim::CollisionSystem;
     use std::collections::HashSet;
 
     #[test]
@@ -468,6 +506,118 @@ mod tests {
     fn the_swap_lets_an_agent_out_of_a_dead_end() {
         assert_eq!(corridor_run(false, 30), 0, "without the swap: a deadlock");
         assert_eq!(corridor_run(true, 30), 2, "with the swap both arrive");
+    }
+
+    /// Two agents in a row heading right, the leader (index 1) ahead of the follower
+    /// (index 0): an executor that moves agents in index order would refuse the follower,
+    /// so it is told to wait while the leader moves, and it moves at the next step.
+    #[test]
+    fn under_index_order_a_follower_behind_a_later_robot_waits_one_step() {
+        let d = Dims {
+            width: 4,
+            height: 1,
+        };
+        let goals = [Cell::new(0, 2), Cell::new(0, 3)];
+        let far = [u32::MAX; 2];
+        let mut inh = Inheritance::new(false);
+        inh.index_order = true;
+        let pos = [Cell::new(0, 0), Cell::new(0, 1)];
+        let ranked = vec![
+            vec![Cell::new(0, 1), Cell::new(0, 0)],
+            vec![Cell::new(0, 2), Cell::new(0, 1), Cell::new(0, 0)],
+        ];
+        let (a, _) = inh.resolve(d, &pos, &goals, &[true, true], &ranked, &far, None);
+        assert_eq!(a, vec![Action::Wait, Action::Right]);
+        let pos = [Cell::new(0, 0), Cell::new(0, 2)];
+        let ranked = vec![
+            vec![Cell::new(0, 1), Cell::new(0, 0)],
+            vec![Cell::new(0, 3), Cell::new(0, 2), Cell::new(0, 1)],
+        ];
+        let (a, _) = inh.resolve(d, &pos, &goals, &[true, true], &ranked, &far, None);
+        assert_eq!(a, vec![Action::Right, Action::Right]);
+    }
+
+    /// A robot of high priority whose way is held by a later robot that wants to stay
+    /// still pushes it aside under index order (refusing to plan into a later robot's
+    /// cell, the old rule, left both standing for good).
+    #[test]
+    fn under_index_order_a_later_robot_in_the_way_is_still_pushed_aside() {
+        let d = Dims {
+            width: 3,
+            height: 2,
+        };
+        // Agent 0 at (0, 0) wants (0, 1), where agent 1 (its goal reached) stands; (1, 1)
+        // is a pocket below it.
+        let goals = [Cell::new(0, 2), Cell::new(0, 1)];
+        let far = [u32::MAX; 2];
+        let mut inh = Inheritance::new(false);
+        inh.index_order = true;
+        let mut pos = [Cell::new(0, 0), Cell::new(0, 1)];
+        let mut moved = false;
+        for _ in 0..3 {
+            let ranked = vec![
+                if pos[0] == Cell::new(0, 0) {
+                    vec![Cell::new(0, 1), Cell::new(0, 0)]
+                } else {
+                    vec![Cell::new(0, 2), pos[0]]
+                },
+                vec![pos[1], Cell::new(1, 1), Cell::new(0, 1)],
+            ];
+            let (a, _) = inh.resolve(d, &pos, &goals, &[true, true], &ranked, &far, None);
+            for i in 0..2 {
+                pos[i] = d.cell(d.step(d.idx(pos[i]), a[i]).unwrap());
+            }
+            assert_ne!(pos[0], pos[1]);
+            moved |= pos[0] == Cell::new(0, 1);
+        }
+        assert!(moved, "agent 0 never got past: {pos:?}");
+    }
+
+    /// Under index order, whatever the rankings, an executor that moves agents one at a
+    /// time in index order carries out every announced move (none is refused).
+    #[test]
+    fn under_index_order_every_announced_move_is_carried_out() {
+        use rand::seq::SliceRandom;
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let d = Dims {
+            width: 6,
+            height: 6,
+        };
+        let mut inh = Inheritance::new(false);
+        inh.index_order = true;
+        let mut resolver = crate::sim::Resolver::new(d.len());
+        let mut executed_moves = 0;
+        for _ in 0..300 {
+            let mut cells: Vec<u32> = (0..36).collect();
+            cells.shuffle(&mut rng);
+            let n = rng.random_range(2..30);
+            let pos: Vec<Cell> = cells[..n].iter().map(|&c| d.cell(c)).collect();
+            let goals: Vec<Cell> = (0..n).map(|_| d.cell(rng.random_range(0..36))).collect();
+            let ranked: Vec<Vec<Cell>> = pos
+                .iter()
+                .map(|&p| {
+                    let i = d.idx(p);
+                    let mut o: Vec<Cell> = std::iter::once(i)
+                        .chain(d.neighbors(i))
+                        .map(|c| d.cell(c))
+                        .collect();
+                    o.shuffle(&mut rng);
+                    o
+                })
+                .collect();
+            let active = vec![true; n];
+            let far = vec![u32::MAX; n];
+            let (a, _) = inh.resolve(d, &pos, &goals, &active, &ranked, &far, None);
+            let from: Vec<u32> = pos.iter().map(|&p| d.idx(p)).collect();
+            let want: Vec<u32> = (0..n).map(|i| d.step(from[i], a[i]).unwrap()).collect();
+            let agents: Vec<u32> = (0..n as u32).collect();
+            let mut out = vec![0; n];
+            resolver.resolve(CollisionSystem::Priority, &agents, &from, &want, &mut out);
+            assert_eq!(out, want, "a move the index order refuses was announced");
+            executed_moves += (0..n).filter(|&i| want[i] != from[i]).count();
+        }
+        assert!(executed_moves > 1000, "only {executed_moves} moves");
     }
 
     #[test]

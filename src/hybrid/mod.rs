@@ -140,8 +140,7 @@ impl Hybrid {
             shield: Shield::default(),
             inheritance: {
                 let mut inh = Inheritance::new(setup.collision == CollisionSystem::Soft);
-                inh.follow_lower_only =
-                    cfg.follow_lower_only && setup.collision == CollisionSystem::Priority;
+                inh.index_order = setup.collision == CollisionSystem::Priority;
                 inh.never_follow = setup.collision == CollisionSystem::BlockBoth;
                 inh.vanish = cfg.nearer_first && setup.on_target == OnTarget::Finish;
                 inh.retry = cfg.retry;

@@ -291,11 +291,9 @@ fn hybrid_for(
         known: Some(grid),
         seed: cfg.seed,
     };
-    let mut hcfg = HybridConfig::from(cfg);
-    // A controller that executes one robot at a time in agent order carries out exactly
-    // the moves planned: a move into a later robot's cell would be refused, so none is
-    // planned (the simulator, which retries refused moves, keeps the measured default).
-    hcfg.follow_lower_only = setup.collision == CollisionSystem::Priority && !simulated;
+    // Under `sequential` the plan is carried out in agent order inside the inheritance,
+    // so a controller that executes one robot at a time does exactly what it is told.
+    let hcfg = HybridConfig::from(cfg);
     let mut hybrid =
         Hybrid::new(&setup, model, hcfg).map_err(|e| SessionError::field("config", e))?;
     if !simulated && mode != knowledge::KnowledgeMode::Full {
