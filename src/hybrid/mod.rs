@@ -202,8 +202,9 @@ impl Hybrid {
 
     /// Advances knowledge, loop history and counters by one step whose actions were
     /// decided earlier (a durable session replaying its log): no planning, no inference.
-    /// The replayed agents' recurrent policy state starts afresh.
-    pub fn replay(&mut self, obs: &FleetObs, decisions: Vec<Decision>) {
+    /// The replayed agents' recurrent policy state starts afresh. `fallbacks` are what the
+    /// step's budget fell back to when it was planned (it depended on the clock).
+    pub fn replay(&mut self, obs: &FleetObs, decisions: Vec<Decision>, fallbacks: Fallbacks) {
         let n = obs.len();
         self.fleet.observe(obs);
         while self.history.len() < n {
@@ -225,6 +226,8 @@ impl Hybrid {
         }
         self.stats.steps += 1;
         self.decisions = decisions;
+        self.fallbacks = fallbacks;
+        self.fallback_sums.add(&fallbacks);
     }
 
     /// The controller's durable state: knowledge, loop history, counters, last decisions.
@@ -512,7 +515,6 @@ impl Hybrid {
                     }
                 })
                 .collect();
-            let before = self.inheritance.interventions;
             let terrain = distances::KnownTerrain {
                 dims: self.dims,
                 fleet: &self.fleet,
@@ -532,19 +534,18 @@ impl Hybrid {
             );
             fb.swap_skipped = terrain.skipped.get();
             *actions = a;
-            self.stats.shield_interventions += self.inheritance.interventions - before;
         } else if self.cfg.shield {
             let fleet = &self.fleet;
-            let before = self.shield.interventions;
             self.shield
                 .apply(self.dims, &obs.positions, &obs.active, actions, |i, c| {
                     fleet.knowledge.view(i).is_blocked(c)
                 });
-            self.stats.shield_interventions += self.shield.interventions - before;
         }
         let shielded: Vec<bool> = (0..n)
             .map(|i| obs.active[i] && actions[i] != proposed[i])
             .collect();
+        // The decisions' own count, so that a replayed log counts the same.
+        self.stats.shield_interventions += shielded.iter().filter(|s| **s).count() as u64;
         if self.cfg.records_traffic() {
             let from: Vec<u32> = (0..n)
                 .map(|i| match obs.active[i] {

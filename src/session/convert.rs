@@ -152,6 +152,21 @@ impl From<crate::fleet::Fallbacks> for api::BudgetFallbacks {
     }
 }
 
+/// A logged step's fallbacks, put back when the step is replayed.
+impl From<&api::BudgetFallbacks> for crate::fleet::Fallbacks {
+    fn from(f: &api::BudgetFallbacks) -> crate::fleet::Fallbacks {
+        crate::fleet::Fallbacks {
+            budgeted_steps: f.budgeted_steps,
+            cut_steps: f.cut_steps,
+            kept_plan: f.kept_plan,
+            no_plan: f.no_plan,
+            no_network: f.no_network,
+            flow_postponed: f.flow_postponed,
+            swap_skipped: f.swap_skipped,
+        }
+    }
+}
+
 /// The hybrid's settings a session's configuration asks for (the rest are defaults).
 impl From<&api::SessionConfig> for HybridConfig {
     fn from(cfg: &api::SessionConfig) -> HybridConfig {

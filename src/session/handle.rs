@@ -54,6 +54,9 @@ impl Handle {
     /// Reads the session. A session whose last change could not be stored is not served:
     /// what it holds in memory is ahead of what it promised.
     pub fn read<T>(&self, f: impl FnOnce(&Session) -> T) -> Result<T> {
+        // Checked under the lock: a change that fails to be stored fails while holding
+        // it, so a reader that waited for it sees the failure, not the unstored state.
+        let s = self.lock()?;
         self.held()?;
         if self.failed.load(Ordering::Acquire) {
             return Err(SessionError::Unavailable(format!(
@@ -62,7 +65,7 @@ impl Handle {
                 self.id
             )));
         }
-        Ok(f(&*self.lock()?))
+        Ok(f(&s))
     }
 
     /// Applies a change and stores it (`Some` entry) before anything of it is seen: its
@@ -109,6 +112,10 @@ impl Handle {
     }
 
     fn writable(&self) -> Result<MutexGuard<'_, Session>> {
+        let s = self.lock()?;
+        // Each checked under the lock: a change that waited for it (a retry of the same
+        // seq, say) finds a failed commit before it (and not the held answer of a step
+        // that was never stored), a lease let go, or a delete.
         self.held()?;
         if self.failed.load(Ordering::Acquire) {
             return Err(SessionError::Unavailable(format!(
@@ -116,9 +123,6 @@ impl Handle {
                 self.id
             )));
         }
-        let s = self.lock()?;
-        // Checked under the lock: a delete takes it too, so a change that waited for it
-        // finds the session gone instead of storing after the delete.
         if self.is_closed() {
             return Err(SessionError::NotFound {
                 detail: format!("no session {}", self.id),

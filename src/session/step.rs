@@ -23,8 +23,17 @@ type Recorded<'a> = (&'a [u8], &'a api::StepResponse);
 struct Checked {
     /// The external world's positions and sensing after the reports (`None`: simulated).
     reports: Option<Reports>,
-    /// A replay's joint action and decisions (`None`: plan).
-    recorded: Option<(Vec<Action>, Vec<Decision>)>,
+    /// A replay's logged outcome (`None`: plan).
+    recorded: Option<Logged>,
+}
+
+/// What a logged step decided, applied as it was instead of being recomputed: a step
+/// under a budget depends on the clock, so planning it again need not give it again.
+struct Logged {
+    actions: Vec<Action>,
+    decisions: Vec<Decision>,
+    /// The step budget's fallbacks as the response reported them (zero without a budget).
+    fallbacks: crate::fleet::Fallbacks,
 }
 
 /// What applying a step did, for the response and the events.
@@ -173,14 +182,9 @@ impl Session {
         Ok(Checked { reports, recorded })
     }
 
-    /// A logged step's joint action, and its decisions as the logged response reports
-    /// them (agents it does not name keep `dstar`).
-    fn recorded(
-        &self,
-        seq: u64,
-        logged: &[u8],
-        response: &api::StepResponse,
-    ) -> Result<(Vec<Action>, Vec<Decision>)> {
+    /// A logged step's joint action, its decisions as the logged response reports them
+    /// (agents it does not name keep `dstar`) and its budget's fallbacks.
+    fn recorded(&self, seq: u64, logged: &[u8], response: &api::StepResponse) -> Result<Logged> {
         if logged.len() != self.world.agents() {
             return Err(SessionError::Internal(format!(
                 "logged seq {seq} has {} actions for {} agents",
@@ -209,7 +213,12 @@ impl Session {
                 d.shielded = a.shielded;
             }
         }
-        Ok((actions, decisions))
+        let fallbacks = response.budget.as_ref().map(Into::into).unwrap_or_default();
+        Ok(Logged {
+            actions,
+            decisions,
+            fallbacks,
+        })
     }
 
     /// Applies a checked step: the reports, the cells, the decisions (planned or
@@ -241,10 +250,11 @@ impl Session {
                     .map_err(|e| SessionError::Internal(e.to_string()))?;
                 self.hybrid.decisions().to_vec()
             }
-            Some((logged, decisions)) => {
-                actions = logged;
-                self.hybrid.replay(&self.obs, decisions.clone());
-                decisions
+            Some(logged) => {
+                actions = logged.actions;
+                self.hybrid
+                    .replay(&self.obs, logged.decisions.clone(), logged.fallbacks);
+                logged.decisions
             }
         };
         let step_before = self.world.step_count();

@@ -95,6 +95,9 @@ pub struct Store {
     /// Test hook: snapshot writes fail while set.
     #[cfg(test)]
     pub(super) fail_snapshots: std::sync::atomic::AtomicBool,
+    /// Test hook: while non-zero, an append waits this many milliseconds and then fails.
+    #[cfg(test)]
+    pub(super) fail_appends_after_ms: std::sync::atomic::AtomicU64,
 }
 
 impl Store {
@@ -121,6 +124,8 @@ impl Store {
             group: super::group::Group::default(),
             #[cfg(test)]
             fail_snapshots: std::sync::atomic::AtomicBool::new(false),
+            #[cfg(test)]
+            fail_appends_after_ms: std::sync::atomic::AtomicU64::new(0),
         }
     }
 
@@ -132,6 +137,16 @@ impl Store {
 
     /// Appends entry number `n` of session `id` (durable when this returns).
     pub fn append(&self, id: Uuid, n: u64, e: &Entry) -> Result<(), StoreError> {
+        #[cfg(test)]
+        {
+            let ms = self
+                .fail_appends_after_ms
+                .load(std::sync::atomic::Ordering::Relaxed);
+            if ms > 0 {
+                std::thread::sleep(std::time::Duration::from_millis(ms));
+                return Err(StoreError("append failed (test hook)".into()));
+            }
+        }
         let bytes = serde_json::to_vec(e).map_err(|e| err("encode")(&e))?;
         // Shared with the appends of other sessions that wait meanwhile (`group.rs`).
         self.group.append((id.to_string(), n, bytes), |batch| {

@@ -322,3 +322,155 @@ fn idempotency_keys_of_deleted_sessions_are_bounded() {
         Created::New(_)
     ));
 }
+
+/// A session of 4 robots on an open 6 x 6 floor, with `config` (and `world`).
+fn configured(world: &str, config: serde_json::Value) -> api::CreateSession {
+    let agents: Vec<serde_json::Value> = (0..4)
+        .map(|i| {
+            serde_json::json!({"id": format!("r{i}"), "start": {"row": i, "col": 0},
+                               "goal": {"row": 5 - i, "col": 5}})
+        })
+        .collect();
+    serde_json::from_value(serde_json::json!({
+        "world": world,
+        "map": {"kind": "rows", "rows": ["......", "..#...", "......", "...#..", "......", "......"]},
+        "agents": agents,
+        "config": config,
+    }))
+    .unwrap_or_else(|e| panic!("a valid request with {config}: {e}"))
+}
+
+/// The next step of a session: a simulated one observes itself, an external one's robots
+/// report standing where the last answer sent them.
+fn next_step(seq: u64, last: Option<&api::StepResponse>, external: bool) -> api::StepRequest {
+    let agents: Vec<serde_json::Value> = match (external, last) {
+        (true, Some(r)) => r
+            .actions
+            .iter()
+            .map(|a| serde_json::json!({"id": a.id, "position": a.next}))
+            .collect(),
+        _ => Vec::new(),
+    };
+    serde_json::from_value(serde_json::json!({"seq": seq, "agents": agents})).expect("a step")
+}
+
+/// Every session option is recovered after a restart: the store replays what was logged
+/// (a budgeted step depends on the clock, so recomputing it made the store refuse the
+/// session), state and metrics come back as they were, and the session steps on.
+#[test]
+fn every_session_option_survives_a_restart() {
+    let options = [
+        ("external", serde_json::json!({})),
+        ("external", serde_json::json!({"step_budget_ms": 0.1})),
+        ("external", serde_json::json!({"step_budget_ms": 50.0})),
+        ("external", serde_json::json!({"execution": "sequential"})),
+        ("external", serde_json::json!({"on_target": "nothing"})),
+        ("external", serde_json::json!({"knowledge": "local"})),
+        ("external", serde_json::json!({"knowledge": "full"})),
+        (
+            "external",
+            serde_json::json!({"share_period": 3, "share_range": 2}),
+        ),
+        ("external", serde_json::json!({"crowd_policy": "learned"})),
+        (
+            "external",
+            serde_json::json!({"crowd_policy": "learned", "sampling": "argmax"}),
+        ),
+        (
+            "external",
+            serde_json::json!({"loop_detection": false, "seed": 7}),
+        ),
+        (
+            "external",
+            serde_json::json!({"obs_radius": 2, "crowd_range": 1, "crowd_threshold": 0}),
+        ),
+        ("external", serde_json::json!({"max_steps": 6})),
+        ("simulated", serde_json::json!({})),
+        (
+            "simulated",
+            serde_json::json!({"collision": "soft", "step_budget_ms": 0.1}),
+        ),
+        (
+            "simulated",
+            serde_json::json!({"collision": "block_both", "on_target": "restart"}),
+        ),
+    ];
+    let dir = tempdir("options");
+    let mut before = Vec::new();
+    {
+        let (r, _) = Registry::open(net(), Limits::default(), Some(&dir), false).unwrap();
+        for (world, config) in &options {
+            let h = r.create(configured(world, config.clone()), None).unwrap();
+            let external = *world == "external";
+            let mut last: Option<Arc<api::StepResponse>> = None;
+            for seq in 1..=5 {
+                match h.step(Some(next_step(seq, last.as_deref(), external))) {
+                    Ok((resp, _, _)) => last = Some(resp),
+                    Err(SessionError::Conflict { .. }) => break, // the episode is over
+                    Err(e) => panic!("{config}: step {seq}: {e}"),
+                }
+            }
+            let unplanned = |mut st: api::SessionState| {
+                st.agents.iter_mut().for_each(|a| a.path.clear());
+                st
+            };
+            let state = unplanned(h.read(|s| s.state()).unwrap());
+            let mut metrics = h.read(|s| s.metrics()).unwrap();
+            (metrics.step_ms_mean, metrics.step_ms_max) = (0.0, 0.0);
+            before.push((h.id, config.clone(), state, metrics, last, external));
+        }
+    }
+    let (r, report) = Registry::open(net(), Limits::default(), Some(&dir), false)
+        .unwrap_or_else(|e| panic!("the store was refused: {e}"));
+    assert_eq!(report.sessions, options.len());
+    for (id, config, state, metrics, last, external) in before {
+        let h = r
+            .get(id, None)
+            .unwrap_or_else(|| panic!("{config}: not recovered"));
+        let st = h.read(|s| s.state()).unwrap();
+        let mut st2 = st.clone();
+        st2.agents.iter_mut().for_each(|a| a.path.clear());
+        assert_eq!(st2, state, "{config}: another state after the restart");
+        let mut m = h.read(|s| s.metrics()).unwrap();
+        (m.step_ms_mean, m.step_ms_max) = (0.0, 0.0);
+        assert_eq!(m, metrics, "{config}: other metrics after the restart");
+        let seq = h.read(|s| s.seq()).unwrap();
+        if !h.read(|s| s.state().session.done).unwrap() {
+            h.step(Some(next_step(seq + 1, last.as_deref(), external)))
+                .unwrap_or_else(|e| panic!("{config}: no step after the restart: {e}"));
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A retry that waits for the session's lock while the step before it fails to be stored
+/// gets an error, not the held answer of the unstored step (the checks came before the
+/// lock, so the waiter found the session healthy and then its retry's answer).
+#[test]
+fn a_retry_waiting_on_a_failed_commit_is_not_answered_200() {
+    let dir = tempdir("waiter");
+    let (r, _) = Registry::open(net(), Limits::default(), Some(&dir), false).unwrap();
+    let h = r.create(robot(), None).unwrap();
+    h.step(Some(step(1))).unwrap();
+    let store = r.store.clone().unwrap();
+    store.fail_appends_after_ms.store(400, Ordering::Release);
+    let holder = {
+        let h = h.clone();
+        std::thread::spawn(move || h.step(Some(step(2))).map(|(r, ..)| r))
+    };
+    std::thread::sleep(std::time::Duration::from_millis(100));
+    let waiter = {
+        let h = h.clone();
+        std::thread::spawn(move || h.step(Some(step(2))).map(|(r, ..)| r))
+    };
+    let (held, waited) = (holder.join().unwrap(), waiter.join().unwrap());
+    assert!(held.is_err(), "the holder's step was not stored");
+    assert!(
+        matches!(waited, Err(SessionError::Unavailable(_))),
+        "the waiter got {waited:?}"
+    );
+    store.fail_appends_after_ms.store(0, Ordering::Release);
+    let read = h.read(|s| s.seq());
+    assert!(read.is_err(), "a read after the failure got {read:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
