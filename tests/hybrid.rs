@@ -244,34 +244,37 @@ fn bad_flow_settings_are_refused_by_name() {
 
 #[test]
 fn a_loop_and_a_missing_path_hand_over_to_the_policy() {
-    // Agent 0 walled in at (0,0) with its goal outside: no path. Agent 1 stays at the same
-    // cell: x_t == x_{t-2} at the third step is a loop.
+    // Agent 0 walled in at (0,0) with its goal outside: no path. Agent 1 goes left and
+    // back: x_t == x_{t-2} with a move in between is a loop at the third step.
     let grid = parse_ascii(".@....\n@@....\n......\n").unwrap();
-    let pos = vec![Cell::new(0, 0), Cell::new(2, 5)];
     let goals = vec![Cell::new(2, 0), Cell::new(2, 2)];
-    let mut h = Hybrid::new(&setup(&grid, 2), model(), HybridConfig::default()).unwrap();
-    let mut actions = Vec::new();
-    let reasons: Vec<Reason> = (0..3)
-        .map(|t| {
-            h.step(&observe(&grid, &pos, &goals, t), &mut actions)
-                .unwrap();
-            assert_eq!(h.decisions()[0].reason, Reason::NoPath);
-            h.decisions()[1].reason
-        })
-        .collect();
-    assert_eq!(reasons, vec![Reason::Dstar, Reason::Dstar, Reason::Loop]);
+    let reasons = |cfg: HybridConfig, walk: [Cell; 3]| -> (Vec<Reason>, _) {
+        let mut h = Hybrid::new(&setup(&grid, 2), model(), cfg).unwrap();
+        let mut actions = Vec::new();
+        let reasons = (0..3)
+            .map(|t| {
+                let pos = vec![Cell::new(0, 0), walk[t as usize]];
+                h.step(&observe(&grid, &pos, &goals, t), &mut actions)
+                    .unwrap();
+                assert_eq!(h.decisions()[0].reason, Reason::NoPath);
+                h.decisions()[1].reason
+            })
+            .collect();
+        (reasons, h.hybrid_stats())
+    };
+    let back_and_forth = [Cell::new(2, 5), Cell::new(2, 4), Cell::new(2, 5)];
+    let (r, _) = reasons(HybridConfig::default(), back_and_forth);
+    assert_eq!(r, vec![Reason::Dstar, Reason::Dstar, Reason::Loop]);
+    // Standing still is waiting, not looping (the paper's rule counted it).
+    let (r, _) = reasons(HybridConfig::default(), [Cell::new(2, 5); 3]);
+    assert_eq!(r, vec![Reason::Dstar; 3]);
     // Without loop detection the agent stays with D* Lite.
     let cfg = HybridConfig {
         loop_detection: false,
         ..Default::default()
     };
-    let mut h = Hybrid::new(&setup(&grid, 2), model(), cfg).unwrap();
-    for t in 0..3 {
-        h.step(&observe(&grid, &pos, &goals, t), &mut actions)
-            .unwrap();
-    }
-    assert_eq!(h.decisions()[1].reason, Reason::Dstar);
-    let s = h.hybrid_stats();
+    let (r, s) = reasons(cfg, back_and_forth);
+    assert_eq!(r[2], Reason::Dstar);
     assert_eq!((s.no_path, s.looped), (3, 0));
 }
 

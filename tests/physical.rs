@@ -1,6 +1,6 @@
 //! External sessions plan for physical robots, on the real server: an arrived robot keeps
 //! its cell, a held robot stands still and is never entered, a robot parked on its goal or
-//! held is not taken for a looping one (a robot stuck on its way still is), goals travel
+//! held is not taken for a looping one (nor is a robot waiting behind it), goals travel
 //! in the step, every move into an occupied cell names the robot it waits for, and no
 //! robot is driven into another whichever robots fail to move (and each action's `mode`
 //! says who chose it); a simulated `block_both` session never proposes a move its
@@ -117,7 +117,7 @@ async fn an_arrived_robot_keeps_its_cell_until_it_is_removed() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_held_robot_is_never_entered_nor_looping_and_the_one_stuck_behind_it_loops() {
+async fn a_held_robot_is_never_entered_and_neither_it_nor_the_one_waiting_behind_it_loops() {
     let s = Server::start().await;
     let id = s
         .create(json!({"map": corridor(), "agents": [
@@ -140,10 +140,12 @@ async fn a_held_robot_is_never_entered_nor_looping_and_the_one_stuck_behind_it_l
         );
     }
     assert_eq!(floor.at["b"], (1, 2));
+    let b = action(&last, "b").unwrap();
+    assert_eq!(b["action_name"], "wait", "{last}");
     assert_eq!(
-        action(&last, "b").unwrap()["reason"],
-        "loop",
-        "b, stuck on its way, is looping: {last}"
+        (&b["mode"], &b["reason"]),
+        (&json!("planner"), &json!("dstar")),
+        "b waits behind the held robot: waiting, not looping: {last}"
     );
     // Released, a goes on and b follows.
     for _ in 0..8 {

@@ -367,7 +367,8 @@ pub enum Reason {
     Dstar,
     /// More than `crowd_threshold` agents within `crowd_range`.
     Crowded,
-    /// Back where it was two steps ago.
+    /// Back where it was two steps ago, having moved in between (a robot that waits, for
+    /// its first plan or behind another robot, is not looping).
     Loop,
     /// No path to the goal on what the agent knows.
     NoPath,

@@ -54,7 +54,8 @@ pub struct HybridConfig {
     /// Policy when more than this many other agents are within range.
     pub crowd_threshold: usize,
     pub loop_detection: bool,
-    /// Loop when `x_t == x_{t-lag}` (the paper: 2).
+    /// Loop when `x_t == x_{t-lag}` with another cell in between (the paper: 2, where
+    /// waiting counts too).
     pub loop_lag: usize,
     pub upkeep: HiddenUpkeep,
     pub shield: bool,

@@ -2,9 +2,10 @@
 //!
 //! Per agent and step: more than `crowd_threshold` other active agents within Chebyshev
 //! `crowd_range` -> policy mode (`policy:crowded`); otherwise incremental D* Lite on the
-//! agent's knowledge; no path -> policy (`policy:no_path`); a loop (`x_t == x_{t-2}`, which
-//! also fires after waiting twice, but not for a robot parked on its goal) -> policy
-//! (`policy:loop`). In policy mode the planner's ranking decides by default
+//! agent's knowledge; no path -> policy (`policy:no_path`); a loop (`x_t == x_{t-2}` after
+//! a move away and back, not for a robot parked on its goal) -> policy (`policy:loop`).
+//! Unlike the paper's rule, standing still is not looping: a robot that waits for its
+//! first plan or behind a robot that holds it is waiting, and says so. In policy mode the planner's ranking decides by default
 //! ([`CrowdPolicy::Planner`]); with [`CrowdPolicy::Learned`] the network breaks its ties.
 //! A held robot (`FleetObs::held`) stands still and cannot be pushed. Every action carries
 //! its mode and reason so a user can see why an agent did what it did. The shield then
@@ -271,7 +272,8 @@ impl Hybrid {
 
     /// Agent `i`'s position history one step on. An inactive agent's plan, recurrent
     /// state and history are dropped (`None`); an active one's answer says whether it is
-    /// back where it was `loop_lag` steps ago (with loop detection on).
+    /// back where it was `loop_lag` steps ago having been elsewhere in between (with loop
+    /// detection on): standing still is waiting, not looping.
     fn advance(&mut self, obs: &FleetObs, i: usize) -> Option<bool> {
         if !obs.active[i] {
             self.fleet.retire(i);
@@ -285,7 +287,8 @@ impl Hybrid {
         let h = &mut self.history[i];
         h.push_front(obs.positions[i]);
         h.truncate(lag + 1);
-        Some(self.cfg.loop_detection && h.len() > lag && h[0] == h[lag])
+        let back = h.len() > lag && h[0] == h[lag];
+        Some(self.cfg.loop_detection && back && h.range(1..lag).any(|&c| c != h[0]))
     }
 
     /// Other active agents within the crowd range of agent `i`.
