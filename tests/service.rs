@@ -146,24 +146,34 @@ async fn two_robots(s: &Server) -> String {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn retries_are_idempotent_and_old_seqs_are_refused() {
+async fn retries_are_idempotent_and_old_or_skipping_seqs_are_refused() {
     let s = Server::start().await;
     let id = two_robots(&s).await;
     let url = format!("/v1/sessions/{id}/step");
+    let (c, p) = s.post(&url, &json!({"seq": 5})).await;
+    assert_eq!(c, 409, "seq is contiguous from 1: {p}");
+    assert!(p["detail"].as_str().unwrap().contains("next one is 1"), "{p}");
+    for seq in 1..=4 {
+        let (c, p) = s.post(&url, &json!({"seq": seq})).await;
+        assert_eq!(c, 200, "{p}");
+    }
     let body = json!({"seq": 5, "agents": [{"id": "r1", "position": {"row": 0, "col": 0}}]});
     let (a, r1) = s.post(&url, &body).await;
     let (b, r2) = s.post(&url, &body).await;
     assert_eq!((a, b), (200, 200));
     assert_eq!(r1, r2, "a retry returns the same response");
-    assert_eq!(r1["step"], 1, "and does not step twice");
+    assert_eq!(r1["step"], 5, "and does not step twice");
     let (_, st) = s.get(&format!("/v1/sessions/{id}")).await;
-    assert_eq!(st["session"]["step"], 1);
+    assert_eq!(st["session"]["step"], 5);
     assert_eq!(st["session"]["seq"], 5);
     let (c, p) = s.post(&url, &json!({"seq": 5})).await;
     assert_eq!(c, 409, "same seq, another body: {p}");
     let (c, p) = s.post(&url, &json!({"seq": 4})).await;
     assert_eq!(c, 409);
     assert!(p["detail"].as_str().unwrap().contains("older"), "{p}");
+    let (c, p) = s.post(&url, &json!({"seq": u64::MAX - 1})).await;
+    assert_eq!(c, 409, "a jump to the end is refused: {p}");
+    assert!(p["detail"].as_str().unwrap().contains("next one is 6"), "{p}");
     s.stop().await;
 }
 

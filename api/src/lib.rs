@@ -442,8 +442,10 @@ pub struct CellUpdate {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct StepRequest {
-    /// Strictly increasing per session. Repeating the last `seq` with the same body returns
-    /// the same response without stepping again; an older one is refused (409).
+    /// Contiguous per session: the first step is 1 and each next one is the last accepted
+    /// `seq` + 1. Repeating the last `seq` with the same body returns the same response
+    /// without stepping again; any other `seq` (older, or skipping ahead) is refused with
+    /// 409, and the problem document names the `seq` expected.
     #[schema(minimum = 1)]
     pub seq: u64,
     #[serde(default)]

@@ -95,7 +95,9 @@ impl Session {
         req: api::StepRequest,
         recorded: Option<Recorded>,
     ) -> Result<Arc<api::StepResponse>> {
-        if let Some(answer) = self.check_seq(&req)? {
+        // A replayed step was accepted under the rules of its day (seq gaps were allowed
+        // before 2026-12-24): only live steps must be contiguous.
+        if let Some(answer) = self.check_seq(&req, recorded.is_none())? {
             return Ok(answer);
         }
         let checked = self.check_step(&req, recorded)?;
@@ -110,17 +112,25 @@ impl Session {
         Ok(response)
     }
 
-    /// The `seq` rules: the last `seq` again with the same request gets the same answer
-    /// (`Some`), with another request or an older `seq` it is refused; `seq` starts at 1.
-    fn check_seq(&self, req: &api::StepRequest) -> Result<Option<Arc<api::StepResponse>>> {
-        if req.seq == u64::MAX {
-            return Err(SessionError::field(
-                "seq",
-                format!(
-                    "seq must be below {}: it has to leave room for the next one",
-                    u64::MAX
-                ),
-            ));
+    /// The `seq` rules: `seq` is contiguous, starting at 1. The last `seq` again with the
+    /// same request gets the same answer (`Some`), with another request it is refused; an
+    /// older `seq` or one that skips ahead is refused, naming the one expected.
+    fn check_seq(
+        &self,
+        req: &api::StepRequest,
+        contiguous: bool,
+    ) -> Result<Option<Arc<api::StepResponse>>> {
+        if req.seq == 0 {
+            return Err(SessionError::field("seq", "seq starts at 1"));
+        }
+        let expected = self.seq().saturating_add(1);
+        if contiguous && req.seq > expected {
+            return Err(SessionError::conflict(format!(
+                "seq {} skips ahead: seq is contiguous and the next one is {expected} (the \
+                 last accepted seq is {})",
+                req.seq,
+                self.seq()
+            )));
         }
         if let Some(last) = &self.last {
             if req.seq == last.seq {
@@ -128,22 +138,16 @@ impl Session {
                     return Ok(Some(last.response.clone()));
                 }
                 return Err(SessionError::conflict(format!(
-                    "seq {} was already used for a different request; send seq {} or later",
+                    "seq {} was already used for a different request; the next seq is {expected}",
                     req.seq,
-                    req.seq + 1
                 )));
             }
             if req.seq < last.seq {
                 return Err(SessionError::conflict(format!(
-                    "seq {} is older than the last accepted seq {}; send seq {} or later",
-                    req.seq,
-                    last.seq,
-                    last.seq + 1
+                    "seq {} is older than the last accepted seq {}; the next seq is {expected}",
+                    req.seq, last.seq,
                 )));
             }
-        }
-        if req.seq == 0 {
-            return Err(SessionError::field("seq", "seq starts at 1"));
         }
         Ok(None)
     }

@@ -209,13 +209,33 @@ fn a_retry_gets_the_same_answer_and_older_seqs_are_refused() {
     assert_eq!(s.summary().step, 1);
     let other = s.step(step(1, Vec::new())).unwrap_err();
     assert!(matches!(other, SessionError::Conflict { .. }), "{other:?}");
-    s.step(step(5, Vec::new())).unwrap();
+    for seq in 2..=5 {
+        s.step(step(seq, Vec::new())).unwrap();
+    }
     let old = s.step(step(3, Vec::new())).unwrap_err();
     assert_eq!(
         old.to_string(),
-        "seq 3 is older than the last accepted seq 5; send seq 6 or later"
+        "seq 3 is older than the last accepted seq 5; the next seq is 6"
     );
-    assert_eq!((s.seq(), s.summary().step), (5, 2));
+    assert_eq!((s.seq(), s.summary().step), (5, 5));
+}
+
+/// `seq` is contiguous: one that skips ahead is refused, names the next one and changes
+/// nothing (a gap let a client jump to u64::MAX - 1 and block the session for good).
+#[test]
+fn a_seq_that_skips_ahead_is_refused_and_names_the_next_one() {
+    let mut s = external();
+    let e = s.step(step(2, Vec::new())).unwrap_err();
+    assert!(matches!(e, SessionError::Conflict { .. }), "{e:?}");
+    assert!(e.to_string().contains("the next one is 1"), "{e}");
+    s.step(step(1, Vec::new())).unwrap();
+    for skip in [3, 7, u64::MAX - 1, u64::MAX] {
+        let e = s.step(step(skip, Vec::new())).unwrap_err();
+        assert!(matches!(e, SessionError::Conflict { .. }), "{skip}: {e:?}");
+        assert!(e.to_string().contains("the next one is 2"), "{e}");
+    }
+    assert_eq!((s.seq(), s.summary().step), (1, 1));
+    s.step(step(2, Vec::new())).unwrap();
 }
 
 #[test]
@@ -466,21 +486,6 @@ fn a_replayed_step_must_give_the_logged_outcome() {
         0,
         "a log entry that does not fit changes nothing"
     );
-}
-
-#[test]
-fn the_largest_seq_is_refused_and_changes_nothing() {
-    let req = request(api::World::External, two_robots());
-    let mut s = Session::create(req, net(), &Limits::default(), None).unwrap();
-    let e = s.step(step(u64::MAX, Vec::new())).unwrap_err();
-    assert!(
-        matches!(&e, SessionError::Invalid { field: Some(f), .. } if f == "seq"),
-        "{e:?}"
-    );
-    assert_eq!(s.seq(), 0);
-    s.step(step(u64::MAX - 1, Vec::new())).unwrap();
-    let e = s.step(step(u64::MAX, Vec::new())).unwrap_err();
-    assert!(matches!(e, SessionError::Invalid { .. }), "{e:?}");
 }
 
 /// A simulated session's snapshot decodes and restores (bincode reads no internally
