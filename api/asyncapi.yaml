@@ -33,10 +33,12 @@ info:
       new `goal` (the next task, one round trip a step) and `hold: true` (the robot stands
       still this step; nobody is sent into its cell). An arrived robot under `finish` stays
       an obstacle on its cell until it is removed or given a new goal.
-    - Labels: a step result's action has `mode` `planner`, `policy` or `inheritance` (who
-      chose the executed action; `inheritance` where the conflict resolution overrode the
-      agent's own proposal, and then `shielded` is true); agent states and `mode_switch`
-      carry `planner` or `policy`, the mode the agent's `reason` puts it in.
+    - Labels: a step result's action has `mode` `planner`, `policy`, `inheritance` or
+      `fallback` (who chose the executed action; `inheritance` where the conflict
+      resolution overrode the agent's own proposal, and then `shielded` is true;
+      `fallback`, with `reason` `stall`, where the never-stuck fallback's search drives a
+      stalled group); agent states and `mode_switch` carry `planner`, `policy` or
+      `fallback`, the mode the agent's `reason` puts it in.
     - Simulated sessions: `tick` steps once, `clock` runs or pauses (as `PUT .../clock`).
     - Authentication (when the server has tokens): `Authorization: Bearer` on the
       handshake, or `?token=` for browsers.

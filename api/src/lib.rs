@@ -357,6 +357,10 @@ pub enum Mode {
     /// mode), or with inheritance off the shield's wait. `shielded` is then true; `reason`
     /// still says whether the agent was planning or in policy mode.
     Inheritance,
+    /// The never-stuck fallback: the agent is in a group that made no progress, and a
+    /// complete search (LaCAM on the known map) drives it until the group is free, or
+    /// holds it while the search runs. `reason` is `stall`.
+    Fallback,
 }
 
 /// Why an agent is in its mode.
@@ -372,6 +376,9 @@ pub enum Reason {
     Loop,
     /// No path to the goal on what the agent knows.
     NoPath,
+    /// In a stalled group: no nearer its goal for 8 steps, with the robots around it
+    /// (mode `fallback`).
+    Stall,
 }
 
 /// One agent as the session knows it.
@@ -607,6 +614,9 @@ pub struct SessionMetrics {
     pub crowded_steps: u64,
     pub loop_steps: u64,
     pub no_path_steps: u64,
+    /// Agent-steps the never-stuck fallback drove (mode `fallback`, reason `stall`).
+    #[serde(default)]
+    pub stall_steps: u64,
     pub shield_interventions: u64,
     pub policy_inferences: u64,
     /// Shared-map deltas broadcast by agents, and their bytes.

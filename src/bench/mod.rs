@@ -140,6 +140,9 @@ pub struct EpisodeRecord {
     /// What `--step-budget-ms` made the policy fall back to (left out without a budget).
     #[serde(default, skip_serializing_if = "no_budget")]
     pub fallbacks: crate::fleet::Fallbacks,
+    /// What the never-stuck fallback did (the hybrid's; zero for the other policies).
+    #[serde(default)]
+    pub stalls: crate::fleet::StallStats,
 }
 
 pub(crate) fn no_budget(f: &crate::fleet::Fallbacks) -> bool {
@@ -446,6 +449,7 @@ fn run_job(spec: &BenchSpec, job: &Job) -> Result<EpisodeRecord, BenchError> {
         peak_rss_bytes: peak_rss_bytes().unwrap_or(0),
         peak_rss_per_episode: per_episode,
         fallbacks: run.stats.fallbacks,
+        stalls: run.stats.stalls,
     })
 }
 

@@ -159,6 +159,9 @@ pub struct HybridArgs {
     /// corridor).
     #[arg(long)]
     no_swap: bool,
+    /// Without the never-stuck fallback (LaCAM for a stalled group).
+    #[arg(long)]
+    no_rescue: bool,
     /// How inheritance ranks each agent's options: by progress towards its goal with random
     /// ties (the network's probabilities in policy mode), or the agent's own choice first.
     #[arg(long, value_enum, default_value_t = chs::hybrid::Ranking::Progress)]
@@ -209,6 +212,7 @@ impl HybridArgs {
             reshuffle: !self.no_reshuffle,
             nearer_first: !self.no_nearer_first,
             swap: !self.no_swap,
+            rescue: !self.no_rescue,
             ranking: self.ranking,
             flow: self.flow,
             flow_decay: self.flow_decay,

@@ -41,3 +41,30 @@ impl Fallbacks {
         self.swap_skipped += step.swap_skipped;
     }
 }
+
+/// The never-stuck fallback's work (the hybrid's `rescue`): searches for stalled groups
+/// and the agent-steps they drove, summed.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StallStats {
+    /// Stalled groups found (each one search).
+    pub searches: u64,
+    /// Searches that found a way out.
+    pub solved: u64,
+    /// Searches that gave up (their limit reached, or no way out on the known map).
+    pub failed: u64,
+    /// Agent-steps driven by a search's plan (waiting for the search included).
+    pub agent_steps: u64,
+    /// Configurations the searches generated.
+    pub nodes: u64,
+}
+
+impl StallStats {
+    /// Adds another's counts.
+    pub fn add(&mut self, o: &StallStats) {
+        self.searches += o.searches;
+        self.solved += o.solved;
+        self.failed += o.failed;
+        self.agent_steps += o.agent_steps;
+        self.nodes += o.nodes;
+    }
+}

@@ -111,7 +111,10 @@ impl LacamPolicy {
                 &starts,
                 &self.goals,
                 pibt,
-                lacam::LacamLimits { max_nodes: 20_000 },
+                lacam::LacamLimits {
+                    max_nodes: 20_000,
+                    ..Default::default()
+                },
                 self.seed + obs.step as u64,
             ) {
                 Some(p) => {

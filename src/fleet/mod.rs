@@ -22,7 +22,7 @@ mod pibt;
 
 pub use astar::AStarReplanPolicy;
 pub use dstar::{DStarFleet, DStarPolicy};
-pub use fallbacks::Fallbacks;
+pub use fallbacks::{Fallbacks, StallStats};
 pub use lacam::LacamPolicy;
 pub use pibt::PibtPolicy;
 
@@ -46,6 +46,9 @@ pub struct PolicyStats {
     /// What a step budget made it fall back to, summed over its steps.
     #[serde(default)]
     pub fallbacks: Fallbacks,
+    /// What the never-stuck fallback did (the hybrid's; zero for the other policies).
+    #[serde(default)]
+    pub stalls: StallStats,
 }
 
 /// Why a fleet policy cannot be built.

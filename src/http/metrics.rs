@@ -77,6 +77,10 @@ pub struct Metrics {
     /// Step budgets, all sessions: steps cut, then each fallback ([`BUDGET_KINDS`]).
     budget_cut_steps: AtomicU64,
     budget: [AtomicU64; BUDGET_KINDS.len()],
+    /// The never-stuck fallback, all sessions: searches for stalled groups, and the
+    /// agent-steps they drove.
+    fallback_searches: AtomicU64,
+    fallback_agent_steps: AtomicU64,
 }
 
 /// The fallbacks of a step budget, as `kind` labels of `chs_step_budget_fallbacks_total`.
@@ -116,6 +120,14 @@ impl Metrics {
         for (c, n) in self.budget.iter().zip(counts) {
             c.fetch_add(n, Ordering::Relaxed);
         }
+    }
+
+    /// Counts one step's never-stuck fallback: searches started, agents it drove.
+    pub fn record_fallback(&self, searches: u64, agents: u64) {
+        self.fallback_searches
+            .fetch_add(searches, Ordering::Relaxed);
+        self.fallback_agent_steps
+            .fetch_add(agents, Ordering::Relaxed);
     }
 
     /// The exposition text.
@@ -181,6 +193,24 @@ impl Metrics {
                 c.load(Ordering::Relaxed)
             );
         }
+        out.push_str(
+            "# HELP chs_fallback_searches_total Searches the never-stuck fallback started for stalled groups.\n\
+             # TYPE chs_fallback_searches_total counter\n",
+        );
+        let _ = writeln!(
+            out,
+            "chs_fallback_searches_total {}",
+            self.fallback_searches.load(Ordering::Relaxed)
+        );
+        out.push_str(
+            "# HELP chs_fallback_agent_steps_total Agent-steps the never-stuck fallback drove.\n\
+             # TYPE chs_fallback_agent_steps_total counter\n",
+        );
+        let _ = writeln!(
+            out,
+            "chs_fallback_agent_steps_total {}",
+            self.fallback_agent_steps.load(Ordering::Relaxed)
+        );
         out.push_str("# HELP chs_ws_connections Open WebSocket connections.\n# TYPE chs_ws_connections gauge\n");
         let _ = writeln!(
             out,

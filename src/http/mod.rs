@@ -177,6 +177,12 @@ impl AppState {
                 if let Some(b) = &r.budget {
                     metrics.record_budget(b);
                 }
+                let driven = r
+                    .actions
+                    .iter()
+                    .filter(|a| a.reason == api::Reason::Stall)
+                    .count();
+                metrics.record_fallback(cost.fallback_searches, driven as u64);
             }
             Ok((r, fresh))
         })

@@ -19,6 +19,9 @@ pub enum Reason {
     Loop,
     #[serde(rename = "policy:no_path")]
     NoPath,
+    /// Stalled: the never-stuck fallback's search drives it (or it waits for the search).
+    #[serde(rename = "fallback:stall")]
+    Stall,
 }
 
 impl Reason {
@@ -28,10 +31,12 @@ impl Reason {
             Reason::Crowded => "policy:crowded",
             Reason::Loop => "policy:loop",
             Reason::NoPath => "policy:no_path",
+            Reason::Stall => "fallback:stall",
         }
     }
+    /// Crowded, looping or without a path: the crowd rule decides.
     pub fn is_policy(self) -> bool {
-        self != Reason::Dstar
+        matches!(self, Reason::Crowded | Reason::Loop | Reason::NoPath)
     }
 }
 
@@ -135,6 +140,11 @@ pub struct HybridConfig {
     /// the default it was written under.
     #[serde(default)]
     pub graded: bool,
+    /// The never-stuck fallback (`rescue.rs`): a stalled group is solved by LaCAM on the
+    /// known map and follows its plan. On by default since 2026-12-24; a configuration
+    /// deserialized without the field reads as off, the default it was written under.
+    #[serde(default)]
+    pub rescue: bool,
     /// A deadline for each step, milliseconds (`None`: none, every step does all its work).
     /// Work that does not fit falls back to cheaper decisions, each counted (see
     /// [`crate::hybrid::budget`]). In [`MIN_BUDGET_MS`]..=[`MAX_BUDGET_MS`].
@@ -232,6 +242,7 @@ impl Default for HybridConfig {
             flow_refresh: DEFAULT_FLOW_REFRESH,
             network_ties_only: true,
             graded: true,
+            rescue: true,
             step_budget_ms: None,
         }
     }

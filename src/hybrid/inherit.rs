@@ -92,6 +92,10 @@ pub struct Inheritance {
     pub swap: bool,
     refused: RefusedMoves,
     stall: StallClock,
+    /// Agents resolved before the priority order, neither retried nor swapped: those the
+    /// never-stuck fallback drives (their one option is the plan's next cell). Set by the
+    /// caller before [`Inheritance::resolve`]; shorter than the fleet means `false`.
+    pub urgent: Vec<bool>,
 
     /// Agents whose first choice was overridden, over the lifetime.
     pub interventions: u64,
@@ -179,18 +183,25 @@ impl Inheritance {
                 self.age[i] = (self.tie[i] % 100) as u32;
             }
         }
-        let (age, tie, vanish) = (&self.age, &self.tie, self.vanish);
+        let (age, tie, vanish, urgent) = (&self.age, &self.tie, self.vanish, &self.urgent);
         let key = |i: usize| {
             let d = if vanish && dist[i] != u32::MAX {
                 dist[i] as i64
             } else {
                 0
             };
-            (age[i] as i64 - d, tie[i])
+            (
+                urgent.get(i).copied().unwrap_or(false),
+                age[i] as i64 - d,
+                tie[i],
+            )
         };
         order.sort_by_key(|&i| std::cmp::Reverse(key(i)));
         if self.retry {
             for &i in &order {
+                if self.is_urgent(i) {
+                    continue;
+                }
                 let Some(want) = self.refused.refused(dims, n, i, pos[i]) else {
                     continue;
                 };
@@ -251,6 +262,10 @@ impl Inheritance {
         (actions, overridden)
     }
 
+    fn is_urgent(&self, i: usize) -> bool {
+        self.urgent.get(i).copied().unwrap_or(false)
+    }
+
     /// Carries the plan out as an executor that moves agents one at a time in index order
     /// does: a move succeeds only into a cell empty at that moment. A refused move becomes
     /// a wait (and so does a move behind it); its reservation is dropped.
@@ -296,7 +311,7 @@ impl Inheritance {
             options.push(here);
         }
         let swap_with = match terrain {
-            Some(t) if self.swap && t.in_time() => {
+            Some(t) if self.swap && !self.is_urgent(i) && t.in_time() => {
                 let partner = Corridors {
                     dims,
                     blocked: |u| t.blocked(i, u),

@@ -24,6 +24,7 @@ mod flow_tables;
 mod inherit;
 mod network;
 mod ranking;
+mod rescue;
 mod shield;
 
 pub use adviser::Adviser;
@@ -124,6 +125,8 @@ pub struct Hybrid {
     adviser: Option<Box<dyn Adviser>>,
     /// [`HybridConfig::graded`], for lifelong fleets (`on_target: restart`) only.
     graded: bool,
+    /// The never-stuck fallback: stalled groups solved by a complete search.
+    rescue: rescue::Rescue,
 }
 
 impl Hybrid {
@@ -164,6 +167,12 @@ impl Hybrid {
             fallback_sums: Fallbacks::default(),
             adviser: None,
             graded: cfg.graded && setup.on_target == OnTarget::Restart,
+            rescue: rescue::Rescue::new(
+                setup.collision,
+                setup.on_target == OnTarget::Finish,
+                setup.on_target == OnTarget::Restart,
+                setup.seed,
+            ),
         })
     }
 
@@ -215,11 +224,9 @@ impl Hybrid {
             self.advance(obs, i);
         }
         for d in &decisions {
-            match d.reason {
-                Reason::Dstar => self.stats.dstar += 1,
-                Reason::Crowded => self.stats.crowded += 1,
-                Reason::Loop => self.stats.looped += 1,
-                Reason::NoPath => self.stats.no_path += 1,
+            self.count(d.reason);
+            if d.reason == Reason::Stall {
+                self.rescue.stats.agent_steps += 1;
             }
             if d.shielded {
                 self.stats.shield_interventions += 1;
@@ -229,6 +236,28 @@ impl Hybrid {
         self.decisions = decisions;
         self.fallbacks = fallbacks;
         self.fallback_sums.add(&fallbacks);
+    }
+
+    fn count(&mut self, reason: Reason) {
+        match reason {
+            Reason::Dstar => self.stats.dstar += 1,
+            Reason::Crowded => self.stats.crowded += 1,
+            Reason::Loop => self.stats.looped += 1,
+            Reason::NoPath => self.stats.no_path += 1,
+            // Counted by the fallback itself (`StallStats::agent_steps`).
+            Reason::Stall => {}
+        }
+    }
+
+    /// What the never-stuck fallback did, summed over this controller's steps (or since
+    /// [`Hybrid::restore_stall_steps`]; a replayed step counts its driven agents only).
+    pub fn stall_stats(&self) -> crate::fleet::StallStats {
+        self.rescue.stats
+    }
+
+    /// Puts back a durable session's count of agent-steps the fallback drove.
+    pub fn restore_stall_steps(&mut self, agent_steps: u64) {
+        self.rescue.stats.agent_steps = agent_steps;
     }
 
     /// The controller's durable state: knowledge, loop history, counters, last decisions.
@@ -257,10 +286,12 @@ impl Hybrid {
         self.flow_tables = FlowTables::default();
         let used = self.cfg.records_traffic();
         self.flow = FlowField::for_map(self.cfg.flow, self.cfg.flow_decay, self.dims, used);
+        self.rescue.reset();
     }
 
     /// Forgets agent `i`'s plan, recurrent state and history (new goal, removal).
     pub fn reset_agent(&mut self, i: usize) {
+        self.rescue.forget(i);
         if i < self.history.len() {
             self.fleet.retire(i);
             self.brain.reset(i);
@@ -427,11 +458,27 @@ impl Hybrid {
                 }
             }
             reasons[i] = reason;
-            match reason {
-                Reason::Dstar => self.stats.dstar += 1,
-                Reason::Crowded => self.stats.crowded += 1,
-                Reason::Loop => self.stats.looped += 1,
-                Reason::NoPath => self.stats.no_path += 1,
+        }
+        // The never-stuck fallback drives the agents of a stalled group.
+        let driven = if self.cfg.rescue && self.cfg.inherit {
+            self.rescue.track(obs, &self.fleet);
+            let until = deadlines.map(|d| d.tables);
+            self.rescue
+                .next_cells(obs, &self.fleet, obs.step, until.is_some(), || {
+                    until.is_none_or(|t| std::time::Instant::now() < t)
+                })
+        } else {
+            vec![None; n]
+        };
+        for (i, cell) in driven.iter().enumerate() {
+            if let Some(c) = *cell {
+                reasons[i] = Reason::Stall;
+                actions[i] = Action::between(obs.positions[i], c).unwrap_or(Action::Wait);
+            }
+        }
+        for (i, &reason) in reasons.iter().enumerate() {
+            if obs.active[i] && !obs.is_held(i) {
+                self.count(reason);
             }
         }
         let t2 = std::time::Instant::now();
@@ -461,7 +508,7 @@ impl Hybrid {
         fb.flow_postponed = self.flow_tables.take_postponed();
         let learned = self.cfg.crowd_policy == CrowdPolicy::Learned;
         for i in 0..n {
-            if !obs.active[i] || obs.is_held(i) || !learned {
+            if !obs.active[i] || obs.is_held(i) || !learned || driven[i].is_some() {
                 continue;
             }
             let all = self.cfg.upkeep == HiddenUpkeep::All;
@@ -498,10 +545,16 @@ impl Hybrid {
                 .map(|i| {
                     if obs.is_held(i) {
                         vec![obs.positions[i]]
+                    } else if let Some(c) = driven[i] {
+                        vec![c]
                     } else if obs.active[i] {
                         let policy = probs[i].map(|p| (actions[i], p));
                         let k = std::mem::take(&mut keys[i]);
-                        self.ranked_options(obs, i, planned[i], policy, k)
+                        let mut r = self.ranked_options(obs, i, planned[i], policy, k);
+                        // Out of a stalled group's way.
+                        let dims = self.dims;
+                        r.retain(|&c| c == obs.positions[i] || !self.rescue.reserved(dims.idx(c)));
+                        r
                     } else {
                         Vec::new()
                     }
@@ -526,6 +579,10 @@ impl Hybrid {
                 deadline: deadlines.map(|d| d.resolve),
                 skipped: std::cell::Cell::new(0),
             };
+            self.inheritance.urgent.clear();
+            self.inheritance
+                .urgent
+                .extend(driven.iter().map(|c| c.is_some()));
             let (a, _first_choice_overridden) = self.inheritance.resolve(
                 self.dims,
                 &obs.positions,
@@ -606,6 +663,7 @@ impl FleetPolicy for Hybrid {
     fn stats(&self) -> PolicyStats {
         PolicyStats {
             fallbacks: self.fallback_sums,
+            stalls: self.rescue.stats,
             ..self.fleet.stats()
         }
     }

@@ -53,6 +53,7 @@ impl From<hybrid::Reason> for api::Reason {
             hybrid::Reason::Crowded => api::Reason::Crowded,
             hybrid::Reason::Loop => api::Reason::Loop,
             hybrid::Reason::NoPath => api::Reason::NoPath,
+            hybrid::Reason::Stall => api::Reason::Stall,
         }
     }
 }
@@ -64,6 +65,7 @@ impl From<api::Reason> for hybrid::Reason {
             api::Reason::Crowded => hybrid::Reason::Crowded,
             api::Reason::Loop => hybrid::Reason::Loop,
             api::Reason::NoPath => hybrid::Reason::NoPath,
+            api::Reason::Stall => hybrid::Reason::Stall,
         }
     }
 }
@@ -75,6 +77,7 @@ impl From<hybrid::Reason> for api::Mode {
             hybrid::Reason::Crowded | hybrid::Reason::Loop | hybrid::Reason::NoPath => {
                 api::Mode::Policy
             }
+            hybrid::Reason::Stall => api::Mode::Fallback,
         }
     }
 }

@@ -179,6 +179,7 @@ impl Handle {
         req: Option<api::StepRequest>,
     ) -> Result<(Arc<api::StepResponse>, bool, StepCost)> {
         let (before_seq, before_ms) = (s.seq(), s.inference_ms());
+        let before_searches = s.stall_stats().searches;
         let t = std::time::Instant::now();
         self.commit(s, |s| {
             let r = match req {
@@ -189,6 +190,7 @@ impl Handle {
             let cost = StepCost {
                 seconds: t.elapsed().as_secs_f64(),
                 inference_ms: (s.inference_ms() - before_ms).max(0.0),
+                fallback_searches: s.stall_stats().searches.saturating_sub(before_searches),
             };
             let entry = if fresh {
                 let request = s.last_request().cloned().ok_or_else(|| {
@@ -249,4 +251,6 @@ pub struct StepCost {
     /// Wall time with the session locked (planning and storing excluded: planning only).
     pub seconds: f64,
     pub inference_ms: f64,
+    /// Searches the never-stuck fallback started for stalled groups in this step.
+    pub fallback_searches: u64,
 }

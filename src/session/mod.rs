@@ -110,6 +110,8 @@ pub struct SessionSnapshot {
     recent: Vec<(u64, u64, String)>,
     /// The step budget's fallbacks, summed since the session was created.
     fallbacks: crate::fleet::Fallbacks,
+    /// Agent-steps the never-stuck fallback drove, since the session was created.
+    stall_steps: u64,
 }
 
 #[derive(serde::Serialize, serde::Deserialize)]
@@ -182,6 +184,7 @@ impl Session {
                 })
                 .collect(),
             fallbacks: self.hybrid.fallback_sums(),
+            stall_steps: self.hybrid.stall_stats().agent_steps,
         }
     }
 
@@ -222,6 +225,7 @@ impl Session {
             None => None,
         };
         self.hybrid.restore_fallbacks(snap.fallbacks);
+        self.hybrid.restore_stall_steps(snap.stall_steps);
         self.decisions = snap.decisions;
         self.counters = snap.counters;
         self.running = snap.running;
@@ -267,6 +271,11 @@ impl Session {
     /// Policy inference time so far (milliseconds), for the server's metrics.
     pub fn inference_ms(&self) -> f64 {
         self.hybrid.brain_ms()
+    }
+    /// What the never-stuck fallback did in this session (searches since it was created or
+    /// recovered; driven agent-steps since it was created).
+    pub fn stall_stats(&self) -> crate::fleet::StallStats {
+        self.hybrid.stall_stats()
     }
 
     fn live_agents(&self) -> usize {

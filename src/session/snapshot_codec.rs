@@ -4,14 +4,22 @@
 //! Snapshots are bincode, which has no field names: a struct that gains a field cannot
 //! read what was written before it. So a snapshot starts with a tag naming its layout
 //! ([`TAG`]), the last step's request and answer are kept as JSON (the wire's own
-//! encoding, which takes new optional fields), and the layout before the tag (version 2,
-//! what chs wrote until the step budget added `budget` to a step's answer) is still read.
+//! encoding, which takes new optional fields). Every earlier layout is still read:
+//! version 2 (no tag, until the step budget added `budget` to a step's answer) and
+//! version 3 (`chs-ss03`, until the never-stuck fallback added its count of driven
+//! agent-steps).
+//!
+//! The upgrade rule: a change to any type a snapshot holds (the engine's state included)
+//! gets a new tag; the struct of the layout it replaces moves here, whole, with a `From`
+//! into today's snapshot and a test that bytes written in it still restore.
 
 use super::{api, Decision, SessionSnapshot, WorldState};
 use crate::hybrid::HybridState;
 
 /// The start of a snapshot written in the current layout.
-const TAG: &[u8; 8] = b"chs-ss03";
+const TAG: &[u8; 8] = b"chs-ss04";
+/// The start of a snapshot of version 3.
+const TAG_V3: &[u8; 8] = b"chs-ss03";
 
 impl SessionSnapshot {
     /// The bytes the store keeps.
@@ -23,12 +31,17 @@ impl SessionSnapshot {
 
     /// Reads back [`SessionSnapshot::encode`]'s bytes, or a snapshot of the earlier layout.
     pub fn decode(bytes: &[u8]) -> Result<Self, String> {
-        match bytes.strip_prefix(TAG) {
-            Some(rest) => bincode::deserialize(rest).map_err(|e| e.to_string()),
-            None => bincode::deserialize::<V2>(bytes)
-                .map(SessionSnapshot::from)
-                .map_err(|e| format!("{e} (read as a snapshot of the earlier layout)")),
+        if let Some(rest) = bytes.strip_prefix(TAG) {
+            return bincode::deserialize(rest).map_err(|e| e.to_string());
         }
+        if let Some(rest) = bytes.strip_prefix(TAG_V3) {
+            return bincode::deserialize::<V3>(rest)
+                .map(SessionSnapshot::from)
+                .map_err(|e| format!("{e} (read as a snapshot of layout 3)"));
+        }
+        bincode::deserialize::<V2>(bytes)
+            .map(SessionSnapshot::from)
+            .map_err(|e| format!("{e} (read as a snapshot of layout 2)"))
     }
 }
 
@@ -59,6 +72,40 @@ struct V2 {
     recent: Vec<(u64, u64, String)>,
 }
 
+/// A snapshot as version 3 stored it: no count of the fallback's agent-steps.
+#[derive(serde::Deserialize)]
+#[cfg_attr(test, derive(serde::Serialize))]
+struct V3 {
+    world: WorldState,
+    hybrid: HybridState,
+    ids: Vec<String>,
+    last: Option<(u64, String, String)>,
+    decisions: Vec<Option<Decision>>,
+    counters: super::Counters,
+    running: bool,
+    interval_ms: u64,
+    recent: Vec<(u64, u64, String)>,
+    fallbacks: crate::fleet::Fallbacks,
+}
+
+impl From<V3> for SessionSnapshot {
+    fn from(v: V3) -> SessionSnapshot {
+        SessionSnapshot {
+            world: v.world,
+            hybrid: v.hybrid,
+            ids: v.ids,
+            last: v.last,
+            decisions: v.decisions,
+            counters: v.counters,
+            running: v.running,
+            interval_ms: v.interval_ms,
+            recent: v.recent,
+            fallbacks: v.fallbacks,
+            stall_steps: 0,
+        }
+    }
+}
+
 impl From<V2> for SessionSnapshot {
     fn from(v: V2) -> SessionSnapshot {
         SessionSnapshot {
@@ -83,6 +130,7 @@ impl From<V2> for SessionSnapshot {
             interval_ms: v.interval_ms,
             recent: v.recent,
             fallbacks: Default::default(),
+            stall_steps: 0,
         }
     }
 }
@@ -129,7 +177,7 @@ mod tests {
     }
 
     #[test]
-    fn a_snapshot_of_the_earlier_layout_is_read_back() {
+    fn snapshots_of_every_earlier_layout_are_read_back() {
         let (s, req) = stepped();
         let now = s.snapshot_state();
         // The same state as version 2 wrote it: no tag, the last step in bincode.
@@ -158,6 +206,25 @@ mod tests {
             recent: now.recent,
         };
         let bytes = bincode::serialize(&old).unwrap();
+        let back = restored(req.clone(), &s, &bytes);
+        assert_eq!(s.state().session, back.state().session);
+        assert_eq!(back.seq(), 2);
+        // Layout 3: its tag, then the snapshot without the fallback's count.
+        let now = s.snapshot_state();
+        let v3 = V3 {
+            world: now.world,
+            hybrid: now.hybrid,
+            ids: now.ids,
+            last: now.last,
+            decisions: now.decisions,
+            counters: now.counters,
+            running: now.running,
+            interval_ms: now.interval_ms,
+            recent: now.recent,
+            fallbacks: now.fallbacks,
+        };
+        let mut bytes = TAG_V3.to_vec();
+        bincode::serialize_into(&mut bytes, &v3).unwrap();
         let back = restored(req.clone(), &s, &bytes);
         assert_eq!(s.state().session, back.state().session);
         assert_eq!(back.seq(), 2);

@@ -164,6 +164,7 @@ impl Session {
             crowded_steps: h.crowded,
             loop_steps: h.looped,
             no_path_steps: h.no_path,
+            stall_steps: self.hybrid.stall_stats().agent_steps,
             shield_interventions: h.shield_interventions,
             policy_inferences: h.policy_inferences,
             deltas_sent: t.cells_sent,

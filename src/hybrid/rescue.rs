@@ -1,0 +1,580 @@
+//! The never-stuck fallback (beyond the paper): a group of robots that makes no progress is
+//! handed to a complete search, and follows its result until the group is free.
+//!
+//! PIBT with inheritance decides one step at a time and is not complete: a dense jam, or a
+//! goal behind another robot's goal in a corridor, can hold robots until the step limit.
+//! LaCAM (Okumura 2023) is complete for the same moves. So each agent's best distance to its
+//! goal is tracked; an agent that has not bettered it for [`STALL_STEPS`] steps while off
+//! its goal is stalled. The stalled agents, the robots within [`RADIUS`] of them and those
+//! standing on their planned paths form a group; everyone else is a fixed obstacle. LaCAM
+//! searches, on the fleet's known map (unknown cells free, as D* Lite assumes), from where
+//! the group stands to a configuration where every stalled agent is on its goal or
+//! [`GAIN`] moves nearer it. Its PIBT follows the executor's rule (in index order under
+//! `sequential`, no rotation where none executes), so what it plans is carried out.
+//!
+//! While the search runs (under a step budget it resumes across steps) the group waits;
+//! then each member is sent to its cell of the next configuration, first in the
+//! inheritance's order. The plan is dropped when the world leaves it (a robot failed to
+//! move, a wall was found, a goal changed: a later stall triggers a new search) or when it
+//! ends. A search that fails waits [`STALL_STEPS`] steps before the next.
+//!
+//! It serves fleets with one goal per robot (`finish`, `nothing`): a search's goal is a
+//! configuration. Lifelong fleets (`restart`, or an external fleet whose robots get new
+//! goals) keep moving on, and there it cost throughput (`wfi_warehouse`, 128 robots: 4.02
+//! goals a step without it, 3.84 with it, seeds 1000-1015, 2026-12-24), so it stands down
+//! once a goal changes.
+
+use crate::fleet::{DStarFleet, StallStats};
+use crate::grid::{Cell, Dims, Grid, Passability, UNREACHABLE};
+use crate::planners::lacam::{LacamLimits, Search, Status, GONE};
+use crate::planners::{FollowRule, Pibt};
+use crate::sim::{CollisionSystem, FleetObs};
+
+/// Steps without a new best distance to the goal after which an agent is stalled.
+pub const STALL_STEPS: u32 = 24;
+/// Robots within this Chebyshev distance of a stalled one join its group (doubled after
+/// each failed search, and while a stalled agent has no way to its goal past the robots
+/// left out, up to [`MAX_LEVEL`] times).
+pub const RADIUS: u32 = 2;
+/// The most doublings of [`RADIUS`].
+const MAX_LEVEL: u32 = 3;
+/// How much nearer its goal (in moves on the known map) a stalled agent must get.
+pub const GAIN: u32 = 4;
+/// Cells of a stalled agent's planned path whose robots join the group.
+const PATH_CELLS: usize = 16;
+/// Configurations of a plan followed at most: a long one (LaCAM's first solution can
+/// wander) is cut, and a group still stalled after it is searched for again.
+const MAX_FOLLOW: usize = 32;
+/// Steps a plan may stand still (robots that failed to move) before it is dropped.
+const PLAN_PATIENCE: u32 = 3;
+/// The most configurations one search generates before it gives up.
+const MAX_NODES: usize = 5_000;
+/// The most low-level expansions (PIBT calls) of one step's share of a search: a big
+/// search spreads over steps (the group waits) instead of stalling the fleet's step, the
+/// same way with or without a budget, so a run still repeats from its seed.
+const EXPANSIONS_PER_STEP: usize = usize::MAX;
+/// The most stalled agents one group is built around (those stalled longest).
+const MAX_STALLED: usize = 16;
+/// The most low-level expansions (PIBT calls) of one search.
+const MAX_EXPANSIONS: usize = 20_000;
+
+/// Where the current group is.
+enum Phase {
+    Searching(Box<Search>),
+    Following {
+        plan: Vec<Vec<u32>>,
+        at: usize,
+        /// Steps since `at` last advanced.
+        waited: u32,
+    },
+}
+
+/// A stalled group and its search.
+struct Group {
+    /// Agents, ascending (so the search's index order is the executor's).
+    members: Vec<usize>,
+    goals: Vec<Cell>,
+    grid: Grid,
+    pibt: Pibt,
+    phase: Phase,
+    /// The cells the plan uses: nobody outside the group is sent into them, so that the
+    /// robots the search took for fixed obstacles stay out of its way.
+    footprint: Vec<bool>,
+}
+
+/// What following a plan gives this step.
+enum Follow {
+    /// The world left the plan (or a goal changed): drop it.
+    Off,
+    /// The plan's last configuration is reached.
+    Done,
+    /// Each active member and the cell it is sent to.
+    Moves(Vec<(usize, Cell)>),
+}
+
+impl Group {
+    /// The next configuration's cells, once the fleet is checked to be on the plan.
+    fn follow(&mut self, obs: &FleetObs) -> Follow {
+        let Phase::Following { plan, at, waited } = &mut self.phase else {
+            return Follow::Off;
+        };
+        let dims = self.grid.dims();
+        let (members, goals) = (&self.members, &self.goals);
+        let here = |k: usize| (obs.active[members[k]], dims.idx(obs.positions[members[k]]));
+        let reached = |k: usize, c: u32| {
+            let (active, p) = here(k);
+            match c {
+                GONE => !active || p == dims.idx(goals[k]),
+                c => active && p == c,
+            }
+        };
+        let goals_kept = members
+            .iter()
+            .zip(goals)
+            .all(|(&i, &goal)| obs.goals[i] == goal && !obs.is_held(i));
+        let consistent = goals_kept
+            && (0..members.len()).all(|k| {
+                reached(k, plan[*at][k]) || plan.get(*at + 1).is_some_and(|c| reached(k, c[k]))
+            });
+        if !consistent {
+            return Follow::Off;
+        }
+        let was = *at;
+        while *at + 1 < plan.len() && (0..members.len()).all(|k| reached(k, plan[*at + 1][k])) {
+            *at += 1;
+        }
+        if *at + 1 >= plan.len() || *at >= MAX_FOLLOW {
+            return Follow::Done;
+        }
+        *waited = if *at == was { *waited + 1 } else { 0 };
+        if *waited > PLAN_PATIENCE {
+            // Robots that failed to move, or a push the plan did not foresee.
+            return Follow::Off;
+        }
+        let mut moves = Vec::with_capacity(members.len());
+        for (k, &i) in members.iter().enumerate() {
+            let (active, p) = here(k);
+            if !active {
+                continue;
+            }
+            let t = match plan[*at + 1][k] {
+                GONE => dims.idx(goals[k]),
+                c => c,
+            };
+            let to = if dims.manhattan(p, t) <= 1 { t } else { p };
+            moves.push((i, dims.cell(to)));
+        }
+        Follow::Moves(moves)
+    }
+}
+
+/// The fallback's state for one fleet.
+pub(super) struct Rescue {
+    collision: CollisionSystem,
+    vanish: bool,
+    seed: u64,
+    best: Vec<u32>,
+    idle: Vec<u32>,
+    goals: Vec<Cell>,
+    group: Option<Group>,
+    /// No new search before this step (after a failed one).
+    retry_at: u32,
+    /// Searches failed in a row: each doubles the next group's radius (robots fixed as
+    /// obstacles around a small group can leave it no way out).
+    failures: u32,
+    /// The fleet is lifelong (a goal changed, or `restart`): the fallback stands down.
+    lifelong: bool,
+    pub stats: StallStats,
+}
+
+/// No goal yet.
+const NO_GOAL: Cell = Cell {
+    row: u32::MAX,
+    col: u32::MAX,
+};
+
+impl Rescue {
+    pub fn new(collision: CollisionSystem, vanish: bool, lifelong: bool, seed: u64) -> Rescue {
+        Rescue {
+            collision,
+            vanish,
+            lifelong,
+            seed,
+            best: Vec::new(),
+            idle: Vec::new(),
+            goals: Vec::new(),
+            group: None,
+            retry_at: 0,
+            failures: 0,
+            stats: StallStats::default(),
+        }
+    }
+
+    /// Whether agent `i` is in the current group.
+    fn member(&self, i: usize) -> bool {
+        self.group
+            .as_ref()
+            .is_some_and(|g| g.members.binary_search(&i).is_ok())
+    }
+
+    /// Updates each agent's best distance and the steps since it last got better (after
+    /// this step's planning, on D* Lite's costs).
+    pub fn track(&mut self, obs: &FleetObs, fleet: &DStarFleet) {
+        let n = obs.len();
+        self.best.resize(n, u32::MAX);
+        self.idle.resize(n, 0);
+        self.goals.resize(n, NO_GOAL);
+        for i in 0..n {
+            if self.goals[i] != NO_GOAL && obs.active[i] && self.goals[i] != obs.goals[i] {
+                self.lifelong = true;
+            }
+            let d = fleet.cost_to_goal(i, obs.positions[i]).unwrap_or(u32::MAX);
+            if !obs.active[i] || obs.is_held(i) || self.goals[i] != obs.goals[i] {
+                self.goals[i] = obs.goals[i];
+                (self.best[i], self.idle[i]) = (d, 0);
+            } else if obs.positions[i] == obs.goals[i] || d < self.best[i] {
+                (self.best[i], self.idle[i]) = (d, 0);
+            } else {
+                self.idle[i] += 1;
+            }
+        }
+    }
+
+    /// Forgets the group and its counts (the controller was restored, or a goal changed).
+    pub fn reset(&mut self) {
+        self.group = None;
+        self.idle.iter_mut().for_each(|t| *t = 0);
+    }
+
+    /// The cell each agent of the group is sent to this step (`None` for everyone else):
+    /// the next configuration of the group's plan, or where it stands while the search
+    /// runs. Starts a search for a newly stalled group. `in_time` bounds the search under
+    /// a step budget (`budgeted`); without one it runs to its end.
+    pub fn next_cells(
+        &mut self,
+        obs: &FleetObs,
+        fleet: &DStarFleet,
+        step: u32,
+        budgeted: bool,
+        in_time: impl Fn() -> bool,
+    ) -> Vec<Option<Cell>> {
+        let n = obs.len();
+        let mut out = vec![None; n];
+        if self.lifelong {
+            self.group = None;
+            return out;
+        }
+        if self.group.is_none() && step >= self.retry_at {
+            self.group = self.stalled_group(obs, fleet);
+        }
+        let Some(g) = self.group.as_mut() else {
+            return out;
+        };
+        if let Phase::Searching(search) = &mut g.phase {
+            let before = search.nodes();
+            let status = search.run(&g.grid, &mut g.pibt, EXPANSIONS_PER_STEP, || {
+                !budgeted || in_time()
+            });
+            self.stats.nodes += (search.nodes() - before) as u64;
+            match status {
+                Status::Solved(plan) => {
+                    self.stats.solved += 1;
+                    self.failures = 0;
+                    for c in plan.iter().flatten().filter(|&&c| c != GONE) {
+                        g.footprint[*c as usize] = true;
+                    }
+                    // A member that arrives on the way enters its goal.
+                    for (k, &goal) in g.goals.iter().enumerate() {
+                        if plan.iter().any(|c| c[k] == GONE) {
+                            g.footprint[g.grid.dims().idx(goal) as usize] = true;
+                        }
+                    }
+                    g.phase = Phase::Following {
+                        plan,
+                        at: 0,
+                        waited: 0,
+                    };
+                }
+                Status::Failed => {
+                    self.stats.failed += 1;
+                    self.failures += 1;
+                    self.retry_at = step + STALL_STEPS;
+                    self.release();
+                    return out;
+                }
+                Status::Running => {
+                    // The group waits where it stands for the search.
+                    for &i in &g.members {
+                        out[i] = Some(obs.positions[i]);
+                    }
+                    self.stats.agent_steps += g.members.len() as u64;
+                    return out;
+                }
+            }
+        }
+        match g.follow(obs) {
+            Follow::Off => self.release(),
+            Follow::Done => {
+                // Free: the planner takes over again.
+                for &i in &g.members {
+                    self.idle[i] = 0;
+                }
+                self.release();
+            }
+            Follow::Moves(moves) => {
+                self.stats.agent_steps += moves.len() as u64;
+                for (i, c) in moves {
+                    out[i] = Some(c);
+                }
+            }
+        }
+        out
+    }
+
+    fn release(&mut self) {
+        self.group = None;
+    }
+
+    /// The group of this step's stalled agents, with its search started; `None` when
+    /// nobody is stalled.
+    fn stalled_group(&mut self, obs: &FleetObs, fleet: &DStarFleet) -> Option<Group> {
+        let n = obs.len();
+        let dims = obs.dims?;
+        let movable = |i: usize| obs.active[i] && !obs.is_held(i);
+        let stalled: Vec<usize> = (0..n)
+            .filter(|&i| {
+                movable(i)
+                    && obs.positions[i] != obs.goals[i]
+                    && self.idle.get(i).is_some_and(|&t| t >= STALL_STEPS)
+                    && self.best[i] != u32::MAX
+            })
+            .collect();
+        if stalled.is_empty() {
+            return None;
+        }
+        let mut stalled = stalled;
+        if stalled.len() > MAX_STALLED {
+            stalled.sort_by_key(|&i| (std::cmp::Reverse(self.idle[i]), i));
+            stalled.truncate(MAX_STALLED);
+            stalled.sort_unstable();
+        }
+        let mut occ = vec![u32::MAX; dims.len()];
+        for i in (0..n).filter(|&i| obs.active[i]) {
+            occ[dims.idx(obs.positions[i]) as usize] = i as u32;
+        }
+        let rule = match self.collision {
+            CollisionSystem::Priority => FollowRule::LowerIndexOnly,
+            CollisionSystem::BlockBoth => FollowRule::Never,
+            CollisionSystem::Soft | CollisionSystem::Simultaneous => FollowRule::Any,
+        };
+        let seed = self.seed ^ (self.stats.searches.wrapping_mul(0x9e37_79b9));
+        // The smallest group (from the radius the last failures left) in which every
+        // stalled agent can get its gain at all with the others standing still.
+        let mut level = self.failures.min(MAX_LEVEL);
+        let (members, grid, pibt, starts) = loop {
+            let members = group_of(obs, fleet, &stalled, &occ, RADIUS << level);
+            let grid = group_grid(dims, fleet, &members, &occ);
+            let goals: Vec<u32> = members.iter().map(|&i| dims.idx(obs.goals[i])).collect();
+            let starts: Vec<u32> = members
+                .iter()
+                .map(|&i| dims.idx(obs.positions[i]))
+                .collect();
+            let pibt = Pibt::new(&grid, &goals, seed)
+                .with_rotations(self.collision == CollisionSystem::Soft)
+                .with_rule(rule)
+                .with_vanishing(self.vanish);
+            let reachable = members.iter().enumerate().all(|(k, i)| {
+                stalled.binary_search(i).is_err() || pibt.distance(k, starts[k]) != UNREACHABLE
+            });
+            if reachable || level >= MAX_LEVEL {
+                break (members, grid, pibt, starts);
+            }
+            level += 1;
+        };
+        let goals: Vec<Cell> = members.iter().map(|&i| obs.goals[i]).collect();
+        let goal_idx: Vec<u32> = goals.iter().map(|&c| dims.idx(c)).collect();
+        // Each stalled agent gains; a robot that stays on its goal (`nothing`) is back on
+        // it at the end (it may step aside and come back); the others go where they must.
+        let targets: Vec<Option<u32>> = members
+            .iter()
+            .zip(&starts)
+            .enumerate()
+            .map(|(k, (i, &s))| {
+                if stalled.binary_search(i).is_ok() {
+                    Some(pibt.distance(k, s).saturating_sub(GAIN))
+                } else if !self.vanish && s == goal_idx[k] {
+                    Some(0)
+                } else {
+                    None
+                }
+            })
+            .collect();
+        let limits = LacamLimits {
+            max_nodes: MAX_NODES,
+            max_expansions: MAX_EXPANSIONS,
+        };
+        let search = Search::new(&grid, &starts, &goal_idx, self.vanish, &pibt, limits, seed)
+            .with_targets(targets)
+            .with_shortcuts();
+        self.stats.searches += 1;
+        Some(Group {
+            members,
+            goals,
+            footprint: vec![false; grid.len()],
+            grid,
+            pibt,
+            phase: Phase::Searching(Box::new(search)),
+        })
+    }
+
+    /// Whether `cell` is kept for the group's plan: an agent outside the group is not sent
+    /// there.
+    pub fn reserved(&self, cell: u32) -> bool {
+        self.group
+            .as_ref()
+            .is_some_and(|g| g.footprint.get(cell as usize).copied().unwrap_or(false))
+    }
+
+    /// Agent `i` got a new goal or left: a group it is in is dropped.
+    pub fn forget(&mut self, i: usize) {
+        if self.member(i) {
+            self.release();
+        }
+    }
+}
+
+/// The stalled agents, the movable robots within Chebyshev `radius` of one, and those on
+/// a stalled agent's planned path: ascending.
+fn group_of(
+    obs: &FleetObs,
+    fleet: &DStarFleet,
+    stalled: &[usize],
+    occ: &[u32],
+    radius: u32,
+) -> Vec<usize> {
+    let Some(dims) = obs.dims else {
+        return Vec::new();
+    };
+    let n = obs.len();
+    let mut in_group = vec![false; n];
+    let mut add = |c: Cell| {
+        if let Some(&j) = occ.get(dims.idx(c) as usize) {
+            let j = j as usize;
+            if j < n && obs.active[j] && !obs.is_held(j) {
+                in_group[j] = true;
+            }
+        }
+    };
+    let r = radius as i64;
+    for &i in stalled {
+        let p = obs.positions[i];
+        for dr in -r..=r {
+            for dc in -r..=r {
+                let (row, col) = (p.row as i64 + dr, p.col as i64 + dc);
+                if row >= 0 && col >= 0 && dims.contains(Cell::new(row as u32, col as u32)) {
+                    add(Cell::new(row as u32, col as u32));
+                }
+            }
+        }
+        for c in fleet.path(i, PATH_CELLS) {
+            add(c);
+        }
+    }
+    for &i in stalled {
+        in_group[i] = true;
+    }
+    (0..n).filter(|&i| in_group[i]).collect()
+}
+
+/// The map a group searches on: what the fleet knows blocked (every member's knowledge,
+/// unknown cells free), and every robot outside the group as a fixed obstacle.
+fn group_grid(dims: Dims, fleet: &DStarFleet, members: &[usize], occ: &[u32]) -> Grid {
+    let mut grid = Grid::new(dims.height, dims.width);
+    let views: Vec<usize> = if fleet.knowledge.common() {
+        members.first().copied().into_iter().collect()
+    } else {
+        members.to_vec()
+    };
+    for c in 0..dims.len() as u32 {
+        let o = occ[c as usize];
+        let outsider = o != u32::MAX && members.binary_search(&(o as usize)).is_err();
+        let known = views.iter().any(|&i| fleet.knowledge.view(i).is_blocked(c));
+        if outsider || known {
+            grid.set_blocked(c, true);
+        }
+    }
+    grid
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{Hybrid, HybridConfig, Reason};
+    use crate::fleet::{FleetPolicy, PolicySetup};
+    use crate::grid::Cell;
+    use crate::knowledge::{KnowledgeMode, ShareConfig};
+    use crate::learned::FixedNet;
+    use crate::maps::{parse_ascii, Instance};
+    use crate::sim::{CollisionSystem, Env, FleetObs, OnTarget, SimConfig};
+    use std::sync::Arc;
+
+    /// Runs `inst` with arrived robots staying (`nothing`) under `collision`; the step at
+    /// which every robot stood on its goal (`None`: not within `steps`), and the agent-steps
+    /// the fallback drove.
+    pub(crate) fn run(
+        inst: &Instance,
+        collision: CollisionSystem,
+        rescue: bool,
+        steps: u32,
+    ) -> (Option<u32>, u64) {
+        let sim = SimConfig {
+            obs_radius: 2,
+            on_target: OnTarget::Nothing,
+            collision,
+            max_steps: steps,
+            seed: 3,
+        };
+        let mut env = Env::new(inst, sim).unwrap();
+        let setup = PolicySetup {
+            dims: inst.grid.dims(),
+            collision,
+            on_target: OnTarget::Nothing,
+            agents: inst.agents(),
+            share: ShareConfig {
+                mode: KnowledgeMode::Shared,
+                period: 1,
+                range: None,
+            },
+            known: Some(&inst.grid),
+            seed: 3,
+        };
+        let cfg = HybridConfig {
+            rescue,
+            ..HybridConfig::default()
+        };
+        let mut h = Hybrid::new(&setup, Arc::new(FixedNet::shipped_shape()), cfg).unwrap();
+        let (mut obs, mut actions) = (FleetObs::default(), Vec::new());
+        let mut driven = 0;
+        while !env.is_done() {
+            env.observe(&mut obs);
+            h.act(&obs, &mut actions);
+            driven += h
+                .decisions()
+                .iter()
+                .filter(|d| d.reason == Reason::Stall)
+                .count();
+            env.step(&actions);
+            assert_eq!(env.metrics().collisions, 0, "{collision:?}: a collision");
+            assert_eq!(driven as u64, h.stall_stats().agent_steps);
+            if (0..inst.agents()).all(|i| env.position(i) == env.goal(i)) {
+                return (Some(env.step_count()), driven as u64);
+            }
+        }
+        (None, driven as u64)
+    }
+
+    /// Two robots whose goals lie one behind the other in a dead-end corridor, the robot
+    /// for the inner goal arriving second: the outer one must back out and come back.
+    fn goal_behind_goal() -> Instance {
+        let grid = parse_ascii("......\n@@@.@@\n@@@.@@\n@@@.@@").unwrap();
+        Instance {
+            grid,
+            starts: vec![Cell::new(0, 2), Cell::new(0, 0)],
+            goals: vec![Cell::new(1, 3), Cell::new(3, 3)],
+        }
+    }
+
+    #[test]
+    fn a_goal_behind_a_goal_is_reached_with_the_fallback_under_every_execution() {
+        for collision in [
+            CollisionSystem::Simultaneous,
+            CollisionSystem::Priority,
+            CollisionSystem::Soft,
+        ] {
+            let (without, _) = run(&goal_behind_goal(), collision, false, 120);
+            assert_eq!(without, None, "{collision:?}: PIBT alone never gets there");
+            let (with, driven) = run(&goal_behind_goal(), collision, true, 120);
+            assert!(with.is_some(), "{collision:?}: stuck with the fallback");
+            assert!(driven > 0, "{collision:?}: the fallback drove nobody");
+        }
+    }
+}
