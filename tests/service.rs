@@ -152,7 +152,10 @@ async fn retries_are_idempotent_and_old_or_skipping_seqs_are_refused() {
     let url = format!("/v1/sessions/{id}/step");
     let (c, p) = s.post(&url, &json!({"seq": 5})).await;
     assert_eq!(c, 409, "seq is contiguous from 1: {p}");
-    assert!(p["detail"].as_str().unwrap().contains("next one is 1"), "{p}");
+    assert!(
+        p["detail"].as_str().unwrap().contains("next one is 1"),
+        "{p}"
+    );
     for seq in 1..=4 {
         let (c, p) = s.post(&url, &json!({"seq": seq})).await;
         assert_eq!(c, 200, "{p}");
@@ -173,7 +176,10 @@ async fn retries_are_idempotent_and_old_or_skipping_seqs_are_refused() {
     assert!(p["detail"].as_str().unwrap().contains("older"), "{p}");
     let (c, p) = s.post(&url, &json!({"seq": u64::MAX - 1})).await;
     assert_eq!(c, 409, "a jump to the end is refused: {p}");
-    assert!(p["detail"].as_str().unwrap().contains("next one is 6"), "{p}");
+    assert!(
+        p["detail"].as_str().unwrap().contains("next one is 6"),
+        "{p}"
+    );
     s.stop().await;
 }
 
