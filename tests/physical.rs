@@ -327,3 +327,59 @@ async fn a_block_both_simulation_is_never_asked_for_a_move_it_refuses() {
     assert_eq!(st, 422, "{p}");
     assert_eq!(p["field"], "config.execution");
 }
+
+/// Two robots whose goals lie one behind the other in a dead-end corridor, the robot for
+/// the inner goal coming second, arrived robots staying (`nothing`): under both executions
+/// both end on their goals (the outer one steps aside and comes back), and the answers,
+/// the session's metrics and `/metrics` say that the never-stuck fallback drove them.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_goal_behind_a_goal_is_reached_under_both_executions_and_the_fallback_says_so() {
+    let s = Server::start().await;
+    for execution in ["simultaneous", "sequential"] {
+        let id = s
+            .create(json!({
+                "map": {"kind": "rows", "rows": ["......", "###.##", "###.##", "###.##"]},
+                "agents": [
+                    {"id": "a", "start": {"row": 0, "col": 2}, "goal": {"row": 1, "col": 3}},
+                    {"id": "b", "start": {"row": 0, "col": 0}, "goal": {"row": 3, "col": 3}}],
+                "config": {"on_target": "nothing", "execution": execution, "obs_radius": 2}}))
+            .await;
+        let mut floor = Floor::new(&[("a", (0, 2)), ("b", (0, 0))]);
+        let none = HashMap::new();
+        let mut fallback = false;
+        let mut home = false;
+        for _ in 0..120 {
+            let r = floor.step(&s, &id, &none).await;
+            for a in r["actions"].as_array().unwrap() {
+                if a["mode"] == "fallback" {
+                    assert_eq!(a["reason"], "stall", "{r}");
+                    fallback = true;
+                }
+            }
+            assert_ne!(floor.at["a"], floor.at["b"], "{execution}: a collision: {r}");
+            if floor.at["a"] == (1, 3) && floor.at["b"] == (3, 3) {
+                home = true;
+                break;
+            }
+        }
+        assert!(home, "{execution}: not both home: {:?}", floor.at);
+        assert!(fallback, "{execution}: no action came from the fallback");
+        let (_, m) = s.get(&format!("/v1/sessions/{id}/metrics")).await;
+        assert!(m["stall_steps"].as_u64().unwrap() > 0, "{m}");
+    }
+    let text = s
+        .client
+        .get(s.url("/metrics"))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    let searches = text
+        .lines()
+        .find_map(|l| l.strip_prefix("chs_fallback_searches_total "))
+        .expect("the counter is exposed");
+    assert!(searches.trim().parse::<u64>().unwrap() >= 2, "{text}");
+    s.stop().await;
+}
