@@ -5,7 +5,7 @@
 //! goal behind another robot's goal in a corridor, can hold robots until the step limit.
 //! LaCAM (Okumura 2023) is complete for the same moves. So each agent's best distance to its
 //! goal is tracked; an agent that has not bettered it for [`STALL_STEPS`] steps while off
-//! its goal is stalled. The stalled agents, the robots within [`RADIUS`] of them and those
+//! its goal is stalled ([`STALL_STEPS_FINISH`] where arrived robots leave). The stalled agents, the robots within [`RADIUS`] of them and those
 //! standing on their planned paths form a group; everyone else is a fixed obstacle. LaCAM
 //! searches, on the fleet's known map (unknown cells free, as D* Lite assumes), from where
 //! the group stands to a configuration where every stalled agent is on its goal or
@@ -30,8 +30,13 @@ use crate::planners::lacam::{LacamLimits, Search, Status, GONE};
 use crate::planners::{FollowRule, Pibt};
 use crate::sim::{CollisionSystem, FleetObs};
 
-/// Steps without a new best distance to the goal after which an agent is stalled.
+/// Steps without a new best distance to the goal after which an agent is stalled, where
+/// arrived robots stay (`nothing`).
 pub const STALL_STEPS: u32 = 24;
+/// The same where arrived robots leave (`finish`): their jams thin out by themselves, and
+/// an earlier search only slowed them (40x40, 30 %, seeds 7000-7099, sequential, 128
+/// agents: EL 155.3 at 24 steps, 144.6 at 64, 141.7 without the fallback).
+pub const STALL_STEPS_FINISH: u32 = 64;
 /// Robots within this Chebyshev distance of a stalled one join its group (doubled after
 /// each failed search, and while a stalled agent has no way to its goal past the robots
 /// left out, up to [`MAX_LEVEL`] times).
@@ -321,11 +326,16 @@ impl Rescue {
         let n = obs.len();
         let dims = obs.dims?;
         let movable = |i: usize| obs.active[i] && !obs.is_held(i);
+        let patience = if self.vanish {
+            STALL_STEPS_FINISH
+        } else {
+            STALL_STEPS
+        };
         let stalled: Vec<usize> = (0..n)
             .filter(|&i| {
                 movable(i)
                     && obs.positions[i] != obs.goals[i]
-                    && self.idle.get(i).is_some_and(|&t| t >= STALL_STEPS)
+                    && self.idle.get(i).is_some_and(|&t| t >= patience)
                     && self.best[i] != u32::MAX
             })
             .collect();

@@ -1,0 +1,131 @@
+"""The paper's table measured as a POGEMA user measures it: real `pogema` (1.4.0) generates
+each instance, executes every joint action and scores the episode, while a live `chs serve`
+plans through the Python adapter (`chs_client.pogema.play`) over REST.
+
+It exists because the in-process `chs bench` shares the planner's own simulator: this is
+the check from outside, with POGEMA's own collision rule (`priority`, the one the
+adapter's default `execution: sequential` plans for) and POGEMA's own metrics.
+
+    .tools/pyclient/bin/python scripts/pogema_bench.py --agents 64,128 --seeds 20 \
+        --first-seed 9000 [--unknown-map] [--on-target finish|nothing] [--json out.json]
+    python3 scripts/pogema_bench.py --render out.json [more.json ...]   # a markdown table
+
+Prints one row per cell: CSR (the paper's SR), ISR, EL (steps until every agent arrived,
+the step limit when not all did), POGEMA's `ep_length`, and the steps where POGEMA's move
+differed from the one chs announced (`disagree`, 0 when the plan is what POGEMA executes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+
+# The paper's CHS on 40x40 (SR, EL), POGEMA's `priority` rule, `finish`.
+PAPER_CHS_40 = {
+    (0.0, 8): (1, 45.50), (0.0, 16): (1, 52.73), (0.0, 32): (1, 58.09),
+    (0.0, 64): (1, 64.07), (0.0, 128): (1, 69.13),
+    (0.15, 8): (1, 50.34), (0.15, 16): (1, 55.21), (0.15, 32): (1, 61.74),
+    (0.15, 64): (1, 68.40), (0.15, 128): (0.98, 85.85),
+    (0.3, 8): (1, 85.04), (0.3, 16): (0.99, 95.86), (0.3, 32): (0.97, 105.19),
+    (0.3, 64): (0.99, 131.70), (0.3, 128): (0.94, 207.51),
+}
+
+
+def render(paths):
+    """One markdown table per file: a row per cell, the paper's CHS beside (40x40, finish)."""
+    out = []
+    for path in paths:
+        cells = json.load(open(path))
+        if not cells:
+            continue
+        c0 = cells[0]
+        out.append(f"`{c0['execution']}` execution, `on_target: {c0['on_target']}`, "
+                   f"{'floor plan known' if c0['known_map'] else 'nothing known up front'}, "
+                   f"{c0.get('size', 40)}x{c0.get('size', 40)} (`{os.path.basename(path)}`):\n")
+        out.append("| density | agents | episodes | CSR | ISR | EL | POGEMA ep_length "
+                   "| moves POGEMA refused | paper CHS SR / EL |")
+        out.append("|---|---|---|---|---|---|---|---|---|")
+        for c in cells:
+            eps = c["episodes"]
+            m = lambda k: statistics.mean(r[k] for r in eps)  # noqa: E731
+            paper = PAPER_CHS_40.get((round(c["density"], 2), c["agents"]))
+            paper = (f"{paper[0]:.2f} / {paper[1]:.1f}"
+                     if paper and c.get("size", 40) == 40 and c["on_target"] == "finish" else "")
+            out.append(f"| {c['density']:.2f} | {c['agents']} | {len(eps)} | {m('csr'):.2f} "
+                       f"| {m('isr'):.3f} | {m('el'):.1f} | {m('ep_length'):.1f} "
+                       f"| {sum(r['disagreements'] for r in eps)} | {paper} |")
+        out.append("")
+    return "\n".join(out)
+
+
+def cell(client, args, n, density):
+    from pogema import GridConfig, pogema_v0
+
+    from chs_client.pogema import play
+    rows = []
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
+        gc = GridConfig(size=args.size, density=density, num_agents=n, seed=seed,
+                        on_target=args.on_target, max_episode_steps=args.max_steps,
+                        obs_radius=4, collision_system="priority")
+        r = play(pogema_v0(gc), client, seed=seed, execution=args.execution,
+                 known_map=not args.unknown_map)
+        rows.append({"seed": seed, "csr": r.metrics.get("CSR", 0.0),
+                     "isr": r.metrics.get("ISR", 0.0),
+                     "el": r.steps if r.metrics.get("CSR", 0.0) == 1.0 else args.max_steps,
+                     "ep_length": r.metrics.get("ep_length", float("nan")),
+                     "disagreements": r.disagreements, "wall_s": r.wall_s})
+    return rows
+
+
+def main() -> int:
+    if len(sys.argv) > 2 and sys.argv[1] == "--render":
+        print(render(sys.argv[2:]))
+        return 0
+    from pogema import GridConfig, pogema_v0  # noqa: F401 (checked before the server starts)
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--bin", default="target/release/chs")
+    ap.add_argument("--size", type=int, default=40)
+    ap.add_argument("--density", default="0.3")
+    ap.add_argument("--agents", default="64,128")
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--first-seed", type=int, default=9000)
+    ap.add_argument("--max-steps", type=int, default=None)
+    ap.add_argument("--execution", default="sequential", choices=["sequential", "simultaneous"])
+    ap.add_argument("--on-target", default="finish", choices=["finish", "nothing"])
+    ap.add_argument("--unknown-map", action="store_true",
+                    help="send an all-free floor plan: chs knows only what the windows show")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    if args.max_steps is None:
+        args.max_steps = {20: 256, 40: 320, 80: 480}.get(args.size, 320)
+    out = []
+    print(f"{'dens':>5} {'agents':>6} {'eps':>4} {'CSR':>5} {'ISR':>6} {'EL':>7} "
+          f"{'ep_length':>9} {'disagree':>8} {'s/ep':>6}")
+    from chs_client.server import LocalServer
+    with LocalServer(args.bin) as srv:
+        client = srv.client()
+        for density in [float(d) for d in args.density.split(",")]:
+            for n in [int(a) for a in args.agents.split(",")]:
+                t = time.monotonic()
+                rows = cell(client, args, n, density)
+                m = lambda k: statistics.mean(r[k] for r in rows)  # noqa: E731
+                print(f"{density:5.2f} {n:6d} {len(rows):4d} {m('csr'):5.2f} {m('isr'):6.3f} "
+                      f"{m('el'):7.2f} {m('ep_length'):9.2f} "
+                      f"{sum(r['disagreements'] for r in rows):8d} "
+                      f"{(time.monotonic() - t) / len(rows):6.1f}", flush=True)
+                out.append({"density": density, "agents": n, "execution": args.execution,
+                            "size": args.size,
+                            "on_target": args.on_target, "known_map": not args.unknown_map,
+                            "episodes": rows})
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
