@@ -167,10 +167,12 @@ impl Hybrid {
             fallback_sums: Fallbacks::default(),
             adviser: None,
             graded: cfg.graded && setup.on_target == OnTarget::Restart,
+            // The fallback serves fleets whose arrived robots stay: where they leave
+            // (`finish`) it did not pay (rescue.rs), and lifelong fleets keep it off.
             rescue: rescue::Rescue::new(
                 setup.collision,
                 setup.on_target == OnTarget::Finish,
-                setup.on_target == OnTarget::Restart,
+                setup.on_target != OnTarget::Nothing,
                 setup.seed,
             ),
         })

@@ -18,11 +18,16 @@
 //! move, a wall was found, a goal changed: a later stall triggers a new search) or when it
 //! ends. A search that fails waits [`STALL_STEPS`] steps before the next.
 //!
-//! It serves fleets with one goal per robot (`finish`, `nothing`): a search's goal is a
-//! configuration. Lifelong fleets (`restart`, or an external fleet whose robots get new
-//! goals) keep moving on, and there it cost throughput (`wfi_warehouse`, 128 robots: 4.02
-//! goals a step without it, 3.84 with it, seeds 1000-1015, 2026-12-24), so it stands down
-//! once a goal changes.
+//! It serves fleets whose robots stay on their goals (`nothing`), where PIBT alone leaves
+//! a goal behind a goal for good: there it took SR at 40x40 / 30 % from 0.60 to 0.92
+//! (128 agents, simultaneous, seeds 7000-7099). Where arrived robots leave (`finish`) jams
+//! thin out by themselves and it did not pay (sequential 128 agents: SR 0.97 with and
+//! without it, EL 141.7 without, 144.6 with it even when triggered only after 64 steps;
+//! POGEMA 20x20 / 30 % / 64: SR 0.98 without, 0.95 with), so it is off there
+//! ([`Rescue::new`]'s `off`; the code keeps both). Lifelong fleets (`restart`, or an
+//! external fleet whose robots get new goals) keep moving on, and there it cost
+//! throughput (`wfi_warehouse`, 128 robots: 4.02 goals a step without it, 3.84 with it,
+//! seeds 1000-1015, 2026-12-24), so it stands down once a goal changes.
 
 use crate::fleet::{DStarFleet, StallStats};
 use crate::grid::{Cell, Dims, Grid, Passability, UNREACHABLE};
@@ -167,7 +172,8 @@ pub(super) struct Rescue {
     /// Searches failed in a row: each doubles the next group's radius (robots fixed as
     /// obstacles around a small group can leave it no way out).
     failures: u32,
-    /// The fleet is lifelong (a goal changed, or `restart`): the fallback stands down.
+    /// The fallback stands down: off from the start (`finish`, `restart`), or a goal
+    /// changed (a lifelong external fleet).
     lifelong: bool,
     pub stats: StallStats,
 }
@@ -179,11 +185,13 @@ const NO_GOAL: Cell = Cell {
 };
 
 impl Rescue {
-    pub fn new(collision: CollisionSystem, vanish: bool, lifelong: bool, seed: u64) -> Rescue {
+    /// The fallback for a fleet executed under `collision`, whose arrived robots leave
+    /// (`vanish`); `off` keeps it off for good.
+    pub fn new(collision: CollisionSystem, vanish: bool, off: bool, seed: u64) -> Rescue {
         Rescue {
             collision,
             vanish,
-            lifelong,
+            lifelong: off,
             seed,
             best: Vec::new(),
             idle: Vec::new(),
