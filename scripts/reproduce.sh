@@ -95,6 +95,10 @@ run freeze40-4 --size 40 --density 0.3 --agents 64 --policy chs,pibt --collision
 # Arrived robots stay on their goals (on_target nothing, as on a real floor) and the robots
 # move at once: success is every robot on its goal at the same time.
 run stay40 --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs,pibt --on-target nothing --collision simultaneous --label "arrived robots stay"
+# The same under sequential execution (POGEMA's priority rule), and without the
+# never-stuck fallback (#30), which only fleets whose arrived robots stay use.
+run stay40seq --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs --on-target nothing --collision priority --label "arrived robots stay, sequential"
+abl stay40-norescue --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --on-target nothing --collision simultaneous --no-rescue --label "arrived robots stay, no fallback"
 # Lifelong (--on-target restart, #20): throughput, step times and memory. One worker thread
 # and one process per policy, so that each episode's peak RSS is its own. POGEMA's
 # wfi_warehouse with its start and target pools (pogema-benchmark's protocol: soft
@@ -173,5 +177,34 @@ python3 scripts/results.py docs/results.md \
   "Real robots failing to move: each robot fails a step with probability 0.3=$out/delay40-3.json" \
   "Real robots failing to move: 4 robots frozen for 20 steps each=$out/freeze40-4.json" \
   "Arrived robots stay on their goals (on_target nothing), simultaneous execution, 40x40=$out/stay40.json" \
+  "Arrived robots stay on their goals, sequential execution, 40x40=$out/stay40seq.json" \
+  "Arrived robots stay on their goals, without the never-stuck fallback, 40x40, 30 %=$out/stay40-norescue.json" \
   "${lifelong[@]}"
+# From outside (#30): real POGEMA generates, executes and scores each episode, chs plans
+# over REST through the Python adapter (seeds 9000-9099, nothing known up front). Needs
+# the client's venv with pogema (bash clients/python/test.sh makes it).
+PY=.tools/pyclient/bin/python
+if [ -x "$PY" ] && "$PY" -c 'import pogema' 2>/dev/null; then
+  pb() { # name, then pogema_bench arguments
+    local name=$1; shift
+    echo "== pogema $name ($SEEDS seeds)" >&2
+    "$PY" scripts/pogema_bench.py --seeds "$SEEDS" --first-seed 9000 --unknown-map \
+      --json "$out/pogema-$name.json" "$@" >/dev/null
+  }
+  pb seq40 --density 0,0.15,0.3 --agents 8,16,32,64,128
+  pb seq20 --size 20 --density 0,0.15,0.3 --agents 8,16,32,64
+  pb nothing40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --on-target nothing
+  {
+    echo
+    echo "## Through POGEMA: the adapter's sequential execution, played by real POGEMA 1.4.0"
+    echo
+    echo "\`.tools/pyclient/bin/python scripts/pogema_bench.py --seeds $SEEDS --first-seed 9000 --unknown-map ...\`"
+    echo "(POGEMA generates the instances, executes with its \`priority\` rule and scores; chs plans"
+    echo "over REST. \`moves POGEMA refused\`: steps where POGEMA's move differed from chs's \`next\`.)"
+    echo
+    python3 scripts/pogema_bench.py --render "$out/pogema-seq40.json" "$out/pogema-seq20.json" "$out/pogema-nothing40.json"
+  } >> docs/results.md
+else
+  echo "== the POGEMA section skipped: run bash clients/python/test.sh once for its venv" >&2
+fi
 echo "wrote docs/results.md (seeds per cell: $SEEDS, ablations: $ABL_SEEDS)" >&2
