@@ -550,7 +550,8 @@ fn postgres_a_server_whose_lease_was_taken_commits_nothing_more() {
     let (st, r) = step(&a.base, 3);
     assert_eq!(st, 200, "{r}");
     assert_eq!(r["seq"], 3);
-    assert_eq!(step(&b.base, 4).0, 503, "b's lease was taken in turn");
+    // b still holds seq 2 in memory: its next step (3) is refused at the commit.
+    assert_eq!(step(&b.base, 3).0, 503, "b's lease was taken in turn");
     let leases = pg::query(
         &url,
         &format!("SELECT epoch FROM chs_leases WHERE session = '{id}'"),
