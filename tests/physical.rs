@@ -356,7 +356,10 @@ async fn a_goal_behind_a_goal_is_reached_under_both_executions_and_the_fallback_
                     fallback = true;
                 }
             }
-            assert_ne!(floor.at["a"], floor.at["b"], "{execution}: a collision: {r}");
+            assert_ne!(
+                floor.at["a"], floor.at["b"],
+                "{execution}: a collision: {r}"
+            );
             if floor.at["a"] == (1, 3) && floor.at["b"] == (3, 3) {
                 home = true;
                 break;

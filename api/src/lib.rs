@@ -332,6 +332,9 @@ pub struct SessionList {
 #[serde(default, deny_unknown_fields)]
 #[into_params(parameter_in = Query)]
 pub struct ListParams {
+    /// 0..=1,000,000,000, default 0.
+    #[param(minimum = 0, maximum = 1_000_000_000)]
+    #[schema(minimum = 0, maximum = 1_000_000_000)]
     pub offset: Option<u64>,
     /// 1..=200, default 50.
     #[param(minimum = 1, maximum = 200)]

@@ -207,12 +207,13 @@ impl FromRequestParts<AppState> for Caller {
             .get(axum::http::header::AUTHORIZATION)
             .and_then(|v| v.to_str().ok());
         // Browsers cannot set headers on a WebSocket: the viewer passes `?token=` on the
-        // handshake, and only there (a token in a REST URL ends up in logs and histories).
-        let websocket = parts.uri.path().ends_with("/ws");
+        // handshake, and only there (a token in a REST URL ends up in logs and histories):
+        // a GET of exactly `/v1/sessions/{id}/ws`, the value percent-decoded.
+        let websocket = parts.method == axum::http::Method::GET && is_ws_path(parts.uri.path());
         let query = parts.uri.query().filter(|_| websocket).and_then(|q| {
             q.split('&')
                 .find_map(|kv| kv.strip_prefix("token="))
-                .map(|t| t.to_string())
+                .and_then(percent_decoded)
         });
         let token = header
             .and_then(|h| h.strip_prefix("Bearer ").map(|t| t.trim().to_string()))
@@ -223,6 +224,55 @@ impl FromRequestParts<AppState> for Caller {
             }
             _ => Err(ApiError::Unauthorized),
         }
+    }
+}
+
+/// Whether `path` is a session's WebSocket route, `/v1/sessions/{id}/ws`.
+fn is_ws_path(path: &str) -> bool {
+    path.strip_prefix("/v1/sessions/")
+        .and_then(|rest| rest.strip_suffix("/ws"))
+        .is_some_and(|id| !id.is_empty() && !id.contains('/'))
+}
+
+/// A query value with its `%XX` escapes (and `+` for a space) decoded; `None` when an
+/// escape is malformed or the result is not UTF-8.
+fn percent_decoded(v: &str) -> Option<String> {
+    let b = v.as_bytes();
+    let mut out = Vec::with_capacity(b.len());
+    let mut i = 0;
+    while i < b.len() {
+        match b[i] {
+            b'%' => {
+                let hex = v.get(i + 1..i + 3)?;
+                out.push(u8::from_str_radix(hex, 16).ok()?);
+                i += 3;
+            }
+            b'+' => {
+                out.push(b' ');
+                i += 1;
+            }
+            c => {
+                out.push(c);
+                i += 1;
+            }
+        }
+    }
+    String::from_utf8(out).ok()
+}
+
+/// A request method as a metrics label: the standard ones by name, anything else
+/// `other`, so that invented methods cannot grow the label set without bound.
+fn method_label(m: &axum::http::Method) -> &'static str {
+    use axum::http::Method as M;
+    match *m {
+        M::GET => "GET",
+        M::POST => "POST",
+        M::PUT => "PUT",
+        M::DELETE => "DELETE",
+        M::PATCH => "PATCH",
+        M::HEAD => "HEAD",
+        M::OPTIONS => "OPTIONS",
+        _ => "other",
     }
 }
 
@@ -241,7 +291,7 @@ async fn track(State(state): State<AppState>, req: Request, next: Next) -> Respo
         .get::<MatchedPath>()
         .map(|p| p.as_str().to_string())
         .unwrap_or_else(|| "unmatched".into());
-    let method = req.method().to_string();
+    let method = method_label(req.method());
     let t = Instant::now();
     let mut req = req;
     req.extensions_mut().insert(BodyLimit(
@@ -250,7 +300,7 @@ async fn track(State(state): State<AppState>, req: Request, next: Next) -> Respo
     ));
     let res = next.run(req).await;
     state.metrics.record(
-        &method,
+        method,
         &route,
         res.status().as_u16(),
         t.elapsed().as_secs_f64(),

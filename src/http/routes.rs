@@ -208,6 +208,13 @@ pub async fn list_sessions(
         });
     }
     let offset = q.offset.unwrap_or(0);
+    if offset > 1_000_000_000 {
+        return Err(ApiError::Unprocessable {
+            detail: format!("offset must be in 0..=1000000000, got {offset}"),
+            field: Some("offset".into()),
+            agent: None,
+        });
+    }
     let all = s.registry.list(c.0.as_deref());
     let total = all.len() as u64;
     let page: Vec<_> = all

@@ -405,6 +405,56 @@ async fn a_query_token_opens_only_the_websocket() {
         p.status, 400,
         "past authentication, refused as no upgrade: {p:?}"
     );
+    // Only a GET of the session's WebSocket route: not another route ending in `/ws`.
+    for (method, path) in [(
+        Method::DELETE,
+        format!("/v1/sessions/{id}/agents/ws?token=s3cret"),
+    )] {
+        let p = problem(&app, request(method.clone(), &path, None, None)).await;
+        assert_eq!(p.status, 401, "{method} {path}: {p:?}");
+    }
+}
+
+/// A query token is percent-decoded, as browsers encode it.
+#[tokio::test]
+async fn a_query_token_is_percent_decoded() {
+    let app = app(Limits::default(), &["s3 cr&t"]);
+    let id = create(&app, &two_robots(), Some("s3 cr&t")).await;
+    let ws = request(
+        Method::GET,
+        &format!("/v1/sessions/{id}/ws?token=s3%20cr%26t"),
+        None,
+        None,
+    );
+    assert_eq!(problem(&app, ws).await.status, 400, "past authentication");
+    let bad = request(
+        Method::GET,
+        &format!("/v1/sessions/{id}/ws?token=s3%2"),
+        None,
+        None,
+    );
+    assert_eq!(problem(&app, bad).await.status, 401);
+}
+
+/// Invented request methods are counted as `other`: `/metrics` does not grow with them.
+#[tokio::test]
+async fn invented_methods_do_not_grow_the_metrics() {
+    let app = app(Limits::default(), &[]);
+    for k in 0..50 {
+        let m = Method::from_bytes(format!("INVENTED{k}{}", "X".repeat(500)).as_bytes()).unwrap();
+        let _ = send(&app, request(m, "/v1/sessions", None, None)).await;
+    }
+    let (_, res) = send(&app, request(Method::GET, "/metrics", None, None)).await;
+    let body = axum::body::to_bytes(res.into_body(), 1 << 22)
+        .await
+        .unwrap();
+    let text = String::from_utf8(body.to_vec()).unwrap();
+    assert!(
+        !text.contains("INVENTED"),
+        "an invented method became a label"
+    );
+    assert!(text.contains("method=\"other\""), "{text}");
+    assert!(text.len() < 20_000, "{} bytes", text.len());
 }
 
 /// Cross-origin pages: none may call the API by default; an allow-listed origin may, and
@@ -460,4 +510,26 @@ async fn cross_origin_pages_need_the_allow_list() {
         let p = problem(&open, handshake(ok)).await;
         assert_eq!(p.status, 400, "{ok}: past the origin check: {p:?}");
     }
+}
+
+/// `offset` beyond its documented maximum is a 422 naming it (schemathesis ST201).
+#[tokio::test]
+async fn an_offset_beyond_its_maximum_is_refused() {
+    let app = app(Limits::default(), &[]);
+    let (st, _) = send(
+        &app,
+        request(Method::GET, "/v1/sessions?offset=1000000000", None, None),
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK);
+    let p = problem(
+        &app,
+        request(Method::GET, "/v1/sessions?offset=1000000001", None, None),
+    )
+    .await;
+    assert_eq!(
+        (p.status, p.field.as_deref()),
+        (422, Some("offset")),
+        "{p:?}"
+    );
 }
