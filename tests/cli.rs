@@ -278,3 +278,25 @@ fn a_lifelong_bench_reports_throughput() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Every option of `chs serve` says what it does in `--help` (nine limit flags showed only
+/// their environment variable and default).
+#[test]
+fn every_serve_option_has_help_text() {
+    let (code, out, _) = chs(&["serve", "--help"]);
+    assert_eq!(code, 0);
+    let lines: Vec<&str> = out.lines().collect();
+    for (k, line) in lines.iter().enumerate() {
+        let opt = line.trim_start();
+        if !opt.starts_with("--") || opt.starts_with("--help") {
+            continue;
+        }
+        let next = lines.get(k + 1).map(|l| l.trim()).unwrap_or("");
+        let inline = opt.split_once("  ").map(|(_, t)| t.trim()).unwrap_or("");
+        let text = if inline.is_empty() { next } else { inline };
+        assert!(
+            !text.is_empty() && !text.starts_with('[') && !text.starts_with("--"),
+            "{opt} has no help text"
+        );
+    }
+}

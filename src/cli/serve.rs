@@ -90,22 +90,32 @@ pub struct ServeArgs {
     /// Log lines as JSON objects instead of text.
     #[arg(long, env = "CHS_LOG_JSON")]
     log_json: bool,
+    /// Request bodies larger than this are refused with 413.
     #[arg(long, env = "CHS_MAX_BODY_BYTES", default_value_t = Limits::default().max_body_bytes)]
     max_body_bytes: u64,
+    /// Cells per map (width x height); a bigger map is refused.
     #[arg(long, env = "CHS_MAX_CELLS", default_value_t = Limits::default().max_cells)]
     max_cells: u64,
+    /// Agents per session.
     #[arg(long, env = "CHS_MAX_AGENTS", default_value_t = Limits::default().max_agents)]
     max_agents: u64,
+    /// Agents times cells per session: bounds the robots' knowledge (2 bits a cell each).
     #[arg(long, env = "CHS_MAX_AGENT_CELLS", default_value_t = Limits::default().max_agent_cells)]
     max_agent_cells: u64,
+    /// Sessions per server; a create beyond it is refused with 429.
     #[arg(long, env = "CHS_MAX_SESSIONS", default_value_t = Limits::default().max_sessions)]
     max_sessions: u64,
+    /// Requests handled at once; more wait.
     #[arg(long, env = "CHS_MAX_CONCURRENCY", default_value_t = Limits::default().max_concurrency)]
     max_concurrency: u64,
+    /// A request taking longer is answered 503.
     #[arg(long, env = "CHS_REQUEST_TIMEOUT_MS", default_value_t = Limits::default().request_timeout_ms)]
     request_timeout_ms: u64,
+    /// Events buffered per WebSocket viewer before it is told it lagged.
     #[arg(long, env = "CHS_WS_BUFFER", default_value_t = Limits::default().ws_buffer)]
     ws_buffer: u64,
+    /// A client that sends no headers within this is disconnected; one that sends no
+    /// body within this is answered 408.
     #[arg(long, env = "CHS_HEADER_TIMEOUT_MS", default_value_t = Limits::default().header_timeout_ms)]
     header_timeout_ms: u64,
 }
