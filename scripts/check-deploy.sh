@@ -11,6 +11,7 @@
 #    stage copies, and the `prebuilt` target copies the same files from the checkout.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+. scripts/target-dir.sh
 VENV=.tools/venv
 die() { echo "check-deploy: $*" >&2; exit 1; }
 if [ ! -x "$VENV/bin/docker-compose" ]; then
@@ -129,5 +130,5 @@ missing = [src for src in sys.argv[1:] if src not in included]
 assert not missing, missing
 assert not any(p.startswith((".git/", "target/debug/")) for p in included), "the context holds .git or target/debug"
 PY
-./target/release/chs healthcheck --help >/dev/null || die "the binary has no healthcheck command"
+"$(chs_bin release)" healthcheck --help >/dev/null || die "the binary has no healthcheck command"
 echo "check-deploy: the Dockerfile's build commands are the README's and produce what it copies"

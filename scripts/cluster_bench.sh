@@ -8,11 +8,12 @@
 # Needs the release binary (cargo build --release --bin chs) and CHS_TEST_POSTGRES (pg.sh).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+. scripts/target-dir.sh
 THREADS=${1:-16}
 SECONDS_EACH=${2:-15}
 KINDS=${3:-tiny sim32}
 : "${CHS_TEST_POSTGRES:?run through bash scripts/pg.sh}"
-BIN=target/release/chs
+BIN=$(chs_bin release)
 [ -x "$BIN" ] || { echo "cluster_bench: build $BIN first" >&2; exit 1; }
 export ORT_DYLIB_PATH=${ORT_DYLIB_PATH:-$PWD/.ort/lib/libonnxruntime.so.1.32.0}
 root=${CHS_TEST_POSTGRES%/*}

@@ -13,6 +13,7 @@
 # the local one.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+. scripts/target-dir.sh
 VENV=.tools/venv
 START=$(date +%s)
 say() { echo "compose-test: $*"; }
@@ -62,9 +63,9 @@ cargo build --release --locked --bin chs --quiet
 DEADLINE=$(( $(date +%s) + ${CHS_COMPOSE_TIMEOUT:-600} ))
 mkdir -p target/docker
 if command -v objcopy >/dev/null; then
-  objcopy --strip-debug target/release/chs target/docker/chs.tmp
+  objcopy --strip-debug "$(chs_bin release)" target/docker/chs.tmp
 else
-  cp target/release/chs target/docker/chs.tmp
+  cp "$(chs_bin release)" target/docker/chs.tmp
 fi
 mv target/docker/chs.tmp target/docker/chs
 if [ -z "${CHS_RUNTIME_IMAGE:-}" ]; then

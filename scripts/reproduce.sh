@@ -3,13 +3,14 @@
 # QUICK=1 runs 10 seeds per cell instead of 100 (a smoke run, not for the document).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+. scripts/target-dir.sh
 SEEDS=${SEEDS:-100}
 # Ablations and the 80x80 maps use fewer instances per cell to keep the run near 30 minutes.
 ABL_SEEDS=${ABL_SEEDS:-50}
 MODEL=${MODEL:-models/epom-int8.onnx}
 [ "${QUICK:-0}" = 1 ] && SEEDS=10 && ABL_SEEDS=5
 cargo build --release --quiet
-chs=./target/release/chs
+chs=$(chs_bin release)
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
 rm -rf docs/charts && mkdir -p docs/charts

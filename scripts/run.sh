@@ -4,6 +4,7 @@
 # Extra arguments go to `chs serve` (e.g. --port 9000, --bind 0.0.0.0, --token SECRET).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+. scripts/target-dir.sh
 bash scripts/setup.sh
 cargo build --release --locked --bin chs
-exec ./target/release/chs serve --demo "$@"
+exec "$(chs_bin release)" serve --demo "$@"

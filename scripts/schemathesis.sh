@@ -9,6 +9,7 @@
 # Needs the debug binary (cargo build) and the ONNX Runtime library (scripts/setup.sh).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+. scripts/target-dir.sh
 EXAMPLES="${EXAMPLES:-40}"
 VENV=.tools/venv
 if [ ! -x "$VENV/bin/schemathesis" ]; then
@@ -18,7 +19,7 @@ if [ ! -x "$VENV/bin/schemathesis" ]; then
 fi
 LOG=$(mktemp)
 # Small limits keep the fuzzed sessions cheap; a demo session gives the stateful phase data.
-./target/debug/chs serve --port 0 --ephemeral --demo --max-sessions 32 --max-cells 4096 --max-agents 64 \
+"$(chs_bin debug)" serve --port 0 --ephemeral --demo --max-sessions 32 --max-cells 4096 --max-agents 64 \
   --log-level warn >"$LOG" 2>&1 &
 PID=$!
 trap 'kill $PID 2>/dev/null || true; rm -f "$LOG" "${CONF:-}"' EXIT

@@ -4,6 +4,7 @@
 # screenshot is saved (docs/img/viewer.png, the README's picture; SHOT=path to change).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+. scripts/target-dir.sh
 VENV=.tools/venv
 SHOT="${SHOT:-target/viewer.png}"
 die() { echo "viewer-test: $*" >&2; exit 1; }
@@ -18,7 +19,7 @@ fi
 "$VENV/bin/python" -c "import websocket" 2>/dev/null \
   || "$VENV/bin/pip" install --quiet websocket-client || die "cannot install websocket-client"
 LOG=$(mktemp)
-./target/debug/chs serve --port 0 --ephemeral --log-level warn >"$LOG" 2>&1 &
+"$(chs_bin debug)" serve --port 0 --ephemeral --log-level warn >"$LOG" 2>&1 &
 PID=$!
 trap 'kill $PID 2>/dev/null || true; rm -f "$LOG"' EXIT
 for _ in $(seq 1 100); do

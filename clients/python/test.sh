@@ -2,7 +2,7 @@
 # The Python client's tests against a live `chs serve` (started by the tests themselves):
 # REST, idempotent retries, problem+json errors, the WebSocket stream, and POGEMA
 # episodes (finish and lifelong) played through the service with the real `pogema` from
-# PyPI. Creates or reuses the venv .tools/pyclient (ignored); needs target/debug/chs
+# PyPI. Creates or reuses the venv .tools/pyclient (ignored); needs the debug chs binary (cargo's target directory, asked of cargo)
 # (`cargo build`, or CHS_BIN=...). Exits non-zero on any failure, and when no test ran.
 set -euo pipefail
 HERE="$(cd "$(dirname "$0")" && pwd)"
@@ -11,7 +11,7 @@ VENV="$ROOT/.tools/pyclient"
 say() { echo "clients/python/test.sh: $*" >&2; }
 
 command -v python3 >/dev/null || { say "python3 is not installed (apt-get install python3 python3-venv)"; exit 1; }
-BIN="${CHS_BIN:-$ROOT/target/debug/chs}"
+BIN="${CHS_BIN:-$(cd "$ROOT" && . scripts/target-dir.sh && chs_bin debug)}"
 [ -x "$BIN" ] || { say "no chs binary at $BIN: run \`cargo build\` first (or set CHS_BIN)"; exit 1; }
 
 if [ ! -x "$VENV/bin/python" ] || ! "$VENV/bin/python" -c 'import sys' 2>/dev/null; then
