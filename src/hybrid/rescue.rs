@@ -59,9 +59,11 @@ const MAX_FOLLOW: usize = 32;
 const PLAN_PATIENCE: u32 = 3;
 /// The most configurations one search generates before it gives up.
 const MAX_NODES: usize = 5_000;
-/// The most low-level expansions (PIBT calls) of one step's share of a search: a big
-/// search spreads over steps (the group waits) instead of stalling the fleet's step, the
-/// same way with or without a budget, so a run still repeats from its seed.
+/// The most low-level expansions (PIBT calls) of one step's share of a search: none
+/// without a step budget (the limits below bound a search). Spreading searches over steps
+/// at 512 expansions a step, the group waiting, cost SR (robots staying, 128 agents,
+/// simultaneous: 0.92 -> 0.89; sequential 0.83 -> 0.42, seeds 7000-7099): under a budget
+/// only the clock cuts a search, and the group then waits for the rest.
 const EXPANSIONS_PER_STEP: usize = usize::MAX;
 /// The most stalled agents one group is built around (those stalled longest).
 const MAX_STALLED: usize = 16;
