@@ -673,7 +673,8 @@
     if (id !== S.hover) { S.hover = id; requestDraw(); }
     if (!a) { el.tooltip.hidden = true; return; }
     const act = S.lastAction.get(a.id);
-    const mode = a.mode === 'planner' ? 'D* Lite' : a.mode === 'policy' ? 'policy' : '–';
+    const mode = a.mode === 'planner' ? 'D* Lite' : a.mode === 'policy' ? 'policy'
+      : a.mode === 'fallback' ? 'fallback (stalled group, LaCAM)' : '–';
     const state = a.arrived ? 'arrived' : a.active ? 'moving' : 'inactive';
     const lines = [
       'position  row ' + a.position.row + ', col ' + a.position.col,
