@@ -45,7 +45,7 @@ pub const STALL_STEPS_FINISH: u32 = 64;
 /// Robots within this Chebyshev distance of a stalled one join its group (doubled after
 /// each failed search, and while a stalled agent has no way to its goal past the robots
 /// left out, up to [`MAX_LEVEL`] times).
-pub const RADIUS: u32 = 2;
+pub const RADIUS: u32 = 3;
 /// The most doublings of [`RADIUS`].
 const MAX_LEVEL: u32 = 3;
 /// How much nearer its goal (in moves on the known map) a stalled agent must get.
