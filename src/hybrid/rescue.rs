@@ -19,7 +19,7 @@
 //! ends. A search that fails waits [`STALL_STEPS`] steps before the next.
 //!
 //! It serves fleets whose robots stay on their goals (`nothing`), where PIBT alone leaves
-//! a goal behind a goal for good: there it took SR at 40x40 / 30 % from 0.60 to 0.92
+//! a goal behind a goal for good: there it took SR at 40x40 / 30 % from 0.60 to 0.95
 //! (128 agents, simultaneous, seeds 7000-7099). Where arrived robots leave (`finish`) jams
 //! thin out by themselves and it did not pay (sequential 128 agents: SR 0.97 with and
 //! without it, EL 141.7 without, 144.6 with it even when triggered only after 64 steps;
@@ -62,8 +62,8 @@ const MAX_NODES: usize = 5_000;
 /// The most low-level expansions (PIBT calls) of one step's share of a search: none
 /// without a step budget (the limits below bound a search). Spreading searches over steps
 /// at 512 expansions a step, the group waiting, cost SR (robots staying, 128 agents,
-/// simultaneous: 0.92 -> 0.89; sequential 0.83 -> 0.42, seeds 7000-7099): under a budget
-/// only the clock cuts a search, and the group then waits for the rest.
+/// simultaneous: 0.92 -> 0.89; sequential 0.83 -> 0.42, seeds 7000-7099, at radius 2):
+/// under a budget only the clock cuts a search, and the group then waits for the rest.
 const EXPANSIONS_PER_STEP: usize = usize::MAX;
 /// The most stalled agents one group is built around (those stalled longest).
 const MAX_STALLED: usize = 16;
