@@ -105,8 +105,10 @@ enum Follow {
 }
 
 impl Group {
-    /// The next configuration's cells, once the fleet is checked to be on the plan.
-    fn follow(&mut self, obs: &FleetObs) -> Follow {
+    /// The next configuration's cells, once the fleet is checked to be on the plan and
+    /// none of them is known blocked now (`blocked`: the plan was made when they were
+    /// unknown, and a wall found on the way drops it).
+    fn follow(&mut self, obs: &FleetObs, blocked: impl Fn(usize, u32) -> bool) -> Follow {
         let Phase::Following { plan, at, waited } = &mut self.phase else {
             return Follow::Off;
         };
@@ -153,6 +155,9 @@ impl Group {
                 GONE => dims.idx(goals[k]),
                 c => c,
             };
+            if blocked(i, t) {
+                return Follow::Off;
+            }
             let to = if dims.manhattan(p, t) <= 1 { t } else { p };
             moves.push((i, dims.cell(to)));
         }
@@ -307,7 +312,7 @@ impl Rescue {
                 }
             }
         }
-        match g.follow(obs) {
+        match g.follow(obs, |i, c| fleet.knowledge.view(i).is_blocked(c)) {
             Follow::Off => self.release(),
             Follow::Done => {
                 // Free: the planner takes over again.
@@ -564,6 +569,11 @@ mod tests {
                 .count();
             env.step(&actions);
             assert_eq!(env.metrics().collisions, 0, "{collision:?}: a collision");
+            assert_eq!(
+                env.metrics().obstacle_bumps,
+                0,
+                "{collision:?}: sent into a wall"
+            );
             assert_eq!(driven as u64, h.stall_stats().agent_steps);
             if (0..inst.agents()).all(|i| env.position(i) == env.goal(i)) {
                 return (Some(env.step_count()), driven as u64);
@@ -596,5 +606,22 @@ mod tests {
             assert!(with.is_some(), "{collision:?}: stuck with the fallback");
             assert!(driven > 0, "{collision:?}: the fallback drove nobody");
         }
+    }
+
+    /// On random floors discovered on the way (seed 7041 sent a robot into a wall its plan
+    /// took for free, until a wall found on the way dropped the plan), no robot the
+    /// fallback drives is sent into a wall or another robot, and it does drive some.
+    #[test]
+    fn on_discovered_floors_the_fallback_sends_nobody_into_a_wall_or_a_robot() {
+        let mut driven = 0;
+        for (seed, collision) in [
+            (7041, CollisionSystem::Priority),
+            (7041, CollisionSystem::Simultaneous),
+            (7002, CollisionSystem::Simultaneous),
+        ] {
+            let inst = Instance::random(40, 0.3, 32, seed).unwrap();
+            driven += run(&inst, collision, true, 320).1;
+        }
+        assert!(driven > 0, "no stalled group on these floors");
     }
 }
