@@ -370,15 +370,7 @@ async fn a_goal_behind_a_goal_is_reached_under_both_executions_and_the_fallback_
         let (_, m) = s.get(&format!("/v1/sessions/{id}/metrics")).await;
         assert!(m["stall_steps"].as_u64().unwrap() > 0, "{m}");
     }
-    let text = s
-        .client
-        .get(s.url("/metrics"))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let text = s.text("/metrics").await;
     let searches = text
         .lines()
         .find_map(|l| l.strip_prefix("chs_fallback_searches_total "))

@@ -807,15 +807,7 @@ async fn server_serves_its_document_and_metrics() {
     let id = two_robots(&s).await;
     s.post(&format!("/v1/sessions/{id}/step"), &json!({"seq": 1}))
         .await;
-    let text = s
-        .client
-        .get(s.url("/metrics"))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let text = s.text("/metrics").await;
     assert!(text.contains("chs_sessions 1"), "{text}");
     assert!(text.contains("chs_steps_total 1"));
     assert!(text.contains("route=\"/v1/sessions/{id}/step\""));

@@ -588,11 +588,38 @@ mod tests {
         assert!(moved, "agent 0 never got past: {pos:?}");
     }
 
+    /// Up to `max - 1` agents (at least 2) on distinct random cells of `d`, each ranking
+    /// its own cell and its neighbours in random order.
+    fn random_fleet(
+        rng: &mut rand_chacha::ChaCha8Rng,
+        d: Dims,
+        max: usize,
+    ) -> (Vec<Cell>, Vec<Vec<Cell>>) {
+        use rand::seq::SliceRandom;
+        use rand::Rng;
+        let mut cells: Vec<u32> = (0..d.len() as u32).collect();
+        cells.shuffle(rng);
+        let n = rng.random_range(2..max);
+        let pos: Vec<Cell> = cells[..n].iter().map(|&c| d.cell(c)).collect();
+        let ranked = pos
+            .iter()
+            .map(|&p| {
+                let i = d.idx(p);
+                let mut o: Vec<Cell> = std::iter::once(i)
+                    .chain(d.neighbors(i))
+                    .map(|c| d.cell(c))
+                    .collect();
+                o.shuffle(rng);
+                o
+            })
+            .collect();
+        (pos, ranked)
+    }
+
     /// Under index order, whatever the rankings, an executor that moves agents one at a
     /// time in index order carries out every announced move (none is refused).
     #[test]
     fn under_index_order_every_announced_move_is_carried_out() {
-        use rand::seq::SliceRandom;
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         let d = Dims {
@@ -604,23 +631,9 @@ mod tests {
         let mut resolver = crate::sim::Resolver::new(d.len());
         let mut executed_moves = 0;
         for _ in 0..300 {
-            let mut cells: Vec<u32> = (0..36).collect();
-            cells.shuffle(&mut rng);
-            let n = rng.random_range(2..30);
-            let pos: Vec<Cell> = cells[..n].iter().map(|&c| d.cell(c)).collect();
+            let (pos, ranked) = random_fleet(&mut rng, d, 30);
+            let n = pos.len();
             let goals: Vec<Cell> = (0..n).map(|_| d.cell(rng.random_range(0..36))).collect();
-            let ranked: Vec<Vec<Cell>> = pos
-                .iter()
-                .map(|&p| {
-                    let i = d.idx(p);
-                    let mut o: Vec<Cell> = std::iter::once(i)
-                        .chain(d.neighbors(i))
-                        .map(|c| d.cell(c))
-                        .collect();
-                    o.shuffle(&mut rng);
-                    o
-                })
-                .collect();
             let active = vec![true; n];
             let far = vec![u32::MAX; n];
             let (a, _) = inh.resolve(d, &pos, &goals, &active, &ranked, &far, None);
@@ -637,8 +650,7 @@ mod tests {
 
     #[test]
     fn random_rankings_give_safe_joint_actions() {
-        use rand::seq::SliceRandom;
-        use rand::{Rng, SeedableRng};
+        use rand::SeedableRng;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let d = Dims {
             width: 6,
@@ -646,22 +658,8 @@ mod tests {
         };
         let mut inh = Inheritance::default();
         for _ in 0..300 {
-            let mut cells: Vec<u32> = (0..36).collect();
-            cells.shuffle(&mut rng);
-            let n = rng.random_range(2..24);
-            let pos: Vec<Cell> = cells[..n].iter().map(|&c| d.cell(c)).collect();
-            let ranked: Vec<Vec<Cell>> = pos
-                .iter()
-                .map(|&p| {
-                    let i = d.idx(p);
-                    let mut o: Vec<Cell> = std::iter::once(i)
-                        .chain(d.neighbors(i))
-                        .map(|c| d.cell(c))
-                        .collect();
-                    o.shuffle(&mut rng);
-                    o
-                })
-                .collect();
+            let (pos, ranked) = random_fleet(&mut rng, d, 24);
+            let n = pos.len();
             let (a, _) = inh.resolve(
                 d,
                 &pos,

@@ -516,7 +516,7 @@ mod tests {
     use super::super::{Hybrid, HybridConfig, Reason};
     use crate::fleet::{FleetPolicy, PolicySetup};
     use crate::grid::Cell;
-    use crate::knowledge::{KnowledgeMode, ShareConfig};
+    use crate::knowledge::ShareConfig;
     use crate::learned::FixedNet;
     use crate::maps::{parse_ascii, Instance};
     use crate::sim::{CollisionSystem, Env, FleetObs, OnTarget, SimConfig};
@@ -544,11 +544,7 @@ mod tests {
             collision,
             on_target: OnTarget::Nothing,
             agents: inst.agents(),
-            share: ShareConfig {
-                mode: KnowledgeMode::Shared,
-                period: 1,
-                range: None,
-            },
+            share: ShareConfig::default(),
             known: Some(&inst.grid),
             seed: 3,
         };

@@ -434,17 +434,21 @@ mod tests {
         let d = grid.dims();
         let c = |r, col| d.idx(crate::grid::Cell::new(r, col));
         let (starts, goals) = (vec![c(1, 2), c(0, 0)], vec![c(1, 2), c(2, 2)]);
-        let mut pibt = Pibt::new(&grid, &goals, 1).with_rotations(false);
-        let mut search = Search::new(
-            &grid,
-            &starts,
-            &goals,
-            false,
-            &pibt,
-            LacamLimits::default(),
-            1,
-        )
-        .with_shortcuts();
+        let fresh = || {
+            let pibt = Pibt::new(&grid, &goals, 1).with_rotations(false);
+            let search = Search::new(
+                &grid,
+                &starts,
+                &goals,
+                false,
+                &pibt,
+                LacamLimits::default(),
+                1,
+            );
+            (pibt, search)
+        };
+        let (mut pibt, search) = fresh();
+        let mut search = search.with_shortcuts();
         let Status::Solved(path) = search.run(&grid, &mut pibt, usize::MAX, || true) else {
             panic!("solvable");
         };
@@ -454,33 +458,15 @@ mod tests {
             "agent 0 stepped aside"
         );
         // Only agent 1 within 2 moves of its goal: done long before both are home.
-        let mut pibt = Pibt::new(&grid, &goals, 1).with_rotations(false);
-        let mut search = Search::new(
-            &grid,
-            &starts,
-            &goals,
-            false,
-            &pibt,
-            LacamLimits::default(),
-            1,
-        )
-        .with_targets(vec![None, Some(2)]);
+        let (mut pibt, search) = fresh();
+        let mut search = search.with_targets(vec![None, Some(2)]);
         let Status::Solved(short) = search.run(&grid, &mut pibt, usize::MAX, || true) else {
             panic!("solvable");
         };
         assert!(short.len() < path.len());
         assert!(pibt.distance(1, short.last().unwrap()[1]) <= 2);
         // A bound of one expansion at a time: the search says it is still running.
-        let mut pibt = Pibt::new(&grid, &goals, 1).with_rotations(false);
-        let mut search = Search::new(
-            &grid,
-            &starts,
-            &goals,
-            false,
-            &pibt,
-            LacamLimits::default(),
-            1,
-        );
+        let (mut pibt, mut search) = fresh();
         assert_eq!(search.run(&grid, &mut pibt, 1, || true), Status::Running);
     }
 }

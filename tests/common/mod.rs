@@ -80,6 +80,11 @@ impl Server {
         let r = self.client.get(self.url(path)).send().await.unwrap();
         decode(r).await
     }
+    /// A GET whose answer is text (`/metrics`); panics unless it arrives.
+    pub async fn text(&self, path: &str) -> String {
+        let r = self.client.get(self.url(path)).send().await.unwrap();
+        r.text().await.unwrap()
+    }
     pub async fn delete(&self, path: &str) -> (u16, Value) {
         let r = self.client.delete(self.url(path)).send().await.unwrap();
         decode(r).await
