@@ -348,6 +348,34 @@ impl Hybrid {
         n
     }
 
+    /// The never-stuck fallback's stage: the cell each agent of a stalled group is sent to
+    /// (`None` for everyone else), with its reason and proposal set to the fallback's.
+    fn drive_stalled(
+        &mut self,
+        obs: &FleetObs,
+        deadlines: Option<Deadlines>,
+        reasons: &mut [Reason],
+        actions: &mut [Action],
+    ) -> Vec<Option<Cell>> {
+        if !(self.cfg.rescue && self.cfg.inherit) {
+            return vec![None; obs.len()];
+        }
+        self.rescue.track(obs, &self.fleet);
+        let until = deadlines.map(|d| d.tables);
+        let driven = self
+            .rescue
+            .next_cells(obs, &self.fleet, obs.step, until.is_some(), || {
+                until.is_none_or(|t| std::time::Instant::now() < t)
+            });
+        for (i, cell) in driven.iter().enumerate() {
+            if let Some(c) = *cell {
+                reasons[i] = Reason::Stall;
+                actions[i] = Action::between(obs.positions[i], c).unwrap_or(Action::Wait);
+            }
+        }
+        driven
+    }
+
     /// One step: decisions for every agent, the shield applied.
     pub fn step(&mut self, obs: &FleetObs, actions: &mut Vec<Action>) -> Result<(), PolicyError> {
         let n = obs.len();
@@ -461,23 +489,7 @@ impl Hybrid {
             }
             reasons[i] = reason;
         }
-        // The never-stuck fallback drives the agents of a stalled group.
-        let driven = if self.cfg.rescue && self.cfg.inherit {
-            self.rescue.track(obs, &self.fleet);
-            let until = deadlines.map(|d| d.tables);
-            self.rescue
-                .next_cells(obs, &self.fleet, obs.step, until.is_some(), || {
-                    until.is_none_or(|t| std::time::Instant::now() < t)
-                })
-        } else {
-            vec![None; n]
-        };
-        for (i, cell) in driven.iter().enumerate() {
-            if let Some(c) = *cell {
-                reasons[i] = Reason::Stall;
-                actions[i] = Action::between(obs.positions[i], c).unwrap_or(Action::Wait);
-            }
-        }
+        let driven = self.drive_stalled(obs, deadlines, &mut reasons, actions);
         for (i, &reason) in reasons.iter().enumerate() {
             if obs.active[i] && !obs.is_held(i) {
                 self.count(reason);

@@ -335,33 +335,67 @@ impl Rescue {
         self.group = None;
     }
 
-    /// The group of this step's stalled agents, with its search started; `None` when
-    /// nobody is stalled.
-    fn stalled_group(&mut self, obs: &FleetObs, fleet: &DStarFleet) -> Option<Group> {
-        let n = obs.len();
-        let dims = obs.dims?;
-        let movable = |i: usize| obs.active[i] && !obs.is_held(i);
+    /// This step's stalled agents, ascending: movable, off their goals, with a known
+    /// distance not bettered for the patience of their fleet; the longest stalled first
+    /// when there are more than [`MAX_STALLED`].
+    fn stalled(&self, obs: &FleetObs) -> Vec<usize> {
         let patience = if self.vanish {
             STALL_STEPS_FINISH
         } else {
             STALL_STEPS
         };
-        let stalled: Vec<usize> = (0..n)
+        let mut stalled: Vec<usize> = (0..obs.len())
             .filter(|&i| {
-                movable(i)
+                obs.active[i]
+                    && !obs.is_held(i)
                     && obs.positions[i] != obs.goals[i]
                     && self.idle.get(i).is_some_and(|&t| t >= patience)
                     && self.best[i] != u32::MAX
             })
             .collect();
-        if stalled.is_empty() {
-            return None;
-        }
-        let mut stalled = stalled;
         if stalled.len() > MAX_STALLED {
             stalled.sort_by_key(|&i| (std::cmp::Reverse(self.idle[i]), i));
             stalled.truncate(MAX_STALLED);
             stalled.sort_unstable();
+        }
+        stalled
+    }
+
+    /// What each member must reach in the search's goal configuration: each stalled agent
+    /// gains [`GAIN`]; a robot that stays on its goal (`nothing`) is back on it at the end
+    /// (it may step aside and come back); the others go where they must.
+    fn targets(
+        &self,
+        members: &[usize],
+        stalled: &[usize],
+        starts: &[u32],
+        goals: &[u32],
+        pibt: &Pibt,
+    ) -> Vec<Option<u32>> {
+        members
+            .iter()
+            .zip(starts)
+            .enumerate()
+            .map(|(k, (i, &s))| {
+                if stalled.binary_search(i).is_ok() {
+                    Some(pibt.distance(k, s).saturating_sub(GAIN))
+                } else if !self.vanish && s == goals[k] {
+                    Some(0)
+                } else {
+                    None
+                }
+            })
+            .collect()
+    }
+
+    /// The group of this step's stalled agents, with its search started; `None` when
+    /// nobody is stalled.
+    fn stalled_group(&mut self, obs: &FleetObs, fleet: &DStarFleet) -> Option<Group> {
+        let n = obs.len();
+        let dims = obs.dims?;
+        let stalled = self.stalled(obs);
+        if stalled.is_empty() {
+            return None;
         }
         let mut occ = vec![u32::MAX; dims.len()];
         for i in (0..n).filter(|&i| obs.active[i]) {
@@ -398,22 +432,7 @@ impl Rescue {
         };
         let goals: Vec<Cell> = members.iter().map(|&i| obs.goals[i]).collect();
         let goal_idx: Vec<u32> = goals.iter().map(|&c| dims.idx(c)).collect();
-        // Each stalled agent gains; a robot that stays on its goal (`nothing`) is back on
-        // it at the end (it may step aside and come back); the others go where they must.
-        let targets: Vec<Option<u32>> = members
-            .iter()
-            .zip(&starts)
-            .enumerate()
-            .map(|(k, (i, &s))| {
-                if stalled.binary_search(i).is_ok() {
-                    Some(pibt.distance(k, s).saturating_sub(GAIN))
-                } else if !self.vanish && s == goal_idx[k] {
-                    Some(0)
-                } else {
-                    None
-                }
-            })
-            .collect();
+        let targets = self.targets(&members, &stalled, &starts, &goal_idx, &pibt);
         let limits = LacamLimits {
             max_nodes: MAX_NODES,
             max_expansions: MAX_EXPANSIONS,
