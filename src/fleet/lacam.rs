@@ -13,7 +13,7 @@ use crate::sim::{CollisionSystem, FleetObs, OnTarget};
 /// obstacles, new goals) and falls back to a PIBT step while no plan is found.
 pub struct LacamPolicy {
     grid: Grid,
-    rotations: bool,
+    cycles: bool,
     vanish: bool,
     rule: FollowRule,
     pibt: Option<Pibt>,
@@ -36,7 +36,7 @@ impl LacamPolicy {
             .clone();
         Ok(LacamPolicy {
             grid,
-            rotations: setup.collision == CollisionSystem::Soft,
+            cycles: setup.collision == CollisionSystem::Soft,
             vanish: setup.on_target == OnTarget::Finish,
             rule: FollowRule::Any,
             pibt: None,
@@ -73,10 +73,10 @@ impl LacamPolicy {
         let pos: Vec<u32> = obs.positions.iter().map(|c| d.idx(*c)).collect();
         let mut replan = goals != self.goals;
         {
-            let (rotations, rule, vanish) = (self.rotations, self.rule, self.vanish);
+            let (cycles, rule, vanish) = (self.cycles, self.rule, self.vanish);
             let pibt = self.pibt.get_or_insert_with(|| {
                 Pibt::new(&self.grid, &goals, self.seed)
-                    .with_rotations(rotations)
+                    .with_cycles(cycles)
                     .with_rule(rule)
                     .with_vanishing(vanish)
             });

@@ -11,9 +11,9 @@ use crate::sim::{CollisionSystem, FleetObs, OnTarget};
 /// `pibt`: full-information PIBT on the true map.
 pub struct PibtPolicy {
     grid: Grid,
-    /// Whether the executor carries out rotations (only `soft` does); PIBT plans none
+    /// Whether the executor carries out cycles (only `soft` does); PIBT plans none
     /// where it does not.
-    rotations: bool,
+    cycles: bool,
     /// Which occupied cells PIBT may plan into (see [`follow_rule`]).
     rule: FollowRule,
     /// Arrived agents leave the map (`on_target = finish`).
@@ -28,7 +28,7 @@ impl PibtPolicy {
         let grid = setup.known.ok_or(FleetError::NeedsTrueMap("pibt"))?.clone();
         Ok(PibtPolicy {
             grid,
-            rotations: setup.collision == CollisionSystem::Soft,
+            cycles: setup.collision == CollisionSystem::Soft,
             rule: follow_rule(setup.collision),
             vanish: setup.on_target == OnTarget::Finish,
             pibt: None,
@@ -43,7 +43,7 @@ impl PibtPolicy {
         let goals: Vec<u32> = obs.goals.iter().map(|c| d.idx(*c)).collect();
         let pibt = self.pibt.get_or_insert_with(|| {
             Pibt::new(&self.grid, &goals, self.seed)
-                .with_rotations(self.rotations)
+                .with_cycles(self.cycles)
                 .with_rule(self.rule)
                 .with_vanishing(self.vanish)
         });
@@ -114,7 +114,7 @@ mod tests {
 
     #[test]
     fn clears_dense_maps_under_the_priority_executor() {
-        // Each of these livelocked before PIBT stopped proposing rotations the executor
+        // Each of these livelocked before PIBT stopped proposing cycles the executor
         // cannot carry out and retried the moves it refused (0.23 SR in this cell then).
         let failed: Vec<u64> = (0..8)
             .filter(|&s| !solves(CollisionSystem::Priority, s, 128))

@@ -10,7 +10,7 @@
 //! searches, on the fleet's known map (unknown cells free, as D* Lite assumes), from where
 //! the group stands to a configuration where every stalled agent is on its goal or
 //! [`GAIN`] moves nearer it. Its PIBT follows the executor's rule (in index order under
-//! `sequential`, no rotation where none executes), so what it plans is carried out.
+//! `sequential`, no cycle where none executes), so what it plans is carried out.
 //!
 //! While the search runs (under a step budget it resumes across steps) the group waits;
 //! then each member is sent to its cell of the next configuration, first in the
@@ -419,7 +419,7 @@ impl Rescue {
                 .map(|&i| dims.idx(obs.positions[i]))
                 .collect();
             let pibt = Pibt::new(&grid, &goals, seed)
-                .with_rotations(self.collision == CollisionSystem::Soft)
+                .with_cycles(self.collision == CollisionSystem::Soft)
                 .with_rule(rule)
                 .with_vanishing(self.vanish);
             let reachable = members.iter().enumerate().all(|(k, i)| {

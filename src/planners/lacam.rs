@@ -435,7 +435,7 @@ mod tests {
         let c = |r, col| d.idx(crate::grid::Cell::new(r, col));
         let (starts, goals) = (vec![c(1, 2), c(0, 0)], vec![c(1, 2), c(2, 2)]);
         let fresh = || {
-            let pibt = Pibt::new(&grid, &goals, 1).with_rotations(false);
+            let pibt = Pibt::new(&grid, &goals, 1).with_cycles(false);
             let search = Search::new(
                 &grid,
                 &starts,

@@ -20,14 +20,14 @@ pub enum CollisionSystem {
     /// A target cell that is occupied (at the start of the step) or wanted by two or more
     /// agents is refused for all of them.
     BlockBoth,
-    /// Following and rotations are allowed; vertex and swap conflicts revert the movers to
+    /// Following and cycles are allowed; vertex and swap conflicts revert the movers to
     /// waits, repeated until no conflict is left.
     Soft,
     /// Real robots: all move at once, and any of them may fail to move in a step. A move
     /// into a cell occupied at the start of the step carries an action dependency on its
     /// occupant (Hönig et al. 2019): it is carried out only when the occupant leaves, so a
     /// robot that fails to move holds up the train behind it instead of being driven into.
-    /// Swaps and rotations never execute (their dependencies form a cycle). Two robots
+    /// Swaps and cycles of agents never execute (their dependencies form a loop). Two robots
     /// moving into one cell collide: they are counted (a planner for this system must never
     /// propose it) and both stay.
     Simultaneous,
@@ -143,7 +143,7 @@ impl Resolver {
     /// Whether agent `a` moves under `simultaneous`: it wants another cell, was not pulled
     /// back, and that cell is free at the start of the step or its occupant moves. Walks
     /// the chain of dependencies once (no recursion: a train can be as long as the fleet);
-    /// a chain that comes back on itself (a swap or a rotation) stays.
+    /// a chain that comes back on itself (a swap or a cycle) stays.
     fn decide(&mut self, a: u32, pos: &[u32], want: &[u32]) {
         self.walk.clear();
         let mut k = a as usize;
@@ -324,7 +324,7 @@ mod tests {
     #[test]
     fn soft_allows_rotations() {
         // A 2x2 square on a 10-cell row-major 2x5 grid: cells 0,1 (top) and 5,6 (bottom).
-        // Rotation 0->1->6->5->0.
+        // Cycle 0->1->6->5->0.
         let out = run(Soft, &[0, 1, 6, 5], &[1, 6, 5, 0]);
         assert_eq!(out, vec![1, 6, 5, 0]);
         let out = run(Priority, &[0, 1, 6, 5], &[1, 6, 5, 0]);

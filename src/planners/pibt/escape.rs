@@ -1,9 +1,10 @@
-//! The livelock escapes that PIBT and the hybrid's inheritance share: breaking rotations
-//! an executor cannot carry out, the cycle test behind them, the stall clock that draws
+//! The livelock escapes that PIBT's two users (the full-information planner, the hybrid's
+//! inheritance) share: breaking cycles of agents an executor cannot carry out, the test
+//! behind them, the stall clock that draws
 //! new priorities, the memory of refused moves, and the swap technique's corridor test.
 //! Written once here so that the planner and the inheritance cannot drift apart.
 
-use super::pibt::STALL_STEPS;
+use super::STALL_STEPS;
 use crate::grid::Dims;
 
 /// No agent / no cell.
@@ -11,10 +12,10 @@ pub(crate) const NONE: u32 = u32::MAX;
 /// Marks a cell kept free for one step (an agent pushed its occupant away to move in later).
 pub(crate) const PHANTOM: u32 = u32::MAX - 1;
 
-/// Turns every rotation in the joint move `pos -> next` (a cycle of agents, each moving
+/// Turns every cycle in the joint move `pos -> next` (a cycle of agents, each moving
 /// into the cell that the next one leaves) into waits. That stays conflict-free: a cell of
 /// the cycle was wanted only by its predecessor in the cycle. Returns whether any was found.
-pub(crate) fn break_rotations(next: &mut [u32], pos: &[u32], live: &[bool]) -> bool {
+pub(crate) fn break_cycles(next: &mut [u32], pos: &[u32], live: &[bool]) -> bool {
     let n = pos.len();
     let at: std::collections::HashMap<u32, usize> =
         (0..n).filter(|&i| live[i]).map(|i| (pos[i], i)).collect();
@@ -50,7 +51,7 @@ pub(crate) fn break_rotations(next: &mut [u32], pos: &[u32], live: &[bool]) -> b
     found
 }
 
-/// Whether an agent at `here` following agent `j` would close a rotation: the chain of
+/// Whether an agent at `here` following agent `j` would close a cycle: the chain of
 /// planned moves that starts at `j` (each agent moving into a cell whose occupant also
 /// moves; `next` and `occ_now` hold `u32::MAX` for none) comes back to `here`.
 pub(crate) fn closes_cycle(next: &[u32], occ_now: &[u32], j: usize, here: u32) -> bool {
