@@ -6,6 +6,7 @@
 
 use super::Hybrid;
 use crate::grid::Action;
+use crate::learned::ActionProbs;
 use crate::sim::FleetObs;
 
 /// A move for every agent of `obs`; the hybrid reads them only for the agents it would
@@ -26,7 +27,7 @@ impl Hybrid {
 /// The probabilities that stand for the adviser's move `a` where the network's would
 /// be: nearly all of the mass on `a`, and a little on every other move, so that the
 /// ranking still orders them and none is ruled out.
-pub(super) fn advice_probs(a: Action) -> [f32; 5] {
+pub(super) fn advice_probs(a: Action) -> ActionProbs {
     let mut p = [1e-3f32; 5];
     p[a.index() as usize] = 1.0 - 4e-3;
     p

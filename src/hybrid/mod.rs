@@ -26,6 +26,7 @@ mod network;
 mod ranking;
 mod rescue;
 mod shield;
+mod step;
 
 pub use adviser::Adviser;
 use budget::{Deadlines, Estimates, Fallbacks};
@@ -41,9 +42,9 @@ pub use config::{
 };
 
 use crate::fleet::{DStarFleet, FleetPolicy, PolicySetup, PolicyStats};
-use crate::grid::{Action, Cell, Dims, Passability};
+use crate::grid::{Action, Cell, Dims};
 use crate::learned::brain::Brain;
-use crate::learned::{PolicyError, PolicyNet};
+use crate::learned::PolicyNet;
 use crate::sim::{CollisionSystem, FleetObs, OnTarget};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
@@ -93,19 +94,34 @@ pub struct HybridState {
     pub decisions: Vec<Decision>,
 }
 
-/// The hybrid controller for one fleet.
+/// The hybrid controller for one fleet. Its state, by the stage of the step that owns it
+/// (`step.rs`): the shared map and plans (observe, plan), the switch's history and the
+/// crowd rule's network (plan, consult), the fallback, the ranking, the resolution, the
+/// budget, and what the step records.
 pub struct Hybrid {
     cfg: HybridConfig,
     dims: Dims,
+    /// Knowledge and D* Lite plans (observe, plan).
     fleet: DStarFleet,
-    brain: Brain,
-    shield: Shield,
-    inheritance: Inheritance,
-    tables: DistanceTables,
+    /// Each agent's recent cells, for the loop test (plan).
     history: Vec<VecDeque<Cell>>,
+    /// This step's occupancy (`u32::MAX`: free), for the crowd test and the ranking.
+    occ: Vec<u32>,
+    /// The learned policy and its recurrent state (consult).
+    brain: Brain,
+    /// Decides in place of the network when set ([`Hybrid::with_adviser`]).
+    adviser: Option<Box<dyn Adviser>>,
+    /// The never-stuck fallback: stalled groups solved by a complete search.
+    rescue: rescue::Rescue,
+    rank: RankState,
+    resolution: Resolution,
+    budget: BudgetState,
     decisions: Vec<Decision>,
     stats: HybridStats,
-    occ: Vec<u32>,
+}
+
+/// The ranking's state (rank, resolve).
+struct RankState {
     /// The executor moves agents one at a time in index order (`priority`).
     index_order: bool,
     /// Draws the random ties of [`Ranking::Progress`] (seeded by the setup, so a run with
@@ -114,19 +130,26 @@ pub struct Hybrid {
     /// The fleet's recent moves, for [`HybridConfig::flow`].
     flow: FlowField,
     flow_tables: FlowTables,
-    /// [`HybridConfig::step_budget_ms`]: what the last steps cost, the agent the next
-    /// step plans first (where the last one ran out of time), the last step's fallbacks and
-    /// their sums.
+    /// [`HybridConfig::graded`], for lifelong fleets (`on_target: restart`) only.
+    graded: bool,
+}
+
+/// The conflict resolution's state (resolve): the inheritance with its swap tables, or the
+/// shield.
+struct Resolution {
+    shield: Shield,
+    inheritance: Inheritance,
+    tables: DistanceTables,
+}
+
+/// [`HybridConfig::step_budget_ms`]: what the last steps cost, the agent the next step
+/// plans first (where the last one ran out of time), the last step's fallbacks and their
+/// sums.
+struct BudgetState {
     estimates: Estimates,
     plan_cursor: usize,
     fallbacks: Fallbacks,
     fallback_sums: Fallbacks,
-    /// Decides in place of the network when set ([`Hybrid::with_adviser`]).
-    adviser: Option<Box<dyn Adviser>>,
-    /// [`HybridConfig::graded`], for lifelong fleets (`on_target: restart`) only.
-    graded: bool,
-    /// The never-stuck fallback: stalled groups solved by a complete search.
-    rescue: rescue::Rescue,
 }
 
 impl Hybrid {
@@ -136,45 +159,55 @@ impl Hybrid {
         cfg: HybridConfig,
     ) -> Result<Self, HybridError> {
         cfg.validate()?;
+        let collision = setup.collision;
+        let mut inheritance = Inheritance::new(collision == CollisionSystem::Soft);
+        inheritance.index_order = collision == CollisionSystem::Priority;
+        inheritance.never_follow = collision == CollisionSystem::BlockBoth;
+        inheritance.vanish = cfg.nearer_first && setup.on_target == OnTarget::Finish;
+        inheritance.retry = cfg.retry;
+        inheritance.reshuffle = cfg.reshuffle;
+        inheritance.swap = cfg.swap;
         Ok(Hybrid {
             cfg,
             dims: setup.dims,
             fleet: DStarFleet::new(setup)?,
-            brain: Brain::new(model, cfg.obstacles, cfg.sampling, setup.seed, setup.agents),
-            shield: Shield::default(),
-            inheritance: {
-                let mut inh = Inheritance::new(setup.collision == CollisionSystem::Soft);
-                inh.index_order = setup.collision == CollisionSystem::Priority;
-                inh.never_follow = setup.collision == CollisionSystem::BlockBoth;
-                inh.vanish = cfg.nearer_first && setup.on_target == OnTarget::Finish;
-                inh.retry = cfg.retry;
-                inh.reshuffle = cfg.reshuffle;
-                inh.swap = cfg.swap;
-                inh
-            },
-            tables: DistanceTables::default(),
             history: vec![VecDeque::new(); setup.agents],
-            decisions: Vec::new(),
-            stats: HybridStats::default(),
             occ: vec![u32::MAX; setup.dims.len()],
-            index_order: setup.collision == CollisionSystem::Priority,
-            rng: rand::SeedableRng::seed_from_u64(setup.seed ^ 0x7a4e),
-            flow: FlowField::for_map(cfg.flow, cfg.flow_decay, setup.dims, cfg.records_traffic()),
-            flow_tables: FlowTables::default(),
-            estimates: Estimates::default(),
-            plan_cursor: 0,
-            fallbacks: Fallbacks::default(),
-            fallback_sums: Fallbacks::default(),
+            brain: Brain::new(model, cfg.obstacles, cfg.sampling, setup.seed, setup.agents),
             adviser: None,
-            graded: cfg.graded && setup.on_target == OnTarget::Restart,
             // The fallback serves fleets whose arrived robots stay: where they leave
             // (`finish`) it did not pay (rescue.rs), and lifelong fleets keep it off.
             rescue: rescue::Rescue::new(
-                setup.collision,
+                collision,
                 setup.on_target == OnTarget::Finish,
                 setup.on_target != OnTarget::Nothing,
                 setup.seed,
             ),
+            rank: RankState {
+                index_order: collision == CollisionSystem::Priority,
+                rng: rand::SeedableRng::seed_from_u64(setup.seed ^ 0x7a4e),
+                flow: FlowField::for_map(
+                    cfg.flow,
+                    cfg.flow_decay,
+                    setup.dims,
+                    cfg.records_traffic(),
+                ),
+                flow_tables: FlowTables::default(),
+                graded: cfg.graded && setup.on_target == OnTarget::Restart,
+            },
+            resolution: Resolution {
+                shield: Shield::default(),
+                inheritance,
+                tables: DistanceTables::default(),
+            },
+            budget: BudgetState {
+                estimates: Estimates::default(),
+                plan_cursor: 0,
+                fallbacks: Fallbacks::default(),
+                fallback_sums: Fallbacks::default(),
+            },
+            decisions: Vec::new(),
+            stats: HybridStats::default(),
         })
     }
 
@@ -187,16 +220,16 @@ impl Hybrid {
     }
     /// What the last step's budget made it fall back to (all zero without a budget).
     pub fn fallbacks(&self) -> Fallbacks {
-        self.fallbacks
+        self.budget.fallbacks
     }
     /// The fallbacks summed over every step since this controller was built or restored
     /// (see [`Hybrid::restore_fallbacks`]).
     pub fn fallback_sums(&self) -> Fallbacks {
-        self.fallback_sums
+        self.budget.fallback_sums
     }
     /// Puts back the sums of a durable session's snapshot.
     pub fn restore_fallbacks(&mut self, sums: Fallbacks) {
-        self.fallback_sums = sums;
+        self.budget.fallback_sums = sums;
     }
     pub fn brain_ms(&self) -> f64 {
         self.brain.infer_ms
@@ -236,8 +269,8 @@ impl Hybrid {
         }
         self.stats.steps += 1;
         self.decisions = decisions;
-        self.fallbacks = fallbacks;
-        self.fallback_sums.add(&fallbacks);
+        self.budget.fallbacks = fallbacks;
+        self.budget.fallback_sums.add(&fallbacks);
     }
 
     fn count(&mut self, reason: Reason) {
@@ -284,10 +317,10 @@ impl Hybrid {
             self.brain.reset(i);
         }
         // Tables were built on the knowledge and at the step counts just replaced.
-        self.tables = DistanceTables::default();
-        self.flow_tables = FlowTables::default();
+        self.resolution.tables = DistanceTables::default();
+        self.rank.flow_tables = FlowTables::default();
         let used = self.cfg.records_traffic();
-        self.flow = FlowField::for_map(self.cfg.flow, self.cfg.flow_decay, self.dims, used);
+        self.rank.flow = FlowField::for_map(self.cfg.flow, self.cfg.flow_decay, self.dims, used);
         self.rescue.reset();
     }
 
@@ -298,367 +331,9 @@ impl Hybrid {
             self.fleet.retire(i);
             self.brain.reset(i);
             self.history[i].clear();
-            self.tables.forget(i);
-            self.flow_tables.forget(i);
+            self.resolution.tables.forget(i);
+            self.rank.flow_tables.forget(i);
         }
-    }
-
-    /// Agent `i`'s position history one step on. An inactive agent's plan, recurrent
-    /// state and history are dropped (`None`); an active one's answer says whether it is
-    /// back where it was `loop_lag` steps ago having been elsewhere in between (with loop
-    /// detection on): standing still is waiting, not looping.
-    fn advance(&mut self, obs: &FleetObs, i: usize) -> Option<bool> {
-        if !obs.active[i] {
-            self.fleet.retire(i);
-            self.brain.reset(i);
-            self.history[i].clear();
-            self.tables.forget(i);
-            self.flow_tables.forget(i);
-            return None;
-        }
-        let lag = self.cfg.loop_lag;
-        let h = &mut self.history[i];
-        h.push_front(obs.positions[i]);
-        h.truncate(lag + 1);
-        let back = h.len() > lag && h[0] == h[lag];
-        Some(self.cfg.loop_detection && back && h.range(1..lag).any(|&c| c != h[0]))
-    }
-
-    /// Other active agents within the crowd range of agent `i`.
-    fn crowd(&self, obs: &FleetObs, i: usize) -> usize {
-        let r = self.cfg.crowd_range as i64;
-        let p = obs.positions[i];
-        let mut n = 0;
-        for dr in -r..=r {
-            for dc in -r..=r {
-                let (row, col) = (p.row as i64 + dr, p.col as i64 + dc);
-                if (dr, dc) == (0, 0)
-                    || row < 0
-                    || col < 0
-                    || row >= self.dims.height as i64
-                    || col >= self.dims.width as i64
-                {
-                    continue;
-                }
-                if self.occ[self.dims.idx(Cell::new(row as u32, col as u32)) as usize] != u32::MAX {
-                    n += 1;
-                }
-            }
-        }
-        n
-    }
-
-    /// The never-stuck fallback's stage: the cell each agent of a stalled group is sent to
-    /// (`None` for everyone else), with its reason and proposal set to the fallback's.
-    fn drive_stalled(
-        &mut self,
-        obs: &FleetObs,
-        deadlines: Option<Deadlines>,
-        reasons: &mut [Reason],
-        actions: &mut [Action],
-    ) -> Vec<Option<Cell>> {
-        if !(self.cfg.rescue && self.cfg.inherit) {
-            return vec![None; obs.len()];
-        }
-        self.rescue.track(obs, &self.fleet);
-        let until = deadlines.map(|d| d.tables);
-        let driven = self
-            .rescue
-            .next_cells(obs, &self.fleet, obs.step, until.is_some(), || {
-                until.is_none_or(|t| std::time::Instant::now() < t)
-            });
-        for (i, cell) in driven.iter().enumerate() {
-            if let Some(c) = *cell {
-                reasons[i] = Reason::Stall;
-                actions[i] = Action::between(obs.positions[i], c).unwrap_or(Action::Wait);
-            }
-        }
-        driven
-    }
-
-    /// One step: decisions for every agent, the shield applied.
-    pub fn step(&mut self, obs: &FleetObs, actions: &mut Vec<Action>) -> Result<(), PolicyError> {
-        let n = obs.len();
-        let ms = |a: std::time::Instant, b: std::time::Instant| (b - a).as_secs_f64() * 1e3;
-        let t0 = std::time::Instant::now();
-        self.fleet.observe(obs);
-        let t1 = std::time::Instant::now();
-        let deadlines: Option<Deadlines> = self.cfg.step_budget_ms.map(|b| {
-            let live = obs.active.iter().filter(|a| **a).count();
-            self.estimates.deadlines(t0, t1, b, live)
-        });
-        let mut fb = Fallbacks {
-            budgeted_steps: deadlines.is_some() as u64,
-            ..Fallbacks::default()
-        };
-        // Agents with no plan this step because the budget ran out before their first
-        // search: they rank their moves by the Manhattan distance.
-        let mut unplanned = vec![false; n];
-        while self.history.len() < n {
-            self.history.push(VecDeque::new());
-        }
-        for i in 0..n {
-            if obs.active[i] {
-                self.occ[self.dims.idx(obs.positions[i]) as usize] = i as u32;
-            }
-        }
-        actions.clear();
-        actions.resize(n, Action::Wait);
-        let mut reasons = vec![Reason::Dstar; n];
-        let mut planned: Vec<Option<Cell>> = vec![None; n];
-        let mut probs: Vec<Option<[f32; 5]>> = vec![None; n];
-        let mut policy_agents = Vec::new();
-        // Under a budget, planning starts where the last step ran out of time.
-        let first = match deadlines {
-            Some(_) if n > 0 => self.plan_cursor % n,
-            _ => 0,
-        };
-        let mut out_of_time = false;
-        for k in 0..n {
-            let i = (first + k) % n;
-            let Some(looped) = self.advance(obs, i) else {
-                continue;
-            };
-            if obs.is_held(i) {
-                // Held: it stands still and is not trying to go anywhere (not looping).
-                continue;
-            }
-            // A robot parked on its goal is where it wants to be, not looping.
-            let looped = looped && obs.positions[i] != obs.goals[i];
-            // D* Lite runs for every agent, so that its plan is current whenever the agent
-            // comes back from the policy (and so that inheritance can rank by it).
-            if let (Some(d), false) = (deadlines, out_of_time) {
-                if std::time::Instant::now() >= d.plan {
-                    out_of_time = true;
-                    self.plan_cursor = i;
-                }
-            }
-            let mut next = None;
-            if !out_of_time {
-                let until = deadlines.map(|d| d.plan);
-                match self
-                    .fleet
-                    .plan_until(i, obs.positions[i], obs.goals[i], until)
-                {
-                    Some(cell) => next = Some(cell),
-                    None => {
-                        // Its search ran out of time: it goes on at this agent's next turn.
-                        out_of_time = true;
-                        self.plan_cursor = i;
-                    }
-                }
-            }
-            let next = if let Some(next) = next {
-                next
-            } else {
-                match self.fleet.follow(i, obs.positions[i], obs.goals[i]) {
-                    Some(next) => {
-                        fb.kept_plan += 1;
-                        next
-                    }
-                    None => {
-                        fb.no_plan += 1;
-                        unplanned[i] = true;
-                        // Not "no path": it has not been searched for yet.
-                        Some(obs.positions[i])
-                    }
-                }
-            };
-            planned[i] = next;
-            let reason = if self.crowd(obs, i) > self.cfg.crowd_threshold {
-                Reason::Crowded
-            } else {
-                match next {
-                    None => Reason::NoPath,
-                    Some(_) if looped => Reason::Loop,
-                    Some(next) => {
-                        actions[i] = if next != obs.positions[i] && !obs.sees_agent_at(i, next) {
-                            Action::between(obs.positions[i], next).unwrap_or(Action::Wait)
-                        } else {
-                            Action::Wait
-                        };
-                        Reason::Dstar
-                    }
-                }
-            };
-            if reason.is_policy() && self.cfg.crowd_policy == CrowdPolicy::Planner {
-                // The planner-only variant: D* Lite's move, resolved by the shield/inheritance.
-                if let Some(n) = next {
-                    actions[i] = Action::between(obs.positions[i], n).unwrap_or(Action::Wait);
-                }
-            }
-            reasons[i] = reason;
-        }
-        let driven = self.drive_stalled(obs, deadlines, &mut reasons, actions);
-        for (i, &reason) in reasons.iter().enumerate() {
-            if obs.active[i] && !obs.is_held(i) {
-                self.count(reason);
-            }
-        }
-        let t2 = std::time::Instant::now();
-        if self.cfg.inherit {
-            // The swap tables follow this step's flips while the log still holds them.
-            self.tables.follow(&self.fleet);
-        }
-        // The progress ranking's keys (and the contraflow tables they read), before
-        // inference: they tell which agents the network can help.
-        let progress = self.cfg.inherit && self.cfg.ranking.by_progress();
-        if progress {
-            self.flow_tables.begin_step(self.stats.steps);
-        }
-        self.flow_tables.set_deadline(deadlines.map(|d| d.tables));
-        let mut keys: Vec<Vec<ranking::Key>> = Vec::with_capacity(n);
-        for i in 0..n {
-            if !(progress && obs.active[i] && !obs.is_held(i)) {
-                keys.push(Vec::new());
-                continue;
-            }
-            keys.push(self.progress_keys(obs, i, unplanned[i]));
-            if unplanned[i] && reasons[i] == Reason::Dstar {
-                // Its proposal: the best move by the Manhattan distance.
-                actions[i] = ranking::best_action(&keys[i]);
-            }
-        }
-        fb.flow_postponed = self.flow_tables.take_postponed();
-        let learned = self.cfg.crowd_policy == CrowdPolicy::Learned;
-        for i in 0..n {
-            if !obs.active[i] || obs.is_held(i) || !learned || driven[i].is_some() {
-                continue;
-            }
-            let all = self.cfg.upkeep == HiddenUpkeep::All;
-            let ks = progress.then_some(keys[i].as_slice());
-            if all || (reasons[i].is_policy() && ranking::needs_network(&self.cfg, ks)) {
-                policy_agents.push(i);
-            } else if reasons[i].is_policy() {
-                // Its best option is unique: the network could not change it, and that
-                // option is its proposal.
-                actions[i] = ranking::best_action(&keys[i]);
-            }
-        }
-        let t_keys = std::time::Instant::now();
-        let infer_before = self.brain.infer_ms;
-        let left_out =
-            self.network(obs, policy_agents, deadlines, &reasons, actions, &mut probs)?;
-        for &i in &left_out {
-            // Left out by the budget: the planner's move (the best by the ranking's keys).
-            if reasons[i].is_policy() {
-                actions[i] = match (keys[i].is_empty(), planned[i]) {
-                    (true, Some(n)) => Action::between(obs.positions[i], n).unwrap_or(Action::Wait),
-                    _ => ranking::best_action(&keys[i]),
-                };
-            }
-        }
-        fb.no_network = left_out.len() as u64;
-        let t3 = std::time::Instant::now();
-        let swap_ms_before = self.tables.build_ms;
-        // Each agent's own proposal (its planner's move or the policy's draw), to tell
-        // where the conflict resolution overrode it.
-        let proposed = actions.clone();
-        if self.cfg.inherit {
-            let ranked: Vec<Vec<Cell>> = (0..n)
-                .map(|i| {
-                    if obs.is_held(i) {
-                        vec![obs.positions[i]]
-                    } else if let Some(c) = driven[i] {
-                        vec![c]
-                    } else if obs.active[i] {
-                        let policy = probs[i].map(|p| (actions[i], p));
-                        let k = std::mem::take(&mut keys[i]);
-                        let mut r = self.ranked_options(obs, i, planned[i], policy, k);
-                        // Out of a stalled group's way.
-                        let dims = self.dims;
-                        r.retain(|&c| c == obs.positions[i] || !self.rescue.reserved(dims.idx(c)));
-                        r
-                    } else {
-                        Vec::new()
-                    }
-                })
-                .collect();
-            let dist: Vec<u32> = (0..n)
-                .map(|i| {
-                    if obs.active[i] {
-                        self.fleet
-                            .cost_to_goal(i, obs.positions[i])
-                            .unwrap_or(u32::MAX)
-                    } else {
-                        u32::MAX
-                    }
-                })
-                .collect();
-            let terrain = distances::KnownTerrain {
-                dims: self.dims,
-                fleet: &self.fleet,
-                goals: &obs.goals,
-                tables: std::cell::RefCell::new(&mut self.tables),
-                deadline: deadlines.map(|d| d.resolve),
-                skipped: std::cell::Cell::new(0),
-            };
-            self.inheritance.urgent.clear();
-            self.inheritance
-                .urgent
-                .extend(driven.iter().map(|c| c.is_some()));
-            let (a, _first_choice_overridden) = self.inheritance.resolve(
-                self.dims,
-                &obs.positions,
-                &obs.goals,
-                &obs.active,
-                &ranked,
-                &dist,
-                Some(&terrain),
-            );
-            fb.swap_skipped = terrain.skipped.get();
-            *actions = a;
-        } else if self.cfg.shield {
-            let fleet = &self.fleet;
-            self.shield
-                .apply(self.dims, &obs.positions, &obs.active, actions, |i, c| {
-                    fleet.knowledge.view(i).is_blocked(c)
-                });
-        }
-        let shielded: Vec<bool> = (0..n)
-            .map(|i| obs.active[i] && actions[i] != proposed[i])
-            .collect();
-        // The decisions' own count, so that a replayed log counts the same.
-        self.stats.shield_interventions += shielded.iter().filter(|s| **s).count() as u64;
-        if self.cfg.records_traffic() {
-            let from: Vec<u32> = (0..n)
-                .map(|i| match obs.active[i] {
-                    true => self.dims.idx(obs.positions[i]),
-                    false => u32::MAX,
-                })
-                .collect();
-            self.flow.record(self.dims, &from, actions);
-        }
-        for i in 0..n {
-            if obs.active[i] {
-                self.occ[self.dims.idx(obs.positions[i]) as usize] = u32::MAX;
-            }
-        }
-        let t4 = std::time::Instant::now();
-        self.stats.fuse_ms += ms(t0, t1);
-        self.stats.plan_ms += ms(t1, t2);
-        self.stats.keys_ms += ms(t2, t_keys);
-        self.stats.policy_ms += ms(t_keys, t3);
-        self.stats.infer_ms += self.brain.infer_ms - infer_before;
-        self.stats.shield_ms += ms(t3, t4);
-        self.stats.steps += 1;
-        if deadlines.is_some() {
-            let live = obs.active.iter().filter(|a| **a).count();
-            let swap_ms = self.tables.build_ms - swap_ms_before;
-            self.estimates
-                .learn((ms(t3, t4) - swap_ms).max(0.0), live, 0.0, 0);
-            fb.cut_steps = fb.any() as u64;
-        }
-        self.fallbacks = fb;
-        self.fallback_sums.add(&fb);
-        self.decisions = (0..n)
-            .map(|i| Decision {
-                action: actions[i],
-                reason: reasons[i],
-                shielded: shielded[i],
-            })
-            .collect();
-        Ok(())
     }
 }
 
@@ -676,7 +351,7 @@ impl FleetPolicy for Hybrid {
     }
     fn stats(&self) -> PolicyStats {
         PolicyStats {
-            fallbacks: self.fallback_sums,
+            fallbacks: self.budget.fallback_sums,
             stalls: self.rescue.stats,
             ..self.fleet.stats()
         }

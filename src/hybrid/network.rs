@@ -4,6 +4,7 @@
 
 use super::{budget, Deadlines, Hybrid, Reason};
 use crate::grid::Action;
+use crate::learned::ActionProbs;
 use crate::learned::PolicyError;
 use crate::sim::FleetObs;
 use std::time::Instant;
@@ -19,7 +20,7 @@ impl Hybrid {
         deadlines: Option<Deadlines>,
         reasons: &[Reason],
         actions: &mut [Action],
-        probs: &mut [Option<[f32; 5]>],
+        probs: &mut [Option<ActionProbs>],
     ) -> Result<Vec<usize>, PolicyError> {
         let Some(d) = deadlines else {
             self.infer(obs, &agents, reasons, actions, probs)?;
@@ -28,7 +29,7 @@ impl Hybrid {
         let mut done = 0;
         let mut rotated = false;
         while done < agents.len() {
-            let measured = self.estimates.network_measured();
+            let measured = self.budget.estimates.network_measured();
             if measured && !rotated {
                 // Which agents go first rotates from step to step.
                 let rest = &mut agents[done..];
@@ -43,13 +44,13 @@ impl Hybrid {
             };
             let want = (agents.len() - done).min(most);
             let t = Instant::now();
-            let room = self.estimates.network_room(t, d.resolve, want);
+            let room = self.budget.estimates.network_room(t, d.resolve, want);
             if room == 0 {
                 break;
             }
             self.infer(obs, &agents[done..done + room], reasons, actions, probs)?;
             let ms = t.elapsed().as_secs_f64() * 1e3;
-            self.estimates.learn(0.0, 0, ms, room);
+            self.budget.estimates.learn(0.0, 0, ms, room);
             done += room;
         }
         Ok(agents.split_off(done))
@@ -63,7 +64,7 @@ impl Hybrid {
         agents: &[usize],
         reasons: &[Reason],
         actions: &mut [Action],
-        probs: &mut [Option<[f32; 5]>],
+        probs: &mut [Option<ActionProbs>],
     ) -> Result<(), PolicyError> {
         if agents.is_empty() {
             return Ok(());
@@ -80,7 +81,7 @@ impl Hybrid {
             self.stats.policy_inferences += agents.len() as u64;
             return Ok(());
         }
-        let guide: Vec<[f32; 5]> = if self.cfg.guidance != 1.0 {
+        let guide: Vec<ActionProbs> = if self.cfg.guidance != 1.0 {
             agents.iter().map(|&i| self.guide(obs, i)).collect()
         } else {
             Vec::new()

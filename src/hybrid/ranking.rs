@@ -10,6 +10,7 @@
 
 use super::{Hybrid, HybridConfig, Ranking, FLOW_SCALE};
 use crate::grid::{Action, Cell, Passability};
+use crate::learned::ActionProbs;
 use crate::sim::FleetObs;
 
 /// One option of an agent under [`Ranking::Progress`]: progress class (-1 a step nearer
@@ -51,7 +52,7 @@ pub(super) fn best_action(keys: &[Key]) -> Action {
 impl Hybrid {
     /// Per-action weights of [`HybridConfig::guidance`] for agent `i`: `w^(c(here) -
     /// c(next))` with `c` the D* Lite cost-to-goal on its knowledge (1 where unknown).
-    pub(super) fn guide(&self, obs: &FleetObs, i: usize) -> [f32; 5] {
+    pub(super) fn guide(&self, obs: &FleetObs, i: usize) -> ActionProbs {
         let mut g = [1.0f32; 5];
         let here = self.dims.idx(obs.positions[i]);
         let Some(c0) = self.fleet.cost_to_goal(i, obs.positions[i]) else {
@@ -89,9 +90,9 @@ impl Hybrid {
         let opts = self.options(obs, i);
         let goal = self.dims.idx(obs.goals[i]);
         let table = if self.cfg.flow > 0.0 && !unplanned {
-            self.flow_tables.table(
+            self.rank.flow_tables.table(
                 &self.fleet,
-                &self.flow,
+                &self.rank.flow,
                 self.cfg.flow_refresh as u64,
                 i,
                 goal,
@@ -100,7 +101,7 @@ impl Hybrid {
         } else {
             None
         };
-        let graded = self.graded;
+        let graded = self.rank.graded;
         let (fleet, dims) = (&self.fleet, self.dims);
         // The contraflow distance when there is a table, else D* Lite's cost (in the same
         // units, so that either compares exactly).
@@ -125,7 +126,8 @@ impl Hybrid {
                 // Under `priority` an agent of lower index moves first, so following it
                 // works and its cell counts as free.
                 let o = self.occ[c as usize];
-                let taken = c != here && o != u32::MAX && !(self.index_order && (o as usize) < i);
+                let taken =
+                    c != here && o != u32::MAX && !(self.rank.index_order && (o as usize) < i);
                 // Graded: nearer first within the class, an unknown distance last.
                 let near = if graded { to.unwrap_or(u64::MAX) } else { 0 };
                 Key {
@@ -147,7 +149,7 @@ impl Hybrid {
         obs: &FleetObs,
         i: usize,
         planned: Option<Cell>,
-        policy: Option<(Action, [f32; 5])>,
+        policy: Option<(Action, ActionProbs)>,
         keys: Vec<Key>,
     ) -> Vec<Cell> {
         use rand::Rng;
@@ -162,7 +164,7 @@ impl Hybrid {
                         None => true,
                     })
                     .map(|k| {
-                        let u: f32 = self.rng.random::<f32>().max(f32::MIN_POSITIVE);
+                        let u: f32 = self.rank.rng.random::<f32>().max(f32::MIN_POSITIVE);
                         // Gumbel-max: sorting by ln p + Gumbel noise draws the order from p.
                         let w = policy.map_or(0.0, |(_, p)| {
                             p[k.action.index() as usize].max(f32::MIN_POSITIVE).ln()
@@ -268,10 +270,11 @@ mod tests {
         let mut h = Hybrid::new(&setup, Arc::new(FixedNet::shipped_shape()), cfg).unwrap();
         // One robot came left through the top lane a while ago: half a step more that way,
         // so that the move right still brings the agent nearer, only less.
-        h.flow
+        h.rank
+            .flow
             .record(dims, &[dims.idx(Cell::new(0, 3))], &[Action::Left]);
         for _ in 0..14 {
-            h.flow.record(dims, &[], &[]);
+            h.rank.flow.record(dims, &[], &[]);
         }
         let mut obs = FleetObs::default();
         env.observe(&mut obs);

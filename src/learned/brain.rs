@@ -2,6 +2,7 @@
 //! agents that need the policy in a step, and the action choice.
 
 use super::encode::{encode_agent, EncodeConfig, ObstacleSource, SCALARS};
+use super::net::ActionProbs;
 use super::{Inference, PolicyError, PolicyNet};
 use crate::grid::{Action, Cell};
 use crate::knowledge::FleetKnowledge;
@@ -102,7 +103,7 @@ impl Brain {
         knowledge: &FleetKnowledge,
         obs: &FleetObs,
         agents: &[usize],
-    ) -> Result<Vec<(Action, [f32; 5])>, PolicyError> {
+    ) -> Result<Vec<(Action, ActionProbs)>, PolicyError> {
         self.decide_guided(knowledge, obs, agents, &[])
     }
 
@@ -114,8 +115,8 @@ impl Brain {
         knowledge: &FleetKnowledge,
         obs: &FleetObs,
         agents: &[usize],
-        guide: &[[f32; 5]],
-    ) -> Result<Vec<(Action, [f32; 5])>, PolicyError> {
+        guide: &[ActionProbs],
+    ) -> Result<Vec<(Action, ActionProbs)>, PolicyError> {
         self.grow(obs.len());
         let (olen, h) = (self.enc.obs_len(), self.model.hidden());
         let b = agents.len();
@@ -177,7 +178,7 @@ impl Brain {
     }
 }
 
-fn softmax(l: &[f32]) -> [f32; 5] {
+fn softmax(l: &[f32]) -> ActionProbs {
     let m = l.iter().cloned().fold(f32::MIN, f32::max);
     let mut p = [0f32; 5];
     let mut s = 0.0;
@@ -192,7 +193,7 @@ fn softmax(l: &[f32]) -> [f32; 5] {
 /// The action a uniform draw `x` in [0, 1) picks from the probabilities `p`: never one of
 /// probability 0 (a known wall). Rounding can leave `x` above the sum of `p`; the draw then
 /// goes to the last action that has any probability, and to waiting (0) when none has.
-fn sample(p: &[f32; 5], mut x: f32) -> usize {
+fn sample(p: &ActionProbs, mut x: f32) -> usize {
     let mut last = 0;
     for (j, &v) in p.iter().enumerate() {
         if v <= 0.0 {
@@ -207,7 +208,7 @@ fn sample(p: &[f32; 5], mut x: f32) -> usize {
     last
 }
 
-fn argmax(p: &[f32; 5]) -> usize {
+fn argmax(p: &ActionProbs) -> usize {
     let mut best = 0;
     for j in 1..5 {
         if p[j] > p[best] {

@@ -18,4 +18,4 @@ pub mod onnx;
 pub use epom::EpomPolicy;
 pub use error::{PolicyError, TensorMismatch, TensorRole};
 pub use fixed::FixedNet;
-pub use net::{Inference, PolicyNet, ACTIONS};
+pub use net::{ActionProbs, Inference, PolicyNet, ACTIONS};

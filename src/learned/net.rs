@@ -11,6 +11,9 @@ use crate::grid::Action;
 /// Number of action logits per agent (POGEMA's 5 actions).
 pub const ACTIONS: usize = Action::ALL.len();
 
+/// A distribution over the [`ACTIONS`] actions, in [`Action::ALL`]'s order.
+pub type ActionProbs = [f32; ACTIONS];
+
 /// One step of the recurrent policy for a batch of agents (see `learned::onnx` for the
 /// tensors): `Send + Sync`, so that one network serves every fleet of a process.
 pub trait PolicyNet: Send + Sync + std::fmt::Debug {
