@@ -14,7 +14,7 @@ fn setup(size: u32) -> (Grid, u32, u32, DStarLite) {
     let inst = chs::maps::place_agents(&grid, 1, 1).unwrap();
     let d = grid.dims();
     let start = d.idx(inst.0[0]);
-    let dist = grid.bfs_distances(start);
+    let dist = chs::distance::bfs(&grid, start);
     let goal = (0..d.len() as u32)
         .filter(|&i| dist[i as usize] != UNREACHABLE)
         .max_by_key(|&i| dist[i as usize])
@@ -92,8 +92,9 @@ fn replan(c: &mut Criterion) {
 /// cell left in a random direction by several agents recently), and the ranking's table as
 /// it is built, the contraflow distances of the disc around an agent far from its goal.
 fn tables(c: &mut Criterion) {
+    use chs::distance::ContraflowSearch;
     use chs::grid::Action;
-    use chs::hybrid::{ContraflowSearch, FlowField};
+    use chs::hybrid::FlowField;
     let mut group = c.benchmark_group("distance_table");
     group
         .sample_size(30)
@@ -113,7 +114,7 @@ fn tables(c: &mut Criterion) {
             busy.record(d, &from, &moves);
         }
         group.bench_with_input(BenchmarkId::new("bfs", size), &size, |b, _| {
-            b.iter(|| grid.bfs_distances(goal))
+            b.iter(|| chs::distance::bfs(&grid, goal))
         });
         for (name, flow) in [
             ("contraflow_empty", FlowField::new(1.0, 0.95)),
@@ -126,7 +127,7 @@ fn tables(c: &mut Criterion) {
             });
             // What the ranking builds: the disc of radius 4 (the refresh) around an
             // agent at the far end of the map from its goal.
-            let mut disc = chs::hybrid::Around::default();
+            let mut disc = chs::distance::Around::default();
             group.bench_with_input(
                 BenchmarkId::new(format!("{name}_around_r4"), size),
                 &size,

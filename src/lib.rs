@@ -3,6 +3,7 @@
 //! The engine and the server of the CHS planning service.
 //!
 //! - [`grid`]: the 4-connected grid, cells and POGEMA's actions.
+//! - [`distance`]: the one source of distance tables (BFS, per goal, contraflow).
 //! - [`maps`]: MovingAI and ASCII formats, generators, instances.
 //! - [`sim`]: the POGEMA-compatible simulator and its metrics.
 //! - [`knowledge`]: the shared exploration map (versioned deltas) and per-agent grid memory.
@@ -23,21 +24,22 @@
 //!
 //! ```text
 //! layer 0: grid
-//! layer 1: maps
-//! layer 2: sim
-//! layer 3: knowledge
-//! layer 4: planners
-//! layer 5: fleet
-//! layer 6: learned
-//! layer 7: hybrid
-//! layer 8: catalog
-//! layer 9: bench dataset
-//! layer 10: plot
-//! layer 11: session
-//! layer 12: http
+//! layer 1: distance
+//! layer 2: maps
+//! layer 3: sim
+//! layer 4: knowledge
+//! layer 5: planners
+//! layer 6: fleet
+//! layer 7: learned
+//! layer 8: hybrid
+//! layer 9: catalog
+//! layer 10: bench dataset
+//! layer 11: plot
+//! layer 12: session
+//! layer 13: http
 //! ```
 //!
-//! The engine (layers 0 to 10) builds without the server's crates: the `server` feature
+//! The engine (layers 0 to 11) builds without the server's crates: the `server` feature
 //! brings `session` and `http` (axum, tokio, redb), `onnx` brings ONNX Runtime
 //! (`learned::onnx`), and `clap` the command line's derives on the engine's enums. The
 //! binary (`src/main.rs`, `src/cli/`) sits on top of everything.
@@ -45,6 +47,7 @@
 pub mod bench;
 pub mod catalog;
 pub mod dataset;
+pub mod distance;
 pub mod fleet;
 pub mod grid;
 pub mod hybrid;

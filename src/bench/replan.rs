@@ -57,7 +57,7 @@ pub fn replan_experiment(
         .filter(|&i| labels[i as usize] == big)
         .min_by_key(|&i| d.cell(i).row + d.cell(i).col)
         .ok_or("the map has no free cell")?;
-    let dist = grid.bfs_distances(start);
+    let dist = crate::distance::bfs(&grid, start);
     let goal = (0..d.len() as u32)
         .filter(|&i| dist[i as usize] != UNREACHABLE)
         .max_by_key(|&i| dist[i as usize])

@@ -7,7 +7,8 @@
 //! it (rebuilding every agent's table whenever its view flipped a cell, at every step while
 //! the map is being discovered, made the step 7x slower on 80x80).
 
-use super::flow::{Around, ContraflowSearch, FlowField};
+use super::flow::FlowField;
+use crate::distance::{Around, ContraflowSearch};
 use crate::fleet::DStarFleet;
 
 /// The most cells of flow tables rebuilt in one step (each table counted as the whole map).
@@ -177,7 +178,7 @@ mod tests {
     use super::*;
     use crate::fleet::PolicySetup;
     use crate::grid::Cell;
-    use crate::hybrid::distances::tests::{step_and_observe, walled};
+    use crate::hybrid::terrain::tests::{step_and_observe, walled};
     use crate::maps::{parse_ascii, Instance};
     use crate::sim::{Env, SimConfig};
 
@@ -186,7 +187,7 @@ mod tests {
         let (mut env, mut fleet, goal, start) = walled();
         let flow = FlowField::new(1.0, 0.95);
         let mut tables = FlowTables::default();
-        let k = super::super::flow::FLOW_SCALE;
+        let k = crate::distance::FLOW_SCALE;
         let at_start = |tables: &mut FlowTables, fleet: &DStarFleet, step, goal| {
             tables.begin_step(step);
             tables

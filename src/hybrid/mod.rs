@@ -18,7 +18,6 @@
 mod adviser;
 pub mod budget;
 mod config;
-mod distances;
 mod flow;
 mod flow_tables;
 mod inherit;
@@ -27,14 +26,15 @@ mod ranking;
 mod rescue;
 mod shield;
 mod step;
+mod terrain;
 
 pub use adviser::Adviser;
 use budget::{Deadlines, Estimates, Fallbacks};
-use distances::DistanceTables;
-pub use flow::{contraflow_distances, Around, ContraflowSearch, FlowField, FLOW_SCALE};
+pub use flow::FlowField;
 use flow_tables::FlowTables;
 pub use inherit::{Inheritance, Terrain};
 pub use shield::Shield;
+use terrain::DistanceTables;
 
 pub use config::{
     CrowdPolicy, HiddenUpkeep, HybridConfig, HybridError, Ranking, Reason, DEFAULT_FLOW,

@@ -8,7 +8,8 @@
 //! has a single option (the network cannot change its first choice) need not go through
 //! the network ([`HybridConfig::network_ties_only`]).
 
-use super::{Hybrid, HybridConfig, Ranking, FLOW_SCALE};
+use super::{Hybrid, HybridConfig, Ranking};
+use crate::distance::FLOW_SCALE;
 use crate::grid::{Action, Cell, Passability};
 use crate::learned::ActionProbs;
 use crate::sim::FleetObs;

@@ -12,7 +12,7 @@
 //! 7. [`record`](Hybrid::record): traffic, counters, timings and the decisions.
 
 use super::budget::{Deadlines, Fallbacks};
-use super::{distances, ranking, CrowdPolicy, Decision, HiddenUpkeep, Hybrid, Reason};
+use super::{ranking, terrain, CrowdPolicy, Decision, HiddenUpkeep, Hybrid, Reason};
 use crate::grid::{Action, Cell, Passability};
 use crate::learned::{ActionProbs, PolicyError};
 use crate::sim::FleetObs;
@@ -379,7 +379,7 @@ impl Hybrid {
                     false => u32::MAX,
                 })
                 .collect();
-            let terrain = distances::KnownTerrain {
+            let terrain = terrain::KnownTerrain {
                 dims: self.dims,
                 fleet: &self.fleet,
                 goals: &obs.goals,

@@ -281,7 +281,7 @@ mod tests {
     fn shelves_touch_racks_and_are_reached_from_the_aisles() {
         let f = lorr_warehouse(&small(4)).unwrap();
         let d = f.grid.dims();
-        let dist = f.grid.bfs_distances(f.grid.idx(f.stations[0]));
+        let dist = crate::distance::bfs(&f.grid, f.grid.idx(f.stations[0]));
         for &s in &f.shelves {
             let i = f.grid.idx(s);
             assert!(!f.grid.blocked_at(s));

@@ -148,8 +148,9 @@ impl AStar {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::distance::bfs as bfs_distances;
     use crate::grid::Passability;
-    use crate::grid::{bfs_distances, Grid, UNREACHABLE};
+    use crate::grid::{Grid, UNREACHABLE};
     use crate::maps::random_grid;
 
     #[test]

@@ -172,7 +172,7 @@ impl Env {
         let lower_bound = pos
             .iter()
             .zip(&goals)
-            .map(|(&s, &g)| grid.bfs_distances(g)[s as usize])
+            .map(|(&s, &g)| crate::distance::bfs(&grid, g)[s as usize])
             .max()
             .unwrap_or(0);
         let mut occ = vec![NONE; grid.len()];
@@ -555,7 +555,7 @@ impl Env {
 
     /// True shortest distance from each agent's position to its goal (diagnostics, PIBT).
     pub fn true_distance(&self, i: usize) -> u32 {
-        let d = self.grid.bfs_distances(self.goals[i]);
+        let d = crate::distance::bfs(&self.grid, self.goals[i]);
         d[self.pos[i] as usize]
     }
 }

@@ -92,7 +92,7 @@ fn corridor_run(swap: bool, steps: usize) -> usize {
     let goals = [Cell::new(1, 3), Cell::new(0, 0)];
     let dist: Vec<Vec<u32>> = goals
         .iter()
-        .map(|g| grid.bfs_distances(d.idx(*g)))
+        .map(|g| crate::distance::bfs(&grid, d.idx(*g)))
         .collect();
     let terrain = GridTerrain { grid, dist };
     let mut inh = Inheritance::new(true);

@@ -106,7 +106,10 @@ impl Pibt {
         Pibt {
             width: grid.dims().width,
             goals: goals.to_vec(),
-            dist: goals.iter().map(|&g| grid.bfs_distances(g)).collect(),
+            dist: goals
+                .iter()
+                .map(|&g| crate::distance::bfs(grid, g))
+                .collect(),
             priority,
             rng,
             pibt,
@@ -178,13 +181,13 @@ impl Pibt {
             self.priority.push(eps);
         }
         self.goals[i] = goal;
-        self.dist[i] = grid.bfs_distances(goal);
+        self.dist[i] = crate::distance::bfs(grid, goal);
     }
 
     /// Recomputes every distance table after the true map changed.
     pub fn refresh_distances(&mut self, grid: &Grid) {
         for (d, &g) in self.dist.iter_mut().zip(&self.goals) {
-            *d = grid.bfs_distances(g);
+            *d = crate::distance::bfs(grid, g);
         }
     }
 

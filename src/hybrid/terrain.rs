@@ -1,134 +1,29 @@
-//! The swap technique's distance tables: exact BFS distances to an agent's goal on its
-//! knowledge, and the [`Terrain`] of a step that reads them.
+//! The swap technique's terrain: each agent's view and its exact distances to its goal
+//! there, the [`Terrain`] that the inheritance's swap test reads.
 //!
 //! D* Lite knows the cost to the goal only of the cells its search expanded, which are
 //! those between the agent and its goal; the swap test also asks about the cells behind
-//! an agent and along another agent's corridor. A BFS table is one search from the agent's
-//! goal on its view (unknown cells count as free, as D* Lite plans), built the first time a
-//! swap test asks for it and kept until the view flips a cell or the goal changes. Where
-//! every agent plans on the common map, a BFS table belongs to its goal, not to an agent:
-//! agents with the same goal (a warehouse's few stations) share it, and it follows the
-//! map's flips instead of being dropped at each one (see [`DistanceTables::follow`]). The
-//! contraflow tables are [`super::flow_tables`]'.
+//! an agent and along another agent's corridor. A BFS table ([`crate::distance::bfs`]) is
+//! one search from the agent's goal on its view (unknown cells count as free, as D* Lite
+//! plans), built the first time a swap test asks for it and kept until the view flips a
+//! cell or the goal changes ([`AgentTables`]). Where every agent plans on the common map,
+//! a table belongs to its goal, not to an agent: agents with the same goal (a warehouse's
+//! few stations) share it, and it follows the map's flips instead of being dropped at each
+//! one ([`GoalTables::follow`]). The contraflow tables are [`super::flow_tables`]'.
 
 use super::inherit::Terrain;
+use crate::distance::{bfs, AgentTables, GoalTables, Table};
 use crate::fleet::DStarFleet;
-use crate::grid::{bfs_distances, Cell, Dims, Passability, UNREACHABLE};
+use crate::grid::{Cell, Dims, Passability};
 use std::cell::RefCell;
-use std::collections::VecDeque;
-
-/// The most BFS table cells kept at once (4 bytes each: 32 MiB). Beyond it the oldest table is dropped and rebuilt when asked for again.
-const MAX_CELLS: usize = 8 << 20;
-
-/// One table: for which goal and view epoch it was built.
-#[derive(Clone, Debug)]
-struct Table<V> {
-    goal: u32,
-    epoch: u64,
-    values: Vec<V>,
-}
-
-/// One slot per agent, with the build order for eviction.
-#[derive(Clone, Debug)]
-struct Cache<V> {
-    tables: Vec<Option<Table<V>>>,
-    order: VecDeque<usize>,
-}
-
-impl<V> Default for Cache<V> {
-    fn default() -> Self {
-        Cache {
-            tables: Vec::new(),
-            order: VecDeque::new(),
-        }
-    }
-}
-
-impl<V> Cache<V> {
-    fn capacity(dims: Dims) -> usize {
-        (MAX_CELLS / dims.len().max(1)).max(2)
-    }
-
-    /// Agent `i`'s table if it was built for `goal` on view `epoch`.
-    fn current(&self, i: usize, goal: u32, epoch: u64) -> Option<&Table<V>> {
-        self.tables
-            .get(i)?
-            .as_ref()
-            .filter(|t| t.goal == goal && t.epoch == epoch)
-    }
-
-    fn store(&mut self, i: usize, dims: Dims, table: Table<V>) {
-        if self.tables.len() <= i {
-            self.tables.resize_with(i + 1, || None);
-        }
-        if self.tables[i].is_none() {
-            while self.order.len() >= Self::capacity(dims) {
-                if let Some(old) = self.order.pop_front() {
-                    self.tables[old] = None;
-                }
-            }
-            self.order.push_back(i);
-        }
-        self.tables[i] = Some(table);
-    }
-
-    /// Removes agent `i`'s table, handing back its memory for reuse.
-    fn take(&mut self, i: usize) -> Option<Vec<V>> {
-        let table = self.tables.get_mut(i)?.take()?;
-        self.order.retain(|&k| k != i);
-        Some(table.values)
-    }
-
-    fn forget(&mut self, i: usize) {
-        self.take(i);
-    }
-}
-
-/// BFS tables by goal on the common map, with their build order for eviction.
-#[derive(Clone, Debug, Default)]
-struct ByGoal {
-    /// Each goal's table and the bound below which its values are still exact.
-    tables: std::collections::HashMap<u32, (Table<u32>, u32)>,
-    order: VecDeque<u32>,
-    /// The common map's version the tables have followed up to.
-    seen: u64,
-}
-
-impl ByGoal {
-    /// `goal`'s distance from `cell` if its table knows it exactly on the common map.
-    fn exact(&self, goal: u32, cell: u32) -> Option<u32> {
-        let (t, below) = self.tables.get(&goal)?;
-        let d = t.values[cell as usize];
-        // Walls that appeared never connect what was unreachable.
-        (d < *below || d == UNREACHABLE).then_some(d)
-    }
-
-    fn store(&mut self, dims: Dims, table: Table<u32>) {
-        let goal = table.goal;
-        if !self.tables.contains_key(&goal) {
-            while self.order.len() >= Cache::<u32>::capacity(dims) {
-                if let Some(old) = self.order.pop_front() {
-                    self.tables.remove(&old);
-                }
-            }
-            self.order.push_back(goal);
-        }
-        self.tables.insert(goal, (table, UNREACHABLE));
-    }
-
-    fn clear(&mut self) {
-        self.tables.clear();
-        self.order.clear();
-    }
-}
 
 /// The cached BFS tables of the swap technique.
 #[derive(Clone, Debug, Default)]
 pub struct DistanceTables {
     /// Per agent, on views of their own.
-    cache: Cache<u32>,
+    cache: AgentTables<u32>,
     /// Per goal, on the common map.
-    by_goal: ByGoal,
+    by_goal: GoalTables,
     /// Tables built over the lifetime (the tests count them).
     builds: u64,
     /// Milliseconds spent building them, over the lifetime (the step budget leaves it out
@@ -162,50 +57,26 @@ impl DistanceTables {
     }
 
     /// Brings the goals' tables up to the common map's flips since they last looked (the
-    /// hybrid calls it at every step, before the log drops what the planners have read). A
-    /// cell that became blocked at distance `d` from a goal changes no distance below `d`
-    /// (a shortest path from a nearer cell only crosses nearer cells, and walls only make
-    /// paths longer), so the table stays exact below the nearest such cell and is rebuilt
-    /// only when asked about a cell beyond it. A cell that became free can shorten paths
-    /// anywhere: the table is dropped. Exactly the values a fresh search would give, at the
-    /// cost of reading each flip once per table; the map flips cells somewhere at almost
-    /// every step while it is discovered, and dropping every table then was most of the
-    /// swap technique's cost on big floors.
+    /// hybrid calls it at every step, before the log drops what the planners have read; see
+    /// [`GoalTables::follow`]). The map flips cells somewhere at almost every step while it
+    /// is discovered, and dropping every table then was most of the swap technique's cost
+    /// on big floors.
     pub fn follow(&mut self, fleet: &DStarFleet) {
         let Some(version) = fleet.knowledge.common_version() else {
             return;
         };
-        if version == self.by_goal.seen {
+        if version == self.by_goal.seen() {
             return;
         }
         let view = fleet.knowledge.view(0);
-        match fleet.knowledge.common_flips_since(self.by_goal.seen) {
-            Some(flips) => {
-                let mut freed = Vec::new();
-                for (&goal, (t, below)) in self.by_goal.tables.iter_mut() {
-                    for &x in flips {
-                        if view.is_blocked(x) {
-                            *below = (*below).min(t.values[x as usize]);
-                        } else {
-                            freed.push(goal);
-                            break;
-                        }
-                    }
-                }
-                for goal in freed {
-                    self.by_goal.tables.remove(&goal);
-                    self.by_goal.order.retain(|&g| g != goal);
-                }
-            }
-            None => self.by_goal.clear(),
-        }
-        self.by_goal.seen = version;
+        let flips = fleet.knowledge.common_flips_since(self.by_goal.seen());
+        self.by_goal.follow(version, flips, |x| view.is_blocked(x));
     }
 
     /// One table: the BFS from `goal` on `view`, timed.
     fn build(&mut self, view: &crate::knowledge::Knowledge, goal: u32, epoch: u64) -> Table<u32> {
         let t0 = std::time::Instant::now();
-        let values = bfs_distances(view, goal);
+        let values = bfs(view, goal);
         let ms = t0.elapsed().as_secs_f64() * 1e3;
         self.build_ms += ms;
         self.avg_ms = match self.builds {
@@ -447,7 +318,7 @@ pub(super) mod tests {
                         rng.random_range(0..3),
                         rng.random_range(0..dims.len() as u32),
                     );
-                    let fresh = bfs_distances(fleet.knowledge.view(i), goals[i])[cell as usize];
+                    let fresh = bfs(fleet.knowledge.view(i), goals[i])[cell as usize];
                     let before = tables.builds;
                     assert_eq!(
                         tables.distance(&fleet, i, goals[i], cell),
@@ -469,11 +340,11 @@ pub(super) mod tests {
             width: 4096,
             height: 4096,
         };
-        assert_eq!(Cache::<u32>::capacity(big), 2);
+        assert_eq!(AgentTables::<u32>::capacity(big), 2);
         let small = Dims {
             width: 40,
             height: 40,
         };
-        assert!(Cache::<u32>::capacity(small) >= 128 * 40);
+        assert!(AgentTables::<u32>::capacity(small) >= 128 * 40);
     }
 }
