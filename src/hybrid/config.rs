@@ -140,7 +140,7 @@ pub struct HybridConfig {
     /// the default it was written under.
     #[serde(default)]
     pub graded: bool,
-    /// The never-stuck fallback (`rescue.rs`): a stalled group is solved by LaCAM on the
+    /// The never-stuck fallback (`rescue/`): a stalled group is solved by LaCAM on the
     /// known map and follows its plan. On by default since 2026-12-24; a configuration
     /// deserialized without the field reads as off, the default it was written under.
     #[serde(default)]

@@ -176,7 +176,7 @@ impl Hybrid {
             brain: Brain::new(model, cfg.obstacles, cfg.sampling, setup.seed, setup.agents),
             adviser: None,
             // The fallback serves fleets whose arrived robots stay: where they leave
-            // (`finish`) it did not pay (rescue.rs), and lifelong fleets keep it off.
+            // (`finish`) it did not pay (`rescue/`), and lifelong fleets keep it off.
             rescue: rescue::Rescue::new(
                 collision,
                 setup.on_target == OnTarget::Finish,
