@@ -189,40 +189,12 @@ fn run_episode(spec: &DatasetSpec, seed: u64) -> Result<EpisodeData, DatasetErro
     });
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xda66e5);
     let mut seqs: Vec<Seq> = (0..n).map(|_| Seq::default()).collect();
-    let olen = spec.encode.obs_len();
-    let mut buf = vec![0u8; olen];
-    let mut sc = [0f32; SCALARS];
-    let r = spec.obs_radius as i64;
     while !env.is_done() {
         env.observe(&mut obs);
         knowledge.observe(&obs);
         knowledge.share(obs.step, &obs.positions, &obs.active);
         let next = expert.next_cells(&obs);
-        for i in 0..n {
-            if !obs.active[i] || seqs[i].actions.len() >= spec.seq_len {
-                continue;
-            }
-            encode_agent(
-                &spec.encode,
-                &knowledge,
-                &obs,
-                i,
-                inst.starts[i],
-                &mut buf,
-                &mut sc,
-            );
-            let others = obs.agent_window(i).iter().map(|&b| b as i64).sum::<i64>() - 1;
-            debug_assert!(others >= 0 && others <= (2 * r + 1) * (2 * r + 1));
-            let s = &mut seqs[i];
-            s.obs.extend_from_slice(&buf);
-            s.scalars.extend_from_slice(&sc);
-            s.actions.push(
-                Action::between(obs.positions[i], next[i])
-                    .unwrap_or(Action::Wait)
-                    .index(),
-            );
-            s.crowded.push(u8::from(others > 4));
-        }
+        record_step(spec, &knowledge, &obs, &inst.starts, &next, &mut seqs);
         let expert_drives = student.is_none() || rng.random_bool(spec.beta);
         let mut actions: Vec<Action> = (0..n)
             .map(|i| Action::between(obs.positions[i], next[i]).unwrap_or(Action::Wait))
@@ -247,6 +219,46 @@ fn run_episode(spec: &DatasetSpec, seed: u64) -> Result<EpisodeData, DatasetErro
         arrivals,
         kind,
     })
+}
+
+/// Appends one step to each active agent's sequence (until it is full): its encoded
+/// observation, the expert's action and whether it was crowded.
+fn record_step(
+    spec: &DatasetSpec,
+    knowledge: &FleetKnowledge,
+    obs: &FleetObs,
+    starts: &[crate::grid::Cell],
+    next: &[crate::grid::Cell],
+    seqs: &mut [Seq],
+) {
+    let mut buf = vec![0u8; spec.encode.obs_len()];
+    let mut sc = [0f32; SCALARS];
+    let r = spec.obs_radius as i64;
+    for i in 0..obs.len() {
+        if !obs.active[i] || seqs[i].actions.len() >= spec.seq_len {
+            continue;
+        }
+        encode_agent(
+            &spec.encode,
+            knowledge,
+            obs,
+            i,
+            starts[i],
+            &mut buf,
+            &mut sc,
+        );
+        let others = obs.agent_window(i).iter().map(|&b| b as i64).sum::<i64>() - 1;
+        debug_assert!(others >= 0 && others <= (2 * r + 1) * (2 * r + 1));
+        let s = &mut seqs[i];
+        s.obs.extend_from_slice(&buf);
+        s.scalars.extend_from_slice(&sc);
+        s.actions.push(
+            Action::between(obs.positions[i], next[i])
+                .unwrap_or(Action::Wait)
+                .index(),
+        );
+        s.crowded.push(u8::from(others > 4));
+    }
 }
 
 fn write_shard(spec: &DatasetSpec, index: usize, eps: &[EpisodeData]) -> Result<(), DatasetError> {
@@ -305,6 +317,40 @@ pub fn generate(
     spec: &DatasetSpec,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<DatasetStats, DatasetError> {
+    validate(spec)?;
+    std::fs::create_dir_all(&spec.out)
+        .map_err(|e| format!("cannot create {}: {e}", spec.out.display()))?;
+    let mut stats = DatasetStats::default();
+    let done = AtomicUsize::new(0);
+    let mut seed = spec.first_seed;
+    let mut shard = 0;
+    while stats.episodes < spec.episodes {
+        let want = spec.episodes_per_shard.min(spec.episodes - stats.episodes);
+        // Draw seeds for this shard; instances that cannot hold the fleet are skipped.
+        let seeds: Vec<u64> = (seed..seed + want as u64 * 2).collect();
+        seed += want as u64 * 2;
+        let mut eps = Vec::new();
+        for r in run_episodes(spec, &seeds, &done, progress) {
+            match r {
+                Ok(e) if eps.len() < want => eps.push(e),
+                Ok(_) => {}
+                Err(_) => stats.skipped_instances += 1,
+            }
+        }
+        if eps.is_empty() {
+            return Err("no instance could hold the fleet: lower --agents or the densities".into());
+        }
+        stats.add(&eps);
+        write_shard(spec, shard, &eps)?;
+        shard += 1;
+        stats.shards = shard;
+    }
+    write_manifest(spec, &stats)?;
+    Ok(stats)
+}
+
+/// The specification's ranges, before anything is written.
+fn validate(spec: &DatasetSpec) -> Result<(), DatasetError> {
     spec.encode.validate()?;
     if !(0.0..1.0).contains(&spec.density_min)
         || !(spec.density_min..1.0).contains(&spec.density_max)
@@ -323,59 +369,59 @@ pub fn generate(
     if spec.maze_percent + spec.warehouse_percent > 100 {
         return Err("maze and warehouse percentages add up to more than 100".into());
     }
-    std::fs::create_dir_all(&spec.out)
-        .map_err(|e| format!("cannot create {}: {e}", spec.out.display()))?;
-    let mut stats = DatasetStats::default();
-    let done = AtomicUsize::new(0);
-    let mut seed = spec.first_seed;
-    let mut shard = 0;
-    while stats.episodes < spec.episodes {
-        let want = spec.episodes_per_shard.min(spec.episodes - stats.episodes);
-        // Draw seeds for this shard; instances that cannot hold the fleet are skipped.
-        let seeds: Vec<u64> = (seed..seed + want as u64 * 2).collect();
-        seed += want as u64 * 2;
-        let results: Mutex<Vec<Option<Result<EpisodeData, DatasetError>>>> =
-            Mutex::new((0..seeds.len()).map(|_| None).collect());
-        let next = AtomicUsize::new(0);
-        std::thread::scope(|scope| {
-            for _ in 0..spec.threads.max(1) {
-                scope.spawn(|| loop {
-                    let k = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(&s) = seeds.get(k) else { break };
-                    let r = run_episode(spec, s);
-                    results.lock().expect("no panics while holding the lock")[k] = Some(r);
-                    progress(done.fetch_add(1, Ordering::Relaxed) + 1, spec.episodes * 2);
-                });
-            }
-        });
-        let mut eps = Vec::new();
-        for r in results.into_inner().expect("joined").into_iter().flatten() {
-            match r {
-                Ok(e) if eps.len() < want => eps.push(e),
-                Ok(_) => {}
-                Err(_) => stats.skipped_instances += 1,
-            }
+    Ok(())
+}
+
+/// One episode per seed on `spec.threads` threads, in the seeds' order.
+fn run_episodes(
+    spec: &DatasetSpec,
+    seeds: &[u64],
+    done: &AtomicUsize,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Vec<Result<EpisodeData, DatasetError>> {
+    let results: Mutex<Vec<Option<Result<EpisodeData, DatasetError>>>> =
+        Mutex::new((0..seeds.len()).map(|_| None).collect());
+    let next = AtomicUsize::new(0);
+    std::thread::scope(|scope| {
+        for _ in 0..spec.threads.max(1) {
+            scope.spawn(|| loop {
+                let k = next.fetch_add(1, Ordering::Relaxed);
+                let Some(&s) = seeds.get(k) else { break };
+                let r = run_episode(spec, s);
+                results.lock().expect("no panics while holding the lock")[k] = Some(r);
+                progress(done.fetch_add(1, Ordering::Relaxed) + 1, spec.episodes * 2);
+            });
         }
-        if eps.is_empty() {
-            return Err("no instance could hold the fleet: lower --agents or the densities".into());
-        }
-        for e in &eps {
-            stats.episodes += 1;
-            stats.kinds[e.kind] += 1;
-            stats.expert_arrivals += e.arrivals;
-            stats.expert_agents += e.seqs.len();
+    });
+    results
+        .into_inner()
+        .expect("joined")
+        .into_iter()
+        .flatten()
+        .collect()
+}
+
+impl DatasetStats {
+    /// Counts a shard's episodes.
+    fn add(&mut self, eps: &[EpisodeData]) {
+        for e in eps {
+            self.episodes += 1;
+            self.kinds[e.kind] += 1;
+            self.expert_arrivals += e.arrivals;
+            self.expert_agents += e.seqs.len();
             for s in &e.seqs {
                 if !s.actions.is_empty() {
-                    stats.sequences += 1;
+                    self.sequences += 1;
                 }
-                stats.valid_steps += s.actions.len();
-                stats.crowded_steps += s.crowded.iter().filter(|c| **c != 0).count();
+                self.valid_steps += s.actions.len();
+                self.crowded_steps += s.crowded.iter().filter(|c| **c != 0).count();
             }
         }
-        write_shard(spec, shard, &eps)?;
-        shard += 1;
-        stats.shards = shard;
     }
+}
+
+/// `manifest.json`: what the shards hold and how they were made.
+fn write_manifest(spec: &DatasetSpec, stats: &DatasetStats) -> Result<(), DatasetError> {
     let manifest = serde_json::json!({
         "format": "chs-expert-sequences",
         "version": 1,
@@ -400,5 +446,5 @@ pub fn generate(
         serde_json::to_string_pretty(&manifest).map_err(|e| e.to_string())?,
     )
     .map_err(|e| format!("cannot write {}: {e}", mpath.display()))?;
-    Ok(stats)
+    Ok(())
 }

@@ -23,7 +23,6 @@ pub fn line_chart(
     series: &[Series],
     y_range: Option<(f64, f64)>,
 ) -> String {
-    let (w, h, ml, mr, mt, mb) = (640.0, 400.0, 60.0, 160.0, 40.0, 50.0);
     let xs: Vec<f64> = series
         .iter()
         .flat_map(|s| s.points.iter().map(|p| p.0))
@@ -32,82 +31,143 @@ pub fn line_chart(
         .iter()
         .flat_map(|s| s.points.iter().map(|p| p.1))
         .collect();
-    let (xmin, xmax) = xs
-        .iter()
-        .fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
-    let (ymin, ymax) = y_range.unwrap_or_else(|| {
-        let (a, b) = ys
-            .iter()
-            .fold((f64::MAX, f64::MIN), |(a, b), &y| (a.min(y), b.max(y)));
-        (0.0f64.min(a), if b > 0.0 { b * 1.1 } else { 1.0 })
-    });
-    let lx = |x: f64| x.max(1.0).log2();
-    let (lxmin, lxmax) = (lx(xmin), lx(xmax).max(lx(xmin) + 1e-9));
-    let px = |x: f64| ml + (lx(x) - lxmin) / (lxmax - lxmin) * (w - ml - mr);
-    let py = |y: f64| h - mb - (y - ymin) / (ymax - ymin).max(1e-9) * (h - mt - mb);
+    let f = Frame::fit(&xs, &ys, y_range);
     let mut s = String::new();
-    let _ = write!(
-        s,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12"><rect width="100%" height="100%" fill="white"/>"#
-    );
-    let _ = write!(
-        s,
-        r#"<text x="{}" y="22" font-size="15" text-anchor="middle">{}</text>"#,
-        (w - mr + ml) / 2.0,
-        esc(title)
-    );
-    let _ = write!(
-        s,
-        r#"<line x1="{ml}" y1="{}" x2="{}" y2="{}" stroke="black"/><line x1="{ml}" y1="{mt}" x2="{ml}" y2="{}" stroke="black"/>"#,
-        h - mb,
-        w - mr,
-        h - mb,
-        h - mb
-    );
-    for i in 0..=4 {
-        let y = ymin + (ymax - ymin) * i as f64 / 4.0;
+    f.axes(&mut s, title, x_label, y_label, &xs);
+    for (k, ser) in series.iter().enumerate() {
+        f.series(&mut s, k, ser);
+    }
+    s.push_str("</svg>\n");
+    s
+}
+
+/// A chart's geometry (size and margins) and the ranges its axes show.
+struct Frame {
+    w: f64,
+    h: f64,
+    ml: f64,
+    mr: f64,
+    mt: f64,
+    mb: f64,
+    lxmin: f64,
+    lxmax: f64,
+    ymin: f64,
+    ymax: f64,
+}
+
+impl Frame {
+    /// The frame that shows every point (`y_range` fixes the y axis).
+    fn fit(xs: &[f64], ys: &[f64], y_range: Option<(f64, f64)>) -> Self {
+        let (xmin, xmax) = xs
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
+        let (ymin, ymax) = y_range.unwrap_or_else(|| {
+            let (a, b) = ys
+                .iter()
+                .fold((f64::MAX, f64::MIN), |(a, b), &y| (a.min(y), b.max(y)));
+            (0.0f64.min(a), if b > 0.0 { b * 1.1 } else { 1.0 })
+        });
+        let (lxmin, lxmax) = (lx(xmin), lx(xmax).max(lx(xmin) + 1e-9));
+        Frame {
+            w: 640.0,
+            h: 400.0,
+            ml: 60.0,
+            mr: 160.0,
+            mt: 40.0,
+            mb: 50.0,
+            lxmin,
+            lxmax,
+            ymin,
+            ymax,
+        }
+    }
+
+    fn px(&self, x: f64) -> f64 {
+        self.ml + (lx(x) - self.lxmin) / (self.lxmax - self.lxmin) * (self.w - self.ml - self.mr)
+    }
+
+    fn py(&self, y: f64) -> f64 {
+        let span = (self.ymax - self.ymin).max(1e-9);
+        self.h - self.mb - (y - self.ymin) / span * (self.h - self.mt - self.mb)
+    }
+
+    /// The SVG's opening, the title, the axes with their grid, ticks and labels.
+    fn axes(&self, s: &mut String, title: &str, x_label: &str, y_label: &str, xs: &[f64]) {
+        let Frame {
+            w,
+            h,
+            ml,
+            mr,
+            mt,
+            mb,
+            ..
+        } = *self;
         let _ = write!(
             s,
-            r##"<line x1="{ml}" y1="{0}" x2="{1}" y2="{0}" stroke="#ddd"/><text x="{2}" y="{3}" text-anchor="end">{4:.2}</text>"##,
-            py(y),
-            w - mr,
-            ml - 6.0,
-            py(y) + 4.0,
-            y
+            r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12"><rect width="100%" height="100%" fill="white"/>"#
         );
-    }
-    let mut ticks: Vec<f64> = xs.clone();
-    ticks.sort_by(f64::total_cmp);
-    ticks.dedup();
-    for x in ticks {
+        let _ = write!(
+            s,
+            r#"<text x="{}" y="22" font-size="15" text-anchor="middle">{}</text>"#,
+            (w - mr + ml) / 2.0,
+            esc(title)
+        );
+        let _ = write!(
+            s,
+            r#"<line x1="{ml}" y1="{}" x2="{}" y2="{}" stroke="black"/><line x1="{ml}" y1="{mt}" x2="{ml}" y2="{}" stroke="black"/>"#,
+            h - mb,
+            w - mr,
+            h - mb,
+            h - mb
+        );
+        for i in 0..=4 {
+            let y = self.ymin + (self.ymax - self.ymin) * i as f64 / 4.0;
+            let _ = write!(
+                s,
+                r##"<line x1="{ml}" y1="{0}" x2="{1}" y2="{0}" stroke="#ddd"/><text x="{2}" y="{3}" text-anchor="end">{4:.2}</text>"##,
+                self.py(y),
+                w - mr,
+                ml - 6.0,
+                self.py(y) + 4.0,
+                y
+            );
+        }
+        let mut ticks: Vec<f64> = xs.to_vec();
+        ticks.sort_by(f64::total_cmp);
+        ticks.dedup();
+        for x in ticks {
+            let _ = write!(
+                s,
+                r#"<text x="{}" y="{}" text-anchor="middle">{}</text>"#,
+                self.px(x),
+                h - mb + 18.0,
+                x
+            );
+        }
         let _ = write!(
             s,
             r#"<text x="{}" y="{}" text-anchor="middle">{}</text>"#,
-            px(x),
-            h - mb + 18.0,
-            x
+            (w - mr + ml) / 2.0,
+            h - 10.0,
+            esc(x_label)
+        );
+        let _ = write!(
+            s,
+            r#"<text x="16" y="{}" text-anchor="middle" transform="rotate(-90 16 {})">{}</text>"#,
+            h / 2.0,
+            h / 2.0,
+            esc(y_label)
         );
     }
-    let _ = write!(
-        s,
-        r#"<text x="{}" y="{}" text-anchor="middle">{}</text>"#,
-        (w - mr + ml) / 2.0,
-        h - 10.0,
-        esc(x_label)
-    );
-    let _ = write!(
-        s,
-        r#"<text x="16" y="{}" text-anchor="middle" transform="rotate(-90 16 {})">{}</text>"#,
-        h / 2.0,
-        h / 2.0,
-        esc(y_label)
-    );
-    for (k, ser) in series.iter().enumerate() {
+
+    /// Series `k`: its line, its points and its legend entry.
+    fn series(&self, s: &mut String, k: usize, ser: &Series) {
+        let (w, mr, mt) = (self.w, self.mr, self.mt);
         let c = COLORS[k % COLORS.len()];
         let pts: Vec<String> = ser
             .points
             .iter()
-            .map(|&(x, y)| format!("{:.1},{:.1}", px(x), py(y)))
+            .map(|&(x, y)| format!("{:.1},{:.1}", self.px(x), self.py(y)))
             .collect();
         let dash = if ser.dashed {
             r#" stroke-dasharray="6 4""#
@@ -123,8 +183,8 @@ pub fn line_chart(
             let _ = write!(
                 s,
                 r#"<circle cx="{:.1}" cy="{:.1}" r="3" fill="{c}"/>"#,
-                px(x),
-                py(y)
+                self.px(x),
+                self.py(y)
             );
         }
         let ly = mt + 18.0 * k as f64;
@@ -138,8 +198,11 @@ pub fn line_chart(
             esc(&ser.label)
         );
     }
-    s.push_str("</svg>\n");
-    s
+}
+
+/// The x axis is log2 (agent counts double from column to column).
+fn lx(x: f64) -> f64 {
+    x.max(1.0).log2()
 }
 
 fn esc(t: &str) -> String {

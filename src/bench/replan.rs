@@ -36,32 +36,11 @@ pub fn replan_experiment(
     seed: u64,
     on_path: bool,
 ) -> Result<ReplanResult, BenchError> {
-    use crate::grid::{Passability, UNREACHABLE};
     use crate::planners::{AStar, DStarLite};
-    use rand::{Rng, SeedableRng};
+    use rand::SeedableRng;
     let mut grid = crate::maps::random_grid(size, size, density, seed)?;
     let d = grid.dims();
-    // Start: the cell of the largest component nearest the top-left corner; goal: the
-    // farthest cell reachable from it.
-    let labels = grid.components();
-    let mut counts = std::collections::HashMap::new();
-    for l in labels.iter().filter(|l| **l != UNREACHABLE) {
-        *counts.entry(*l).or_insert(0usize) += 1;
-    }
-    let big = counts
-        .into_iter()
-        .max_by_key(|&(l, n)| (n, std::cmp::Reverse(l)))
-        .ok_or("the map has no free cell")?
-        .0;
-    let start = (0..d.len() as u32)
-        .filter(|&i| labels[i as usize] == big)
-        .min_by_key(|&i| d.cell(i).row + d.cell(i).col)
-        .ok_or("the map has no free cell")?;
-    let dist = crate::distance::bfs(&grid, start);
-    let goal = (0..d.len() as u32)
-        .filter(|&i| dist[i as usize] != UNREACHABLE)
-        .max_by_key(|&i| dist[i as usize])
-        .ok_or("no goal")?;
+    let (start, goal) = far_pair(&grid)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut dstar = DStarLite::new(d, start, goal);
     let mut astar = AStar::default();
@@ -76,32 +55,14 @@ pub fn replan_experiment(
         if path.len() < 3 {
             break;
         }
-        let mut changed = Vec::new();
-        while changed.len() < changes {
-            let p = d.cell(path[rng.random_range(1..path.len())]);
-            let spread = if on_path { 0 } else { 2 };
-            let r = (p.row as i64 + rng.random_range(-spread..=spread))
-                .clamp(0, d.height as i64 - 1) as u32;
-            let c = (p.col as i64 + rng.random_range(-spread..=spread)).clamp(0, d.width as i64 - 1)
-                as u32;
-            let cell = d.idx(crate::grid::Cell::new(r, c));
-            if cell != pos && cell != goal && !changed.contains(&cell) {
-                changed.push(cell);
-            }
-        }
-        for &c in &changed {
-            let b = grid.is_blocked(c);
-            grid.set_blocked(c, !b);
-        }
+        let changed = pick_changes(&mut rng, d, &path, changes, on_path, pos, goal);
+        toggle(&mut grid, &changed);
         let before = astar.expansions;
         let want = astar.cost_only(&grid, pos, goal);
         let astar_cost = astar.expansions - before;
         if want.is_none() {
             // Keep the goal reachable: undo and try other cells (D* Lite never saw these).
-            for &c in &changed {
-                let b = grid.is_blocked(c);
-                grid.set_blocked(c, !b);
-            }
+            toggle(&mut grid, &changed);
             continue;
         }
         let before = dstar.expansions();
@@ -137,4 +98,67 @@ pub fn replan_experiment(
         astar_mean_expansions: am,
         ratio: am / dm.max(1e-9),
     })
+}
+
+/// Start: the cell of the largest component nearest the top-left corner; goal: the
+/// farthest cell reachable from it.
+fn far_pair(grid: &crate::grid::Grid) -> Result<(u32, u32), BenchError> {
+    use crate::grid::UNREACHABLE;
+    let d = grid.dims();
+    let labels = grid.components();
+    let mut counts = std::collections::HashMap::new();
+    for l in labels.iter().filter(|l| **l != UNREACHABLE) {
+        *counts.entry(*l).or_insert(0usize) += 1;
+    }
+    let big = counts
+        .into_iter()
+        .max_by_key(|&(l, n)| (n, std::cmp::Reverse(l)))
+        .ok_or("the map has no free cell")?
+        .0;
+    let start = (0..d.len() as u32)
+        .filter(|&i| labels[i as usize] == big)
+        .min_by_key(|&i| d.cell(i).row + d.cell(i).col)
+        .ok_or("the map has no free cell")?;
+    let dist = crate::distance::bfs(grid, start);
+    let goal = (0..d.len() as u32)
+        .filter(|&i| dist[i as usize] != UNREACHABLE)
+        .max_by_key(|&i| dist[i as usize])
+        .ok_or("no goal")?;
+    Ok((start, goal))
+}
+
+/// `changes` distinct cells to toggle near the current `path` (on it with `on_path`),
+/// never the agent's cell nor its goal.
+fn pick_changes(
+    rng: &mut impl rand::Rng,
+    d: crate::grid::Dims,
+    path: &[u32],
+    changes: usize,
+    on_path: bool,
+    pos: u32,
+    goal: u32,
+) -> Vec<u32> {
+    let mut changed = Vec::new();
+    while changed.len() < changes {
+        let p = d.cell(path[rng.random_range(1..path.len())]);
+        let spread = if on_path { 0 } else { 2 };
+        let r = (p.row as i64 + rng.random_range(-spread..=spread)).clamp(0, d.height as i64 - 1)
+            as u32;
+        let c =
+            (p.col as i64 + rng.random_range(-spread..=spread)).clamp(0, d.width as i64 - 1) as u32;
+        let cell = d.idx(crate::grid::Cell::new(r, c));
+        if cell != pos && cell != goal && !changed.contains(&cell) {
+            changed.push(cell);
+        }
+    }
+    changed
+}
+
+/// Blocks the free cells of `changed` and frees the blocked ones.
+fn toggle(grid: &mut crate::grid::Grid, changed: &[u32]) {
+    use crate::grid::Passability;
+    for &c in changed {
+        let b = grid.is_blocked(c);
+        grid.set_blocked(c, !b);
+    }
 }

@@ -225,7 +225,46 @@ impl HybridArgs {
 }
 
 pub fn run(a: BenchArgs) -> Result<(), String> {
-    let source = match (&a.map, &a.lorr) {
+    let source = map_source(&a)?;
+    let threads = threads(a.threads);
+    let spec = spec(&a, source, threads)?;
+    let started = std::time::Instant::now();
+    let (episodes, rows) = run_with_progress(&spec)?;
+    if a.on_target == OnTarget::Restart {
+        // Lifelong: nobody is ever done, so throughput and step times instead of SR / EL.
+        print!("{}", bench::format_lifelong_table(&rows));
+    } else {
+        print!("{}", bench::format_table(&rows, a.compare_paper));
+    }
+    print!("{}", bench::format_fallbacks(&rows));
+    eprintln!(
+        "{} episodes in {:.1} s on {threads} threads",
+        episodes.len(),
+        started.elapsed().as_secs_f64()
+    );
+    if let Some(path) = &a.json {
+        let doc = serde_json::json!({
+            "command": std::env::args().collect::<Vec<_>>().join(" "),
+            "episodes": episodes,
+            "summary": rows,
+        });
+        write_json(path, &doc)?;
+    }
+    if let Some(dir) = &a.plot {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+        for (name, svg) in chs::plot::bench_charts(&rows) {
+            let p = dir.join(name);
+            std::fs::write(&p, svg).map_err(|e| format!("cannot write {}: {e}", p.display()))?;
+        }
+    }
+    Ok(())
+}
+
+/// Where the instances come from: a map file (MovingAI with an optional scenario, or
+/// POGEMA's with its pools), a generated LoRR-style floor, or random maps.
+fn map_source(a: &BenchArgs) -> Result<MapSource, String> {
+    Ok(match (&a.map, &a.lorr) {
         (Some(path), _) => {
             let text = read(path, "map")?;
             let at = |e: chs::maps::MapError| format!("{}: {e}", path.display());
@@ -265,8 +304,12 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
             sizes: a.size.clone(),
             densities: a.density.clone(),
         },
-    };
-    let threads = threads(a.threads);
+    })
+}
+
+/// The benchmark's specification from the arguments (the model loaded when a policy needs
+/// it), validated.
+fn spec(a: &BenchArgs, source: MapSource, threads: usize) -> Result<BenchSpec, String> {
     let model = if a.policy.iter().any(|p| p.needs_model()) {
         let m = load_model(&a.model, a.ort_threads, threads).map_err(|e| e.to_string())?;
         Some(std::sync::Arc::new(m) as std::sync::Arc<dyn chs::learned::PolicyNet>)
@@ -300,6 +343,13 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
         return Err("--share-period must be at least 1".into());
     }
     bench::validate(&spec).map_err(|e| e.to_string())?;
+    Ok(spec)
+}
+
+/// Runs the episodes, with a progress bar on a terminal.
+fn run_with_progress(
+    spec: &BenchSpec,
+) -> Result<(Vec<bench::EpisodeRecord>, Vec<bench::SummaryRow>), String> {
     let bar = std::io::stderr().is_terminal().then(|| {
         let b = indicatif::ProgressBar::new(0);
         b.set_style(
@@ -310,8 +360,7 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
         );
         b
     });
-    let started = std::time::Instant::now();
-    let (episodes, rows) = bench::run(&spec, &|done, total| {
+    let out = bench::run(spec, &|done, total| {
         if let Some(b) = &bar {
             b.set_length(total as u64);
             b.set_position(done as u64);
@@ -321,33 +370,5 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
     if let Some(b) = bar {
         b.finish_and_clear();
     }
-    if a.on_target == OnTarget::Restart {
-        // Lifelong: nobody is ever done, so throughput and step times instead of SR / EL.
-        print!("{}", bench::format_lifelong_table(&rows));
-    } else {
-        print!("{}", bench::format_table(&rows, a.compare_paper));
-    }
-    print!("{}", bench::format_fallbacks(&rows));
-    eprintln!(
-        "{} episodes in {:.1} s on {threads} threads",
-        episodes.len(),
-        started.elapsed().as_secs_f64()
-    );
-    if let Some(path) = &a.json {
-        let doc = serde_json::json!({
-            "command": std::env::args().collect::<Vec<_>>().join(" "),
-            "episodes": episodes,
-            "summary": rows,
-        });
-        write_json(path, &doc)?;
-    }
-    if let Some(dir) = &a.plot {
-        std::fs::create_dir_all(dir)
-            .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
-        for (name, svg) in chs::plot::bench_charts(&rows) {
-            let p = dir.join(name);
-            std::fs::write(&p, svg).map_err(|e| format!("cannot write {}: {e}", p.display()))?;
-        }
-    }
-    Ok(())
+    Ok(out)
 }

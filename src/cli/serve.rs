@@ -241,14 +241,7 @@ fn origin(o: &str) -> Result<axum::http::HeaderValue, String> {
 
 /// Serves until SIGINT / SIGTERM.
 pub fn run(c: ServeConfig) -> Result<(), String> {
-    let builder = tracing_subscriber::fmt()
-        .with_env_filter(c.log_filter)
-        .with_target(false);
-    if c.log_json {
-        builder.json().init();
-    } else {
-        builder.init();
-    }
+    init_logging(&c);
     let model = super::load_model(&c.model, c.ort_threads, c.inference_sessions)
         .map_err(|e| format!("cannot serve without the policy: {e}"))?;
     let model_name = c.model.display().to_string();
@@ -256,22 +249,7 @@ pub fn run(c: ServeConfig) -> Result<(), String> {
         .enable_all()
         .build()
         .map_err(|e| format!("cannot start the async runtime: {e}"))?;
-    if c.store.is_none() {
-        tracing::warn!("--ephemeral: sessions are kept in memory only");
-    }
-    if c.node.advertise.is_some() && !matches!(c.store, Some(StoreAt::Postgres(_))) {
-        tracing::warn!(
-            "--advertise is for nodes sharing a PostgreSQL store (--store): ignored on a \
-             single node's own store"
-        );
-    }
-    if c.tokens.is_empty() {
-        tracing::warn!(
-            "no --token / CHS_TOKENS: the service is open to anyone who can reach {}:{}",
-            c.bind,
-            c.port
-        );
-    }
+    warn_about_settings(&c);
     // Inside the runtime: recovered simulated sessions restart their clocks.
     let (registry, _recovered) = rt
         .block_on(async {
@@ -299,37 +277,76 @@ pub fn run(c: ServeConfig) -> Result<(), String> {
         } else {
             addr.to_string()
         };
-        println!(
-            "chs {} listening on http://{host}",
-            env!("CARGO_PKG_VERSION")
-        );
-        if c.demo && registry.is_empty() {
-            let owner = c.tokens.first().map(|t| chs::session::store::owner_key(t));
-            let reg = registry.clone();
-            let h =
-                tokio::task::spawn_blocking(move || reg.create(chs::http::demo_session(), owner))
-                    .await
-                    .map_err(|e| format!("demo session: {e}"))?
-                    .map_err(|e| format!("demo session: {e}"))?;
-            let token = if c.tokens.is_empty() {
-                String::new()
-            } else {
-                "?token=<your token>".into()
-            };
-            println!("demo session: http://{host}/sessions/{}{token}", h.id);
-        } else if !registry.is_empty() {
-            println!(
-                "{} session(s) recovered; viewer: http://{host}/",
-                registry.len()
-            );
-        }
-        println!("API: http://{host}/openapi.json   health: http://{host}/healthz");
-        use std::io::Write;
-        let _ = std::io::stdout().flush();
+        announce(&c, &registry, &host).await?;
         chs::http::serve(listener, state, chs::http::shutdown_signal())
             .await
             .map_err(|e| format!("server failed: {e}"))?;
         tracing::info!("stopped");
         Ok::<(), String>(())
     })
+}
+
+/// Logs as text or JSON lines, filtered by `--log`.
+fn init_logging(c: &ServeConfig) {
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(c.log_filter.clone())
+        .with_target(false);
+    if c.log_json {
+        builder.json().init();
+    } else {
+        builder.init();
+    }
+}
+
+/// Warnings about settings an operator may not mean: no store, an unused `--advertise`,
+/// no token.
+fn warn_about_settings(c: &ServeConfig) {
+    if c.store.is_none() {
+        tracing::warn!("--ephemeral: sessions are kept in memory only");
+    }
+    if c.node.advertise.is_some() && !matches!(c.store, Some(StoreAt::Postgres(_))) {
+        tracing::warn!(
+            "--advertise is for nodes sharing a PostgreSQL store (--store): ignored on a \
+             single node's own store"
+        );
+    }
+    if c.tokens.is_empty() {
+        tracing::warn!(
+            "no --token / CHS_TOKENS: the service is open to anyone who can reach {}:{}",
+            c.bind,
+            c.port
+        );
+    }
+}
+
+/// Prints where the service listens, the demo session (created with `--demo` on an empty
+/// registry) or how many sessions were recovered, and where the API is.
+async fn announce(c: &ServeConfig, registry: &Arc<Registry>, host: &str) -> Result<(), String> {
+    println!(
+        "chs {} listening on http://{host}",
+        env!("CARGO_PKG_VERSION")
+    );
+    if c.demo && registry.is_empty() {
+        let owner = c.tokens.first().map(|t| chs::session::store::owner_key(t));
+        let reg = registry.clone();
+        let h = tokio::task::spawn_blocking(move || reg.create(chs::http::demo_session(), owner))
+            .await
+            .map_err(|e| format!("demo session: {e}"))?
+            .map_err(|e| format!("demo session: {e}"))?;
+        let token = if c.tokens.is_empty() {
+            String::new()
+        } else {
+            "?token=<your token>".into()
+        };
+        println!("demo session: http://{host}/sessions/{}{token}", h.id);
+    } else if !registry.is_empty() {
+        println!(
+            "{} session(s) recovered; viewer: http://{host}/",
+            registry.len()
+        );
+    }
+    println!("API: http://{host}/openapi.json   health: http://{host}/healthz");
+    use std::io::Write;
+    let _ = std::io::stdout().flush();
+    Ok(())
 }

@@ -200,6 +200,11 @@ impl ContraflowSearch {
     /// buckets is a power of two) and its tentative distances carry the search's number
     /// instead of being cleared over the whole map each time: 0.78x of the time of the
     /// first version on 40x40 (`cargo bench --bench planners -- around`).
+    ///
+    /// Why it is one long function: the ball's breadth-first search and the A* share the
+    /// square's indexing and the stamped distances, and the A*'s loop with its `relax!`
+    /// expansion is the hot path measured above, kept as it was measured; the two halves
+    /// only make sense together.
     #[allow(clippy::too_many_arguments)]
     pub fn around<P: Passability + ?Sized, C: EdgeCosts + ?Sized>(
         &mut self,

@@ -66,26 +66,15 @@ impl LacamPolicy {
         })
     }
 
-    /// Next cells for every agent (the expert's labels for the learned policy).
+    /// Next cells for every agent (the expert's labels for the learned policy): the
+    /// current LaCAM plan's next configuration, planned again when the goals changed, the
+    /// fleet left the plan or stood still for 3 steps; PIBT's step while there is none.
     pub fn next_cells(&mut self, obs: &FleetObs) -> Vec<Cell> {
         let d = self.grid.dims();
         let goals: Vec<u32> = obs.goals.iter().map(|c| d.idx(*c)).collect();
         let pos: Vec<u32> = obs.positions.iter().map(|c| d.idx(*c)).collect();
         let mut replan = goals != self.goals;
-        {
-            let (cycles, rule, vanish) = (self.cycles, self.rule, self.vanish);
-            let pibt = self.pibt.get_or_insert_with(|| {
-                Pibt::new(&self.grid, &goals, self.seed)
-                    .with_cycles(cycles)
-                    .with_rule(rule)
-                    .with_vanishing(vanish)
-            });
-            for (i, &g) in goals.iter().enumerate() {
-                if pibt.goal(i) != Some(g) {
-                    pibt.set_goal(&self.grid, i, g);
-                }
-            }
-        }
+        self.follow_goals(&goals);
         self.goals = goals;
         if self.last_pos == pos {
             self.stuck += 1;
@@ -100,39 +89,67 @@ impl LacamPolicy {
         if replan {
             self.plan.clear();
         }
-        let pibt = self.pibt.as_mut().expect("created above");
         if self.plan.is_empty() && obs.step >= self.retry_at {
-            let starts: Vec<u32> = (0..pos.len())
-                .map(|i| if obs.active[i] { pos[i] } else { lacam::GONE })
-                .collect();
-            self.plans += 1;
-            match lacam::solve(
-                &self.grid,
-                &starts,
-                &self.goals,
-                pibt,
-                lacam::LacamLimits {
-                    max_nodes: 20_000,
-                    ..Default::default()
-                },
-                self.seed + obs.step as u64,
-            ) {
-                Some(p) => {
-                    self.plan = p;
-                    self.at = 0;
-                    self.stuck = 0;
-                }
-                None => self.retry_at = obs.step + 32,
-            }
+            self.solve(obs, &pos);
         }
         if self.plan.is_empty() {
+            let pibt = self.pibt.as_mut().expect("created by follow_goals");
             return pibt
                 .step(&self.grid, &pos, &obs.active)
                 .into_iter()
                 .map(|c| d.cell(c))
                 .collect();
         }
-        // Advance past configurations the fleet has fully reached.
+        self.next_of_plan(obs, &pos)
+    }
+
+    /// The configuration generator, created at the first step, with every agent's goal.
+    fn follow_goals(&mut self, goals: &[u32]) {
+        let (cycles, rule, vanish) = (self.cycles, self.rule, self.vanish);
+        let pibt = self.pibt.get_or_insert_with(|| {
+            Pibt::new(&self.grid, goals, self.seed)
+                .with_cycles(cycles)
+                .with_rule(rule)
+                .with_vanishing(vanish)
+        });
+        for (i, &g) in goals.iter().enumerate() {
+            if pibt.goal(i) != Some(g) {
+                pibt.set_goal(&self.grid, i, g);
+            }
+        }
+    }
+
+    /// A new LaCAM plan from where the fleet stands (a failed search waits 32 steps).
+    fn solve(&mut self, obs: &FleetObs, pos: &[u32]) {
+        let pibt = self.pibt.as_mut().expect("created by follow_goals");
+        let starts: Vec<u32> = (0..pos.len())
+            .map(|i| if obs.active[i] { pos[i] } else { lacam::GONE })
+            .collect();
+        self.plans += 1;
+        match lacam::solve(
+            &self.grid,
+            &starts,
+            &self.goals,
+            pibt,
+            lacam::LacamLimits {
+                max_nodes: 20_000,
+                ..Default::default()
+            },
+            self.seed + obs.step as u64,
+        ) {
+            Some(p) => {
+                self.plan = p;
+                self.at = 0;
+                self.stuck = 0;
+            }
+            None => self.retry_at = obs.step + 32,
+        }
+    }
+
+    /// The plan's next configuration past those the fleet has fully reached (a robot not
+    /// next to its cell there waits).
+    fn next_of_plan(&mut self, obs: &FleetObs, pos: &[u32]) -> Vec<Cell> {
+        let d = self.grid.dims();
         while self.at + 1 < self.plan.len()
             && (0..pos.len()).all(|i| {
                 let t = self.plan[self.at + 1][i];

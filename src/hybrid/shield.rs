@@ -59,58 +59,10 @@ impl Shield {
                 }
             }
         }
-        let rank = |i: usize, held: &[u32], round: u64| -> (u32, u64) {
-            (held[i], (i as u64 + round) % n.max(1) as u64)
-        };
-        loop {
-            let mut again = false;
-            // Vertex conflicts: an agent that stays keeps its cell; otherwise the
-            // highest-ranked mover wins.
-            for &i in &live {
-                let t = want[i] as usize;
-                let cur = self.claim[t];
-                if cur == NONE {
-                    self.claim[t] = i as u32;
-                    self.touched.push(t as u32);
-                    continue;
-                }
-                let j = cur as usize;
-                let i_stays = want[i] == pos[i];
-                let j_stays = want[j] == pos[j];
-                // An agent that stays keeps its cell; between two movers the higher rank wins.
-                let i_wins = !j_stays
-                    && (i_stays
-                        || rank(i, &self.held, self.round) > rank(j, &self.held, self.round));
-                let loser = if i_wins { j } else { i };
-                want[loser] = pos[loser];
-                changed[loser] = true;
-                if loser == j {
-                    self.claim[t] = i as u32;
-                }
-                again = true;
-            }
-            for t in self.touched.drain(..) {
-                self.claim[t as usize] = NONE;
-            }
-            // Swaps: both stay.
-            for &i in &live {
-                if want[i] == pos[i] {
-                    continue;
-                }
-                let j = self.occ[want[i] as usize];
-                if j != NONE && j as usize != i && want[j as usize] == pos[i] {
-                    let j = j as usize;
-                    want[i] = pos[i];
-                    want[j] = pos[j];
-                    changed[i] = true;
-                    changed[j] = true;
-                    again = true;
-                }
-            }
-            if !again {
-                break;
-            }
-        }
+        // Until nothing changes: a wait can make a follower's move a conflict.
+        while self.vertex_pass(&live, &pos, &mut want, &mut changed)
+            | self.swap_pass(&live, &pos, &mut want, &mut changed)
+        {}
         for &i in &live {
             self.occ[pos[i] as usize] = NONE;
             let new = Action::between(positions[i], dims.cell(want[i])).unwrap_or(Action::Wait);
@@ -126,6 +78,74 @@ impl Shield {
             }
         }
         changed
+    }
+
+    /// Vertex conflicts: an agent that stays keeps its cell; between two movers the
+    /// higher-ranked one wins (held back longest, ties by a rotating index). Whether any
+    /// move became a wait.
+    fn vertex_pass(
+        &mut self,
+        live: &[usize],
+        pos: &[u32],
+        want: &mut [u32],
+        changed: &mut [bool],
+    ) -> bool {
+        let n = pos.len();
+        let rank = |i: usize, held: &[u32], round: u64| -> (u32, u64) {
+            (held[i], (i as u64 + round) % n.max(1) as u64)
+        };
+        let mut again = false;
+        for &i in live {
+            let t = want[i] as usize;
+            let cur = self.claim[t];
+            if cur == NONE {
+                self.claim[t] = i as u32;
+                self.touched.push(t as u32);
+                continue;
+            }
+            let j = cur as usize;
+            let i_stays = want[i] == pos[i];
+            let j_stays = want[j] == pos[j];
+            let i_wins = !j_stays
+                && (i_stays || rank(i, &self.held, self.round) > rank(j, &self.held, self.round));
+            let loser = if i_wins { j } else { i };
+            want[loser] = pos[loser];
+            changed[loser] = true;
+            if loser == j {
+                self.claim[t] = i as u32;
+            }
+            again = true;
+        }
+        for t in self.touched.drain(..) {
+            self.claim[t as usize] = NONE;
+        }
+        again
+    }
+
+    /// Swaps: both stay. Whether any was found.
+    fn swap_pass(
+        &mut self,
+        live: &[usize],
+        pos: &[u32],
+        want: &mut [u32],
+        changed: &mut [bool],
+    ) -> bool {
+        let mut again = false;
+        for &i in live {
+            if want[i] == pos[i] {
+                continue;
+            }
+            let j = self.occ[want[i] as usize];
+            if j != NONE && j as usize != i && want[j as usize] == pos[i] {
+                let j = j as usize;
+                want[i] = pos[i];
+                want[j] = pos[j];
+                changed[i] = true;
+                changed[j] = true;
+                again = true;
+            }
+        }
+        again
     }
 }
 

@@ -301,14 +301,14 @@ impl Hybrid {
         self.rank
             .flow_tables
             .set_deadline(w.deadlines.map(|d| d.tables));
-        for i in 0..obs.len() {
+        for (i, action) in actions.iter_mut().enumerate() {
             if !(progress && obs.active[i] && !obs.is_held(i)) {
                 w.keys.push(Vec::new());
                 continue;
             }
             w.keys.push(self.progress_keys(obs, i, w.unplanned[i]));
             if w.unplanned[i] && w.reasons[i] == Reason::Dstar {
-                actions[i] = ranking::best_action(&w.keys[i]);
+                *action = ranking::best_action(&w.keys[i]);
             }
         }
         w.fb.flow_postponed = self.rank.flow_tables.take_postponed();
@@ -326,7 +326,7 @@ impl Hybrid {
         let progress = self.cfg.inherit && self.cfg.ranking.by_progress();
         let learned = self.cfg.crowd_policy == CrowdPolicy::Learned;
         let mut policy_agents = Vec::new();
-        for i in 0..obs.len() {
+        for (i, action) in actions.iter_mut().enumerate() {
             if !obs.active[i] || obs.is_held(i) || !learned || w.driven[i].is_some() {
                 continue;
             }
@@ -337,7 +337,7 @@ impl Hybrid {
             } else if w.reasons[i].is_policy() {
                 // Its best option is unique: the network could not change it, and that
                 // option is its proposal.
-                actions[i] = ranking::best_action(&w.keys[i]);
+                *action = ranking::best_action(&w.keys[i]);
             }
         }
         w.infer_before = self.brain.infer_ms;

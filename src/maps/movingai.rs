@@ -19,6 +19,47 @@ pub fn parse_map(text: &str) -> Result<Grid, MapError> {
         .lines()
         .enumerate()
         .map(|(i, l)| (i + 1, l.trim_end_matches('\r')));
+    let (height, width, map_line) = parse_map_header(&mut lines, text.len())?;
+    let mut rows = Vec::with_capacity(height as usize);
+    let mut row_width = Some(width as usize);
+    let mut last_line = map_line;
+    for (no, line) in lines {
+        last_line = no;
+        if line.trim().is_empty() {
+            continue;
+        }
+        if rows.len() == height as usize {
+            return Err(MapError::new(
+                no,
+                format!("more rows than the declared height {height}"),
+            ));
+        }
+        let row = parse_row(line.trim(), no, |ch| match ch {
+            '.' | 'G' | 'S' => Some(false),
+            '@' | 'O' | 'T' | 'W' => Some(true),
+            _ => None,
+        })?;
+        check_width(&mut row_width, row.len(), no)?;
+        rows.push(row);
+    }
+    if rows.len() != height as usize {
+        return Err(MapError::new(
+            last_line,
+            format!(
+                "found {} rows, the header declares height {height}",
+                rows.len()
+            ),
+        ));
+    }
+    Grid::from_bool_rows(&rows).map_err(|m| MapError::new(0, m.to_string()))
+}
+
+/// The `.map` header up to its `map` line: height, width and the `map` line's number,
+/// checked against the text's size before anything is sized by them.
+fn parse_map_header<'a>(
+    lines: &mut impl Iterator<Item = (usize, &'a str)>,
+    text_len: usize,
+) -> Result<(u32, u32, usize), MapError> {
     let mut height = None;
     let mut width = None;
     let mut saw_type = false;
@@ -69,47 +110,16 @@ pub fn parse_map(text: &str) -> Result<Grid, MapError> {
     // The header is only a claim: every declared cell must be in the text before anything
     // is sized by it (a 150-byte text may declare 4 billion rows).
     let declared = height as u64 * width as u64;
-    if declared > text.len() as u64 {
+    if declared > text_len as u64 {
         return Err(MapError::new(
             map_line,
             format!(
                 "the header declares {height} x {width} = {declared} cells, but the text has only {} bytes",
-                text.len()
+                text_len
             ),
         ));
     }
-    let mut rows = Vec::with_capacity(height as usize);
-    let mut row_width = Some(width as usize);
-    let mut last_line = map_line;
-    for (no, line) in lines {
-        last_line = no;
-        if line.trim().is_empty() {
-            continue;
-        }
-        if rows.len() == height as usize {
-            return Err(MapError::new(
-                no,
-                format!("more rows than the declared height {height}"),
-            ));
-        }
-        let row = parse_row(line.trim(), no, |ch| match ch {
-            '.' | 'G' | 'S' => Some(false),
-            '@' | 'O' | 'T' | 'W' => Some(true),
-            _ => None,
-        })?;
-        check_width(&mut row_width, row.len(), no)?;
-        rows.push(row);
-    }
-    if rows.len() != height as usize {
-        return Err(MapError::new(
-            last_line,
-            format!(
-                "found {} rows, the header declares height {height}",
-                rows.len()
-            ),
-        ));
-    }
-    Grid::from_bool_rows(&rows).map_err(|m| MapError::new(0, m.to_string()))
+    Ok((height, width, map_line))
 }
 
 /// Writes a grid as a MovingAI `.map` (`.` free, `@` blocked).
@@ -155,80 +165,85 @@ pub fn parse_scen(text: &str, grid: Option<&Grid>) -> Result<Vec<ScenEntry>, Map
             saw_version = true;
             continue;
         }
-        let fields: Vec<&str> = line.split('\t').collect();
-        let fields: Vec<&str> = if fields.len() == 9 {
-            fields
-        } else {
-            line.split_whitespace().collect()
-        };
-        if fields.len() != 9 {
-            return Err(MapError::new(
-                no,
-                format!("expected 9 tab-separated fields, found {}", fields.len()),
-            ));
-        }
-        let num = |k: usize, name: &str| -> Result<u32, MapError> {
-            fields[k].parse::<u32>().map_err(|_| {
-                MapError::new(
-                    no,
-                    format!(
-                        "{name} must be a non-negative integer, found {:?}",
-                        fields[k]
-                    ),
-                )
-            })
-        };
-        let e = ScenEntry {
-            bucket: num(0, "bucket")?,
-            map: fields[1].to_string(),
-            width: num(2, "width")?,
-            height: num(3, "height")?,
-            start: Cell::new(num(5, "start y")?, num(4, "start x")?),
-            goal: Cell::new(num(7, "goal y")?, num(6, "goal x")?),
-            optimal: fields[8].parse::<f64>().map_err(|_| {
-                MapError::new(
-                    no,
-                    format!("optimal length must be a number, found {:?}", fields[8]),
-                )
-            })?,
-        };
-        for (what, c) in [("start", e.start), ("goal", e.goal)] {
-            if c.col >= e.width || c.row >= e.height {
-                return Err(MapError::new(
-                    no,
-                    format!(
-                        "{what} x={} y={} lies outside the declared {}x{} map",
-                        c.col, c.row, e.width, e.height
-                    ),
-                ));
-            }
-        }
-        if let Some(g) = grid {
-            let d = g.dims();
-            if d.width != e.width || d.height != e.height {
-                return Err(MapError::new(
-                    no,
-                    format!(
-                        "declares a {}x{} map but the map is {}x{}",
-                        e.width, e.height, d.width, d.height
-                    ),
-                ));
-            }
-            for (what, c) in [("start", e.start), ("goal", e.goal)] {
-                if g.blocked_at(c) {
-                    return Err(MapError::new(
-                        no,
-                        format!("{what} x={} y={} is a blocked cell", c.col, c.row),
-                    ));
-                }
-            }
-        }
-        entries.push(e);
+        entries.push(parse_scen_line(line, no, grid)?);
     }
     if !saw_version {
         return Err(MapError::new(0, "empty scenario: expected 'version 1'"));
     }
     Ok(entries)
+}
+
+/// One agent's line of a `.scen` (line `no`), checked against `grid` when given.
+fn parse_scen_line(line: &str, no: usize, grid: Option<&Grid>) -> Result<ScenEntry, MapError> {
+    let fields: Vec<&str> = line.split('\t').collect();
+    let fields: Vec<&str> = if fields.len() == 9 {
+        fields
+    } else {
+        line.split_whitespace().collect()
+    };
+    if fields.len() != 9 {
+        return Err(MapError::new(
+            no,
+            format!("expected 9 tab-separated fields, found {}", fields.len()),
+        ));
+    }
+    let num = |k: usize, name: &str| -> Result<u32, MapError> {
+        fields[k].parse::<u32>().map_err(|_| {
+            MapError::new(
+                no,
+                format!(
+                    "{name} must be a non-negative integer, found {:?}",
+                    fields[k]
+                ),
+            )
+        })
+    };
+    let e = ScenEntry {
+        bucket: num(0, "bucket")?,
+        map: fields[1].to_string(),
+        width: num(2, "width")?,
+        height: num(3, "height")?,
+        start: Cell::new(num(5, "start y")?, num(4, "start x")?),
+        goal: Cell::new(num(7, "goal y")?, num(6, "goal x")?),
+        optimal: fields[8].parse::<f64>().map_err(|_| {
+            MapError::new(
+                no,
+                format!("optimal length must be a number, found {:?}", fields[8]),
+            )
+        })?,
+    };
+    for (what, c) in [("start", e.start), ("goal", e.goal)] {
+        if c.col >= e.width || c.row >= e.height {
+            return Err(MapError::new(
+                no,
+                format!(
+                    "{what} x={} y={} lies outside the declared {}x{} map",
+                    c.col, c.row, e.width, e.height
+                ),
+            ));
+        }
+    }
+    if let Some(g) = grid {
+        let d = g.dims();
+        if d.width != e.width || d.height != e.height {
+            return Err(MapError::new(
+                no,
+                format!(
+                    "declares a {}x{} map but the map is {}x{}",
+                    e.width, e.height, d.width, d.height
+                ),
+            ));
+        }
+        for (what, c) in [("start", e.start), ("goal", e.goal)] {
+            if g.blocked_at(c) {
+                return Err(MapError::new(
+                    no,
+                    format!("{what} x={} y={} is a blocked cell", c.col, c.row),
+                ));
+            }
+        }
+    }
+    Ok(e)
 }
 
 /// Writes entries as a `.scen` (`version 1`, tab-separated, x = column).

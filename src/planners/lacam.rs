@@ -211,7 +211,6 @@ impl Search {
         budget: usize,
         in_time: impl Fn() -> bool,
     ) -> Status {
-        let n = self.live.len();
         let mut spent = 0;
         while let Some(&top) = self.open.last() {
             if self.is_goal(&self.nodes[top].config, pibt) {
@@ -231,47 +230,10 @@ impl Search {
                 self.open.pop();
                 continue;
             };
-            // Low level: the next agent in order gets each of its possible cells as a
-            // constraint.
-            let depth = low.constraints.len();
-            if depth < self.nodes[top].order.len() {
-                let i = self.nodes[top].order[depth];
-                let here = self.nodes[top].config[i];
-                let mut cands: Vec<u32> = std::iter::once(here)
-                    .chain(
-                        grid.dims()
-                            .neighbors(here)
-                            .into_iter()
-                            .filter(|&v| !grid.is_blocked(v)),
-                    )
-                    .collect();
-                cands.shuffle(&mut self.rng);
-                for v in cands {
-                    let mut c = low.constraints.clone();
-                    c.push((i, v));
-                    self.nodes[top].tree.push_back(LowNode { constraints: c });
-                }
-            }
-            for i in 0..n {
-                self.live[i] = self.nodes[top].config[i] != GONE;
-                self.from[i] = if self.live[i] {
-                    self.nodes[top].config[i]
-                } else {
-                    0
-                };
-            }
-            let order = self.nodes[top].order.clone();
-            let Some(mut next) =
-                pibt.generate(grid, &self.from, &self.live, &order, &low.constraints)
-            else {
+            self.expand_low(grid, top, &low);
+            let Some(next) = self.successor(grid, pibt, top, &low) else {
                 continue;
             };
-            for (c, &live) in next.iter_mut().zip(&self.live) {
-                if !live {
-                    *c = GONE;
-                }
-            }
-            self.normalise(&mut next);
             if let Some(&id) = self.explored.get(&next) {
                 if let Some(e) = &mut self.edges {
                     e[top].push(id);
@@ -294,6 +256,58 @@ impl Search {
 }
 
 impl Search {
+    /// LaCAM's low level: the next agent in node `top`'s order gets each of its possible
+    /// cells as a constraint, one child each.
+    fn expand_low(&mut self, grid: &Grid, top: usize, low: &LowNode) {
+        let depth = low.constraints.len();
+        if depth < self.nodes[top].order.len() {
+            let i = self.nodes[top].order[depth];
+            let here = self.nodes[top].config[i];
+            let mut cands: Vec<u32> = std::iter::once(here)
+                .chain(
+                    grid.dims()
+                        .neighbors(here)
+                        .into_iter()
+                        .filter(|&v| !grid.is_blocked(v)),
+                )
+                .collect();
+            cands.shuffle(&mut self.rng);
+            for v in cands {
+                let mut c = low.constraints.clone();
+                c.push((i, v));
+                self.nodes[top].tree.push_back(LowNode { constraints: c });
+            }
+        }
+    }
+
+    /// The configuration PIBT generates from node `top` under `low`'s constraints
+    /// (departed agents `GONE`, normalised), if any.
+    fn successor(
+        &mut self,
+        grid: &Grid,
+        pibt: &mut Pibt,
+        top: usize,
+        low: &LowNode,
+    ) -> Option<Vec<u32>> {
+        for i in 0..self.live.len() {
+            self.live[i] = self.nodes[top].config[i] != GONE;
+            self.from[i] = if self.live[i] {
+                self.nodes[top].config[i]
+            } else {
+                0
+            };
+        }
+        let order = self.nodes[top].order.clone();
+        let mut next = pibt.generate(grid, &self.from, &self.live, &order, &low.constraints)?;
+        for (c, &live) in next.iter_mut().zip(&self.live) {
+            if !live {
+                *c = GONE;
+            }
+        }
+        self.normalise(&mut next);
+        Some(next)
+    }
+
     /// The configurations from the start to node `goal`: its branch, or with shortcuts
     /// the fewest steps through the connections found.
     fn path_to(&self, goal: usize) -> Vec<Vec<u32>> {
