@@ -1,7 +1,9 @@
 //! The one place that names every fleet policy kind and builds it: the planners' fleets,
 //! the learned policy alone and the hybrid. It sits above `fleet`, `learned` and `hybrid`
-//! so that none of them has to know the others (the benchmark, the dataset writer and the
-//! sessions build their policies here).
+//! so that none of them has to know the others. The benchmark builds any kind by name
+//! ([`build`]); the sessions need the hybrid itself (its state, its replay) and the dataset
+//! writer the expert's next cells, so they get the concrete types ([`hybrid`],
+//! [`expert`]).
 
 use crate::fleet::{
     AStarReplanPolicy, DStarPolicy, FleetError, FleetPolicy, LacamPolicy, PibtPolicy, PolicySetup,
@@ -96,6 +98,20 @@ impl Adviser for Expert {
         }
         &self.actions
     }
+}
+
+/// The hybrid controller itself (a session stores and replays it).
+pub fn hybrid(
+    setup: &PolicySetup,
+    net: Arc<dyn PolicyNet>,
+    cfg: HybridConfig,
+) -> Result<Hybrid, BuildError> {
+    Ok(Hybrid::new(setup, net, cfg)?)
+}
+
+/// The expert the learned policy imitates: full-information LaCAM (`lacam`).
+pub fn expert(setup: &PolicySetup) -> Result<LacamPolicy, BuildError> {
+    Ok(LacamPolicy::new(setup)?)
 }
 
 /// Builds the policy `kind`.

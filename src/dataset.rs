@@ -8,7 +8,7 @@
 //! Steps where the agent sees more than 4 other agents, where CHS hands control to the
 //! policy, are marked in `crowded` and up-weighted in `weights`.
 
-use crate::fleet::{LacamPolicy, PolicySetup};
+use crate::fleet::PolicySetup;
 use crate::grid::Action;
 use crate::knowledge::{FleetKnowledge, KnowledgeMode, ShareConfig};
 use crate::learned::encode::{encode_agent, EncodeConfig, SCALARS};
@@ -174,7 +174,7 @@ fn run_episode(spec: &DatasetSpec, seed: u64) -> Result<EpisodeData, DatasetErro
         known: Some(&inst.grid),
         seed,
     };
-    let mut expert = LacamPolicy::new(&setup)?;
+    let mut expert = crate::catalog::expert(&setup).map_err(|e| e.to_string())?;
     let mut knowledge = FleetKnowledge::new(setup.share, dims, inst.agents(), None)?;
     let mut obs = FleetObs::default();
     let n = inst.agents();

@@ -115,7 +115,7 @@ fn first_segment(s: &str) -> String {
         .collect()
 }
 
-/// The top-level module a library file belongs to (`src/fleet/dstar.rs` -> `fleet`).
+/// The top-level module a library file belongs to (`src/fleet/dstar_policy.rs` -> `fleet`).
 fn module_of(rel: &Path) -> Option<String> {
     let first = rel.components().next()?.as_os_str().to_str()?.to_string();
     let m = first.trim_end_matches(".rs").to_string();

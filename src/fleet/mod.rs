@@ -14,17 +14,17 @@
 //! Which kinds exist and how each is built (the learned ones included) is the business of
 //! the catalog, a layer above this one; this layer knows nothing of the learned policy.
 
-mod astar;
-mod dstar;
+mod astar_replan_policy;
+mod dstar_policy;
 mod fallbacks;
-mod lacam;
-mod pibt;
+mod lacam_policy;
+mod pibt_policy;
 
-pub use astar::AStarReplanPolicy;
-pub use dstar::{DStarFleet, DStarPolicy};
+pub use astar_replan_policy::AStarReplanPolicy;
+pub use dstar_policy::{DStarFleet, DStarPolicy};
 pub use fallbacks::{Fallbacks, StallStats};
-pub use lacam::LacamPolicy;
-pub use pibt::PibtPolicy;
+pub use lacam_policy::LacamPolicy;
+pub use pibt_policy::PibtPolicy;
 
 use crate::grid::{Action, Cell, Dims, Grid};
 use crate::knowledge::{

@@ -6,11 +6,11 @@
 //! (hearing only teammates within the communication range, when one is set), and the cells
 //! whose passability flipped in its view are exactly what its D* Lite repairs.
 
-mod fleet;
+mod fleet_knowledge;
 mod flips;
 mod shared;
 
-pub use fleet::{log_limit, FleetKnowledge, LOG_TAIL};
+pub use fleet_knowledge::{log_limit, FleetKnowledge, LOG_TAIL};
 pub use shared::{Batch, Delta, SharedMap};
 
 use crate::grid::{Dims, Grid, Passability};

@@ -365,6 +365,7 @@ impl PolicyNet for PolicyModel {
             path: self.path.clone(),
             reason,
         };
+        let unreadable = |e: OutputError| fail(e.into());
         let tensor = |name: &str, e: ort::Error| fail(format!("input `{name}`: {e}"));
         let obs = TensorRef::from_array_view(([batch, CHANNELS, w, w], obs))
             .map_err(|e| tensor("obs", e))?;
@@ -377,10 +378,21 @@ impl PolicyNet for PolicyModel {
         let outputs = session
             .run(ort::inputs!["obs" => obs, "scalars" => scalars, "hidden" => hidden])
             .map_err(|e| fail(e.to_string()))?;
-        copy_output(&outputs, "logits", [batch, ACTIONS], &mut out.logits).map_err(fail)?;
-        copy_output(&outputs, "value", [batch, 1], &mut out.value).map_err(fail)?;
-        copy_output(&outputs, "hidden_out", [batch, h], &mut out.hidden).map_err(fail)?;
+        copy_output(&outputs, "logits", [batch, ACTIONS], &mut out.logits).map_err(unreadable)?;
+        copy_output(&outputs, "value", [batch, 1], &mut out.value).map_err(unreadable)?;
+        copy_output(&outputs, "hidden_out", [batch, h], &mut out.hidden).map_err(unreadable)?;
         Ok(())
+    }
+}
+
+/// Why an output could not be read (the reason of a [`PolicyError::Inference`]).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct OutputError(String);
+
+impl From<OutputError> for String {
+    fn from(e: OutputError) -> String {
+        e.0
     }
 }
 
@@ -390,18 +402,18 @@ fn copy_output(
     name: &str,
     shape: [usize; 2],
     dst: &mut Vec<f32>,
-) -> Result<(), String> {
+) -> Result<(), OutputError> {
     let value = outputs
         .get(name)
-        .ok_or_else(|| format!("no output `{name}`"))?;
+        .ok_or_else(|| OutputError(format!("no output `{name}`")))?;
     let (found, data) = value
         .try_extract_tensor::<f32>()
-        .map_err(|e| format!("output `{name}`: {e}"))?;
+        .map_err(|e| OutputError(format!("output `{name}`: {e}")))?;
     if found.len() != 2 || found[0] != shape[0] as i64 || found[1] != shape[1] as i64 {
-        return Err(format!(
+        return Err(OutputError(format!(
             "output `{name}` has shape {found}, expected [{}, {}]",
             shape[0], shape[1]
-        ));
+        )));
     }
     dst.extend_from_slice(data);
     Ok(())
