@@ -12,7 +12,9 @@
 //! - [`hybrid`]: the CHS controller (D* Lite, the learned policy, the shield).
 //! - [`catalog`]: the one place that names every policy kind and builds it.
 //! - [`bench`], [`dataset`], [`plot`]: the paper's experiments, training data, charts.
-//! - `session`: sessions of the service (a world, a shared map, a hybrid fleet).
+//! - `session`: sessions of the service (a world, a shared map, a hybrid fleet), in three
+//!   folders: `protocol/` (what a session does), `store/` (durability), `cluster/` (the
+//!   sessions of a node, leases, takeover).
 //! - `http`: the REST and WebSocket layer (axum), OpenAPI, metrics, the viewer.
 //!
 //! ## Layers

@@ -318,29 +318,13 @@ const ALLOWED_CYCLES: &[&[&str]] = &[
         "sim/mod.rs",
         "sim/tasks.rs",
     ],
-    // Inside src/http/ and src/session/: being removed on this branch.
+    // Inside src/http/: being removed on this branch.
     &[
         "http/locate.rs",
         "http/mod.rs",
         "http/openapi.rs",
         "http/routes.rs",
         "http/ws.rs",
-    ],
-    &[
-        "session/events.rs",
-        "session/mod.rs",
-        "session/snapshot_codec.rs",
-    ],
-    &["session/handle.rs", "session/snapshots.rs"],
-    &[
-        "session/lease.rs",
-        "session/registry.rs",
-        "session/registry/takeover.rs",
-    ],
-    &[
-        "session/migrations.rs",
-        "session/postgres.rs",
-        "session/store.rs",
     ],
 ];
 

@@ -4,9 +4,12 @@
 //! gets the same answer, events come in order, a snapshot restores the session); the
 //! shipped model's tests in `tests/` stay the integration layer.
 
+use super::error::Result;
 use super::*;
 use crate::learned::FixedNet;
+use chs_api as api;
 use chs_api::limits::Limits;
+use std::sync::Arc;
 
 fn net() -> Arc<dyn crate::learned::PolicyNet> {
     Arc::new(FixedNet::shipped_shape())

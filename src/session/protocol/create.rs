@@ -5,8 +5,9 @@
 
 use super::convert::sim_config;
 use super::error::{Result, SessionError};
+use super::session::{Counters, Session, DEFAULT_INTERVAL_MS};
 use super::validate::{build_map, check_agent, check_config, check_name};
-use super::{Counters, External, Session, World, DEFAULT_INTERVAL_MS};
+use super::world::{External, World};
 use crate::fleet::PolicySetup;
 use crate::grid::{Cell, Grid};
 use crate::hybrid::{Hybrid, HybridConfig};

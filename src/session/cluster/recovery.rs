@@ -3,9 +3,9 @@
 //! A session that cannot be rebuilt is reported with the reason and
 //! left in the store.
 
-use super::{request_hash, Keyed, Recovery, Registry};
+use super::registry::{request_hash, Keyed, Recovery, Registry};
+use crate::session::protocol::{Session, SessionSnapshot};
 use crate::session::store::{Entry, Stored};
-use crate::session::{Session, SessionSnapshot};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use uuid::Uuid;

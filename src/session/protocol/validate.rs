@@ -31,57 +31,8 @@ pub(super) fn in_range(prefix: &str, name: &str, v: u64, lo: u64, hi: u64) -> Re
 
 /// Builds the map a request names, within `limits`.
 pub fn build_map(src: &api::MapSource, limits: &Limits) -> Result<Grid> {
-    let check_dims = |h: u64, w: u64, field: &str| {
-        if h == 0 || w == 0 {
-            return Err(SessionError::field(
-                field,
-                "the map must have at least one cell",
-            ));
-        }
-        if h * w > limits.max_cells {
-            return Err(SessionError::limit(
-                field,
-                format!(
-                    "a {h} x {w} map has {} cells; this server allows at most {}",
-                    h * w,
-                    limits.max_cells
-                ),
-            ));
-        }
-        Ok(())
-    };
     let grid = match src {
-        api::MapSource::Rows { rows } => {
-            let w = rows.first().map(|r| r.chars().count()).unwrap_or(0) as u64;
-            check_dims(rows.len() as u64, w, "map.rows")?;
-            let mut bools = Vec::with_capacity(rows.len());
-            for (r, row) in rows.iter().enumerate() {
-                if row.chars().count() as u64 != w {
-                    return Err(SessionError::field(
-                        format!("map.rows[{r}]"),
-                        format!("row {r} has {} cells, row 0 has {w}", row.chars().count()),
-                    ));
-                }
-                let mut out = Vec::with_capacity(w as usize);
-                for (c, ch) in row.chars().enumerate() {
-                    out.push(match ch {
-                        '.' | 'G' | 'S' => false,
-                        '#' | '@' | 'T' | 'O' => true,
-                        _ => {
-                            return Err(SessionError::field(
-                                format!("map.rows[{r}]"),
-                                format!(
-                                    "row {r}, column {c}: {ch:?} is not a map cell \
-                                     (use '.' for free, '#' for blocked)"
-                                ),
-                            ))
-                        }
-                    });
-                }
-                bools.push(out);
-            }
-            Grid::from_bool_rows(&bools).map_err(|e| SessionError::field("map.rows", e))?
-        }
+        api::MapSource::Rows { rows } => grid_of_rows(rows, limits)?,
         api::MapSource::Movingai { text } => {
             if text.len() as u64 > limits.max_cells * 2 + 1024 {
                 return Err(SessionError::limit(
@@ -91,11 +42,16 @@ pub fn build_map(src: &api::MapSource, limits: &Limits) -> Result<Grid> {
             }
             let g = maps::parse_map(text)
                 .map_err(|e| SessionError::field("map.text", format!("MovingAI map: {e}")))?;
-            check_dims(g.dims().height as u64, g.dims().width as u64, "map.text")?;
+            check_dims(
+                g.dims().height as u64,
+                g.dims().width as u64,
+                "map.text",
+                limits,
+            )?;
             g
         }
         api::MapSource::Generate(g) => {
-            check_dims(g.height as u64, g.width as u64, "map")?;
+            check_dims(g.height as u64, g.width as u64, "map", limits)?;
             if !(0.0..=0.9).contains(&g.density) {
                 return Err(SessionError::field(
                     "map.density",
@@ -111,6 +67,61 @@ pub fn build_map(src: &api::MapSource, limits: &Limits) -> Result<Grid> {
         }
     };
     Ok(grid)
+}
+
+/// Refuses a map of no cell, or of more cells than `limits` allow (`field` names it).
+fn check_dims(h: u64, w: u64, field: &str, limits: &Limits) -> Result<()> {
+    if h == 0 || w == 0 {
+        return Err(SessionError::field(
+            field,
+            "the map must have at least one cell",
+        ));
+    }
+    if h * w > limits.max_cells {
+        return Err(SessionError::limit(
+            field,
+            format!(
+                "a {h} x {w} map has {} cells; this server allows at most {}",
+                h * w,
+                limits.max_cells
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// The map of `map.rows`: rows of equal length, `.` (or `G`, `S`) free and `#` (or `@`,
+/// `T`, `O`) blocked.
+fn grid_of_rows(rows: &[String], limits: &Limits) -> Result<Grid> {
+    let w = rows.first().map(|r| r.chars().count()).unwrap_or(0) as u64;
+    check_dims(rows.len() as u64, w, "map.rows", limits)?;
+    let mut bools = Vec::with_capacity(rows.len());
+    for (r, row) in rows.iter().enumerate() {
+        if row.chars().count() as u64 != w {
+            return Err(SessionError::field(
+                format!("map.rows[{r}]"),
+                format!("row {r} has {} cells, row 0 has {w}", row.chars().count()),
+            ));
+        }
+        let mut out = Vec::with_capacity(w as usize);
+        for (c, ch) in row.chars().enumerate() {
+            out.push(match ch {
+                '.' | 'G' | 'S' => false,
+                '#' | '@' | 'T' | 'O' => true,
+                _ => {
+                    return Err(SessionError::field(
+                        format!("map.rows[{r}]"),
+                        format!(
+                            "row {r}, column {c}: {ch:?} is not a map cell \
+                             (use '.' for free, '#' for blocked)"
+                        ),
+                    ))
+                }
+            });
+        }
+        bools.push(out);
+    }
+    Grid::from_bool_rows(&bools).map_err(|e| SessionError::field("map.rows", e))
 }
 
 /// Refuses a session name longer than 100 characters.

@@ -1,7 +1,7 @@
-//! Where a store keeps its bytes: the seam between the durability rules ([`super::store`],
+//! Where a store keeps its bytes: the seam between the durability rules (`rules.rs`,
 //! which encodes records, entries and snapshots and decides nothing about disks) and the
 //! engines that make them durable: the embedded redb files (the default, one node) and
-//! PostgreSQL (`--store postgres://...`, [`super::postgres`], for several nodes).
+//! PostgreSQL (`--store postgres://...`, `postgres/`, for several nodes).
 //!
 //! Every backend keeps the same contract, the one the session's commit relies on:
 //!
@@ -25,6 +25,15 @@ use std::time::Duration;
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]
 pub struct StoreError(pub String);
+
+/// The layout and encodings this build writes and reads. Format 1 (before the version was
+/// recorded) kept snapshots in `chs.redb` in another encoding.
+pub const FORMAT: u64 = 2;
+
+/// A [`StoreError`] naming `what` failed, from any error (`map_err(|e| err("store")(&e))`).
+pub(super) fn err(what: &str) -> impl Fn(&dyn std::fmt::Display) -> StoreError + '_ {
+    move |e| StoreError(format!("{what}: {e}"))
+}
 
 /// Where the sessions are stored, as the command line names it.
 #[derive(Clone, Debug, PartialEq, Eq)]

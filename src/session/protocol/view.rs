@@ -5,7 +5,8 @@
 
 use super::convert::{hash_rows, known_char, mode_of, update_of};
 use super::error::{Result, SessionError};
-use super::{Session, World, PATH_CELLS};
+use super::session::{Session, PATH_CELLS};
+use super::world::World;
 use crate::knowledge::{CellState, KnowledgeMode};
 use chs_api as api;
 

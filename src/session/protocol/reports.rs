@@ -111,7 +111,6 @@ pub(super) fn check_reports(
     let mut seen = vec![false; next.len()];
     let mut held = vec![false; next.len()];
     let mut goals = Vec::new();
-    let dims = x.grid.dims();
     for (k, a) in reports.iter().enumerate() {
         // The field's name is only written out for an error (two strings per robot and
         // step otherwise).
@@ -131,34 +130,7 @@ pub(super) fn check_reports(
             ));
         }
         seen[i] = true;
-        let p = Cell::from(a.position);
-        let fail = |detail: String| {
-            Err(SessionError::agent(
-                format!("{}.position", field()),
-                &a.id,
-                detail,
-            ))
-        };
-        if !dims.contains(p) {
-            return fail(format!(
-                "position (row {}, col {}) is outside the {} x {} map",
-                p.row, p.col, dims.height, dims.width
-            ));
-        }
-        let last = x.positions[i];
-        if Action::between(last, p).is_none() {
-            return fail(format!(
-                "position (row {}, col {}) is neither the last position (row {}, col {}) \
-                 nor next to it",
-                p.row, p.col, last.row, last.col
-            ));
-        }
-        if !x.active[i] && p != last && a.goal.is_none() {
-            return fail(format!(
-                "agent {:?} has finished; give it a new goal before it moves",
-                a.id
-            ));
-        }
+        let p = check_position(x, a, i, &field)?;
         next[i] = p;
         held[i] = a.hold;
         if let Some(g) = a.goal {
@@ -169,9 +141,60 @@ pub(super) fn check_reports(
             parse_window(rows, side, &|| format!("{}.window", field()), &a.id, out)?;
         }
     }
+    check_distinct(x, &next, ids)?;
+    Ok(Reports {
+        positions: next,
+        windows,
+        held,
+        goals,
+    })
+}
+
+/// The position agent `a` (slot `i`) reports: on the map, its last cell or next to it, and
+/// unmoved when it has finished and gets no new goal.
+fn check_position(
+    x: &External,
+    a: &api::AgentReport,
+    i: usize,
+    field: &dyn Fn() -> String,
+) -> Result<Cell> {
+    let dims = x.grid.dims();
+    let p = Cell::from(a.position);
+    let fail = |detail: String| {
+        Err(SessionError::agent(
+            format!("{}.position", field()),
+            &a.id,
+            detail,
+        ))
+    };
+    if !dims.contains(p) {
+        return fail(format!(
+            "position (row {}, col {}) is outside the {} x {} map",
+            p.row, p.col, dims.height, dims.width
+        ));
+    }
+    let last = x.positions[i];
+    if Action::between(last, p).is_none() {
+        return fail(format!(
+            "position (row {}, col {}) is neither the last position (row {}, col {}) \
+             nor next to it",
+            p.row, p.col, last.row, last.col
+        ));
+    }
+    if !x.active[i] && p != last && a.goal.is_none() {
+        return fail(format!(
+            "agent {:?} has finished; give it a new goal before it moves",
+            a.id
+        ));
+    }
+    Ok(p)
+}
+
+/// Refuses two robots on one cell (every robot on the floor takes its cell, arrived ones
+/// included).
+fn check_distinct(x: &External, next: &[Cell], ids: &[String]) -> Result<()> {
     let mut at: HashMap<Cell, usize> = HashMap::new();
     for (i, &cell) in next.iter().enumerate() {
-        // Every robot on the floor takes its cell, arrived ones included.
         if !x.is_physical(i) {
             continue;
         }
@@ -186,12 +209,7 @@ pub(super) fn check_reports(
             ));
         }
     }
-    Ok(Reports {
-        positions: next,
-        windows,
-        held,
-        goals,
-    })
+    Ok(())
 }
 
 #[cfg(test)]

@@ -4,8 +4,9 @@
 //! version and the fleet's size and announced to subscribers.
 
 use super::error::{Result, SessionError};
+use super::session::Session;
 use super::validate::{check_agent, check_cells, free_cell, in_range};
-use super::{Session, World};
+use super::world::World;
 use crate::grid::Cell;
 use crate::knowledge::{CellState, Delta};
 use chs_api as api;

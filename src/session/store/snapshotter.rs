@@ -13,17 +13,28 @@
 //! replays it. Each session has at most one snapshot waiting (a newer one replaces it), so
 //! a slow disk costs memory of one snapshot per session, not a queue.
 
-use super::handle::Handle;
-use super::store::{Store, SNAPSHOT_EVERY};
-use super::SessionSnapshot;
+use super::rules::{Store, SNAPSHOT_EVERY};
+use crate::session::protocol::SessionSnapshot;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex, Weak};
+use uuid::Uuid;
 
 /// After a failed snapshot, the next try waits for this many more log entries.
 pub const RETRY_AFTER: u64 = SNAPSHOT_EVERY / 4;
 
-/// The snapshot bookkeeping of one session (inside its [`Handle`]).
+/// What the snapshot thread needs of whoever holds a session (the cluster's `Handle`): a
+/// trait, so that durability does not depend on the cluster that holds the sessions.
+pub trait Snapshotted: Send + Sync {
+    /// The session's id, its key in the store.
+    fn id(&self) -> Uuid;
+    /// Its snapshot bookkeeping.
+    fn slot(&self) -> &SnapshotSlot;
+    /// Whether it was deleted (its snapshot is then not written).
+    fn closed(&self) -> bool;
+}
+
+/// The snapshot bookkeeping of one session (inside its holder, [`Snapshotted::slot`]).
 #[derive(Default)]
 pub struct SnapshotSlot {
     /// Log entries the stored snapshot covers.
@@ -78,7 +89,7 @@ pub struct Writer {
 /// the registry is gone.
 pub struct Snapshotter {
     writer: Arc<Writer>,
-    queue: Mutex<Option<mpsc::Sender<Weak<Handle>>>>,
+    queue: Mutex<Option<mpsc::Sender<Weak<dyn Snapshotted>>>>,
     thread: Mutex<Option<std::thread::JoinHandle<()>>>,
 }
 
@@ -107,7 +118,7 @@ impl Drop for Snapshotter {
 impl Snapshotter {
     /// Starts the thread; it ends when the last [`Snapshotter`] handle is dropped.
     pub fn start(store: Arc<Store>) -> Arc<Snapshotter> {
-        let (tx, rx) = mpsc::channel::<Weak<Handle>>();
+        let (tx, rx) = mpsc::channel::<Weak<dyn Snapshotted>>();
         let writer = Arc::new(Writer {
             store,
             written: AtomicU64::new(0),
@@ -119,7 +130,7 @@ impl Snapshotter {
             .spawn(move || {
                 for h in rx {
                     if let Some(h) = h.upgrade() {
-                        w.write(&h);
+                        w.write(&*h);
                     }
                 }
             });
@@ -139,23 +150,30 @@ impl Snapshotter {
         })
     }
 
-    /// Hands over `state`, covering the first `upto` log entries of `h`'s session.
-    pub fn request(&self, h: &Handle, upto: u64, state: SessionSnapshot) {
-        h.snapshots.put(upto, state);
+    /// Hands over `state`, covering the first `upto` log entries of the session that
+    /// `slot` belongs to and `holder` holds.
+    pub fn request(
+        &self,
+        slot: &SnapshotSlot,
+        holder: Weak<dyn Snapshotted>,
+        upto: u64,
+        state: SessionSnapshot,
+    ) {
+        slot.put(upto, state);
         if let Ok(q) = self.queue.lock() {
             if let Some(q) = q.as_ref() {
-                let _ = q.send(h.me.clone());
+                let _ = q.send(holder);
             }
         }
     }
 }
 
 impl Writer {
-    fn write(&self, h: &Handle) {
-        let Some((upto, state)) = h.snapshots.take() else {
+    fn write(&self, h: &dyn Snapshotted) {
+        let Some((upto, state)) = h.slot().take() else {
             return;
         };
-        if h.is_closed() {
+        if h.closed() {
             return;
         }
         let stored = state
@@ -163,20 +181,20 @@ impl Writer {
             .map_err(|e| format!("encode: {e}"))
             .and_then(|bytes| {
                 self.store
-                    .snapshot(h.id, upto, &bytes)
+                    .snapshot(h.id(), upto, &bytes)
                     .map_err(|e| e.to_string())
             });
         match stored {
             Ok(()) => {
-                h.snapshots.covered.fetch_max(upto, Ordering::AcqRel);
+                h.slot().covered.fetch_max(upto, Ordering::AcqRel);
                 self.written.fetch_add(1, Ordering::Relaxed);
             }
             Err(e) => {
-                h.snapshots
+                h.slot()
                     .retry_at
                     .store(upto + RETRY_AFTER, Ordering::Release);
                 self.failed.fetch_add(1, Ordering::Relaxed);
-                tracing::warn!(session = %h.id, entries = upto, error = %e,
+                tracing::warn!(session = %h.id(), entries = upto, error = %e,
                     "snapshot not written (the steps are durable in the log); trying again later");
             }
         }

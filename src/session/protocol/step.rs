@@ -8,8 +8,9 @@ use super::convert::{chooser_of, mode_of};
 use super::create::planned_for;
 use super::error::{Result, SessionError};
 use super::reports::{check_reports, Reports};
+use super::session::{LastStep, Session};
 use super::validate::check_cells;
-use super::{LastStep, Session, World};
+use super::world::World;
 use crate::grid::{Action, Cell};
 use crate::hybrid::{self, Decision};
 use crate::sim::CollisionSystem;
@@ -36,12 +37,14 @@ struct Logged {
     fallbacks: crate::fleet::Fallbacks,
 }
 
+/// Agents whose reason changed, with the new one.
+type Switched = Vec<(usize, hybrid::Reason)>;
+
 /// What applying a step did, for the response and the events.
 struct Applied {
     /// The decision of each agent that was active, in slot order.
     acted: Vec<(usize, Decision)>,
-    /// Agents whose reason changed, with the new one.
-    switched: Vec<(usize, hybrid::Reason)>,
+    switched: Switched,
     /// Agents that arrived in this step.
     arrived: Vec<usize>,
     step_before: u32,
@@ -278,6 +281,25 @@ impl Session {
         self.counters.step_ms_sum += ms;
         self.counters.step_ms_max = self.counters.step_ms_max.max(ms);
         self.counters.arrivals += arrived.len() as u64;
+        let (acted, switched) = self.record_decisions(decided);
+        self.actions = actions;
+        let stopped = self.running && self.world.is_done();
+        if stopped {
+            self.running = false;
+        }
+        Ok(Applied {
+            acted,
+            switched,
+            arrived,
+            step_before,
+            version_before,
+            stopped,
+        })
+    }
+
+    /// Keeps the decisions of the agents planned for at this step; returns them, and the
+    /// agents whose mode switched.
+    fn record_decisions(&mut self, decided: Vec<Decision>) -> (Vec<(usize, Decision)>, Switched) {
         let acted: Vec<(usize, Decision)> = decided
             .into_iter()
             .enumerate()
@@ -295,19 +317,7 @@ impl Session {
             }
             self.decisions[i] = Some(d);
         }
-        self.actions = actions;
-        let stopped = self.running && self.world.is_done();
-        if stopped {
-            self.running = false;
-        }
-        Ok(Applied {
-            acted,
-            switched,
-            arrived,
-            step_before,
-            version_before,
-            stopped,
-        })
+        (acted, switched)
     }
 
     /// The response to an applied step: each active agent's action, where it leads and,

@@ -3,11 +3,10 @@
 //! with a store, logs it (committed) before anything of it is seen: the response, its
 //! events and later reads. The log order is the order of application, because both happen
 //! under the session's lock. Snapshots are handed to the store's background thread
-//! (`snapshots.rs`): a step waits for its log entry only.
+//! (`store/snapshotter.rs`): a step waits for its log entry only.
 
-use super::snapshots::{SnapshotSlot, Snapshotter};
-use super::store::{Entry, Store};
-use super::{Session, SessionError};
+use crate::session::protocol::{Session, SessionError};
+use crate::session::store::{Entry, SnapshotSlot, Snapshotted, Snapshotter, Store};
 use chs_api as api;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, Weak};
@@ -147,7 +146,12 @@ impl Handle {
         s.logged += 1;
         if let Some(snap) = &self.snapshotter {
             if self.snapshots.due(s.logged, self.id.as_u128() as u64) {
-                snap.request(self, s.logged, s.snapshot_state());
+                snap.request(
+                    &self.snapshots,
+                    self.me.clone(),
+                    s.logged,
+                    s.snapshot_state(),
+                );
             }
         }
         Ok(())
@@ -253,4 +257,16 @@ pub struct StepCost {
     pub inference_ms: f64,
     /// Searches the never-stuck fallback started for stalled groups in this step.
     pub fallback_searches: u64,
+}
+
+impl Snapshotted for Handle {
+    fn id(&self) -> Uuid {
+        self.id
+    }
+    fn slot(&self) -> &SnapshotSlot {
+        &self.snapshots
+    }
+    fn closed(&self) -> bool {
+        self.is_closed()
+    }
 }

@@ -6,15 +6,16 @@
 //! `RwLock` held only to look up, insert or remove.
 //!
 //! Every change goes through a [`Handle`] (`handle.rs`), which commits it to the store
-//! before anything of it is seen. Rebuilding stored sessions is in `registry/recovery.rs`;
-//! which node serves a session when several share a store, in `registry/takeover.rs`.
+//! before anything of it is seen. Rebuilding stored sessions is in `recovery.rs`; which
+//! node serves a session when several share a store, in `takeover.rs`; the lease thread,
+//! in `renewal.rs`. Those add methods to [`Registry`] and depend on this file, never the
+//! other way.
 
 pub use super::handle::{Handle, StepCost};
-use super::lease::Lease;
-use super::snapshots::{SnapshotSlot, Snapshotter};
-use super::store::{Node, Record, Store, StoreAt, StoreError};
-use super::{Session, SessionError};
+use super::node_lease::Lease;
 use crate::learned::PolicyNet;
+use crate::session::protocol::{Session, SessionError};
+use crate::session::store::{Node, Record, SnapshotSlot, Snapshotter, Store, StoreAt, StoreError};
 use chs_api as api;
 use chs_api::limits::Limits;
 use std::collections::HashMap;
@@ -23,8 +24,6 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, RwLock, Weak};
 use std::time::Duration;
 use uuid::Uuid;
-
-pub use takeover::Whereabouts;
 
 type Result<T> = std::result::Result<T, SessionError>;
 
@@ -73,45 +72,45 @@ pub enum OpenError {
 
 /// The server's sessions.
 pub struct Registry {
-    sessions: RwLock<HashMap<Uuid, Arc<Handle>>>,
-    serial: AtomicU64,
+    pub(super) sessions: RwLock<HashMap<Uuid, Arc<Handle>>>,
+    pub(super) serial: AtomicU64,
     pub limits: Limits,
     pub model: Arc<dyn PolicyNet>,
     /// Steps taken by all sessions (for `/metrics`).
     pub steps: AtomicU64,
     pub(super) store: Option<Arc<Store>>,
-    snapshotter: Option<Arc<Snapshotter>>,
-    /// With a store other nodes share: this node's leases ([`super::lease`]).
+    pub(super) snapshotter: Option<Arc<Snapshotter>>,
+    /// With a store other nodes share: this node's leases (`node_lease.rs`).
     pub(super) lease: Option<Arc<Lease>>,
     /// Takeovers run one at a time (two requests for one session take it once).
-    taking: Mutex<()>,
+    pub(super) taking: Mutex<()>,
     /// Stored sessions that could not be recovered (at start with `--skip-broken`, or at a
     /// takeover): reported once, then unknown here as on a single node, never taken again.
-    broken: Mutex<std::collections::HashSet<Uuid>>,
+    pub(super) broken: Mutex<std::collections::HashSet<Uuid>>,
     /// `(owner, Idempotency-Key)` -> the session created with it. Bounded: one entry per
     /// live keyed session, plus at most `max_sessions` entries of deleted ones, each kept
     /// for [`KEY_AFTER_DELETE`] (see [`Keys::prune`]).
-    keys: Mutex<HashMap<KeyOf, Keyed>>,
+    pub(super) keys: Mutex<HashMap<KeyOf, Keyed>>,
 }
 
 /// An `Idempotency-Key` in the namespace of its owner.
-type KeyOf = (Option<String>, String);
+pub(super) type KeyOf = (Option<String>, String);
 
 /// How long a deleted session's `Idempotency-Key` still answers a retry (409, "was
 /// deleted") instead of creating a new session.
 pub const KEY_AFTER_DELETE: Duration = Duration::from_secs(3600);
 
 /// What an `Idempotency-Key` was used for.
-struct Keyed {
-    id: Uuid,
+pub(super) struct Keyed {
+    pub(super) id: Uuid,
     /// SHA-256 of the creating request's JSON: a retry must send the same request (the
     /// request itself, a whole map perhaps, is not kept twice).
-    request: [u8; 32],
+    pub(super) request: [u8; 32],
     /// When its session was deleted.
-    deleted: Option<std::time::Instant>,
+    pub(super) deleted: Option<std::time::Instant>,
 }
 
-fn request_hash(req: &api::CreateSession) -> [u8; 32] {
+pub(super) fn request_hash(req: &api::CreateSession) -> [u8; 32] {
     use sha2::Digest;
     sha2::Sha256::digest(serde_json::to_vec(req).unwrap_or_default()).into()
 }
@@ -133,6 +132,20 @@ fn prune(keys: &mut HashMap<KeyOf, Keyed>, max: usize) {
     }
 }
 
+/// Where a session is, for a request to this node ([`Registry::locate`]).
+#[derive(Debug, PartialEq, Eq)]
+pub enum Whereabouts {
+    /// This node holds it (now, if it was just taken over).
+    Here,
+    /// No such session.
+    Unknown,
+    /// Another node holds it, its lease fresh.
+    Elsewhere {
+        node: String,
+        address: Option<String>,
+    },
+}
+
 /// What a create with an `Idempotency-Key` found.
 pub enum Created {
     New(Arc<Handle>),
@@ -152,7 +165,7 @@ impl Registry {
     }
 
     /// [`Registry::with_store`] as `node`: when other nodes share the store, this node
-    /// renews its leases (a thread, [`super::lease::keep`]) from now on, the first time
+    /// renews its leases (a thread, `renewal.rs`) from now on, the first time
     /// before this returns (an error there is only logged: the node then serves nothing
     /// until a renewal succeeds).
     pub fn with_store_as(
@@ -180,7 +193,7 @@ impl Registry {
             .name("chs-lease".into())
             .spawn(move || {
                 let _rt = rt.as_ref().map(|h| h.enter());
-                super::lease::keep(weak)
+                Registry::keep_leases(weak)
             })
         {
             tracing::error!(error = %e, "cannot start the lease thread: leases will lapse");
@@ -278,7 +291,12 @@ impl Registry {
     }
 
     /// Registers a session whose stored snapshot covers its first `covered` log entries.
-    fn insert(self: &Arc<Self>, session: Session, serial: u64, covered: u64) -> Arc<Handle> {
+    pub(super) fn insert(
+        self: &Arc<Self>,
+        session: Session,
+        serial: u64,
+        covered: u64,
+    ) -> Arc<Handle> {
         let simulated = session.is_simulated();
         let handle = Arc::new_cyclic(|me| Handle {
             id: session.id,
@@ -501,8 +519,3 @@ async fn clock(handle: Weak<Handle>, registry: Weak<Registry>) {
         }
     }
 }
-
-mod recovery;
-mod takeover;
-#[cfg(test)]
-mod tests;

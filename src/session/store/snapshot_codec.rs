@@ -13,8 +13,9 @@
 //! gets a new tag; the struct of the layout it replaces moves here, whole, with a `From`
 //! into today's snapshot and a test that bytes written in it still restore.
 
-use super::{api, Decision, SessionSnapshot, WorldState};
-use crate::hybrid::HybridState;
+use crate::hybrid::{Decision, HybridState};
+use crate::session::protocol::{json, Counters, SessionSnapshot, WorldState};
+use chs_api as api;
 
 /// The start of a snapshot written in the current layout.
 const TAG: &[u8; 8] = b"chs-ss04";
@@ -66,7 +67,7 @@ struct V2 {
     ids: Vec<String>,
     last: Option<(u64, api::StepRequest, StepResponseV2)>,
     decisions: Vec<Option<Decision>>,
-    counters: super::Counters,
+    counters: Counters,
     running: bool,
     interval_ms: u64,
     recent: Vec<(u64, u64, String)>,
@@ -81,7 +82,7 @@ struct V3 {
     ids: Vec<String>,
     last: Option<(u64, String, String)>,
     decisions: Vec<Option<Decision>>,
-    counters: super::Counters,
+    counters: Counters,
     running: bool,
     interval_ms: u64,
     recent: Vec<(u64, u64, String)>,
@@ -133,11 +134,6 @@ impl From<V2> for SessionSnapshot {
             stall_steps: 0,
         }
     }
-}
-
-/// A wire type as JSON (they always encode).
-pub(super) fn json<T: serde::Serialize>(v: &T) -> String {
-    serde_json::to_string(v).expect("wire types encode as JSON")
 }
 
 #[cfg(test)]

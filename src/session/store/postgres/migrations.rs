@@ -6,7 +6,8 @@
 //! the whole run holds a transaction-scoped advisory lock. A database migrated by a newer
 //! chs (a version this build does not know) is refused, never written.
 
-use super::backend::StoreError;
+use super::error_chain::chain;
+use crate::session::store::backend::StoreError;
 use tokio_postgres::Client;
 
 /// `(version, file, SQL)`, in order. A new migration is a new file and a new line here;
@@ -15,17 +16,17 @@ pub const MIGRATIONS: &[(i32, &str, &str)] = &[
     (
         1,
         "0001_sessions.sql",
-        include_str!("../../migrations/0001_sessions.sql"),
+        include_str!("../../../../migrations/0001_sessions.sql"),
     ),
     (
         2,
         "0002_leases.sql",
-        include_str!("../../migrations/0002_leases.sql"),
+        include_str!("../../../../migrations/0002_leases.sql"),
     ),
     (
         3,
         "0003_nodes.sql",
-        include_str!("../../migrations/0003_nodes.sql"),
+        include_str!("../../../../migrations/0003_nodes.sql"),
     ),
 ];
 
@@ -41,10 +42,7 @@ pub fn latest() -> i32 {
 pub async fn apply(client: &mut Client) -> Result<Vec<i32>, StoreError> {
     let sql = |what: &'static str| {
         move |e: tokio_postgres::Error| {
-            StoreError(format!(
-                "migrating the schema ({what}): {}",
-                super::postgres::chain(&e)
-            ))
+            StoreError(format!("migrating the schema ({what}): {}", chain(&e)))
         }
     };
     let tx = client.transaction().await.map_err(sql("begin"))?;
@@ -80,12 +78,9 @@ pub async fn apply(client: &mut Client) -> Result<Vec<i32>, StoreError> {
         if done.contains(version) {
             continue;
         }
-        tx.batch_execute(body).await.map_err(|e| {
-            StoreError(format!(
-                "migration {name} failed: {}",
-                super::postgres::chain(&e)
-            ))
-        })?;
+        tx.batch_execute(body)
+            .await
+            .map_err(|e| StoreError(format!("migration {name} failed: {}", chain(&e))))?;
         tx.execute(
             "INSERT INTO chs_migrations (version, name) VALUES ($1, $2)",
             &[version, name],

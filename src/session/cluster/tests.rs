@@ -2,9 +2,15 @@
 //! that stops the start unless it is to be skipped) and of the commit rules of a
 //! [`Handle`] (delete against a late change, events after the commit), on a [`FixedNet`].
 
-use super::*;
+use super::registry::*;
 use crate::learned::FixedNet;
+use crate::learned::PolicyNet;
+use crate::session::protocol::SessionError;
+use chs_api as api;
+use chs_api::limits::Limits;
 use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
 
 fn net() -> Arc<dyn PolicyNet> {
     Arc::new(FixedNet::shipped_shape())
@@ -168,10 +174,14 @@ fn wait_written(r: &Registry, n: u64) {
 /// triggered it are acknowledged (they are in the log), the session stays served, and a
 /// later snapshot goes through once the store takes it again. Recovery gives the same
 /// session either way, with the held step results of the last steps.
+///
+/// Long (about 90 lines) because it is one story in order: steps until a snapshot fails,
+/// more steps, the store healed, the snapshot written, a restart; cut in parts, each
+/// part would have to rebuild the state the one before left.
 #[test]
 fn a_failed_snapshot_fails_no_step_and_is_tried_again() {
-    use super::super::snapshots::RETRY_AFTER;
-    use super::super::store::SNAPSHOT_EVERY;
+    use crate::session::store::RETRY_AFTER;
+    use crate::session::store::SNAPSHOT_EVERY;
     let dir = tempdir("snapfail");
     let (id, state, held) = {
         let (r, _) = Registry::open(net(), Limits::default(), Some(&dir), false).unwrap();
@@ -357,6 +367,9 @@ fn next_step(seq: u64, last: Option<&api::StepResponse>, external: bool) -> api:
 /// Every session option is recovered after a restart: the store replays what was logged
 /// (a budgeted step depends on the clock, so recomputing it made the store refuse the
 /// session), state and metrics come back as they were, and the session steps on.
+///
+/// Long (about 85 lines) because the table of 16 configurations is most of it, and the
+/// round trip it runs on each is a few lines that read best beside the table.
 #[test]
 fn every_session_option_survives_a_restart() {
     let options = [

@@ -15,11 +15,15 @@
 //! next use, and a call that gets no answer in [`CALL_TIMEOUT`] fails (its session then
 //! stops serving, as with any failed commit).
 //!
-//! Leases (fencing, expiry, takeover and adoption) are in [`leases`].
+//! Leases (fencing, expiry, takeover and adoption) are in [`ownership`]; the schema's
+//! migrations in [`migrations`].
 
-mod leases;
+mod error_chain;
+mod migrations;
+mod ownership;
 
-use super::backend::{redact, Acquired, Backend, Node, RawStored, StoreError};
+use super::backend::{redact, Acquired, Backend, Node, RawStored, StoreError, FORMAT};
+use error_chain::chain;
 use std::collections::{BTreeMap, HashMap};
 use std::future::Future;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -55,21 +59,6 @@ const SNAPSHOT: &str = "WITH s AS (
 const DELETE: &str = "DELETE FROM chs_sessions WHERE id = $1::text AND id IN (
         SELECT session FROM chs_leases
         WHERE session = $1::text AND epoch = $2::bigint FOR SHARE)";
-/// An error and its causes, one line (tokio-postgres puts the server's message in a cause).
-pub fn chain(e: &(dyn std::error::Error + 'static)) -> String {
-    let mut s = e.to_string();
-    let mut cur = e.source();
-    while let Some(c) = cur {
-        let m = c.to_string();
-        if !s.contains(&m) {
-            s.push_str(": ");
-            s.push_str(&m);
-        }
-        cur = c.source();
-    }
-    s
-}
-
 /// One open connection with its prepared statements.
 struct Conn {
     client: Client,
@@ -99,7 +88,7 @@ pub struct Postgres {
 }
 
 impl Postgres {
-    /// Connects to `url`, migrates the schema ([`super::migrations`]) and checks the
+    /// Connects to `url`, migrates the schema ([`migrations`]) and checks the
     /// store's format. Every failure names the database (without its password) and says
     /// what went wrong.
     pub fn open(url: &str, node: &Node) -> Result<Postgres, StoreError> {
@@ -134,7 +123,7 @@ impl Postgres {
         let inner = pg.inner.clone();
         pg.run(async move {
             let mut client = inner.connect_raw().await?;
-            let applied = super::migrations::apply(&mut client).await?;
+            let applied = migrations::apply(&mut client).await?;
             if !applied.is_empty() {
                 tracing::info!(database = %inner.name, versions = ?applied, "schema migrated");
             }
@@ -143,13 +132,13 @@ impl Postgres {
                 .await
                 .map_err(|e| inner.failed("read the format", e))?
                 .map(|r| r.get(0));
-            if format != Some(super::store::FORMAT as i64) {
+            if format != Some(FORMAT as i64) {
                 return Err(StoreError(format!(
                     "the store in {} has format {}, and this chs reads format {}: serve it \
                      with the chs that wrote it, or use another database",
                     inner.name,
                     format.map_or("none".into(), |f| f.to_string()),
-                    super::store::FORMAT
+                    FORMAT
                 )));
             }
             Ok(())

@@ -2,25 +2,12 @@
 //! it over from the store), another one whose lease is fresh, or none. Also the sessions
 //! of expired nodes adopted here, and every session let go when this node's leases lapse.
 
-use super::{Handle, Registry};
+use super::handle::Handle;
+use super::registry::{Registry, Whereabouts};
 use crate::session::store::Located;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use uuid::Uuid;
-
-/// Where a session is, for a request to this node ([`Registry::locate`]).
-#[derive(Debug, PartialEq, Eq)]
-pub enum Whereabouts {
-    /// This node holds it (now, if it was just taken over).
-    Here,
-    /// No such session.
-    Unknown,
-    /// Another node holds it, its lease fresh.
-    Elsewhere {
-        node: String,
-        address: Option<String>,
-    },
-}
 
 impl Registry {
     /// Whether this node holds session `id` (whoever owns it). With a shared store, a

@@ -12,18 +12,18 @@
 //!
 //! Expiry (`migrations/0003_nodes.sql`): a lease names its node, and is fresh while that
 //! node's row in `chs_nodes` is: each node renews its row (one statement, whatever the
-//! number of sessions it holds) every [`Node::renew_every`](crate::session::backend::Node::renew_every), pushing `expires_at` to the
-//! database's `now()` plus [`Node::lease_ttl`](crate::session::backend::Node::lease_ttl). At start a node takes the leases that name
+//! number of sessions it holds) every [`Node::renew_every`](crate::session::store::Node::renew_every), pushing `expires_at` to the
+//! database's `now()` plus [`Node::lease_ttl`](crate::session::store::Node::lease_ttl). At start a node takes the leases that name
 //! it (its earlier life) and those whose node expired; on a request for a session it does
 //! not hold it takes the lease only when it expired, else it names the holder
 //! ([`Acquired::Elsewhere`]). A takeover is a compare-and-set on the epoch it read, so of
 //! two nodes racing for one session exactly one wins. Sessions nobody asks for (a
 //! simulated world stepping on its clock) are adopted by the live nodes once their node
 //! has been expired for a lease more
-//! ([`Backend::adopt`](crate::session::backend::Backend::adopt), `FOR UPDATE SKIP LOCKED`).
+//! ([`Backend::adopt`](crate::session::store::Backend::adopt), `FOR UPDATE SKIP LOCKED`).
 
 use super::{Inner, StoreError};
-use crate::session::backend::{Acquired, RawStored};
+use crate::session::store::backend::{Acquired, RawStored};
 use std::collections::HashMap;
 use std::time::Duration;
 use tokio_postgres::Client;
@@ -106,7 +106,7 @@ impl Inner {
         Ok(claimed)
     }
 
-    /// The statement of [`Backend::renew`](crate::session::backend::Backend::renew): this
+    /// The statement of [`Backend::renew`](crate::session::store::Backend::renew): this
     /// node alive for `ttl_ms` more.
     pub(super) async fn renew(&self, ttl_ms: i64) -> Result<(), StoreError> {
         let c = self.conn().await?;
@@ -118,7 +118,7 @@ impl Inner {
             .map_err(|e| self.failed("renew the leases", e))
     }
 
-    /// [`Backend::acquire`](crate::session::backend::Backend::acquire): the holder, or the
+    /// [`Backend::acquire`](crate::session::store::Backend::acquire): the holder, or the
     /// session taken over and read.
     pub(super) async fn acquire(&self, key: &str) -> Result<Acquired, StoreError> {
         let client = self.connect_raw().await?;
@@ -163,7 +163,7 @@ impl Inner {
         )))
     }
 
-    /// [`Backend::adopt`](crate::session::backend::Backend::adopt): the leases taken, then
+    /// [`Backend::adopt`](crate::session::store::Backend::adopt): the leases taken, then
     /// each session read.
     pub(super) async fn adopt(
         &self,

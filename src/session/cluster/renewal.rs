@@ -1,0 +1,63 @@
+//! The lease thread: renews this node's leases every [`Node::renew_every`], adopts a few
+//! sessions of expired nodes after each renewal, and lets every session go when a lapse
+//! makes them no longer surely this node's (the rules are in `node_lease.rs`).
+//!
+//! Exists apart from the registry's file because it is the one part of the registry that
+//! runs on its own clock, and apart from [`Lease`] so that the lease (which the registry
+//! holds) depends on nothing of the registry: it is written as methods of [`Registry`],
+//! which the registry starts without naming this file.
+//!
+//! [`Node::renew_every`]: crate::session::store::Node::renew_every
+
+use super::node_lease::{Lease, ADOPT_AT_ONCE};
+use super::registry::Registry;
+use std::sync::atomic::Ordering;
+use std::sync::Weak;
+use std::time::Instant;
+
+impl Registry {
+    /// Renews the leases of `registry`'s node until the registry is dropped; lets its
+    /// sessions go when a lapse makes them no longer surely its own.
+    pub(super) fn keep_leases(registry: Weak<Registry>) {
+        loop {
+            let Some(r) = registry.upgrade() else { return };
+            let (Some(lease), Some(store)) = (r.lease.clone(), r.store.clone()) else {
+                return;
+            };
+            let every = lease.node.renew_every;
+            // Before renewing: a node that slept past its deadline (paused, starved) may have
+            // lost its sessions meanwhile, even if the renewal below succeeds.
+            r.lapse(&lease);
+            let sent = Instant::now();
+            match store.renew(every) {
+                Ok(()) => {
+                    lease.renewed(sent);
+                    if lease.lapsed.swap(false, Ordering::AcqRel) {
+                        tracing::warn!("leases renewed again: sessions are taken back on request");
+                    }
+                    if let Err(e) = r.adopt_orphans(ADOPT_AT_ONCE) {
+                        tracing::warn!(error = %e, "adopting the sessions of expired nodes failed");
+                    }
+                }
+                Err(e) => tracing::warn!(error = %e, "lease renewal failed"),
+            }
+            r.lapse(&lease);
+            drop((r, store));
+            let spent = sent.elapsed();
+            std::thread::sleep(every.saturating_sub(spent));
+        }
+    }
+
+    /// Lets every session go, once per lapse, when the leases are no longer surely this
+    /// node's.
+    fn lapse(&self, lease: &Lease) {
+        if !lease.serving() && !lease.lapsed.swap(true, Ordering::AcqRel) {
+            let n = self.release_all();
+            tracing::error!(
+                sessions = n,
+                ttl_ms = lease.node.lease_ttl.as_millis() as u64,
+                "leases not renewed in time: this node stops serving the sessions it held"
+            );
+        }
+    }
+}
