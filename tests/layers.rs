@@ -318,14 +318,6 @@ const ALLOWED_CYCLES: &[&[&str]] = &[
         "sim/mod.rs",
         "sim/tasks.rs",
     ],
-    // Inside src/http/: being removed on this branch.
-    &[
-        "http/locate.rs",
-        "http/mod.rs",
-        "http/openapi.rs",
-        "http/routes.rs",
-        "http/ws.rs",
-    ],
 ];
 
 /// `src` without comments, and with the contents of string and character literals blanked

@@ -12,8 +12,9 @@
 //!
 //! [`Registry::locate`]: crate::session::registry::Registry::locate
 
+use super::auth::Caller;
 use super::error::ApiError;
-use super::{AppState, Caller};
+use super::state::AppState;
 use crate::session::registry::Whereabouts;
 use axum::extract::{FromRequestParts, Request, State};
 use axum::http::{header, HeaderValue, StatusCode};

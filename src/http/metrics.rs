@@ -133,6 +133,22 @@ impl Metrics {
     /// The exposition text.
     pub fn render(&self, sessions: usize, steps: u64) -> String {
         let mut out = String::new();
+        self.render_http(&mut out);
+        out.push_str(
+            "# HELP chs_sessions Sessions held by the server.\n# TYPE chs_sessions gauge\n",
+        );
+        let _ = writeln!(out, "chs_sessions {sessions}");
+        out.push_str(
+            "# HELP chs_steps_total Steps taken by all sessions.\n# TYPE chs_steps_total counter\n",
+        );
+        let _ = writeln!(out, "chs_steps_total {steps}");
+        self.render_planning(&mut out);
+        self.render_ws(&mut out);
+        out
+    }
+
+    /// Requests by method, route and status, and their latency by route.
+    fn render_http(&self, out: &mut String) {
         out.push_str("# HELP chs_http_requests_total HTTP requests by method, route and status.\n");
         out.push_str("# TYPE chs_http_requests_total counter\n");
         if let Ok(m) = self.requests.lock() {
@@ -148,24 +164,20 @@ impl Metrics {
         if let Ok(m) = self.latency.lock() {
             for (route, h) in m.iter() {
                 h.render(
-                    &mut out,
+                    out,
                     "chs_http_request_duration_seconds",
                     &format!("route=\"{route}\""),
                 );
             }
         }
-        out.push_str(
-            "# HELP chs_sessions Sessions held by the server.\n# TYPE chs_sessions gauge\n",
-        );
-        let _ = writeln!(out, "chs_sessions {sessions}");
-        out.push_str(
-            "# HELP chs_steps_total Steps taken by all sessions.\n# TYPE chs_steps_total counter\n",
-        );
-        let _ = writeln!(out, "chs_steps_total {steps}");
+    }
+
+    /// Planning: step time, inference time, the step budget and the never-stuck fallback.
+    fn render_planning(&self, out: &mut String) {
         out.push_str("# HELP chs_step_duration_seconds Planning time of one session step.\n");
         out.push_str("# TYPE chs_step_duration_seconds histogram\n");
         self.step_seconds
-            .render(&mut out, "chs_step_duration_seconds", "");
+            .render(out, "chs_step_duration_seconds", "");
         out.push_str("# HELP chs_policy_inference_seconds_total Time spent in ONNX Runtime.\n");
         out.push_str("# TYPE chs_policy_inference_seconds_total counter\n");
         let _ = writeln!(
@@ -211,6 +223,10 @@ impl Metrics {
             "chs_fallback_agent_steps_total {}",
             self.fallback_agent_steps.load(Ordering::Relaxed)
         );
+    }
+
+    /// WebSocket connections and the events slow ones lost.
+    fn render_ws(&self, out: &mut String) {
         out.push_str("# HELP chs_ws_connections Open WebSocket connections.\n# TYPE chs_ws_connections gauge\n");
         let _ = writeln!(
             out,
@@ -226,6 +242,5 @@ impl Metrics {
             "chs_ws_lagged_events_total {}",
             self.ws_lagged_events.load(Ordering::Relaxed)
         );
-        out
     }
 }

@@ -1,8 +1,11 @@
-//! The OpenAPI 3.1 document, generated from the routes' annotations and the `chs-api`
-//! types. `openapi/openapi.json` is this document, committed; a test fails when the two
-//! drift apart (regenerate with `cargo run -- openapi > openapi/openapi.json`).
+//! The OpenAPI 3.1 document: the service's description, tags and security here, its paths
+//! from the route table (`table.rs`, the routes' annotations and the `chs-api` types).
+//! `openapi/openapi.json` is this document, committed; a test fails when the two drift
+//! apart (regenerate with `cargo run -- openapi > openapi/openapi.json`), and another when
+//! a routed path is missing from it.
 
-use super::{routes, ws};
+use super::table::table;
+use chs_api::limits::Limits;
 use utoipa::OpenApi;
 
 #[derive(OpenApi)]
@@ -16,26 +19,6 @@ use utoipa::OpenApi;
             the WebSocket (messages in api/asyncapi.yaml). Errors are RFC 9457 problem \
             documents naming the offending field.",
         license(name = "MIT")
-    ),
-    paths(
-        routes::healthz,
-        routes::readyz,
-        routes::prometheus,
-        routes::openapi_json,
-        routes::limits,
-        routes::create_session,
-        routes::list_sessions,
-        routes::get_session,
-        routes::delete_session,
-        routes::step,
-        routes::add_agents,
-        routes::remove_agent,
-        routes::set_goal,
-        routes::update_cells,
-        routes::set_clock,
-        routes::get_map,
-        routes::session_metrics,
-        ws::upgrade,
     ),
     components(schemas(chs_api::ClientMessage, chs_api::ServerMessage)),
     modifiers(&Security),
@@ -62,11 +45,19 @@ impl utoipa::Modify for Security {
     }
 }
 
-/// The document as pretty JSON (what `openapi/openapi.json` holds).
-pub fn document() -> String {
-    let mut s = ApiDoc::openapi()
+/// The document with the paths (and the schemas they name) of the route table's OpenAPI
+/// part, as pretty JSON.
+pub(super) fn with_paths(paths: utoipa::openapi::OpenApi) -> String {
+    let mut doc = ApiDoc::openapi();
+    doc.merge(paths);
+    let mut s = doc
         .to_pretty_json()
         .unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"));
     s.push('\n');
     s
+}
+
+/// The document as pretty JSON (what `openapi/openapi.json` holds).
+pub fn document() -> String {
+    with_paths(table(&Limits::default()).split_for_parts().1)
 }

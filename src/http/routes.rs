@@ -1,14 +1,16 @@
 //! REST handlers. Each one extracts, calls one session or registry method, and answers.
 
+use super::auth::Caller;
 use super::error::{ApiError, ApiJson};
-use super::{AppState, Caller};
+use super::state::AppState;
 use crate::session::registry::Created;
 use axum::extract::{Path, Query, State};
 use axum::http::{header, StatusCode, Uri};
 use axum::response::{IntoResponse, Response};
-use axum::Json;
+use axum::{Extension, Json};
 use chs_api as api;
 use std::sync::atomic::Ordering;
+use std::sync::Arc;
 
 /// The responses every session route can fail with.
 #[allow(dead_code)]
@@ -106,13 +108,18 @@ pub async fn prometheus(State(s): State<AppState>) -> Response {
 /// This document.
 #[utoipa::path(get, path = "/openapi.json", tag = "health",
     responses((status = 200, content_type = "application/json", body = Object)))]
-pub async fn openapi_json() -> Response {
+pub async fn openapi_json(Extension(doc): Extension<Document>) -> Response {
     (
         [(header::CONTENT_TYPE, "application/json")],
-        super::openapi::document(),
+        doc.0.to_string(),
     )
         .into_response()
 }
+
+/// The OpenAPI document as the router serves it (made once, from the route table, when the
+/// router is built: `router.rs`).
+#[derive(Clone)]
+pub struct Document(pub Arc<String>);
 
 /// The server's limits.
 #[utoipa::path(get, path = "/v1/limits", tag = "sessions",

@@ -7,8 +7,9 @@
 //! events, is told how many with `lagged`, and can `resync`; the session never waits for
 //! it.
 
+use super::auth::Caller;
 use super::error::{decode, ApiError};
-use super::{AppState, Caller};
+use super::state::AppState;
 use crate::session::registry::Handle;
 use crate::session::Event;
 use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
@@ -252,6 +253,12 @@ async fn write(
     }
 }
 
+/// The sending side of a socket: replies, session events, pings and shutdown, in one
+/// `select!` loop.
+///
+/// About 80 lines because the loop is one `select!` over those four sources, and each arm
+/// changes state the others read (the subscription, the sink, the shutdown watch): cut
+/// into functions, every arm would take and hand back all of it.
 async fn send_loop(
     mut sink: futures_util::stream::SplitSink<WebSocket, Message>,
     mut out: mpsc::Receiver<Out>,
