@@ -21,7 +21,8 @@
 //!
 //! Dependencies point one way: a module imports only from its own module and from layers
 //! below its own. `tests/layers.rs` reads every `crate::` path in `src/` and fails on an
-//! import against this table (bottom first):
+//! import against this table (bottom first); it also builds the file-level import graph
+//! and fails on two files that import each other, directly or in a loop:
 //!
 //! ```text
 //! layer 0: grid

@@ -3,6 +3,10 @@
 //! name the server's crates (axum, tokio, redb, ...) nor ONNX Runtime outside
 //! `learned::onnx`. The table is read from the ```text block of `src/lib.rs`'s "Layers"
 //! section, so that the documentation and the check cannot drift apart.
+//!
+//! Below that, inside the modules: no two files of `src/` import each other, directly or
+//! in a loop (the file-level import graph, `no_two_files_import_each_other`), except the
+//! circles of `ALLOWED_CYCLES`, being removed.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -321,100 +325,28 @@ const ALLOWED_CYCLES: &[&[&str]] = &[
 ];
 
 /// `src` without comments, and with the contents of string and character literals blanked
-/// (so that neither a doc link nor a format string reads as a path). Lengths are kept.
+/// (so that neither a doc link nor a format string reads as a path). Lines are kept.
 fn stripped(src: &str) -> String {
     let c: Vec<char> = src.chars().collect();
     let mut out = String::with_capacity(src.len());
-    let blank = |ch: char| if ch == '\n' { '\n' } else { ' ' };
     let ident = |ch: char| ch.is_alphanumeric() || ch == '_';
     let mut i = 0;
     while i < c.len() {
         let prev_ident = i > 0 && ident(c[i - 1]);
-        if c[i] == '/' && c.get(i + 1) == Some(&'/') {
-            while i < c.len() && c[i] != '\n' {
-                i += 1;
-            }
+        i = if c[i] == '/' && c.get(i + 1) == Some(&'/') {
+            i + c[i..].iter().take_while(|&&ch| ch != '\n').count()
         } else if c[i] == '/' && c.get(i + 1) == Some(&'*') {
-            let mut depth = 0;
-            while i < c.len() {
-                if c[i] == '/' && c.get(i + 1) == Some(&'*') {
-                    depth += 1;
-                    i += 2;
-                } else if c[i] == '*' && c.get(i + 1) == Some(&'/') {
-                    depth -= 1;
-                    i += 2;
-                    if depth == 0 {
-                        break;
-                    }
-                } else {
-                    out.push(blank(c[i]));
-                    i += 1;
-                }
-            }
-        } else if !prev_ident && (c[i] == 'r' || (c[i] == 'b' && c.get(i + 1) == Some(&'r'))) && {
-            let j = i + if c[i] == 'b' { 2 } else { 1 };
-            let hashes = c[j..].iter().take_while(|&&h| h == '#').count();
-            c.get(j + hashes) == Some(&'"')
-        } {
-            // A raw string: r"..." or r#"..."#, its end the quote and as many hashes.
-            let j = i + if c[i] == 'b' { 2 } else { 1 };
-            let hashes = c[j..].iter().take_while(|&&h| h == '#').count();
-            out.extend(&c[i..j + hashes + 1]);
-            i = j + hashes + 1;
-            while i < c.len() {
-                if c[i] == '"'
-                    && c[i + 1..]
-                        .iter()
-                        .take(hashes)
-                        .filter(|&&h| h == '#')
-                        .count()
-                        == hashes
-                {
-                    break;
-                }
-                out.push(blank(c[i]));
-                i += 1;
-            }
-            out.push('"');
-            i += 1;
+            block_comment(&c, i, &mut out)
+        } else if let Some((open, hashes)) = raw_string_at(&c, i).filter(|_| !prev_ident) {
+            raw_string(&c, i, open, hashes, &mut out)
         } else if c[i] == '"' {
-            out.push('"');
-            i += 1;
-            while i < c.len() && c[i] != '"' {
-                if c[i] == '\\' {
-                    out.push(' ');
-                    i += 1;
-                }
-                out.push(blank(c[i]));
-                i += 1;
-            }
-            out.push('"');
-            i += 1;
+            string(&c, i, &mut out)
         } else if c[i] == '\'' && !prev_ident {
-            // A character literal ('x', '\n', '\u{..}') or a lifetime ('a), which stays.
-            let escape = c.get(i + 1) == Some(&'\\');
-            let end = if escape {
-                c[i + 2..]
-                    .iter()
-                    .position(|&q| q == '\'')
-                    .map(|p| i + 2 + p)
-            } else {
-                (c.get(i + 2) == Some(&'\'')).then_some(i + 2)
-            };
-            match end {
-                Some(e) => {
-                    out.push_str("' '");
-                    i = e + 1;
-                }
-                None => {
-                    out.push('\'');
-                    i += 1;
-                }
-            }
+            char_or_lifetime(&c, i, &mut out)
         } else {
             out.push(c[i]);
-            i += 1;
-        }
+            i + 1
+        };
     }
     // Visibility scopes (`pub(in crate::session)`) name a module without importing it.
     while let Some(k) = out.find("pub(in ") {
@@ -422,6 +354,110 @@ fn stripped(src: &str) -> String {
         out.replace_range(k..end, &" ".repeat(end - k));
     }
     out
+}
+
+/// A newline stays a newline, anything else in a literal or comment becomes a space.
+fn blank(ch: char) -> char {
+    if ch == '\n' {
+        '\n'
+    } else {
+        ' '
+    }
+}
+
+/// A block comment (nested ones too) from `c[i]`, blanked; returns where it ends.
+fn block_comment(c: &[char], mut i: usize, out: &mut String) -> usize {
+    let mut depth = 0;
+    while i < c.len() {
+        if c[i] == '/' && c.get(i + 1) == Some(&'*') {
+            depth += 1;
+            i += 2;
+        } else if c[i] == '*' && c.get(i + 1) == Some(&'/') {
+            depth -= 1;
+            i += 2;
+            if depth == 0 {
+                break;
+            }
+        } else {
+            out.push(blank(c[i]));
+            i += 1;
+        }
+    }
+    i
+}
+
+/// Whether a raw string (`r"..."`, `r#"..."#`, `br"..."`) starts at `c[i]`: the length of
+/// its opening before the hashes, and the number of hashes.
+fn raw_string_at(c: &[char], i: usize) -> Option<(usize, usize)> {
+    let open = match (c[i], c.get(i + 1)) {
+        ('r', _) => 1,
+        ('b', Some('r')) => 2,
+        _ => return None,
+    };
+    let hashes = c[i + open..].iter().take_while(|&&h| h == '#').count();
+    (c.get(i + open + hashes) == Some(&'"')).then_some((open, hashes))
+}
+
+/// A raw string from `c[i]`, its contents blanked; it ends at a quote and as many hashes.
+fn raw_string(c: &[char], i: usize, open: usize, hashes: usize, out: &mut String) -> usize {
+    out.extend(&c[i..i + open + hashes + 1]);
+    let mut i = i + open + hashes + 1;
+    while i < c.len() {
+        let closes = c[i + 1..]
+            .iter()
+            .take(hashes)
+            .filter(|&&h| h == '#')
+            .count()
+            == hashes;
+        if c[i] == '"' && closes {
+            break;
+        }
+        out.push(blank(c[i]));
+        i += 1;
+    }
+    out.push('"');
+    i + 1
+}
+
+/// A string literal from `c[i]` (its opening quote), contents blanked, escapes skipped.
+fn string(c: &[char], i: usize, out: &mut String) -> usize {
+    out.push('"');
+    let mut i = i + 1;
+    while i < c.len() && c[i] != '"' {
+        if c[i] == '\\' {
+            out.push(' ');
+            i += 1;
+        }
+        if i < c.len() {
+            out.push(blank(c[i]));
+        }
+        i += 1;
+    }
+    out.push('"');
+    i + 1
+}
+
+/// A character literal (`'x'`, `'\n'`, `'\u{..}'`), blanked, or a lifetime (`'a`), which
+/// stays; from `c[i]`, the quote.
+fn char_or_lifetime(c: &[char], i: usize, out: &mut String) -> usize {
+    let end = if c.get(i + 1) == Some(&'\\') {
+        c[i + 2..]
+            .iter()
+            .position(|&q| q == '\'')
+            .map(|p| i + 2 + p)
+    } else {
+        (c.get(i + 2) == Some(&'\'')).then_some(i + 2)
+    };
+    match end {
+        Some(e) => {
+            out.push_str("' '");
+            e + 1
+        }
+        None => {
+            out.push('\'');
+            i + 1
+        }
+    }
 }
 
 /// One module of the tree: the file it is written in (an inline `mod x { .. }` is written
@@ -785,37 +821,43 @@ fn cycles(graph: &BTreeMap<String, Vec<String>>) -> Vec<(Vec<String>, Vec<String
     parts
         .into_iter()
         .map(|part| {
-            // The shortest loop from the part's first file back to it (breadth first).
-            let start = &part[0];
-            let mut prev: BTreeMap<&str, &str> = BTreeMap::new();
-            let mut queue = std::collections::VecDeque::from([start.as_str()]);
-            let mut last = None;
-            'bfs: while let Some(v) = queue.pop_front() {
-                for w in &graph[v] {
-                    if !part.contains(w) {
-                        continue;
-                    }
-                    if w == start {
-                        last = Some(v);
-                        break 'bfs;
-                    }
-                    if !prev.contains_key(w.as_str()) {
-                        prev.insert(w, v);
-                        queue.push_back(w);
-                    }
-                }
-            }
-            let mut lp = vec![start.clone()];
-            let mut v = last.expect("a strongly connected part has a loop");
-            while v != start {
-                lp.push(v.to_string());
-                v = prev[v];
-            }
-            lp.push(start.clone());
-            lp.reverse();
+            let lp = shortest_loop(graph, &part);
             (part, lp)
         })
         .collect()
+}
+
+/// The shortest loop from the first file of a strongly connected `part` back to it
+/// (breadth first), `a -> b -> a`.
+fn shortest_loop(graph: &BTreeMap<String, Vec<String>>, part: &[String]) -> Vec<String> {
+    let start = &part[0];
+    let mut prev: BTreeMap<&str, &str> = BTreeMap::new();
+    let mut queue = std::collections::VecDeque::from([start.as_str()]);
+    let mut last = None;
+    'bfs: while let Some(v) = queue.pop_front() {
+        for w in &graph[v] {
+            if !part.contains(w) {
+                continue;
+            }
+            if w == start {
+                last = Some(v);
+                break 'bfs;
+            }
+            if !prev.contains_key(w.as_str()) {
+                prev.insert(w, v);
+                queue.push_back(w);
+            }
+        }
+    }
+    let mut lp = vec![start.clone()];
+    let mut v = last.expect("a strongly connected part has a loop");
+    while v != start {
+        lp.push(v.to_string());
+        v = prev[v];
+    }
+    lp.push(start.clone());
+    lp.reverse();
+    lp
 }
 
 #[test]
