@@ -1,4 +1,8 @@
 //! REST handlers. Each one extracts, calls one session or registry method, and answers.
+//!
+//! Exists as the one place where a REST route is written: a handler's `#[utoipa::path]`
+//! names its method, path, parameters and answers, and `table.rs` lists the handler, from
+//! which both the router and the OpenAPI document are made.
 
 use super::auth::Caller;
 use super::error::{ApiError, ApiJson};

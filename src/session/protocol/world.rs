@@ -1,5 +1,10 @@
 //! The world a session plans for: the engine's simulator, or robots reported by an outside
 //! controller. Both offer the same few operations to the session.
+//!
+//! Exists apart from the session because an external world is state of its own (the last
+//! reported positions, who has arrived, the sensed windows), kept and snapshotted beside
+//! the session's, and because tests and clients (`reports_of`, `apply_response`) drive a
+//! simulator as an outside controller would.
 
 use crate::grid::{Cell, Dims, Grid};
 use crate::knowledge::NOT_SENSED;
