@@ -13,14 +13,17 @@
 //! - [`hybrid`]: the CHS controller (D* Lite, the learned policy, the shield).
 //! - [`catalog`]: the one place that names every policy kind and builds it.
 //! - [`bench`], [`dataset`], [`plot`]: the paper's experiments, training data, charts.
-//! - `session`: sessions of the service (a world, a shared map, a hybrid fleet).
+//! - `session`: sessions of the service (a world, a shared map, a hybrid fleet), in three
+//!   folders: `protocol/` (what a session does), `store/` (durability), `cluster/` (the
+//!   sessions of a node, leases, takeover).
 //! - `http`: the REST and WebSocket layer (axum), OpenAPI, metrics, the viewer.
 //!
 //! ## Layers
 //!
 //! Dependencies point one way: a module imports only from its own module and from layers
 //! below its own. `tests/layers.rs` reads every `crate::` path in `src/` and fails on an
-//! import against this table (bottom first):
+//! import against this table (bottom first); it also builds the file-level import graph
+//! and fails on two files that import each other, directly or in a loop:
 //!
 //! ```text
 //! layer 0: grid
