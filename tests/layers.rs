@@ -5,8 +5,7 @@
 //! section, so that the documentation and the check cannot drift apart.
 //!
 //! Below that, inside the modules: no two files of `src/` import each other, directly or
-//! in a loop (the file-level import graph, `no_two_files_import_each_other`), except the
-//! circles of `ALLOWED_CYCLES`, being removed.
+//! in a loop (the file-level import graph, `no_two_files_import_each_other`).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -257,72 +256,6 @@ fn the_checker_refuses_upward_and_server_imports() {
 // reached is the file imported (`crate::session::Session` imports `session/mod.rs`, the
 // module that names it, re-export or not). A `mod.rs` is its folder's module, so its
 // `pub use` re-exports count as imports; `mod x;` declarations do not.
-
-/// Circles outside `src/session/` and `src/http/`, allowed until their files are
-/// restructured: being removed in issue 32. Each entry is the set of files of one circle
-/// (a strongly connected part of the graph); a circle found must lie inside one entry, and
-/// an entry that is no longer a circle must be deleted.
-const ALLOWED_CYCLES: &[&[&str]] = &[
-    &[
-        "bench/inference.rs",
-        "bench/jobs.rs",
-        "bench/lifelong.rs",
-        "bench/mod.rs",
-        "bench/replan.rs",
-        "bench/summary.rs",
-    ],
-    &[
-        "cli/bench.rs",
-        "cli/dataset.rs",
-        "cli/inference.rs",
-        "cli/mod.rs",
-        "cli/replan.rs",
-        "cli/serve.rs",
-    ],
-    &[
-        "fleet/astar.rs",
-        "fleet/dstar.rs",
-        "fleet/lacam.rs",
-        "fleet/mod.rs",
-        "fleet/pibt.rs",
-    ],
-    &[
-        "hybrid/adviser.rs",
-        "hybrid/mod.rs",
-        "hybrid/ranking.rs",
-        "hybrid/rescue.rs",
-    ],
-    &[
-        "knowledge/fleet.rs",
-        "knowledge/mod.rs",
-        "knowledge/shared.rs",
-    ],
-    &[
-        "learned/brain.rs",
-        "learned/epom.rs",
-        "learned/fixed.rs",
-        "learned/mod.rs",
-        "learned/net.rs",
-    ],
-    &[
-        "maps/ascii.rs",
-        "maps/generate.rs",
-        "maps/instance.rs",
-        "maps/lorr.rs",
-        "maps/mod.rs",
-        "maps/movingai.rs",
-        "maps/pogema.rs",
-    ],
-    &["planners/astar.rs", "planners/dstar.rs", "planners/mod.rs"],
-    &["planners/escape.rs", "planners/pibt.rs"],
-    &[
-        "sim/config.rs",
-        "sim/delays.rs",
-        "sim/metrics.rs",
-        "sim/mod.rs",
-        "sim/tasks.rs",
-    ],
-];
 
 /// `src` without comments, and with the contents of string and character literals blanked
 /// (so that neither a doc link nor a format string reads as a path). Lines are kept.
@@ -870,30 +803,16 @@ fn no_two_files_import_each_other() {
         let rel = f.strip_prefix(&src).unwrap().display().to_string();
         assert!(graph.contains_key(&rel), "src/{rel} is in no module tree");
     }
-    let found = cycles(&graph);
-    let mut problems = Vec::new();
-    for (part, lp) in &found {
-        let allowed = ALLOWED_CYCLES
-            .iter()
-            .any(|a| part.iter().all(|f| a.contains(&f.as_str())));
-        if !allowed {
-            problems.push(format!(
+    let problems: Vec<String> = cycles(&graph)
+        .iter()
+        .map(|(part, lp)| {
+            format!(
                 "import circle: {}\n    (files in it: {})",
                 lp.join(" -> "),
                 part.join(", ")
-            ));
-        }
-    }
-    for a in ALLOWED_CYCLES {
-        if !found
-            .iter()
-            .any(|(part, _)| part.iter().any(|f| a.contains(&f.as_str())))
-        {
-            problems.push(format!(
-                "ALLOWED_CYCLES lists {a:?}, no longer a circle: delete the entry"
-            ));
-        }
-    }
+            )
+        })
+        .collect();
     assert!(problems.is_empty(), "{}", problems.join("\n"));
 }
 

@@ -1,7 +1,7 @@
 //! `chs bench-inference`'s timing: the latency of batched inference of a learned policy
 //! (any [`PolicyNet`](crate::learned::PolicyNet)).
 
-use super::BenchError;
+use super::error::BenchError;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 

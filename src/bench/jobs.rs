@@ -2,7 +2,8 @@
 //! instance each job plays (its map, starts and goals, and the task stream of its
 //! `restart` goals), built from the run's [`MapSource`].
 
-use super::{BenchError, BenchSpec, MapSource};
+use super::error::BenchError;
+use super::spec::{BenchSpec, MapSource};
 use crate::catalog::PolicyKind;
 use crate::maps::{lorr_warehouse, place_agents, Instance, LorrSpec};
 use crate::sim::TaskStream;

@@ -9,18 +9,7 @@
 //! warehouse has a deadline per step) and memory. This file measures the step times and
 //! the process's memory high-water mark and prints the lifelong table.
 
-use super::SummaryRow;
-
-/// The `q`-quantile (0..=1) of `v` by the nearest-rank rule; 0 for no samples.
-pub fn quantile(v: &[f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return 0.0;
-    }
-    let mut s = v.to_vec();
-    s.sort_unstable_by(f64::total_cmp);
-    let rank = (q.clamp(0.0, 1.0) * s.len() as f64).ceil() as usize;
-    s[rank.clamp(1, s.len()) - 1]
-}
+use super::summary::SummaryRow;
 
 /// The process's resident-set high-water mark (`VmHWM` in `/proc/self/status`), in bytes;
 /// `None` where the system has no such file.
@@ -81,17 +70,6 @@ pub fn format_lifelong_table(rows: &[SummaryRow]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn nearest_rank_quantiles() {
-        let v: Vec<f64> = (1..=100).rev().map(f64::from).collect();
-        assert_eq!(quantile(&v, 0.5), 50.0);
-        assert_eq!(quantile(&v, 0.99), 99.0);
-        assert_eq!(quantile(&v, 1.0), 100.0);
-        assert_eq!(quantile(&v, 0.0), 1.0);
-        assert_eq!(quantile(&[3.0], 0.99), 3.0);
-        assert_eq!(quantile(&[], 0.5), 0.0);
-    }
 
     #[test]
     fn the_high_water_mark_is_read() {

@@ -11,157 +11,34 @@ mod error;
 mod inference;
 mod jobs;
 mod lifelong;
+mod record;
 mod replan;
+mod spec;
 mod summary;
 
 pub use error::BenchError;
 pub use inference::{inference_latency, InferenceLatency};
-pub use lifelong::{format_lifelong_table, peak_rss_bytes, quantile, reset_peak_rss};
+pub use lifelong::{format_lifelong_table, peak_rss_bytes, reset_peak_rss};
+pub use record::{EpisodeRecord, EpisodeRun};
 pub use replan::{replan_experiment, ReplanResult};
+pub use spec::{BenchSpec, MapSource};
 pub use summary::{
-    format_fallbacks, format_table, paper_cell, summarise, wilson95, PaperCell, SummaryRow,
+    format_fallbacks, format_table, paper_cell, quantile, summarise, wilson95, PaperCell,
+    SummaryRow,
 };
 
 use crate::catalog::{self, Learned, PolicyKind};
 use crate::fleet::{PolicySetup, PolicyStats};
-use crate::grid::{Action, Grid};
-use crate::knowledge::{ShareConfig, Traffic};
-use crate::maps::{Instance, LorrSpec, PogemaMap, ScenEntry};
+use crate::grid::Action;
+use crate::knowledge::ShareConfig;
+use crate::maps::Instance;
 use crate::sim::{
-    default_max_steps, CollisionSystem, Delays, DynamicEvent, Env, EpisodeMetrics, FleetObs,
-    OnTarget, SimConfig, TaskStream,
+    default_max_steps, Delays, DynamicEvent, Env, EpisodeMetrics, FleetObs, SimConfig, TaskStream,
 };
 use jobs::{instance, jobs, Job};
-use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 use std::time::Instant;
-
-/// Where the instances come from.
-#[derive(Clone, Debug)]
-pub enum MapSource {
-    /// POGEMA-style random maps of every listed side and density.
-    Random {
-        sizes: Vec<u32>,
-        densities: Vec<f64>,
-    },
-    /// One map file; agents from a scenario (in file order) or placed by seed.
-    File {
-        name: String,
-        grid: Grid,
-        scen: Option<Vec<ScenEntry>>,
-    },
-    /// A POGEMA map with start and target pools: starts and goals from the pools, and in
-    /// `restart` mode every new goal from the target pool (POGEMA's rule).
-    Pools { name: String, map: PogemaMap },
-    /// A generated LoRR-style warehouse, one per seed (the spec's own seed is replaced by
-    /// the instance's): first goals at shelves, then in `restart` mode shelves and
-    /// stations in turn ([`TaskStream::Errands`]).
-    Lorr(LorrSpec),
-}
-
-/// Everything that defines a benchmark run.
-#[derive(Clone, Debug)]
-pub struct BenchSpec {
-    pub source: MapSource,
-    pub agents: Vec<usize>,
-    pub seeds: u64,
-    pub first_seed: u64,
-    pub max_steps: Option<u32>,
-    pub policies: Vec<PolicyKind>,
-    pub share: ShareConfig,
-    pub collision: CollisionSystem,
-    pub obs_radius: u32,
-    pub on_target: OnTarget,
-    pub threads: usize,
-    /// Random dynamic obstacles: this many cells toggled per step (0 = static maps).
-    pub dynamic_per_step: u32,
-    /// Each step, every robot fails to move with this probability (`--delay`).
-    pub delay: f64,
-    /// This many robots stand still for [`crate::sim::FREEZE_STEPS`] steps at a random
-    /// time (`--freeze`).
-    pub freeze: usize,
-    /// The learned policy, loaded once and shared by every episode (`epom`, `chs`).
-    pub model: Option<std::sync::Arc<dyn crate::learned::PolicyNet>>,
-    pub hybrid: crate::hybrid::HybridConfig,
-    /// A name for this run's variant (an ablation), kept in every row.
-    pub label: Option<String>,
-}
-
-/// One episode's record in `--json` output.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct EpisodeRecord {
-    pub map: String,
-    pub size: u32,
-    pub density: f64,
-    pub agents: usize,
-    pub seed: u64,
-    pub policy: String,
-    /// The run's variant label (`--label`), or the policy name.
-    pub label: String,
-    pub knowledge: String,
-    pub collision: String,
-    /// `--delay` (left out when 0).
-    #[serde(default, skip_serializing_if = "is_zero_f64")]
-    pub delay: f64,
-    /// `--freeze` (left out when 0).
-    #[serde(default, skip_serializing_if = "is_zero_usize")]
-    pub freeze: usize,
-    pub max_steps: u32,
-    /// POGEMA's `on_target` (`finish`, `nothing`, `restart`).
-    #[serde(default = "finish")]
-    pub on_target: String,
-    #[serde(flatten)]
-    pub metrics: EpisodeMetrics,
-    pub steps: u32,
-    pub plan_ms_per_step: f64,
-    pub plan_ms_max_step: f64,
-    /// Median and 99th percentile (nearest rank) of the episode's planning time per step.
-    #[serde(default)]
-    pub plan_ms_p50: f64,
-    #[serde(default)]
-    pub plan_ms_p99: f64,
-    /// Every step's planning time, for the cell's quantiles (not written).
-    #[serde(skip)]
-    pub step_ms: Vec<f64>,
-    pub expansions: u64,
-    pub traffic: Traffic,
-    /// The policy's own estimate of its memory (its tables and maps), at its largest.
-    pub memory_bytes: u64,
-    /// The process's resident-set high-water mark after the episode (`VmHWM`), in bytes;
-    /// 0 where unknown. With one worker thread it is reset before each episode, so it is
-    /// that episode's peak (the whole process's: model and runtime included); with more it
-    /// covers every episode the process ran so far.
-    #[serde(default)]
-    pub peak_rss_bytes: u64,
-    /// True when `peak_rss_bytes` is this episode's alone (one worker thread).
-    #[serde(default)]
-    pub peak_rss_per_episode: bool,
-    /// What `--step-budget-ms` made the policy fall back to (left out without a budget).
-    #[serde(default, skip_serializing_if = "no_budget")]
-    pub fallbacks: crate::fleet::Fallbacks,
-    /// What the never-stuck fallback did (the hybrid's; zero for the other policies).
-    #[serde(default)]
-    pub stalls: crate::fleet::StallStats,
-}
-
-pub(crate) fn no_budget(f: &crate::fleet::Fallbacks) -> bool {
-    f.budgeted_steps == 0
-}
-
-fn finish() -> String {
-    "finish".into()
-}
-
-/// One episode's run: its metrics, steps and every step's planning time.
-#[derive(Clone, Debug)]
-pub struct EpisodeRun {
-    pub metrics: EpisodeMetrics,
-    pub steps: u32,
-    /// Planning time of each step, in milliseconds.
-    pub step_ms: Vec<f64>,
-    pub stats: PolicyStats,
-}
 
 /// What an episode's world does besides executing the joint actions.
 #[derive(Clone, Debug, Default)]
@@ -172,14 +49,6 @@ pub struct Disturbances {
     pub delay: f64,
     /// Robots frozen for [`crate::sim::FREEZE_STEPS`] steps at a random time.
     pub freeze: usize,
-}
-
-fn is_zero_f64(v: &f64) -> bool {
-    *v == 0.0
-}
-
-fn is_zero_usize(v: &usize) -> bool {
-    *v == 0
 }
 
 /// Runs one episode to the end and records it.
@@ -456,6 +325,7 @@ fn run_job(spec: &BenchSpec, job: &Job) -> Result<EpisodeRecord, BenchError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sim::{CollisionSystem, OnTarget};
 
     #[test]
     fn small_run_produces_rows() {

@@ -1,7 +1,7 @@
 //! `chs bench-replan`'s experiment: D* Lite's incremental repair against A* from scratch
 //! on the same changing map.
 
-use super::BenchError;
+use super::error::BenchError;
 use serde::{Deserialize, Serialize};
 
 /// Result of [`replan_experiment`]: mean expansions per replanning call.

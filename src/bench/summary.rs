@@ -2,8 +2,19 @@
 //! and averaged, with a Wilson interval on SR and the paper's numbers beside the 40x40
 //! cells; and the table `chs bench` prints from those rows.
 
-use super::EpisodeRecord;
+use super::record::EpisodeRecord;
 use serde::{Deserialize, Serialize};
+
+/// The `q`-quantile (0..=1) of `v` by the nearest-rank rule; 0 for no samples.
+pub fn quantile(v: &[f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let mut s = v.to_vec();
+    s.sort_unstable_by(f64::total_cmp);
+    let rank = (q.clamp(0.0, 1.0) * s.len() as f64).ceil() as usize;
+    s[rank.clamp(1, s.len()) - 1]
+}
 
 /// The paper's numbers for one cell (40x40 table only).
 #[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
@@ -77,7 +88,7 @@ pub struct SummaryRow {
     pub memory_bytes: u64,
     /// `--step-budget-ms`: the fallbacks of the cell's episodes, summed (left out without
     /// a budget).
-    #[serde(default, skip_serializing_if = "super::no_budget")]
+    #[serde(default, skip_serializing_if = "super::record::no_budget")]
     pub fallbacks: crate::fleet::Fallbacks,
     pub paper: Option<PaperCell>,
 }
@@ -184,7 +195,7 @@ pub fn summarise(records: &[EpisodeRecord]) -> Vec<SummaryRow> {
 fn pooled(g: &[&EpisodeRecord], q: f64) -> f64 {
     let all: Vec<f64> = g.iter().flat_map(|r| r.step_ms.iter().copied()).collect();
     if !all.is_empty() {
-        return super::quantile(&all, q);
+        return quantile(&all, q);
     }
     let own = |r: &&EpisodeRecord| {
         if q < 0.75 {
@@ -324,6 +335,17 @@ pub fn format_table(rows: &[SummaryRow], compare_paper: bool) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn nearest_rank_quantiles() {
+        let v: Vec<f64> = (1..=100).rev().map(f64::from).collect();
+        assert_eq!(quantile(&v, 0.5), 50.0);
+        assert_eq!(quantile(&v, 0.99), 99.0);
+        assert_eq!(quantile(&v, 1.0), 100.0);
+        assert_eq!(quantile(&v, 0.0), 1.0);
+        assert_eq!(quantile(&[3.0], 0.99), 3.0);
+        assert_eq!(quantile(&[], 0.5), 0.0);
+    }
 
     #[test]
     fn wilson_interval() {

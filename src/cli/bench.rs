@@ -2,7 +2,8 @@
 //! them), turned into a [`BenchSpec`] that the engine's `chs::bench` runs; this file prints
 //! the table and writes the JSON and the charts.
 
-use super::{load_model, read, threads, write_json};
+use super::files::{read, write_json};
+use super::model::{load_model, threads};
 use chs::bench::{self, BenchSpec, MapSource};
 use chs::catalog::PolicyKind;
 use chs::hybrid::{CrowdPolicy, HiddenUpkeep, HybridConfig};

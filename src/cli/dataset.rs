@@ -1,7 +1,7 @@
 //! `chs dataset`: the flags of the expert demonstrations (LaCAM, or DAgger with a student
 //! policy) that train the learned policy; `chs::dataset` writes them.
 
-use super::{load_model, threads};
+use super::model::{load_model, threads};
 use chs::learned::encode::ObstacleSource;
 use chs::learned::PolicyNet;
 use clap::Args;

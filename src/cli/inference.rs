@@ -1,7 +1,8 @@
 //! `chs bench-inference`: batched inference latency of the learned policy through ONNX
 //! Runtime, one row per batch size (timed by the engine's `bench::inference_latency`).
 
-use super::{load_model, write_json};
+use super::files::write_json;
+use super::model::load_model;
 use chs::bench;
 use chs::learned::PolicyNet;
 use clap::Args;

@@ -1,19 +1,19 @@
 //! The command line's grammar and what its commands share. `Cli` and `Command` are the clap
 //! types `main` parses; each command's flags and its run live in their own file, so a
-//! command can be read (and changed) without the others. The helpers here are the ones
-//! more than one command needs: the ONNX Runtime library and the model, files read or
-//! written, worker threads.
+//! command can be read (and changed) without the others. What more than one command needs
+//! is in `model.rs` (the ONNX Runtime library, the model, worker threads) and `files.rs`
+//! (files read or written).
 
 pub mod bench;
 pub mod dataset;
+mod files;
 pub mod health;
 pub mod inference;
+mod model;
 pub mod replan;
 pub mod serve;
 
-use chs::learned::onnx::{LoadOptions, PolicyModel};
 use clap::{Parser, Subcommand};
-use std::path::{Path, PathBuf};
 
 #[derive(Parser)]
 #[command(
@@ -42,51 +42,4 @@ pub enum Command {
     Openapi,
     /// Exit 0 when the local server answers `/healthz` with 200 (the container healthcheck).
     Healthcheck(health::HealthArgs),
-}
-
-/// The ONNX Runtime library: `ORT_DYLIB_PATH` when set, else the copy that
-/// `scripts/setup.sh` put in `.ort/lib/` of the current directory, if any.
-fn ort_library() -> Option<PathBuf> {
-    if std::env::var_os("ORT_DYLIB_PATH").is_some() {
-        return None;
-    }
-    let local = PathBuf::from(".ort/lib/libonnxruntime.so.1.32.0");
-    local.exists().then_some(local)
-}
-
-/// Loads the learned policy with `intra_threads` ONNX Runtime threads per inference and
-/// `sessions` inferences at once (0: one per core).
-pub fn load_model(
-    path: &Path,
-    intra_threads: usize,
-    sessions: usize,
-) -> Result<PolicyModel, chs::learned::PolicyError> {
-    let mut opts = LoadOptions {
-        intra_threads,
-        ort_library: ort_library(),
-        ..LoadOptions::default()
-    };
-    if sessions > 0 {
-        opts.sessions = sessions;
-    }
-    PolicyModel::load(path, &opts)
-}
-
-/// A text file, or an error naming `what` it was for.
-pub fn read(path: &Path, what: &str) -> Result<String, String> {
-    std::fs::read_to_string(path).map_err(|e| format!("cannot read {what} {}: {e}", path.display()))
-}
-
-/// Writes `value` as pretty JSON to `path`.
-pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<(), String> {
-    std::fs::write(
-        path,
-        serde_json::to_string_pretty(value).map_err(|e| e.to_string())?,
-    )
-    .map_err(|e| format!("cannot write {}: {e}", path.display()))
-}
-
-/// Worker threads: the ones asked for, else all cores.
-pub fn threads(asked: Option<usize>) -> usize {
-    asked.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
 }

@@ -1,7 +1,7 @@
 //! `chs bench-replan`: D* Lite's repair against A* from scratch, one table row per map size
 //! and number of changed cells (the experiment is the engine's `bench::replan_experiment`).
 
-use super::write_json;
+use super::files::write_json;
 use chs::bench;
 use clap::Args;
 use std::path::PathBuf;

@@ -242,7 +242,7 @@ fn origin(o: &str) -> Result<axum::http::HeaderValue, String> {
 /// Serves until SIGINT / SIGTERM.
 pub fn run(c: ServeConfig) -> Result<(), String> {
     init_logging(&c);
-    let model = super::load_model(&c.model, c.ort_threads, c.inference_sessions)
+    let model = super::model::load_model(&c.model, c.ort_threads, c.inference_sessions)
         .map_err(|e| format!("cannot serve without the policy: {e}"))?;
     let model_name = c.model.display().to_string();
     let rt = tokio::runtime::Builder::new_multi_thread()

@@ -1,7 +1,8 @@
 //! `astar-replan`: A* from scratch for every agent at every step (what the CHS authors'
 //! Python code does in effect), the baseline that shows what D* Lite's reuse buys.
 
-use super::{action_towards, report_if_full, FleetError, FleetPolicy, PolicySetup, PolicyStats};
+use super::moves::{action_towards, report_if_full};
+use super::policy::{FleetError, FleetPolicy, PolicySetup, PolicyStats};
 use crate::grid::{Action, Cell, Dims};
 use crate::knowledge::FleetKnowledge;
 use crate::planners::AStar;

@@ -1,7 +1,8 @@
 //! `dstar`: every agent follows its own incremental D* Lite plan on its knowledge.
 //! [`DStarFleet`] holds the per-agent planners and is also the D* Lite half of the hybrid.
 
-use super::{action_towards, report_if_full, FleetError, FleetPolicy, PolicySetup, PolicyStats};
+use super::moves::{action_towards, report_if_full};
+use super::policy::{FleetError, FleetPolicy, PolicySetup, PolicyStats};
 use crate::grid::{Action, Cell, Dims};
 use crate::knowledge::FleetKnowledge;
 use crate::planners::DStarLite;

@@ -1,7 +1,8 @@
 //! `lacam`: full-information LaCAM, planned once and executed one configuration a step,
 //! replanned when the world deviates.
 
-use super::{apply_to_truth, moves_to, FleetError, FleetPolicy, PolicySetup, PolicyStats};
+use super::moves::{apply_to_truth, moves_to};
+use super::policy::{FleetError, FleetPolicy, PolicySetup, PolicyStats};
 use crate::grid::{Action, Cell, Grid};
 use crate::planners::{lacam, FollowRule, Pibt};
 use crate::sim::{CollisionSystem, FleetObs, OnTarget};

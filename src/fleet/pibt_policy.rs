@@ -1,9 +1,8 @@
 //! `pibt`: full-information PIBT on the true map, collision-free by construction: the
 //! quality reference and the expert the learned policy imitates.
 
-use super::{
-    apply_to_truth, follow_rule, moves_to, FleetError, FleetPolicy, PolicySetup, PolicyStats,
-};
+use super::moves::{apply_to_truth, follow_rule, moves_to};
+use super::policy::{FleetError, FleetPolicy, PolicySetup, PolicyStats};
 use crate::grid::{Action, Cell, Grid};
 use crate::planners::{FollowRule, Pibt};
 use crate::sim::{CollisionSystem, FleetObs, OnTarget};

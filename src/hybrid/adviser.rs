@@ -4,7 +4,6 @@
 //! runs as it would with a network that imitated that expert perfectly. It is a research
 //! instrument of the benchmark, never of a session: an expert needs the true map.
 
-use super::Hybrid;
 use crate::grid::Action;
 use crate::learned::ActionProbs;
 use crate::sim::FleetObs;
@@ -13,15 +12,6 @@ use crate::sim::FleetObs;
 /// have run through the network.
 pub trait Adviser: Send {
     fn advise(&mut self, obs: &FleetObs) -> &[Action];
-}
-
-impl Hybrid {
-    /// The hybrid with `adviser` deciding for the agents it would run through the network
-    /// (research: see [`Adviser`]).
-    pub fn with_adviser(mut self, adviser: Box<dyn Adviser>) -> Self {
-        self.adviser = Some(adviser);
-        self
-    }
 }
 
 /// The probabilities that stand for the adviser's move `a` where the network's would

@@ -211,6 +211,13 @@ impl Hybrid {
         })
     }
 
+    /// The hybrid with `adviser` deciding for the agents it would run through the network
+    /// (research: see [`Adviser`]).
+    pub fn with_adviser(mut self, adviser: Box<dyn Adviser>) -> Self {
+        self.adviser = Some(adviser);
+        self
+    }
+
     /// The decisions of the last step (one per agent of its observation).
     pub fn decisions(&self) -> &[Decision] {
         &self.decisions

@@ -11,10 +11,9 @@
 //! answer (the later report in agent order) instead of its own.
 
 use super::flips::FlipLog;
-use super::{
-    Delta, Knowledge, KnowledgeError, KnowledgeMode, Learned, ShareConfig, SharedMap, Traffic,
-    DELTA_BYTES, NOT_SENSED,
-};
+use super::shared::{Delta, SharedMap};
+use super::sharing::{KnowledgeError, KnowledgeMode, ShareConfig, Traffic, DELTA_BYTES};
+use super::view::{Knowledge, Learned, NOT_SENSED};
 use crate::grid::{Cell, Dims, Grid};
 use crate::sim::FleetObs;
 use serde::{Deserialize, Serialize};

@@ -5,7 +5,7 @@
 //! bounded log; a reader asking for deltas older than the log gets `None` and takes the
 //! whole map instead.
 
-use super::{Knowledge, Learned};
+use super::view::{Knowledge, Learned};
 use crate::grid::{Cell, Dims};
 use serde::{Deserialize, Serialize};
 

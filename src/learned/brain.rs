@@ -2,8 +2,9 @@
 //! agents that need the policy in a step, and the action choice.
 
 use super::encode::{encode_agent, EncodeConfig, ObstacleSource, SCALARS};
+use super::error::PolicyError;
 use super::net::ActionProbs;
-use super::{Inference, PolicyError, PolicyNet};
+use super::net::{Inference, PolicyNet};
 use crate::grid::{Action, Cell};
 use crate::knowledge::FleetKnowledge;
 use crate::sim::FleetObs;

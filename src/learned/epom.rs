@@ -3,7 +3,7 @@
 
 use super::brain::{Brain, Sampling};
 use super::encode::ObstacleSource;
-use super::PolicyNet;
+use super::net::PolicyNet;
 use crate::fleet::{FleetError, FleetPolicy, PolicySetup, PolicyStats};
 use crate::grid::Action;
 use crate::knowledge::FleetKnowledge;

@@ -4,8 +4,8 @@
 //! deterministic, and heads for the goal, so that episodes driven by it make progress.
 
 use super::encode::SCALARS;
+use super::error::PolicyError;
 use super::net::{Inference, PolicyNet, ACTIONS};
-use super::PolicyError;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// A goal-seeking network: each move's logit is how far it takes the agent towards its

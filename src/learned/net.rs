@@ -5,7 +5,7 @@
 //! ([`FixedNet`](super::FixedNet)).
 
 use super::encode::{CHANNELS, SCALARS};
-use super::PolicyError;
+use super::error::PolicyError;
 use crate::grid::Action;
 
 /// Number of action logits per agent (POGEMA's 5 actions).

@@ -43,9 +43,9 @@ use ort::session::{Session, SessionOutputs};
 use ort::value::{Outlet, TensorRef, ValueType};
 
 use super::encode::{CHANNELS, SCALARS};
+use super::error::PolicyError;
 use super::interface::{check_interface, check_metadata, Dim, Interface, TensorDesc};
 use super::net::{Inference, PolicyNet, ACTIONS};
-use super::PolicyError;
 
 /// The environment variable naming the ONNX Runtime library when [`LoadOptions::ort_library`]
 /// is `None` (the same variable `ort` itself reads; `.cargo/config.toml` sets it for

@@ -1,6 +1,6 @@
 //! The plain ASCII map format: one line per row, `.` free, `@` or `#` blocked.
 
-use super::MapError;
+use super::error::MapError;
 use crate::grid::Grid;
 
 /// Parses rows of `.` (free) and `@` / `#` (blocked). Blank lines at the start and end

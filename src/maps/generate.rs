@@ -3,7 +3,7 @@
 //! All generators are deterministic in their seed (ChaCha8), so an instance is named by
 //! its parameters alone.
 
-use super::MapError;
+use super::error::MapError;
 use crate::grid::{Cell, Grid};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

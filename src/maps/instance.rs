@@ -1,6 +1,6 @@
 //! Instances: a map plus a start and a goal per agent, placed the way POGEMA does.
 
-use super::MapError;
+use super::error::MapError;
 use crate::grid::{Cell, Grid, UNREACHABLE};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -21,7 +21,7 @@ impl Instance {
     /// A random POGEMA-style instance: map from `(size, density, seed)`, agents placed by
     /// [`place_agents`] on the same seed.
     pub fn random(size: u32, density: f64, agents: usize, seed: u64) -> Result<Instance, MapError> {
-        let grid = super::random_grid(size, size, density, seed)?;
+        let grid = super::generate::random_grid(size, size, density, seed)?;
         let (starts, goals) = place_agents(&grid, agents, seed)?;
         Ok(Instance {
             grid,
@@ -201,10 +201,10 @@ mod tests {
 
     #[test]
     fn overfull_maps_are_refused() {
-        let g = crate::maps::parse_ascii("..@\n@@@\n").unwrap();
+        let g = crate::maps::ascii::parse_ascii("..@\n@@@\n").unwrap();
         assert!(place_agents(&g, 1, 0).is_ok());
         let e = place_agents(&g, 3, 0).unwrap_err();
         assert!(e.to_string().contains("has 2 free cells"), "{e}");
-        assert!(place_agents(&crate::maps::parse_ascii("@@\n").unwrap(), 1, 0).is_err());
+        assert!(place_agents(&crate::maps::ascii::parse_ascii("@@\n").unwrap(), 1, 0).is_err());
     }
 }

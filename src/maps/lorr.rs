@@ -12,7 +12,7 @@
 //! Deterministic in the spec: the seed chooses the station rows and which racks are left
 //! out ([`LorrSpec::missing`]); everything else follows the parameters.
 
-use super::MapError;
+use super::error::MapError;
 use crate::grid::{Cell, Grid};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -323,7 +323,7 @@ mod tests {
         let (s30, g30) = f.place(30, 5).unwrap();
         let (s10, g10) = f.place(10, 5).unwrap();
         assert_eq!((&s30[..10], &g30[..10]), (&s10[..], &g10[..]));
-        let inst = crate::maps::Instance {
+        let inst = crate::maps::instance::Instance {
             grid: f.grid.clone(),
             starts: s30,
             goals: g30,

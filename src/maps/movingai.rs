@@ -3,7 +3,7 @@
 //! goal x, goal y, optimal length). In `.scen`, `x` is the column and `y` the row.
 
 use super::ascii::{check_width, parse_row};
-use super::MapError;
+use super::error::MapError;
 use crate::grid::{Cell, Grid};
 
 /// Parses a MovingAI `.map`. `.`, `G` and `S` are free; `@`, `O`, `T` and `W` are blocked.

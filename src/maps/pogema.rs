@@ -9,7 +9,7 @@
 //! map drops the pools, and with them the benchmark's protocol; this parser keeps them, so
 //! `chs bench --map wfi_warehouse.pogema.txt` runs the published setting.
 
-use super::MapError;
+use super::error::MapError;
 use crate::grid::{Cell, Grid};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;

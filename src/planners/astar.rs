@@ -1,6 +1,6 @@
 //! A* with a Manhattan heuristic and buffers reused across searches.
 
-use super::INF;
+use super::cost::INF;
 use crate::grid::{Dims, Passability};
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;

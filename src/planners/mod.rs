@@ -5,14 +5,13 @@
 //! same code runs on the true map and on an agent's partial knowledge.
 
 mod astar;
+mod cost;
 mod dstar;
 pub mod lacam;
 mod pibt;
 
 pub use astar::{AStar, AStarResult};
+pub use cost::INF;
 pub use dstar::DStarLite;
 pub(crate) use pibt::{break_cycles, Corridors};
 pub use pibt::{FollowRule, Options, Pibt, PriorityInheritance, Rules, View, STALL_STEPS};
-
-/// Infinite cost in the planners' unit-cost arithmetic (far from `u32::MAX` so sums cannot wrap).
-pub const INF: u32 = u32::MAX / 4;

@@ -1,7 +1,7 @@
 //! The simulator's settings: POGEMA's `on_target` modes, the observation radius, the
 //! collision system, the paper's step limits, and scripted map changes.
 
-use super::CollisionSystem;
+use super::collision::CollisionSystem;
 use crate::grid::Cell;
 use serde::{Deserialize, Serialize};
 

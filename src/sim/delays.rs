@@ -3,7 +3,7 @@
 //! them (`chs bench --delay P --freeze K`). Drawn from a stream of its own, so that adding
 //! delays changes nothing else of an episode (goals drawn in `restart` mode stay the same).
 
-use super::SimError;
+use super::error::SimError;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

@@ -1,7 +1,6 @@
 //! What an episode is judged by: the paper's and POGEMA's metrics (success rates, episode
 //! length, sum of costs, conflicts, throughput), computed from the world's counters.
 
-use super::{Env, OnTarget};
 use serde::{Deserialize, Serialize};
 
 /// Per-episode results. Field names match the JSON that `chs bench` writes.
@@ -46,45 +45,4 @@ pub struct EpisodeMetrics {
     pub goals_reached: u64,
     /// `goals_reached / el` (the lifelong metric).
     pub throughput: f64,
-}
-
-impl Env {
-    /// The episode's metrics so far (final once [`Env::is_done`]).
-    pub fn metrics(&self) -> EpisodeMetrics {
-        let mut m = self.m.clone();
-        let n = self.pos.len();
-        let arrived = self.arrival.iter().filter(|a| a.is_some()).count();
-        m.isr = if n == 0 {
-            1.0
-        } else {
-            arrived as f64 / n as f64
-        };
-        m.csr = if self.all_arrived() { 1.0 } else { 0.0 };
-        m.el = if self.all_arrived() {
-            self.arrival.iter().flatten().copied().max().unwrap_or(0)
-        } else {
-            self.step
-        };
-        if self.cfg.on_target == OnTarget::Restart {
-            m.csr = 0.0;
-            m.el = self.step;
-        }
-        m.makespan = self.arrival.iter().flatten().copied().max().unwrap_or(0);
-        m.sum_of_costs = self
-            .arrival
-            .iter()
-            .map(|a| a.unwrap_or(self.step) as u64)
-            .sum();
-        m.mean_arrival = if n == 0 {
-            0.0
-        } else {
-            m.sum_of_costs as f64 / n as f64
-        };
-        m.throughput = if self.step == 0 {
-            0.0
-        } else {
-            m.goals_reached as f64 / self.step as f64
-        };
-        m
-    }
 }

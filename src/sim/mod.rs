@@ -11,6 +11,7 @@ mod delays;
 mod error;
 mod metrics;
 mod obs;
+mod step;
 mod tasks;
 
 pub use collision::{CollisionSystem, Resolver};
@@ -21,11 +22,13 @@ pub use metrics::EpisodeMetrics;
 pub use obs::{agent_windows, goal_in_window, obstacle_windows, window_offset, FleetObs};
 pub use tasks::TaskStream;
 
-use crate::grid::{Action, Cell, Dims, Grid};
+use crate::grid::{Cell, Dims, Grid};
 use crate::maps::Instance;
+use rand::Rng;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use tasks::draw_other;
 
 /// What one step did.
 #[derive(Clone, Debug, Default)]
@@ -401,100 +404,6 @@ impl Env {
         );
     }
 
-    /// Executes one joint action (`actions[i]` for agent `i`; inactive agents are ignored).
-    // Agent indices address several parallel arrays here; iterators would obscure that.
-    #[allow(clippy::needless_range_loop)]
-    pub fn step(&mut self, actions: &[Action]) -> StepOutcome {
-        self.step_failing(actions, &[])
-    }
-
-    /// [`Env::step`] where the agents marked in `failed` (a robot's late start, a blocked
-    /// sensor, an e-stop; shorter than the fleet means the rest did not fail) do not move
-    /// whatever they were asked. The conflicts are counted on the actions asked for.
-    pub fn step_failing(&mut self, actions: &[Action], failed: &[bool]) -> StepOutcome {
-        assert_eq!(actions.len(), self.pos.len(), "one action per agent");
-        let mut outcome = StepOutcome::default();
-        if self.is_done() {
-            return outcome;
-        }
-        let dims = self.grid.dims();
-        self.active_ids.clear();
-        for (i, &action) in actions.iter().enumerate() {
-            if !self.active[i] {
-                continue;
-            }
-            self.active_ids.push(i as u32);
-            let p = self.pos[i];
-            let t = match dims.step(p, action) {
-                Some(t) if !self.grid.is_blocked_idx(t) => t,
-                _ => {
-                    self.m.obstacle_bumps += 1;
-                    p
-                }
-            };
-            self.want[i] = t;
-        }
-        self.count_conflicts();
-        for &a in &self.active_ids {
-            let a = a as usize;
-            if failed.get(a).copied().unwrap_or(false) && self.want[a] != self.pos[a] {
-                self.m.failed_moves += 1;
-                self.want[a] = self.pos[a];
-            }
-        }
-        self.m.collisions += self.resolver.resolve(
-            self.cfg.collision,
-            &self.active_ids,
-            &self.pos,
-            &self.want,
-            &mut self.out,
-        );
-        for &a in &self.active_ids {
-            let a = a as usize;
-            if self.want[a] != self.pos[a] && self.out[a] == self.pos[a] {
-                self.m.blocked_moves += 1;
-            }
-            self.occ[self.pos[a] as usize] = NONE;
-        }
-        for &a in &self.active_ids {
-            let a = a as usize;
-            self.pos[a] = self.out[a];
-            debug_assert_eq!(
-                self.occ[self.pos[a] as usize], NONE,
-                "collision system let two agents share a cell"
-            );
-            self.occ[self.pos[a] as usize] = a as u32;
-        }
-        self.step += 1;
-        self.settle_arrivals(&mut outcome);
-        self.apply_events(&mut outcome);
-        outcome
-    }
-
-    fn count_conflicts(&mut self) {
-        let mut vertex = 0;
-        let mut swap = 0;
-        for &a in &self.active_ids {
-            let t = self.want[a as usize] as usize;
-            vertex += self.claims[t] as u64;
-            self.claims[t] += 1;
-        }
-        for &a in &self.active_ids {
-            let a = a as usize;
-            self.claims[self.want[a] as usize] = 0;
-            let (p, t) = (self.pos[a], self.want[a]);
-            if t != p {
-                let b = self.occ[t as usize];
-                if b != NONE && (b as usize) > a && self.want[b as usize] == p {
-                    swap += 1;
-                }
-            }
-        }
-        self.m.vertex_conflicts += vertex;
-        self.m.swap_conflicts += swap;
-        self.m.conflicts += vertex + swap;
-    }
-
     fn settle_arrivals(&mut self, outcome: &mut StepOutcome) {
         for i in 0..self.pos.len() {
             if !self.active[i] {
@@ -545,12 +454,47 @@ impl Env {
                 self.deferred.push(e);
                 continue;
             }
-            if self.grid.is_blocked_idx(idx) != e.blocked {
+            if crate::grid::Passability::is_blocked(&self.grid, idx) != e.blocked {
                 self.grid.set_blocked(idx, e.blocked);
                 self.labels_stale = true;
                 outcome.map_changes.push((e.cell, e.blocked));
             }
         }
+    }
+
+    /// Agent `i`'s next goal, drawn by the task stream; `i` stands on its current goal.
+    fn next_goal(&mut self, i: usize) -> u32 {
+        let here = self.pos[i];
+        match &self.tasks {
+            TaskStream::Component => self.draw_goal(i),
+            TaskStream::Pool { targets } => draw_other(&mut self.rng, targets, here),
+            TaskStream::Errands { shelves, stations } => {
+                let from = if stations.binary_search(&self.goals[i]).is_ok() {
+                    shelves
+                } else {
+                    stations
+                };
+                draw_other(&mut self.rng, from, here)
+            }
+        }
+    }
+
+    /// A new goal for agent `i` in its component: free, not its cell, not another's goal.
+    fn draw_goal(&mut self, i: usize) -> u32 {
+        if self.labels_stale {
+            self.labels = self.grid.components();
+            self.labels_stale = false;
+        }
+        let comp = self.labels[self.pos[i] as usize];
+        let members: Vec<u32> = (0..self.grid.len() as u32)
+            .filter(|&c| {
+                self.labels[c as usize] == comp && c != self.pos[i] && !self.goals.contains(&c)
+            })
+            .collect();
+        if members.is_empty() {
+            return self.pos[i];
+        }
+        members[self.rng.random_range(0..members.len())]
     }
 
     /// True shortest distance from each agent's position to its goal (diagnostics, PIBT).
@@ -560,10 +504,69 @@ impl Env {
     }
 }
 
-impl Grid {
-    #[inline]
-    fn is_blocked_idx(&self, idx: u32) -> bool {
-        crate::grid::Passability::is_blocked(self, idx)
+impl Env {
+    /// The episode's metrics so far (final once [`Env::is_done`]).
+    pub fn metrics(&self) -> EpisodeMetrics {
+        let mut m = self.m.clone();
+        let n = self.pos.len();
+        let arrived = self.arrival.iter().filter(|a| a.is_some()).count();
+        m.isr = if n == 0 {
+            1.0
+        } else {
+            arrived as f64 / n as f64
+        };
+        m.csr = if self.all_arrived() { 1.0 } else { 0.0 };
+        m.el = if self.all_arrived() {
+            self.arrival.iter().flatten().copied().max().unwrap_or(0)
+        } else {
+            self.step
+        };
+        if self.cfg.on_target == OnTarget::Restart {
+            m.csr = 0.0;
+            m.el = self.step;
+        }
+        m.makespan = self.arrival.iter().flatten().copied().max().unwrap_or(0);
+        m.sum_of_costs = self
+            .arrival
+            .iter()
+            .map(|a| a.unwrap_or(self.step) as u64)
+            .sum();
+        m.mean_arrival = if n == 0 {
+            0.0
+        } else {
+            m.sum_of_costs as f64 / n as f64
+        };
+        m.throughput = if self.step == 0 {
+            0.0
+        } else {
+            m.goals_reached as f64 / self.step as f64
+        };
+        m
+    }
+}
+
+impl Env {
+    /// Sets the rule for the goals drawn in `restart` mode (the default is
+    /// [`TaskStream::Component`]). Cells are checked against the true map.
+    pub fn set_tasks(&mut self, tasks: TaskStream) -> Result<(), SimError> {
+        let ok = |v: &[u32]| v.iter().all(|&i| (i as usize) < self.grid.len());
+        let fine = match &tasks {
+            TaskStream::Component => true,
+            TaskStream::Pool { targets } => !targets.is_empty() && ok(targets),
+            TaskStream::Errands { shelves, stations } => {
+                !shelves.is_empty() && !stations.is_empty() && ok(shelves) && ok(stations)
+            }
+        };
+        if !fine {
+            return Err(SimError::Inconsistent);
+        }
+        self.tasks = tasks;
+        Ok(())
+    }
+
+    /// The task stream in use.
+    pub fn tasks(&self) -> &TaskStream {
+        &self.tasks
     }
 }
 

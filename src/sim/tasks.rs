@@ -21,7 +21,7 @@
 //!   warehouses, whose task files list errands in that spirit (its `Competition Setup`).
 //!   Goals may coincide: many robots deliver to one station.
 
-use super::{Env, SimError};
+use super::error::SimError;
 use crate::grid::{Cell, Grid};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -83,68 +83,8 @@ fn cells(grid: &Grid, list: &[Cell], what: &'static str) -> Result<Vec<u32>, Sim
     Ok(out)
 }
 
-impl Env {
-    /// Sets the rule for the goals drawn in `restart` mode (the default is
-    /// [`TaskStream::Component`]). Cells are checked against the true map.
-    pub fn set_tasks(&mut self, tasks: TaskStream) -> Result<(), SimError> {
-        let ok = |v: &[u32]| v.iter().all(|&i| (i as usize) < self.grid.len());
-        let fine = match &tasks {
-            TaskStream::Component => true,
-            TaskStream::Pool { targets } => !targets.is_empty() && ok(targets),
-            TaskStream::Errands { shelves, stations } => {
-                !shelves.is_empty() && !stations.is_empty() && ok(shelves) && ok(stations)
-            }
-        };
-        if !fine {
-            return Err(SimError::Inconsistent);
-        }
-        self.tasks = tasks;
-        Ok(())
-    }
-
-    /// The task stream in use.
-    pub fn tasks(&self) -> &TaskStream {
-        &self.tasks
-    }
-
-    /// Agent `i`'s next goal, drawn by the task stream; `i` stands on its current goal.
-    pub(super) fn next_goal(&mut self, i: usize) -> u32 {
-        let here = self.pos[i];
-        match &self.tasks {
-            TaskStream::Component => self.draw_goal(i),
-            TaskStream::Pool { targets } => draw_other(&mut self.rng, targets, here),
-            TaskStream::Errands { shelves, stations } => {
-                let from = if stations.binary_search(&self.goals[i]).is_ok() {
-                    shelves
-                } else {
-                    stations
-                };
-                draw_other(&mut self.rng, from, here)
-            }
-        }
-    }
-
-    /// A new goal for agent `i` in its component: free, not its cell, not another's goal.
-    fn draw_goal(&mut self, i: usize) -> u32 {
-        if self.labels_stale {
-            self.labels = self.grid.components();
-            self.labels_stale = false;
-        }
-        let comp = self.labels[self.pos[i] as usize];
-        let members: Vec<u32> = (0..self.grid.len() as u32)
-            .filter(|&c| {
-                self.labels[c as usize] == comp && c != self.pos[i] && !self.goals.contains(&c)
-            })
-            .collect();
-        if members.is_empty() {
-            return self.pos[i];
-        }
-        members[self.rng.random_range(0..members.len())]
-    }
-}
-
 /// A uniform draw from `from` other than `here` (`here` itself when it is all there is).
-fn draw_other(rng: &mut impl Rng, from: &[u32], here: u32) -> u32 {
+pub(super) fn draw_other(rng: &mut impl Rng, from: &[u32], here: u32) -> u32 {
     let k = rng.random_range(0..from.len());
     if from[k] != here || from.len() == 1 {
         from[k]
@@ -156,139 +96,5 @@ fn draw_other(rng: &mut impl Rng, from: &[u32], here: u32) -> u32 {
         } else {
             from[j]
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::grid::Action;
-    use crate::maps::{parse_ascii, Instance};
-    use crate::sim::{OnTarget, SimConfig};
-
-    fn corridor(tasks: impl Fn(&Grid) -> TaskStream, steps: u32) -> Env {
-        let grid = parse_ascii("...\n").unwrap();
-        let inst = Instance {
-            grid: grid.clone(),
-            starts: vec![Cell::new(0, 0)],
-            goals: vec![Cell::new(0, 2)],
-        };
-        let cfg = SimConfig {
-            on_target: OnTarget::Restart,
-            max_steps: steps,
-            ..SimConfig::default()
-        };
-        let mut env = Env::new(&inst, cfg).unwrap();
-        env.set_tasks(tasks(&grid)).unwrap();
-        env
-    }
-
-    /// Drives the one robot straight at its goal until the episode ends.
-    fn drive(env: &mut Env) -> Vec<Cell> {
-        let mut goals = vec![env.goal(0)];
-        while !env.is_done() {
-            let (p, g) = (env.position(0), env.goal(0));
-            let a = if g.col > p.col {
-                Action::Right
-            } else {
-                Action::Left
-            };
-            if !env.step(&[a]).new_goals.is_empty() {
-                goals.push(env.goal(0));
-            }
-        }
-        goals
-    }
-
-    /// Throughput by hand: a robot shuttling between the two ends of a 3-cell corridor
-    /// reaches a goal every 2 steps, so 8 steps give 4 goals and a throughput of 0.5,
-    /// POGEMA's `avg_throughput` (goals reached / `max_episode_steps`).
-    #[test]
-    fn throughput_of_a_shuttle() {
-        let mut env = corridor(
-            |g| TaskStream::errands(g, &[Cell::new(0, 2)], &[Cell::new(0, 0)]).unwrap(),
-            8,
-        );
-        let goals = drive(&mut env);
-        let m = env.metrics();
-        assert_eq!(m.goals_reached, 4);
-        assert_eq!(m.throughput, 0.5);
-        assert_eq!(m.el, 8);
-        let expect: Vec<Cell> = [2, 0, 2, 0, 2].iter().map(|&c| Cell::new(0, c)).collect();
-        assert_eq!(goals, expect, "shelf, station, shelf, ... in turn");
-    }
-
-    #[test]
-    fn errands_alternate_between_shelves_and_stations() {
-        let grid = parse_ascii(".....\n.....\n.....\n").unwrap();
-        let shelves: Vec<Cell> = (0..5).map(|c| Cell::new(0, c)).collect();
-        let stations = vec![Cell::new(2, 0), Cell::new(2, 4)];
-        let inst = Instance {
-            grid: grid.clone(),
-            starts: vec![Cell::new(1, 2)],
-            goals: vec![Cell::new(0, 1)],
-        };
-        let cfg = SimConfig {
-            on_target: OnTarget::Restart,
-            max_steps: 200,
-            seed: 3,
-            ..SimConfig::default()
-        };
-        let mut env = Env::new(&inst, cfg.clone()).unwrap();
-        env.set_tasks(TaskStream::errands(&grid, &shelves, &stations).unwrap())
-            .unwrap();
-        let mut seen = vec![env.goal(0)];
-        while !env.is_done() {
-            let (p, g) = (env.position(0), env.goal(0));
-            let a = if g.row > p.row {
-                Action::Down
-            } else if g.row < p.row {
-                Action::Up
-            } else if g.col > p.col {
-                Action::Right
-            } else {
-                Action::Left
-            };
-            if !env.step(&[a]).new_goals.is_empty() {
-                seen.push(env.goal(0));
-            }
-        }
-        assert!(seen.len() > 10);
-        for (k, g) in seen.iter().enumerate() {
-            let list = if k % 2 == 0 { &shelves } else { &stations };
-            assert!(list.contains(g), "goal {k} {g}");
-        }
-        // The same seed draws the same stream.
-        let mut again = Env::new(&inst, cfg).unwrap();
-        again
-            .set_tasks(TaskStream::errands(&grid, &shelves, &stations).unwrap())
-            .unwrap();
-        assert_eq!(again.tasks(), env.tasks());
-    }
-
-    #[test]
-    fn a_pool_never_gives_the_cell_the_robot_stands_on() {
-        use rand::SeedableRng;
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-        for _ in 0..500 {
-            assert_ne!(draw_other(&mut rng, &[4, 7, 9], 7), 7);
-        }
-        assert_eq!(draw_other(&mut rng, &[7], 7), 7);
-        let mut env = corridor(
-            |g| TaskStream::pool(g, &[Cell::new(0, 0), Cell::new(0, 2)]).unwrap(),
-            6,
-        );
-        drive(&mut env);
-        assert_eq!(env.metrics().goals_reached, 3);
-    }
-
-    #[test]
-    fn bad_task_cells_are_refused() {
-        let grid = parse_ascii(".@.\n").unwrap();
-        let e = TaskStream::pool(&grid, &[Cell::new(0, 1)]).unwrap_err();
-        assert!(e.to_string().contains("blocked"), "{e}");
-        let e = TaskStream::errands(&grid, &[Cell::new(0, 0)], &[Cell::new(5, 0)]).unwrap_err();
-        assert!(e.to_string().contains("station"), "{e}");
-        assert!(TaskStream::pool(&grid, &[]).is_err());
     }
 }

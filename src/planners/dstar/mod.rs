@@ -8,7 +8,7 @@
 //! allocated on first touch, so an agent whose search stays in a corridor of a 512x512 map
 //! pays for the corridor, not the map (a 16 KiB tile table plus 1 KiB per touched tile).
 
-use super::INF;
+use super::cost::INF;
 use crate::grid::{Dims, FastDiv, Neighbors, Passability};
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;

@@ -4,8 +4,10 @@
 //! new priorities, the memory of refused moves, and the swap technique's corridor test.
 //! Written once here so that the planner and the inheritance cannot drift apart.
 
-use super::STALL_STEPS;
 use crate::grid::Dims;
+
+/// Steps without an arrival after which PIBT draws its priorities again.
+pub const STALL_STEPS: u32 = 16;
 
 /// No agent / no cell.
 pub(crate) const NONE: u32 = u32::MAX;

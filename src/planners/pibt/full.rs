@@ -9,20 +9,18 @@
 //!
 //! Beyond Okumura's PIBT, for executors that move agents one at a time (POGEMA's
 //! `priority`): a move the executor refused is retried first at the next step; no cycle is
-//! proposed; a fleet without an arrival for [`STALL_STEPS`] steps draws a new priority
+//! proposed; a fleet without an arrival for [`super::STALL_STEPS`] steps draws a new priority
 //! order; and where arrived agents leave the map, agents nearer their goals go first. On
 //! 40x40 at 30 % with 128 agents under `priority` this took PIBT from 0.23 to 0.99 SR
 //! (seeds 0-99; 0.96 on seeds 100-399), see `docs/results.md`.
 
 use super::escape::{break_cycles, Corridors, NONE};
-use super::{FollowRule, Options, PriorityInheritance, Rules, View};
+use super::inheritance::{FollowRule, Options, PriorityInheritance, Rules, View};
 use crate::grid::{Grid, Passability, UNREACHABLE};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-/// Steps without an arrival after which the priorities are drawn again.
-pub const STALL_STEPS: u32 = 16;
 /// Priorities drawn again are uniform in `0..RESHUFFLE_SPREAD`, which is on the scale of
 /// the elapsed-step and distance terms so that the new order dominates for a while.
 const RESHUFFLE_SPREAD: f64 = 100.0;
@@ -140,7 +138,7 @@ impl Pibt {
         self
     }
 
-    /// Turns on or off drawing a new priority order after [`STALL_STEPS`] steps without an
+    /// Turns on or off drawing a new priority order after [`super::STALL_STEPS`] steps without an
     /// arrival (on by default).
     pub fn with_reshuffle(mut self, reshuffle: bool) -> Self {
         self.reshuffle = reshuffle;
