@@ -295,8 +295,8 @@ fn hybrid_for(
     // Under `sequential` the plan is carried out in agent order inside the inheritance,
     // so a controller that executes one robot at a time does exactly what it is told.
     let hcfg = HybridConfig::from(cfg);
-    let mut hybrid =
-        Hybrid::new(&setup, model, hcfg).map_err(|e| SessionError::field("config", e))?;
+    let mut hybrid = crate::catalog::hybrid(&setup, model, hcfg)
+        .map_err(|e| SessionError::field("config", e))?;
     if !simulated && mode != knowledge::KnowledgeMode::Full {
         let walls: Vec<Delta> = (0..grid.len() as u32)
             .filter(|&c| crate::grid::Passability::is_blocked(grid, c))
