@@ -7,13 +7,18 @@
 # deployment on the real Docker Engine (skipped, saying so, when none answers).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# PostgreSQL and HAProxy are required: where the scripts cannot install or start them,
+# the run fails saying what to install (CHS_REQUIRE_POSTGRES=0 CHS_REQUIRE_CLUSTER=0 skip
+# those tests instead, saying so, on a machine that has neither).
+export CHS_REQUIRE_POSTGRES="${CHS_REQUIRE_POSTGRES:-1}" CHS_REQUIRE_CLUSTER="${CHS_REQUIRE_CLUSTER:-1}"
 bash scripts/setup.sh
 cargo test --all-targets
-# The durability and crash tests again on the PostgreSQL store, beside a throwaway server
-# (scripts/pg.sh installs Debian's postgresql when missing; SKIP when it cannot be had).
-bash scripts/pg.sh cargo test --test durability --test crash postgres
+# The durability and crash tests again on the PostgreSQL store, and the store's own
+# PostgreSQL unit tests, beside a throwaway server (scripts/pg.sh installs Debian's
+# postgresql when missing).
+bash scripts/pg.sh cargo test --lib --test durability --test crash postgres
 # The cluster on loopback: real PostgreSQL, three chs nodes, the real HAProxy, a node killed
-# every 10 s for 60 s (about 80 s; HAProxy from Debian's packages, SKIP when it cannot be had).
+# every 10 s for 60 s (about 80 s; HAProxy from Debian's packages).
 bash scripts/cluster-test.sh
 cargo test --doc
 cargo bench --no-run --quiet

@@ -2,8 +2,10 @@
 //! several nodes keep their sessions in one database, with the redb store's contract.
 //!
 //! Each call commits before it returns: `create` and `append` are single autocommitted
-//! statements (PostgreSQL's default `synchronous_commit = on` makes a commit durable in the
-//! WAL before it is answered); a snapshot is one statement that writes the snapshot (unless
+//! statements, durable in the WAL before they are answered because every connection of
+//! the store asks for `synchronous_commit = on` at its start (a server, database or role
+//! configured with `off` would otherwise acknowledge commits it may lose; [`Postgres::open`]
+//! checks that the setting held); a snapshot is one statement that writes the snapshot (unless
 //! the stored one is newer) and deletes the log entries it covers, so it is atomic here; a
 //! delete is one statement that cascades to the log and the snapshot.
 //!
@@ -59,6 +61,28 @@ const SNAPSHOT: &str = "WITH s AS (
 const DELETE: &str = "DELETE FROM chs_sessions WHERE id = $1::text AND id IN (
         SELECT session FROM chs_leases
         WHERE session = $1::text AND epoch = $2::bigint FOR SHARE)";
+/// What every connection asks for at its start: a commit is answered only once it is on
+/// disk.
+const SYNCHRONOUS_COMMIT: &str = "-c synchronous_commit=on";
+
+/// Refuses a connection whose commits would be acknowledged before they are durable (a
+/// pooler that drops startup options, say).
+async fn check_synchronous_commit(client: &Client, name: &str) -> Result<(), StoreError> {
+    let row = client
+        .query_one("SHOW synchronous_commit", &[])
+        .await
+        .map_err(|e| StoreError(format!("{name} (read synchronous_commit): {}", chain(&e))))?;
+    let setting: String = row.get(0);
+    if setting == "off" {
+        return Err(StoreError(format!(
+            "{name}: synchronous_commit is off on the store's connection, so commits would be \
+             acknowledged before they are durable; let the connection set it (no pooler that \
+             drops startup options), or set synchronous_commit = on for this database"
+        )));
+    }
+    Ok(())
+}
+
 /// One open connection with its prepared statements.
 struct Conn {
     client: Client,
@@ -102,6 +126,12 @@ impl Postgres {
         if config.get_application_name().is_none() {
             config.application_name("chs");
         }
+        // Startup options outrank the server's, the database's and the role's defaults.
+        let options = match config.get_options() {
+            Some(o) => format!("{o} {SYNCHRONOUS_COMMIT}"),
+            None => SYNCHRONOUS_COMMIT.to_string(),
+        };
+        config.options(&options);
         let rt = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .thread_name("chs-postgres")
@@ -123,6 +153,7 @@ impl Postgres {
         let inner = pg.inner.clone();
         pg.run(async move {
             let mut client = inner.connect_raw().await?;
+            check_synchronous_commit(&client, &inner.name).await?;
             let applied = migrations::apply(&mut client).await?;
             if !applied.is_empty() {
                 tracing::info!(database = %inner.name, versions = ?applied, "schema migrated");
@@ -482,5 +513,54 @@ mod tests {
         assert!(e.0.contains("cannot connect to PostgreSQL at"), "{e}");
         assert!(e.0.contains(&format!("127.0.0.1:{port}/chs")), "{e}");
         assert!(!e.0.contains("s3cret"), "{e}");
+    }
+
+    /// A database whose default is `synchronous_commit = off` still gets durable commits:
+    /// every connection of the store runs with it on (fails without the startup option).
+    /// Needs a server: `bash scripts/pg.sh cargo test --lib postgres`.
+    #[test]
+    fn postgres_commits_are_synchronous_whatever_the_database_default() {
+        let Ok(base) = std::env::var("CHS_TEST_POSTGRES") else {
+            eprintln!("SKIP: CHS_TEST_POSTGRES is unset (run it through bash scripts/pg.sh)");
+            return;
+        };
+        let name = format!("chs_sync_{}", std::process::id());
+        let (root, _) = base.rsplit_once('/').expect("a URL ending in /database");
+        let url = format!("{root}/{name}");
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        let admin = |sql: String, on: String| {
+            rt.block_on(async move {
+                let (c, conn) = tokio_postgres::connect(&on, NoTls).await.unwrap();
+                tokio::spawn(conn);
+                c.batch_execute(&sql).await.unwrap();
+            })
+        };
+        admin(format!("CREATE DATABASE {name}"), base.clone());
+        admin(
+            format!("ALTER DATABASE {name} SET synchronous_commit = off"),
+            base.clone(),
+        );
+        let pg = Postgres::open(&url, &Node::default()).expect("the store opens");
+        let inner = pg.inner.clone();
+        let setting = pg
+            .run(async move {
+                let conn = inner.conn().await?;
+                let row = conn
+                    .client
+                    .query_one("SHOW synchronous_commit", &[])
+                    .await
+                    .map_err(|e| StoreError(e.to_string()))?;
+                Ok(row.get::<_, String>(0))
+            })
+            .unwrap();
+        assert_eq!(
+            setting, "on",
+            "the store's connections commit synchronously"
+        );
+        drop(pg);
+        admin(format!("DROP DATABASE {name} WITH (FORCE)"), base);
     }
 }
