@@ -43,12 +43,13 @@ def render(paths):
         if not cells:
             continue
         c0 = cells[0]
-        out.append(f"`{c0['execution']}` execution, `on_target: {c0['on_target']}`, "
+        delay = f", delay {c0['delay']}" if c0.get("delay") else ""
+        out.append(f"`{c0['execution']}` execution{delay}, `on_target: {c0['on_target']}`, "
                    f"{'floor plan known' if c0['known_map'] else 'nothing known up front'}, "
                    f"{c0.get('size', 40)}x{c0.get('size', 40)} (`{os.path.basename(path)}`):\n")
         out.append("| density | agents | episodes | CSR | ISR | EL | POGEMA ep_length "
-                   "| moves POGEMA refused | paper CHS SR / EL |")
-        out.append("|---|---|---|---|---|---|---|---|---|")
+                   "| moves not executed as announced | collisions | paper CHS SR / EL |")
+        out.append("|---|---|---|---|---|---|---|---|---|---|")
         for c in cells:
             eps = c["episodes"]
             m = lambda k: statistics.mean(r[k] for r in eps)  # noqa: E731
@@ -57,7 +58,8 @@ def render(paths):
                      if paper and c.get("size", 40) == 40 and c["on_target"] == "finish" else "")
             out.append(f"| {c['density']:.2f} | {c['agents']} | {len(eps)} | {m('csr'):.2f} "
                        f"| {m('isr'):.3f} | {m('el'):.1f} | {m('ep_length'):.1f} "
-                       f"| {sum(r['disagreements'] for r in eps)} | {paper} |")
+                       f"| {sum(r['disagreements'] for r in eps)} "
+                       f"| {sum(r.get('collisions', 0) for r in eps)} | {paper} |")
         out.append("")
     return "\n".join(out)
 
@@ -68,16 +70,20 @@ def cell(client, args, n, density):
     from chs_client.pogema import play
     rows = []
     for seed in range(args.first_seed, args.first_seed + args.seeds):
+        # `simultaneous` is executed by the adapter (after, delays, collisions counted) on
+        # top of POGEMA's soft rule; `sequential` by POGEMA's priority rule itself.
+        rule = "soft" if args.execution == "simultaneous" else "priority"
         gc = GridConfig(size=args.size, density=density, num_agents=n, seed=seed,
                         on_target=args.on_target, max_episode_steps=args.max_steps,
-                        obs_radius=4, collision_system="priority")
+                        obs_radius=4, collision_system=rule)
         r = play(pogema_v0(gc), client, seed=seed, execution=args.execution,
-                 known_map=not args.unknown_map)
+                 known_map=not args.unknown_map, delay=args.delay)
         rows.append({"seed": seed, "csr": r.metrics.get("CSR", 0.0),
                      "isr": r.metrics.get("ISR", 0.0),
                      "el": r.steps if r.metrics.get("CSR", 0.0) == 1.0 else args.max_steps,
                      "ep_length": r.metrics.get("ep_length", float("nan")),
-                     "disagreements": r.disagreements, "wall_s": r.wall_s})
+                     "disagreements": r.disagreements, "collisions": r.collisions,
+                     "failed_moves": r.failed_moves, "wall_s": r.wall_s})
     return rows
 
 
@@ -96,6 +102,9 @@ def main() -> int:
     ap.add_argument("--max-steps", type=int, default=None)
     ap.add_argument("--execution", default="sequential", choices=["sequential", "simultaneous"])
     ap.add_argument("--on-target", default="finish", choices=["finish", "nothing"])
+    ap.add_argument("--delay", type=float, default=0.0,
+                    help="simultaneous only: each robot fails to move in a step with this "
+                         "probability (the adapter's executor)")
     ap.add_argument("--unknown-map", action="store_true",
                     help="send an all-free floor plan: chs knows only what the windows show")
     ap.add_argument("--json", default=None)
@@ -104,7 +113,7 @@ def main() -> int:
         args.max_steps = {20: 256, 40: 320, 80: 480}.get(args.size, 320)
     out = []
     print(f"{'dens':>5} {'agents':>6} {'eps':>4} {'CSR':>5} {'ISR':>6} {'EL':>7} "
-          f"{'ep_length':>9} {'disagree':>8} {'s/ep':>6}")
+          f"{'ep_length':>9} {'disagree':>8} {'collide':>7} {'s/ep':>6}")
     from chs_client.server import LocalServer
     with LocalServer(args.bin) as srv:
         client = srv.client()
@@ -116,9 +125,10 @@ def main() -> int:
                 print(f"{density:5.2f} {n:6d} {len(rows):4d} {m('csr'):5.2f} {m('isr'):6.3f} "
                       f"{m('el'):7.2f} {m('ep_length'):9.2f} "
                       f"{sum(r['disagreements'] for r in rows):8d} "
+                      f"{sum(r['collisions'] for r in rows):7d} "
                       f"{(time.monotonic() - t) / len(rows):6.1f}", flush=True)
                 out.append({"density": density, "agents": n, "execution": args.execution,
-                            "size": args.size,
+                            "size": args.size, "delay": args.delay,
                             "on_target": args.on_target, "known_map": not args.unknown_map,
                             "episodes": rows})
     if args.json:

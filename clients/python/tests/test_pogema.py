@@ -58,3 +58,61 @@ def test_sequential_plans_are_what_pogema_executes(client):
     for seed in range(3):
         total += play(env("restart", seed=seed), client).disagreements
     assert total == 0
+
+
+def test_the_simultaneous_executor_holds_a_train_behind_a_failed_robot():
+    from chs_client.pogema import execute_simultaneous
+    # Three robots in a row moving right, each following the one ahead (`after`).
+    pos = [(0, 2), (0, 1), (0, 0)]
+    acts = [4, 4, 4]
+    after = [[], [0], [1]]
+    ok = execute_simultaneous(pos, acts, after, [False] * 3)
+    assert ok.actions == [4, 4, 4] and ok.collisions == 0 and ok.held == 0
+    # The leader fails: nobody behind it moves, and nothing collides.
+    held = execute_simultaneous(pos, acts, after, [True, False, False])
+    assert held.actions == [0, 0, 0]
+    assert (held.failed, held.held, held.collisions) == (1, 2, 0)
+
+
+def test_the_simultaneous_executor_counts_every_collision():
+    from chs_client.pogema import execute_simultaneous
+    # Two robots into one cell.
+    two = execute_simultaneous([(0, 0), (0, 2)], [4, 3], [[], []], [False, False])
+    assert two.collisions == 2 and two.actions == [0, 0]
+    # A robot into the cell of one that stays, with no `after` to wait on.
+    into = execute_simultaneous([(0, 0), (0, 1)], [4, 0], [[], []], [False, False])
+    assert into.collisions == 1 and into.actions == [0, 0]
+    # A swap.
+    swap = execute_simultaneous([(0, 0), (0, 1)], [4, 3], [[], []], [False, False])
+    assert swap.collisions == 2
+    # A follower that did not wait for its failed leader drives into it.
+    blind = execute_simultaneous([(0, 1), (0, 0)], [4, 4], [[], []], [True, False])
+    assert blind.collisions == 1
+    # A robot that left the floor occupies nothing.
+    gone = execute_simultaneous([(0, 0), (0, 1)], [4, 0], [[], []], [False, False],
+                                present=[True, False])
+    assert gone.collisions == 0 and gone.actions == [4, 0]
+
+
+@pytest.mark.parametrize("on_target", ["finish", "nothing"])
+@pytest.mark.parametrize("delay", [0.0, 0.3])
+def test_simultaneous_plans_executed_by_robots_that_fail_never_collide(client, on_target,
+                                                                        delay):
+    for seed in range(3):
+        e = env(on_target, seed=seed, collision_system="soft", max_episode_steps=192,
+                num_agents=12)
+        r = play(e, client, execution="simultaneous", delay=delay, known_map=False)
+        assert r.collisions == 0, (seed, r)
+        assert r.disagreements == 0, (seed, r)
+        assert r.metrics["CSR"] == 1.0, (seed, r.metrics)
+        if delay > 0:
+            assert r.failed_moves > 0
+        else:
+            assert r.failed_moves == 0
+
+
+def test_simultaneous_execution_needs_the_soft_rule_underneath(client):
+    with pytest.raises(ValueError, match="collision_system='soft'"):
+        play(env("finish"), client, execution="simultaneous")
+    with pytest.raises(ValueError, match="delay is for"):
+        play(env("finish"), client, delay=0.1)

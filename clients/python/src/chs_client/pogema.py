@@ -15,7 +15,14 @@ How POGEMA maps onto a chs session (checked against pogema 1.4.0's source):
   1 up, 2 down, 3 left, 4 right on (row, col): the same indices as chs, so an action is
   passed through unchanged (`ACTION_MAP` is the identity and is checked at run time).
 - Execution: POGEMA's default `collision_system='priority'` moves agents one at a time
-  in index order, so the session is created with `config.execution = "sequential"`.
+  in index order, so the session is created with `config.execution = "sequential"` by
+  default, and POGEMA executes every move. With `execution="simultaneous"` (real robots
+  that all move at once) the adapter executes the plan itself, as a fleet would
+  (`execute_simultaneous`): a move with `after` waits until every robot it names leaves
+  this step, a robot fails to move with probability `delay` (and holds up whoever
+  follows it), and every collision is counted: two robots into one cell, a robot into
+  the cell of one that stays, or two swapping. What it lets move goes to POGEMA with
+  `collision_system='soft'` underneath, which changes nothing of a collision-free step.
 - Windows: each step every active agent reports its position and the (2R+1)^2 window of
   the obstacle grid it sees (`grid.get_obstacles_for_agent(i)`, POGEMA's observation
   channel 0), so chs's shared map is fused from what the agents observe.
@@ -34,6 +41,7 @@ How POGEMA maps onto a chs session (checked against pogema 1.4.0's source):
 
 from __future__ import annotations
 
+import random
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -69,7 +77,68 @@ class EpisodeResult:
     removed: List[str] = field(default_factory=list)        # agents DELETEd (finish)
     goals_sent: int = 0                                     # new goals in reports (restart)
     disagreements: int = 0   # agent-steps where POGEMA's move differed from chs's `next`
+    # `simultaneous` only (the adapter's executor):
+    collisions: int = 0      # moves into a cell another robot entered, stayed on or swapped
+    failed_moves: int = 0    # moves that did not happen (the `delay` draw)
+    held_moves: int = 0      # moves held by `after` (a named robot did not leave)
     wall_s: float = 0.0
+
+
+@dataclass
+class Executed:
+    """One step as the adapter's `simultaneous` executor carried it out."""
+
+    actions: List[int]       # what each robot did (0 where it stayed)
+    collisions: int
+    failed: int
+    held: int
+
+
+def execute_simultaneous(positions: List[Tuple[int, int]], actions: List[int],
+                         after: List[List[int]], failed: List[bool],
+                         present: Optional[List[bool]] = None) -> Executed:
+    """Carries out one joint action as robots that all move at once do.
+
+    `positions[i]` is robot i's cell, `actions[i]` its chs action (0 for a robot not in
+    the step), `after[i]` the robots (indices) that must leave the cell it enters before
+    it moves, `failed[i]` whether robot i fails to move this step, `present[i]` whether
+    it is on the floor at all (default: every robot; one that left occupies nothing). A move happens when
+    its robot did not fail and every robot it waits for moves (to a fixed point: a failed
+    robot holds the whole train behind it). Among the moves that happen, a collision is
+    two robots entering one cell, a robot entering the cell of one that stays, or two
+    robots swapping cells; each is counted once per robot that collides, and those robots
+    stay (what POGEMA's `soft` rule would do).
+    """
+    n = len(positions)
+    present = present if present is not None else [True] * n
+    target = [positions[i] if actions[i] == 0 else
+              (positions[i][0] + _CHS_MOVES[actions[i]][0],
+               positions[i][1] + _CHS_MOVES[actions[i]][1]) for i in range(n)]
+    moves = [actions[i] != 0 and not failed[i] for i in range(n)]
+    nfailed = sum(1 for i in range(n) if actions[i] != 0 and failed[i])
+    held = [False] * n
+    changed = True
+    while changed:
+        changed = False
+        for i in range(n):
+            if moves[i] and any(not moves[j] for j in after[i]):
+                moves[i], held[i], changed = False, True, True
+    at = {positions[i]: i for i in range(n) if present[i]}
+    collided = [False] * n
+    into: Dict[Tuple[int, int], List[int]] = {}
+    for i in range(n):
+        if moves[i]:
+            into.setdefault(target[i], []).append(i)
+    for cell, who in into.items():
+        j = at.get(cell)
+        stays = j is not None and not moves[j]
+        swap = j is not None and moves[j] and target[j] == positions[who[0]] and len(who) == 1
+        if len(who) > 1 or stays or swap:
+            for i in who:
+                collided[i] = True
+    done = [actions[i] if moves[i] and not collided[i] else 0 for i in range(n)]
+    return Executed(actions=done, collisions=sum(collided), failed=nfailed,
+                    held=sum(held))
 
 
 def _grid(env: Any) -> Any:
@@ -96,7 +165,8 @@ def agent_id(i: int) -> str:
 def play(env: Any, client: Client, *, seed: Optional[int] = None,
          execution: str = "sequential", known_map: bool = True,
          config: Optional[Dict[str, Any]] = None, name: Optional[str] = None,
-         keep_session: bool = False, retries: int = 3) -> EpisodeResult:
+         keep_session: bool = False, retries: int = 3, delay: float = 0.0,
+         delay_seed: Optional[int] = None) -> EpisodeResult:
     """Reset `env` (a `pogema_v0(GridConfig(...))`), play one episode with chs choosing
     every action, and return POGEMA's metrics.
 
@@ -106,6 +176,10 @@ def play(env: Any, client: Client, *, seed: Optional[int] = None,
     partial observability. `config` adds to the session's config (`knowledge`,
     `crowd_threshold`, `seed`, ...). The session is deleted at the end unless
     `keep_session`.
+
+    `execution="simultaneous"` executes each step with `execute_simultaneous` (the env
+    must use `collision_system='soft'`); `delay` is then the probability that a robot
+    fails to move in a step (drawn from `delay_seed`, else the episode's seed).
     """
     t0 = time.monotonic()
     gc = env.unwrapped.grid_config
@@ -113,10 +187,23 @@ def play(env: Any, client: Client, *, seed: Optional[int] = None,
     if gc.integration is not None:
         raise ValueError(f"play() needs pogema's plain multi-agent env (integration=None), "
                          f"got integration={gc.integration!r}")
+    if execution not in ("sequential", "simultaneous"):
+        raise ValueError(f"execution is 'sequential' or 'simultaneous', got {execution!r}")
     if execution == "sequential" and gc.collision_system != "priority":
         warnings.warn(f"collision_system={gc.collision_system!r}: chs's `sequential` "
                       f"execution plans for POGEMA's `priority` rule, so some of its moves "
                       f"may be refused by {gc.collision_system!r}", stacklevel=2)
+    if execution == "simultaneous" and gc.collision_system != "soft":
+        raise ValueError(f"execution='simultaneous' is carried out by the adapter on top of "
+                         f"POGEMA's 'soft' collision system (which lets every collision-free "
+                         f"move through); create the env with collision_system='soft', not "
+                         f"{gc.collision_system!r}")
+    if not 0.0 <= delay < 1.0:
+        raise ValueError(f"delay is a probability in [0, 1), got {delay}")
+    if delay > 0 and execution != "simultaneous":
+        raise ValueError("delay is for execution='simultaneous' (POGEMA executes sequential "
+                         "steps itself)")
+    rng = random.Random(delay_seed if delay_seed is not None else seed)
     if not 1 <= gc.obs_radius <= 10:
         raise ValueError(f"chs accepts obs_radius 1..10, the env has {gc.obs_radius}")
     on_target = gc.on_target
@@ -169,17 +256,30 @@ def play(env: Any, client: Client, *, seed: Optional[int] = None,
             seq += 1
             answer = client.step(sid, seq, reports, retries=retries).by_id()
             actions = [0] * n
+            after: List[List[int]] = [[] for _ in range(n)]
             expected: Dict[int, Pos] = {}
             for i in range(n):
                 a = answer.get(agent_id(i))
                 if a is not None and in_session[i]:
                     actions[i] = ACTION_MAP[a.action]
+                    after[i] = [int(k[1:]) for k in a.after]
                     expected[i] = a.next
+            if execution == "simultaneous":
+                failed = [delay > 0 and rng.random() < delay for _ in range(n)]
+                done = execute_simultaneous([tuple(positions[i]) for i in range(n)], actions,
+                                            after, failed, present=in_session)
+                result.collisions += done.collisions
+                result.failed_moves += done.failed
+                result.held_moves += done.held
+                for i in expected:
+                    if done.actions[i] == 0:
+                        expected[i] = Pos.of(positions[i])
+                actions = done.actions
             _, _, terminated, truncated, infos = env.step(actions)
             result.steps += 1
-            after = grid.get_agents_xy(ignore_borders=True)
+            after_step = grid.get_agents_xy(ignore_borders=True)
             result.disagreements += sum(1 for i, p in expected.items()
-                                        if Pos.of(after[i]) != p)
+                                        if Pos.of(after_step[i]) != p)
             if all(terminated) or all(truncated):
                 result.metrics = dict(infos[0].get("metrics", {}))
                 break
