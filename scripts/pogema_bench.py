@@ -48,7 +48,7 @@ def render(paths):
                    f"{'floor plan known' if c0['known_map'] else 'nothing known up front'}, "
                    f"{c0.get('size', 40)}x{c0.get('size', 40)} (`{os.path.basename(path)}`):\n")
         out.append("| density | agents | episodes | CSR | ISR | EL | POGEMA ep_length "
-                   "| moves not executed as announced | collisions | paper CHS SR / EL |")
+                   "| moves POGEMA did not carry out | collisions | paper CHS SR / EL |")
         out.append("|---|---|---|---|---|---|---|---|---|---|")
         for c in cells:
             eps = c["episodes"]

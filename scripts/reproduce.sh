@@ -195,15 +195,25 @@ if [ -x "$PY" ] && "$PY" -c 'import pogema' 2>/dev/null; then
   pb seq40 --density 0,0.15,0.3 --agents 8,16,32,64,128
   pb seq20 --size 20 --density 0,0.15,0.3 --agents 8,16,32,64
   pb nothing40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --on-target nothing
+  # Real robots that all move at once: the adapter executes each step (after, delays,
+  # collisions counted) on POGEMA's soft rule.
+  pb sim40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --execution simultaneous
+  pb sim20 --size 20 --density 0,0.15,0.3 --agents 8,16,32,64 --execution simultaneous
+  pb simnothing40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --execution simultaneous --on-target nothing
+  pb delay01 --density 0.3 --agents 64,128 --execution simultaneous --delay 0.1
+  pb delay03 --density 0.3 --agents 64,128 --execution simultaneous --delay 0.3
   {
     echo
-    echo "## Through POGEMA: the adapter's sequential execution, played by real POGEMA 1.4.0"
+    echo "## Through POGEMA: both executions, played by real POGEMA 1.4.0"
     echo
     echo "\`.tools/pyclient/bin/python scripts/pogema_bench.py --seeds $SEEDS --first-seed 9000 --unknown-map ...\`"
-    echo "(POGEMA generates the instances, executes with its \`priority\` rule and scores; chs plans"
-    echo "over REST. \`moves POGEMA refused\`: steps where POGEMA's move differed from chs's \`next\`.)"
+    echo "(POGEMA generates the instances and scores them; chs plans over REST. \`sequential\`: POGEMA"
+    echo "executes with its \`priority\` rule. \`simultaneous\`: the adapter executes each step as robots"
+    echo "that move at once, a move waiting for the robots its \`after\` names, with \`--delay\` failed"
+    echo "moves, every collision counted, on POGEMA's \`soft\` rule. \`moves POGEMA did not carry out\`:"
+    echo "agent-steps where POGEMA's executed move differed from the one it was sent.)"
     echo
-    python3 scripts/pogema_bench.py --render "$out/pogema-seq40.json" "$out/pogema-seq20.json" "$out/pogema-nothing40.json"
+    python3 scripts/pogema_bench.py --render "$out"/pogema-{seq40,seq20,nothing40,sim40,sim20,simnothing40,delay01,delay03}.json
   } >> docs/results.md
 else
   echo "== the POGEMA section skipped: run bash clients/python/test.sh once for its venv" >&2
