@@ -25,6 +25,7 @@ mod snapshotter;
 pub use backend::{Backend, Node, StoreAt, StoreError, FORMAT, LEASE_TTL, RENEW_EVERY};
 pub use embedded::Redb;
 pub use rules::{owner_key, Entry, Located, Record, Store, Stored, SNAPSHOT_EVERY};
+pub use snapshot_codec::SnapshotCodecError;
 #[cfg(test)]
 pub(in crate::session) use snapshotter::RETRY_AFTER;
 pub(in crate::session) use snapshotter::{SnapshotSlot, Snapshotted, Snapshotter};

@@ -22,27 +22,58 @@ const TAG: &[u8; 8] = b"chs-ss04";
 /// The start of a snapshot of version 3.
 const TAG_V3: &[u8; 8] = b"chs-ss03";
 
+/// Why a session snapshot cannot become bytes, or its bytes a snapshot again.
+#[derive(Debug, thiserror::Error)]
+pub enum SnapshotCodecError {
+    /// bincode cannot write the state: a type of the snapshot it has no encoding for, a
+    /// bug of this build (see the upgrade rule above), not of the session.
+    #[error("{0}")]
+    Encode(#[source] bincode::Error),
+    /// The bytes do not read as a snapshot of `layout` (the current one, [`LAYOUT`], or the
+    /// earlier one their tag, or its absence, names): truncated, or written by a build
+    /// whose layout this one does not know (its tag should then be added here).
+    #[error("{source}{}", layout_note(*.layout))]
+    Decode {
+        layout: u8,
+        #[source]
+        source: bincode::Error,
+    },
+}
+
+/// The layout of [`TAG`].
+const LAYOUT: u8 = 4;
+
+/// What a decode error adds about the layout it tried: nothing for the current one.
+fn layout_note(layout: u8) -> String {
+    if layout == LAYOUT {
+        String::new()
+    } else {
+        format!(" (read as a snapshot of layout {layout})")
+    }
+}
+
 impl SessionSnapshot {
     /// The bytes the store keeps.
-    pub fn encode(&self) -> Result<Vec<u8>, String> {
+    pub fn encode(&self) -> Result<Vec<u8>, SnapshotCodecError> {
         let mut out = TAG.to_vec();
-        bincode::serialize_into(&mut out, self).map_err(|e| e.to_string())?;
+        bincode::serialize_into(&mut out, self).map_err(SnapshotCodecError::Encode)?;
         Ok(out)
     }
 
     /// Reads back [`SessionSnapshot::encode`]'s bytes, or a snapshot of the earlier layout.
-    pub fn decode(bytes: &[u8]) -> Result<Self, String> {
+    pub fn decode(bytes: &[u8]) -> Result<Self, SnapshotCodecError> {
+        let tried = |layout| move |source| SnapshotCodecError::Decode { layout, source };
         if let Some(rest) = bytes.strip_prefix(TAG) {
-            return bincode::deserialize(rest).map_err(|e| e.to_string());
+            return bincode::deserialize(rest).map_err(tried(LAYOUT));
         }
         if let Some(rest) = bytes.strip_prefix(TAG_V3) {
             return bincode::deserialize::<V3>(rest)
                 .map(SessionSnapshot::from)
-                .map_err(|e| format!("{e} (read as a snapshot of layout 3)"));
+                .map_err(tried(3));
         }
         bincode::deserialize::<V2>(bytes)
             .map(SessionSnapshot::from)
-            .map_err(|e| format!("{e} (read as a snapshot of layout 2)"))
+            .map_err(tried(2))
     }
 }
 
@@ -139,7 +170,7 @@ impl From<V2> for SessionSnapshot {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::session::Session;
+    use crate::session::protocol::Session;
     use std::sync::Arc;
 
     /// A session with a last step: two robots on an open floor, stepped twice.
@@ -230,9 +261,24 @@ mod tests {
         let back = restored(req, &s, &bytes);
         assert_eq!(s.state().session, back.state().session);
         // Bytes of neither layout are refused with a reason, not a panic.
-        assert!(SessionSnapshot::decode(b"not a snapshot").is_err());
+        // Bytes of no tag are read as layout 2, and the reason says so.
+        let Err(e) = SessionSnapshot::decode(b"not a snapshot") else {
+            panic!("no tag decoded")
+        };
+        assert!(matches!(e, SnapshotCodecError::Decode { layout: 2, .. }));
+        assert!(
+            e.to_string().ends_with(" (read as a snapshot of layout 2)"),
+            "{e}"
+        );
         let mut cut = s.snapshot_state().encode().unwrap();
         cut.truncate(cut.len() / 2);
-        assert!(SessionSnapshot::decode(&cut).is_err());
+        let Err(e) = SessionSnapshot::decode(&cut) else {
+            panic!("half a snapshot decoded")
+        };
+        assert!(matches!(
+            e,
+            SnapshotCodecError::Decode { layout: LAYOUT, .. }
+        ));
+        assert!(!e.to_string().contains("layout"), "{e}");
     }
 }
