@@ -193,7 +193,7 @@ impl TryFrom<ServeArgs> for ServeConfig {
             lease_ttl: std::time::Duration::from_millis(a.lease_ttl_ms),
             renew_every: std::time::Duration::from_millis(a.renew_ms),
         };
-        node.check()?;
+        node.check().map_err(|e| e.to_string())?;
         Ok(ServeConfig {
             node,
             bind: a.bind,
@@ -211,7 +211,7 @@ impl TryFrom<ServeArgs> for ServeConfig {
                     return Err("--ephemeral and --store / CHS_STORE: choose one".into())
                 }
                 (true, None) => None,
-                (false, Some(url)) => Some(StoreAt::parse_url(&url)?),
+                (false, Some(url)) => Some(StoreAt::parse_url(&url).map_err(|e| e.to_string())?),
                 (false, None) => Some(StoreAt::Dir(a.data_dir)),
             },
             skip_broken: a.skip_broken,

@@ -35,6 +35,46 @@ pub(super) fn err(what: &str) -> impl Fn(&dyn std::fmt::Display) -> StoreError +
     move |e| StoreError(format!("{what}: {e}"))
 }
 
+/// Why `--store` names no store this build can open ([`StoreAt::parse_url`]). The URL is
+/// kept with its password redacted.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreUrlError {
+    /// A `postgres://` URL that the PostgreSQL client cannot read.
+    #[error("--store {url}: not a valid PostgreSQL URL: {source}")]
+    Invalid {
+        url: String,
+        #[source]
+        source: tokio_postgres::Error,
+    },
+    /// Not a PostgreSQL URL at all.
+    #[error(
+        "--store {url:?}: expected a PostgreSQL URL (postgres://user:password@host:5432/db); \
+         for the embedded store use --data-dir"
+    )]
+    NotPostgres { url: String },
+}
+
+/// Why a [`Node`]'s settings cannot serve ([`Node::check`]), by the flag to change.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    #[error("--node-id: empty")]
+    EmptyId,
+    #[error("--lease-ttl-ms and --renew-ms must be positive")]
+    ZeroTiming,
+    /// Renewals too rare for the lease: one late renewal would lose it.
+    #[error(
+        "--renew-ms {renew_ms} must be at most a third of --lease-ttl-ms {lease_ttl_ms}: a \
+         lease must survive a late renewal"
+    )]
+    RenewTooRare { renew_ms: u128, lease_ttl_ms: u128 },
+    /// An address other nodes cannot redirect clients to.
+    #[error(
+        "--advertise {address:?}: expected a base URL such as http://10.0.0.5:8080 (scheme, \
+         host and port, no path)"
+    )]
+    Advertise { address: String },
+}
+
 /// Where the sessions are stored, as the command line names it.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum StoreAt {
@@ -47,18 +87,17 @@ pub enum StoreAt {
 impl StoreAt {
     /// Reads `--store`: a `postgres://` or `postgresql://` URL. Anything else is refused
     /// with what is accepted (the data directory has its own flag).
-    pub fn parse_url(url: &str) -> Result<StoreAt, String> {
+    pub fn parse_url(url: &str) -> Result<StoreAt, StoreUrlError> {
         let url = url.trim();
         if url.starts_with("postgres://") || url.starts_with("postgresql://") {
             url.parse::<tokio_postgres::Config>()
-                .map_err(|e| format!("--store {}: not a valid PostgreSQL URL: {e}", redact(url)))?;
+                .map_err(|source| StoreUrlError::Invalid {
+                    url: redact(url),
+                    source,
+                })?;
             Ok(StoreAt::Postgres(url.to_string()))
         } else {
-            Err(format!(
-                "--store {:?}: expected a PostgreSQL URL (postgres://user:password@host:5432/db); \
-                 for the embedded store use --data-dir",
-                redact(url)
-            ))
+            Err(StoreUrlError::NotPostgres { url: redact(url) })
         }
     }
 
@@ -129,20 +168,18 @@ impl Default for Node {
 impl Node {
     /// Checks the timing: renewals must come well within the lease (at most a third of it,
     /// so that one late renewal does not lose it), and neither may be zero.
-    pub fn check(&self) -> Result<(), String> {
+    pub fn check(&self) -> Result<(), NodeError> {
         if self.id.trim().is_empty() {
-            return Err("--node-id: empty".into());
+            return Err(NodeError::EmptyId);
         }
         if self.renew_every.is_zero() || self.lease_ttl.is_zero() {
-            return Err("--lease-ttl-ms and --renew-ms must be positive".into());
+            return Err(NodeError::ZeroTiming);
         }
         if self.renew_every * 3 > self.lease_ttl {
-            return Err(format!(
-                "--renew-ms {} must be at most a third of --lease-ttl-ms {}: a lease must \
-                 survive a late renewal",
-                self.renew_every.as_millis(),
-                self.lease_ttl.as_millis()
-            ));
+            return Err(NodeError::RenewTooRare {
+                renew_ms: self.renew_every.as_millis(),
+                lease_ttl_ms: self.lease_ttl.as_millis(),
+            });
         }
         if let Some(a) = &self.advertise {
             let rest = a
@@ -150,10 +187,7 @@ impl Node {
                 .or_else(|| a.strip_prefix("https://"))
                 .unwrap_or("");
             if rest.is_empty() || rest.contains('/') || rest.contains(char::is_whitespace) {
-                return Err(format!(
-                    "--advertise {a:?}: expected a base URL such as http://10.0.0.5:8080 \
-                     (scheme, host and port, no path)"
-                ));
+                return Err(NodeError::Advertise { address: a.clone() });
             }
         }
         Ok(())
@@ -241,17 +275,42 @@ mod tests {
             renew_every: Duration::from_secs(2),
             ..ok.clone()
         };
-        assert!(late.check().unwrap_err().contains("at most a third"));
+        assert_eq!(
+            late.check().unwrap_err().to_string(),
+            "--renew-ms 2000 must be at most a third of --lease-ttl-ms 3000: a lease must \
+             survive a late renewal"
+        );
         let path = Node {
             advertise: Some("http://h:1/v1".into()),
             ..ok.clone()
         };
-        assert!(path.check().unwrap_err().contains("no path"));
+        assert_eq!(
+            path.check().unwrap_err().to_string(),
+            "--advertise \"http://h:1/v1\": expected a base URL such as http://10.0.0.5:8080 \
+             (scheme, host and port, no path)"
+        );
         let bare = Node {
             advertise: Some("h:1".into()),
             ..ok
         };
-        assert!(bare.check().unwrap_err().contains("--advertise"));
+        assert!(bare
+            .check()
+            .unwrap_err()
+            .to_string()
+            .contains("--advertise"));
+        let nameless = Node {
+            id: " ".into(),
+            ..Node::default()
+        };
+        assert_eq!(
+            nameless.check().unwrap_err().to_string(),
+            "--node-id: empty"
+        );
+        let zero = Node {
+            lease_ttl: Duration::ZERO,
+            ..Node::default()
+        };
+        assert!(matches!(zero.check(), Err(NodeError::ZeroTiming)));
     }
 
     #[test]
@@ -259,12 +318,21 @@ mod tests {
         let at = StoreAt::parse_url("postgres://chs:s3cret@db:5432/chs").unwrap();
         assert_eq!(at.describe(), "postgres://chs:***@db:5432/chs");
         assert!(StoreAt::parse_url("postgresql://localhost/chs").is_ok());
-        let e = StoreAt::parse_url("mysql://u:s3cret@h/db").unwrap_err();
+        let e = StoreAt::parse_url("mysql://u:s3cret@h/db")
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            "--store \"mysql://u:***@h/db\": expected a PostgreSQL URL \
+             (postgres://user:password@host:5432/db); for the embedded store use --data-dir"
+        );
         assert!(
             e.contains("expected a PostgreSQL URL") && !e.contains("s3cret"),
             "{e}"
         );
-        let e = StoreAt::parse_url("postgres://u:s3cret@h:notaport/db").unwrap_err();
+        let e = StoreAt::parse_url("postgres://u:s3cret@h:notaport/db")
+            .unwrap_err()
+            .to_string();
         assert!(
             e.contains("not a valid PostgreSQL URL") && !e.contains("s3cret"),
             "{e}"

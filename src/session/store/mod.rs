@@ -22,7 +22,9 @@ mod rules;
 mod snapshot_codec;
 mod snapshotter;
 
-pub use backend::{Backend, Node, StoreAt, StoreError, FORMAT, LEASE_TTL, RENEW_EVERY};
+pub use backend::{
+    Backend, Node, NodeError, StoreAt, StoreError, StoreUrlError, FORMAT, LEASE_TTL, RENEW_EVERY,
+};
 pub use embedded::Redb;
 pub use rules::{owner_key, Entry, Located, Record, Store, Stored, SNAPSHOT_EVERY};
 pub use snapshot_codec::SnapshotCodecError;
