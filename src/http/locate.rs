@@ -71,7 +71,7 @@ pub async fn locate(State(state): State<AppState>, req: Request, next: Next) -> 
              to (start it with --advertise); send the request to that node"
         ))
         .into_response(),
-        Ok(Err(why)) => ApiError::Unavailable(why).into_response(),
+        Ok(Err(why)) => ApiError::Unavailable(why.to_string()).into_response(),
         Err(e) => ApiError::Internal(format!("locating session {id} failed: {e}")).into_response(),
     }
 }

@@ -3,28 +3,41 @@
 //! A session that cannot be rebuilt is reported with the reason and
 //! left in the store.
 
+use super::error::RebuildError;
 use super::registry::{request_hash, Keyed, Recovery, Registry};
 use crate::session::protocol::{Session, SessionSnapshot};
-use crate::session::store::{Entry, Stored};
+use crate::session::store::{Entry, Record, StoreError, Stored};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use uuid::Uuid;
 
+/// A stored session rebuilt, before it is served.
+struct Rebuilt {
+    session: Session,
+    record: Record,
+    /// The entries its snapshot covered.
+    covered: u64,
+    /// The entries replayed after the snapshot.
+    replayed: u64,
+}
+
 impl Registry {
     /// Rebuilds every stored session: snapshot, then the log after it. A session that
-    /// cannot be rebuilt is reported (by id, with the reason) and left in the store.
-    pub fn recover(self: &Arc<Self>) -> std::result::Result<Recovery, String> {
+    /// cannot be rebuilt is reported (by id, with the reason) and left in the store; an
+    /// error only when the store cannot be read.
+    pub fn recover(self: &Arc<Self>) -> std::result::Result<Recovery, StoreError> {
         let Some(store) = &self.store else {
             return Ok(Recovery::default());
         };
         let mut report = Recovery::default();
-        for st in store.load().map_err(|e| e.to_string())? {
-            match self.restore(&st) {
+        for st in store.load()? {
+            let key = st.key.clone();
+            match self.restore(st) {
                 Ok(replayed) => {
                     report.sessions += 1;
                     report.replayed += replayed;
                 }
-                Err(why) => report.broken.push((st.key.clone(), why)),
+                Err(why) => report.broken.push((key, why.to_string())),
             }
         }
         Ok(report)
@@ -33,35 +46,35 @@ impl Registry {
     /// Rebuilds one stored session and serves it; returns the entries it replayed. A
     /// session that cannot be rebuilt is marked broken (it stays in the store, and this
     /// node does not try it again).
-    pub(super) fn restore(self: &Arc<Self>, st: &Stored) -> std::result::Result<u64, String> {
-        let (session, serial, covered, replayed) = match self.rebuild(st) {
+    pub(super) fn restore(self: &Arc<Self>, st: Stored) -> std::result::Result<u64, RebuildError> {
+        let id = Uuid::parse_str(&st.key);
+        let r = match self.rebuild(st) {
             Ok(rebuilt) => rebuilt,
             Err(why) => {
-                if let (Ok(id), Ok(mut b)) = (Uuid::parse_str(&st.key), self.broken.lock()) {
+                if let (Ok(id), Ok(mut b)) = (id, self.broken.lock()) {
                     b.insert(id);
                 }
                 return Err(why);
             }
         };
-        self.serial.fetch_max(serial + 1, Ordering::Relaxed);
-        if let Ok(rec) = &st.record {
-            if let (Some(k), Ok(mut keys)) = (&rec.idempotency_key, self.keys.lock()) {
-                keys.insert(
-                    (rec.owner.clone(), k.clone()),
-                    Keyed {
-                        id: rec.id,
-                        request: request_hash(&rec.create),
-                        deleted: None,
-                    },
-                );
-            }
+        let rec = &r.record;
+        self.serial.fetch_max(rec.serial + 1, Ordering::Relaxed);
+        if let (Some(k), Ok(mut keys)) = (&rec.idempotency_key, self.keys.lock()) {
+            keys.insert(
+                (rec.owner.clone(), k.clone()),
+                Keyed {
+                    id: rec.id,
+                    request: request_hash(&rec.create),
+                    deleted: None,
+                },
+            );
         }
-        self.insert(session, serial, covered);
-        Ok(replayed)
+        self.insert(r.session, rec.serial, r.covered);
+        Ok(r.replayed)
     }
 
-    fn rebuild(&self, st: &Stored) -> std::result::Result<(Session, u64, u64, u64), String> {
-        let rec = st.record.as_ref().map_err(|e| e.clone())?;
+    fn rebuild(&self, st: Stored) -> std::result::Result<Rebuilt, RebuildError> {
+        let rec = st.record.map_err(RebuildError::Record)?;
         let mut s = Session::create_as(
             rec.create.clone(),
             self.model.clone(),
@@ -70,26 +83,27 @@ impl Registry {
             rec.id,
             rec.created_at,
         )
-        .map_err(|e| format!("its creation request no longer builds: {e}"))?;
+        .map_err(RebuildError::Create)?;
         let mut next = 0;
         if let Some((upto, bytes)) = &st.snapshot {
-            let snap = SessionSnapshot::decode(bytes)
-                .map_err(|e| format!("its snapshot does not decode: {e}"))?;
-            s.restore(snap)
-                .map_err(|e| format!("its snapshot does not restore: {e}"))?;
+            let snap = SessionSnapshot::decode(bytes).map_err(RebuildError::SnapshotDecode)?;
+            s.restore(snap).map_err(RebuildError::SnapshotRestore)?;
             next = *upto;
         }
         let covered = next;
         let mut replayed = 0;
-        for (n, e) in &st.entries {
-            if *n < next {
+        for (n, e) in st.entries {
+            if n < next {
                 continue;
             }
-            if *n != next {
-                return Err(format!("log entry {next} is missing (found {n})"));
+            if n != next {
+                return Err(RebuildError::Gap {
+                    expected: next,
+                    found: n,
+                });
             }
-            let e = e.as_ref().map_err(|e| e.clone())?;
-            let r = match e.clone() {
+            let e = e.map_err(|source| RebuildError::EntryDecode { n, source })?;
+            let r = match e {
                 Entry::Step {
                     request,
                     actions,
@@ -101,11 +115,16 @@ impl Registry {
                 Entry::Cells(c) => s.update_cells(c).map(|_| ()),
                 Entry::Clock(c) => s.set_clock(c).map(|_| ()),
             };
-            r.map_err(|err| format!("log entry {n} does not replay: {err}"))?;
+            r.map_err(|source| RebuildError::Replay { n, source })?;
             next += 1;
             replayed += 1;
         }
         s.logged = next;
-        Ok((s, rec.serial, covered, replayed))
+        Ok(Rebuilt {
+            session: s,
+            record: rec,
+            covered,
+            replayed,
+        })
     }
 }

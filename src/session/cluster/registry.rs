@@ -11,6 +11,7 @@
 //! in `renewal.rs`. Those add methods to [`Registry`] and depend on this file, never the
 //! other way.
 
+pub use super::error::TakeoverError;
 pub use super::handle::{Handle, StepCost};
 use super::node_lease::Lease;
 use crate::learned::PolicyNet;
@@ -242,7 +243,7 @@ impl Registry {
         };
         let registry = Registry::with_store_as(model, limits, Store::open_at(at, node)?, node);
         let t = std::time::Instant::now();
-        let report = registry.recover().map_err(StoreError)?;
+        let report = registry.recover()?;
         for (id, why) in &report.broken {
             tracing::error!(session = %id, reason = %why, "stored session cannot be recovered");
         }

@@ -2,6 +2,7 @@
 //! it over from the store), another one whose lease is fresh, or none. Also the sessions
 //! of expired nodes adopted here, and every session let go when this node's leases lapse.
 
+use super::error::TakeoverError;
 use super::handle::Handle;
 use super::registry::{Registry, Whereabouts};
 use crate::session::store::Located;
@@ -26,7 +27,7 @@ impl Registry {
     /// another node whose lease is fresh, or nowhere (also a stored session that cannot be
     /// recovered: reported once, as at start). Blocking (the store); an error when the
     /// store cannot say.
-    pub fn locate(self: &Arc<Self>, id: Uuid) -> std::result::Result<Whereabouts, String> {
+    pub fn locate(self: &Arc<Self>, id: Uuid) -> std::result::Result<Whereabouts, TakeoverError> {
         if self.holds(id) {
             return Ok(Whereabouts::Here);
         }
@@ -37,10 +38,7 @@ impl Registry {
         if broken(id) {
             return Ok(Whereabouts::Unknown);
         }
-        let _one = self
-            .taking
-            .lock()
-            .map_err(|_| "the takeover lock is poisoned".to_string())?;
+        let _one = self.taking.lock().map_err(|_| TakeoverError::Poisoned)?;
         if self.holds(id) {
             return Ok(Whereabouts::Here); // taken by the request before this one
         }
@@ -52,14 +50,14 @@ impl Registry {
             tracing::warn!(session = %id, "a session whose change could not be stored is let go, and found again in the store");
         }
         if !self.serving() {
-            return Err("this node's leases lapsed; it takes no session until it renews".into());
+            return Err(TakeoverError::Lapsed);
         }
-        match store.acquire(id).map_err(|e| e.to_string())? {
+        match store.acquire(id)? {
             Located::Unknown => Ok(Whereabouts::Unknown),
             Located::Elsewhere { node, address } => Ok(Whereabouts::Elsewhere { node, address }),
             Located::Taken(st) => {
                 let t = std::time::Instant::now();
-                let replayed = match self.restore(&st) {
+                let replayed = match self.restore(*st) {
                     Ok(n) => n,
                     Err(why) => {
                         // As at start with --skip-broken: reported, left in the store.
@@ -81,29 +79,24 @@ impl Registry {
     pub(in crate::session) fn adopt_orphans(
         self: &Arc<Self>,
         max: usize,
-    ) -> std::result::Result<usize, String> {
+    ) -> std::result::Result<usize, TakeoverError> {
         let (Some(store), Some(lease)) = (&self.store, &self.lease) else {
             return Ok(0);
         };
-        let _one = self
-            .taking
-            .lock()
-            .map_err(|_| "the takeover lock is poisoned".to_string())?;
+        let _one = self.taking.lock().map_err(|_| TakeoverError::Poisoned)?;
         if !self.serving() {
             return Ok(0);
         }
         let mut n = 0;
-        for st in store
-            .adopt(lease.node.lease_ttl, max)
-            .map_err(|e| e.to_string())?
-        {
-            match self.restore(&st) {
+        for st in store.adopt(lease.node.lease_ttl, max)? {
+            let key = st.key.clone();
+            match self.restore(st) {
                 Ok(_) => {
                     n += 1;
-                    tracing::info!(session = %st.key, "session of an expired node adopted");
+                    tracing::info!(session = %key, "session of an expired node adopted");
                 }
                 Err(why) => {
-                    tracing::error!(session = %st.key, reason = %why,
+                    tracing::error!(session = %key, reason = %why,
                         "stored session cannot be recovered");
                 }
             }

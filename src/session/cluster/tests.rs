@@ -82,7 +82,10 @@ fn open_stops_on_a_broken_session_unless_told_to_skip_it() {
     let msg = err.to_string();
     assert!(matches!(err, OpenError::Broken { ref broken, .. } if broken.len() == 1));
     assert!(msg.starts_with("1 stored session(s) in "), "{msg}");
-    assert!(msg.contains(&format!("  session {bad}: ")), "{msg}");
+    assert!(
+        msg.contains(&format!("  session {bad}: log entry 0 does not decode: ")),
+        "{msg}"
+    );
     assert!(msg.contains("--skip-broken"), "{msg}");
     let (r, report) = Registry::open(net(), Limits::default(), Some(&dir), true).unwrap();
     assert_eq!((report.sessions, report.broken.len()), (1, 1));

@@ -68,10 +68,10 @@ pub enum Entry {
 /// What the store holds of one session; the parts that failed to decode say why.
 pub struct Stored {
     pub key: String,
-    pub record: Result<Record, String>,
+    pub record: Result<Record, serde_json::Error>,
     /// `(entries it covers, state)`.
     pub snapshot: Option<(u64, Vec<u8>)>,
-    pub entries: Vec<(u64, Result<Entry, String>)>,
+    pub entries: Vec<(u64, Result<Entry, serde_json::Error>)>,
 }
 
 /// The durable sessions: encodings and rules over a [`Backend`].
@@ -209,19 +209,12 @@ pub enum Located {
 
 fn decode(raw: RawStored) -> Stored {
     Stored {
-        record: serde_json::from_slice::<Record>(&raw.record)
-            .map_err(|e| format!("its creation record does not decode: {e}")),
+        record: serde_json::from_slice::<Record>(&raw.record),
         snapshot: raw.snapshot,
         entries: raw
             .entries
             .into_iter()
-            .map(|(n, b)| {
-                (
-                    n,
-                    serde_json::from_slice::<Entry>(&b)
-                        .map_err(|e| format!("log entry {n} does not decode: {e}")),
-                )
-            })
+            .map(|(n, b)| (n, serde_json::from_slice::<Entry>(&b)))
             .collect(),
         key: raw.key,
     }
