@@ -72,6 +72,7 @@ impl From<SessionError> for ApiError {
             SessionError::Conflict { detail } => ApiError::Conflict(detail),
             SessionError::NotFound { detail } => ApiError::NotFound(detail),
             SessionError::Internal(d) => ApiError::Internal(d),
+            SessionError::Policy(e) => ApiError::Internal(e.to_string()),
             SessionError::Unavailable(d) => {
                 tracing::error!(detail = %d, "storage failed");
                 ApiError::Unavailable(
@@ -389,6 +390,17 @@ mod tests {
         assert_eq!(
             detail,
             "the server failed to handle this request; it has been logged"
+        );
+        let policy = crate::learned::PolicyError::Inference {
+            path: "models/policy.onnx".into(),
+            reason: "CUDA out of memory".into(),
+        };
+        let (status, kind, _, _, detail) =
+            doc(SessionError::Policy(std::sync::Arc::new(policy)).into());
+        assert_eq!((status, kind.as_str()), (500, "urn:chs:internal"));
+        assert!(
+            !detail.contains("policy.onnx") && detail.contains("it has been logged"),
+            "{detail}"
         );
         let (status, _, _, _, detail) =
             doc(SessionError::Unavailable("redb: disk full".into()).into());

@@ -88,7 +88,7 @@ impl Handle {
                 s.drop_events();
                 // Refusals are decided before anything changes; an internal failure may
                 // come half-way through a change.
-                if matches!(e, SessionError::Internal(_)) {
+                if e.is_internal() {
                     self.failed.store(true, Ordering::Release);
                     tracing::error!(session = %self.id, error = %e,
                         "a change failed half-way; the session is not served until a restart recovers it");

@@ -4,7 +4,7 @@
 
 use super::registry::*;
 use crate::learned::FixedNet;
-use crate::learned::PolicyNet;
+use crate::learned::{PolicyError, PolicyNet};
 use crate::session::protocol::SessionError;
 use chs_api as api;
 use chs_api::limits::Limits;
@@ -489,4 +489,57 @@ fn a_retry_waiting_on_a_failed_commit_is_not_answered_200() {
     let read = h.read(|s| s.seq());
     assert!(read.is_err(), "a read after the failure got {read:?}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A net whose every run fails, as ONNX Runtime failing at inference would.
+#[derive(Debug)]
+struct FailingNet;
+
+impl PolicyNet for FailingNet {
+    fn window(&self) -> usize {
+        15
+    }
+
+    fn hidden(&self) -> usize {
+        8
+    }
+
+    fn run(
+        &self,
+        _: usize,
+        _: &[f32],
+        _: &[f32],
+        _: &[f32],
+        _: &mut crate::learned::Inference,
+    ) -> Result<(), PolicyError> {
+        Err(PolicyError::Inference {
+            path: "broken.onnx".into(),
+            reason: "out of memory".into(),
+        })
+    }
+}
+
+/// The network failing at a step is the step's error, the engine's error its source (a
+/// 500, `http/error.rs`); the step may have failed half-way, so its session is no longer
+/// served.
+#[test]
+fn a_network_failure_is_the_source_of_the_step_error_and_fails_the_session() {
+    let r = Registry::new(Arc::new(FailingNet), Limits::default());
+    let crowded =
+        serde_json::json!({"crowd_threshold": 0, "crowd_range": 10, "crowd_policy": "learned"});
+    let h = r.create(configured("simulated", crowded), None).unwrap();
+    let e = (1..=4)
+        .find_map(|seq| h.step(Some(step(seq))).err())
+        .expect("the network ran, and failed");
+    let SessionError::Policy(p) = &e else {
+        panic!("not the network's error: {e:?}")
+    };
+    assert!(matches!(**p, PolicyError::Inference { .. }), "{p:?}");
+    let source = std::error::Error::source(&e).expect("the engine's error as its source");
+    assert_eq!(source.to_string(), p.to_string());
+    assert_eq!(e.to_string(), p.to_string(), "the message is the engine's");
+    assert!(
+        h.failed.load(Ordering::Acquire),
+        "a failed step fails its session"
+    );
 }

@@ -3,8 +3,11 @@
 //! HTTP layer has one place to read when it maps refusals to status codes
 //! (`http/error.rs`).
 
+use crate::learned::PolicyError;
+use std::sync::Arc;
+
 /// Why a session refused a request. The HTTP layer maps each kind to a status.
-#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[derive(Clone, Debug, thiserror::Error)]
 pub enum SessionError {
     /// The request contradicts itself or the session (422).
     #[error("{detail}")]
@@ -25,6 +28,10 @@ pub enum SessionError {
     /// The engine failed (500); the detail is logged, never sent.
     #[error("{0}")]
     Internal(String),
+    /// The policy network failed while planning a step (500, as [`SessionError::Internal`]:
+    /// logged, never sent). In an `Arc` so that the error stays `Clone`.
+    #[error("{0}")]
+    Policy(#[source] Arc<PolicyError>),
     /// The change was applied but could not be stored, so it is not acknowledged (503);
     /// the session refuses further changes until a restart recovers it from the store.
     #[error("{0}")]
@@ -52,6 +59,12 @@ impl SessionError {
             agent: Some(agent.to_string()),
             detail: detail.to_string(),
         }
+    }
+
+    /// Whether the session failed rather than refused: an internal failure may come
+    /// half-way through a change (a refusal is decided before anything changes).
+    pub(crate) fn is_internal(&self) -> bool {
+        matches!(self, SessionError::Internal(_) | SessionError::Policy(_))
     }
 
     /// A request the session's state forbids.

@@ -254,7 +254,7 @@ impl Session {
             None => {
                 self.hybrid
                     .step(&self.obs, &mut actions)
-                    .map_err(|e| SessionError::Internal(e.to_string()))?;
+                    .map_err(|e| SessionError::Policy(Arc::new(e)))?;
                 self.hybrid.decisions().to_vec()
             }
             Some(logged) => {
