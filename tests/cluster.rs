@@ -635,3 +635,87 @@ fn a_clock_driven_session_of_a_dead_node_is_adopted_and_steps_on() {
     );
     b.kill9();
 }
+
+/// Issue 31's tenant leak: a node asked for a session it does not hold checks the
+/// session's owner in the store before it redirects or takes anything over. Another
+/// tenant's request is a 404 whether the holder is alive (no 307 that tells it where the
+/// session is) or dead (no takeover it could force), and the owner's requests go on as
+/// before (307, then the takeover). Fails without the check (a 307, then a takeover).
+#[test]
+fn another_tenants_session_is_neither_redirected_nor_taken_over() {
+    let Some(url) = pg::fresh_database("tenants") else {
+        return;
+    };
+    let at = StoreAt::Postgres(url.clone());
+    let start = |id: &str, port: u16| {
+        let advertise = format!("http://127.0.0.1:{port}");
+        let args = [
+            "--node-id",
+            id,
+            "--advertise",
+            &advertise,
+            "--token",
+            "tenant-one,tenant-two",
+            "--lease-ttl-ms",
+            "1500",
+            "--renew-ms",
+            "500",
+        ];
+        start_port(&at, port, &args).unwrap()
+    };
+    let (pa, pb) = (haproxy::free_port(), haproxy::free_port());
+    let a = start("a", pa);
+    let b = start("b", pb);
+    let c = reqwest::blocking::Client::builder()
+        .timeout(Duration::from_secs(10))
+        .redirect(reqwest::redirect::Policy::none())
+        .build()
+        .unwrap();
+    let r = c
+        .post(format!("{}/v1/sessions", a.base))
+        .bearer_auth("tenant-one")
+        .json(&json!({"map": {"kind": "rows", "rows": ["......"]},
+            "agents": [{"id": "r", "start": {"row": 0, "col": 0}, "goal": {"row": 0, "col": 5}}]}))
+        .send()
+        .unwrap();
+    let id = common::created(r);
+    let ask = |base: &str, token: &str| {
+        c.get(format!("{base}/v1/sessions/{id}"))
+            .bearer_auth(token)
+            .send()
+            .unwrap()
+            .status()
+            .as_u16()
+    };
+    let holder = || {
+        pg::query(
+            &url,
+            &format!("SELECT node FROM chs_leases WHERE session = '{id}'"),
+        )
+    };
+    assert_eq!(
+        ask(&b.base, "tenant-two"),
+        404,
+        "no redirect for another tenant"
+    );
+    assert_eq!(
+        ask(&b.base, "tenant-one"),
+        307,
+        "the owner is redirected to a"
+    );
+    a.kill9();
+    std::thread::sleep(Duration::from_millis(2500)); // past a's lease
+    assert_eq!(
+        ask(&b.base, "tenant-two"),
+        404,
+        "no takeover for another tenant"
+    );
+    assert_eq!(holder(), ["a"], "b took nothing over for tenant two");
+    assert_eq!(
+        ask(&b.base, "tenant-one"),
+        200,
+        "the owner's request takes it over"
+    );
+    assert_eq!(holder(), ["b"]);
+    b.kill9();
+}

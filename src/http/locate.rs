@@ -7,7 +7,9 @@
 //! handler; one held by another node with a fresh lease is answered `307 Temporary
 //! Redirect` to the same path on that node's advertised address (the method and body are
 //! kept by a 307); an unknown one goes on to the handler, which answers 404. The caller is
-//! authenticated first, so that nobody without a token makes a node take a session over.
+//! authenticated first, so that nobody without a token makes a node take a session over,
+//! and another tenant's session is unknown to it: neither taken over nor redirected (its
+//! owner is read from the store first), so a tenant can neither move nor find it.
 //! A node whose leases lapsed answers 503 on every session route until it renews.
 //!
 //! [`Registry::locate`]: crate::session::registry::Registry::locate
@@ -34,9 +36,10 @@ pub async fn locate(State(state): State<AppState>, req: Request, next: Next) -> 
         return next.run(req).await;
     };
     let (mut parts, body) = req.into_parts();
-    if let Err(e) = Caller::from_request_parts(&mut parts, &state).await {
-        return e.into_response();
-    }
+    let caller = match Caller::from_request_parts(&mut parts, &state).await {
+        Ok(c) => c.0,
+        Err(e) => return e.into_response(),
+    };
     let req = Request::from_parts(parts, body);
     if !state.registry.serving() {
         return ApiError::Unavailable(
@@ -50,7 +53,7 @@ pub async fn locate(State(state): State<AppState>, req: Request, next: Next) -> 
         return next.run(req).await;
     }
     let registry = state.registry.clone();
-    let found = tokio::task::spawn_blocking(move || registry.locate(id)).await;
+    let found = tokio::task::spawn_blocking(move || registry.locate(id, caller.as_deref())).await;
     match found {
         Ok(Ok(Whereabouts::Here | Whereabouts::Unknown)) => next.run(req).await,
         Ok(Ok(Whereabouts::Elsewhere {

@@ -27,7 +27,16 @@ impl Registry {
     /// another node whose lease is fresh, or nowhere (also a stored session that cannot be
     /// recovered: reported once, as at start). Blocking (the store); an error when the
     /// store cannot say.
-    pub fn locate(self: &Arc<Self>, id: Uuid) -> std::result::Result<Whereabouts, TakeoverError> {
+    ///
+    /// `caller` is the asking tenant's owner key: a session of another tenant is
+    /// `Unknown` (the handler's 404), found from its stored record before anything is
+    /// taken over or redirected, so that no tenant can move another's session or learn
+    /// where it is.
+    pub fn locate(
+        self: &Arc<Self>,
+        id: Uuid,
+        caller: Option<&str>,
+    ) -> std::result::Result<Whereabouts, TakeoverError> {
         if self.holds(id) {
             return Ok(Whereabouts::Here);
         }
@@ -37,6 +46,12 @@ impl Registry {
         let broken = |id| self.broken.lock().map(|b| b.contains(&id)).unwrap_or(false);
         if broken(id) {
             return Ok(Whereabouts::Unknown);
+        }
+        if store
+            .owner(id)?
+            .is_some_and(|owner| owner.as_deref() != caller)
+        {
+            return Ok(Whereabouts::Unknown); // another tenant's: neither taken nor redirected
         }
         let _one = self.taking.lock().map_err(|_| TakeoverError::Poisoned)?;
         if self.holds(id) {

@@ -248,6 +248,12 @@ pub trait Backend: Send + Sync {
     }
     /// Finds a session this node does not hold, taking it over when its lease expired.
     /// The default: a single node loaded every session at start, so it is unknown.
+    /// The stored record of session `key` (`None`: no such session), without taking
+    /// anything over: a node asked for a session it does not hold checks its owner first.
+    /// The default: a single node holds every session it has.
+    fn record(&self, _key: &str) -> Result<Option<Vec<u8>>, StoreError> {
+        Ok(None)
+    }
     fn acquire(&self, _key: &str) -> Result<Acquired, StoreError> {
         Ok(Acquired::Unknown)
     }

@@ -173,6 +173,16 @@ impl Store {
         self.backend.renew(deadline)
     }
 
+    /// The owner key of stored session `id` (`None`: no such session, or a record that
+    /// does not decode, which recovery reports), read without taking it over.
+    pub fn owner(&self, id: Uuid) -> Result<Option<Option<String>>, StoreError> {
+        Ok(self
+            .backend
+            .record(&id.to_string())?
+            .and_then(|bytes| serde_json::from_slice::<Record>(&bytes).ok())
+            .map(|r| r.owner))
+    }
+
     /// Finds or takes over session `id` ([`Backend::acquire`]), decoded like [`Store::load`].
     pub fn acquire(&self, id: Uuid) -> Result<Located, StoreError> {
         Ok(match self.backend.acquire(&id.to_string())? {

@@ -471,6 +471,22 @@ impl Backend for Postgres {
         })
     }
 
+    fn record(&self, key: &str) -> Result<Option<Vec<u8>>, StoreError> {
+        let (inner, key) = (self.inner.clone(), key.to_string());
+        self.run(async move {
+            let conn = inner.conn().await?;
+            let row = conn
+                .client
+                .query_opt(
+                    "SELECT record FROM chs_sessions WHERE id = $1::text",
+                    &[&key],
+                )
+                .await
+                .map_err(|e| inner.failed("read a session's record", e))?;
+            Ok(row.map(|r| r.get::<_, Vec<u8>>(0)))
+        })
+    }
+
     fn acquire(&self, key: &str) -> Result<Acquired, StoreError> {
         let (inner, key) = (self.inner.clone(), key.to_string());
         self.run(async move { inner.acquire(&key).await })
