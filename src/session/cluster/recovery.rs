@@ -7,6 +7,7 @@ use super::error::RebuildError;
 use super::registry::{request_hash, Keyed, Recovery, Registry};
 use crate::session::protocol::{Session, SessionSnapshot};
 use crate::session::store::{Entry, Record, StoreError, Stored};
+use chs_api::limits::Limits;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use uuid::Uuid;
@@ -75,10 +76,20 @@ impl Registry {
 
     fn rebuild(&self, st: Stored) -> std::result::Result<Rebuilt, RebuildError> {
         let rec = st.record.map_err(RebuildError::Record)?;
+        // A stored session was within the limits when it was created and when each logged
+        // change was accepted; a limit lowered since must not make it unrecoverable. Its
+        // sizes come from its own record (checked then), and its later changes meet
+        // today's limits (set below, once the log is replayed).
+        let sized = Limits {
+            max_cells: u64::MAX,
+            max_agents: u64::MAX,
+            max_agent_cells: u64::MAX,
+            ..self.limits
+        };
         let mut s = Session::create_as(
             rec.create.clone(),
             self.model.clone(),
-            &self.limits,
+            &sized,
             rec.owner.clone(),
             rec.id,
             rec.created_at,
@@ -120,6 +131,7 @@ impl Registry {
             replayed += 1;
         }
         s.logged = next;
+        s.apply_limits(&self.limits);
         Ok(Rebuilt {
             session: s,
             record: rec,

@@ -79,6 +79,13 @@ pub struct Session {
     pub logged: u64,
 }
 impl Session {
+    /// From now on, fleet changes are checked against `limits` (a recovered session was
+    /// rebuilt under the limits it was accepted with, which may have been higher).
+    pub fn apply_limits(&mut self, limits: &chs_api::limits::Limits) {
+        self.max_agents = limits.max_agents as usize;
+        self.max_agent_cells = limits.max_agent_cells;
+    }
+
     pub fn is_simulated(&self) -> bool {
         self.world.is_simulated()
     }
