@@ -11,7 +11,12 @@
 //!
 //! The upgrade rule: a change to any type a snapshot holds (the engine's state included)
 //! gets a new tag; the struct of the layout it replaces moves here, whole, with a `From`
-//! into today's snapshot and a test that bytes written in it still restore.
+//! into today's snapshot and a test that bytes written in it still restore. Each layout
+//! has golden bytes in `tests/fixtures/snapshots/` (one fixed session, its timings
+//! zeroed): they must decode and restore, and today's layout must still encode to its
+//! file exactly, so a changed type fails that test until it has its tag. Only a new
+//! layout writes its file (`CHS_BLESS=1 cargo test --lib every_layout_has_golden`); the
+//! files of earlier layouts are never written again.
 
 use crate::hybrid::{Decision, HybridState};
 use crate::session::protocol::{json, Counters, SessionSnapshot, WorldState};
@@ -280,5 +285,113 @@ mod tests {
             SnapshotCodecError::Decode { layout: LAYOUT, .. }
         ));
         assert!(!e.to_string().contains("layout"), "{e}");
+    }
+
+    /// The state of [`stepped`] with what depends on the clock zeroed (the controller's
+    /// and the session's timings), so that its bytes are the same at every run.
+    fn fixed_state() -> (SessionSnapshot, Session, api::CreateSession) {
+        let (s, req) = stepped();
+        let mut now = s.snapshot_state();
+        let st = &mut now.hybrid.stats;
+        (
+            st.fuse_ms,
+            st.plan_ms,
+            st.keys_ms,
+            st.policy_ms,
+            st.infer_ms,
+            st.shield_ms,
+        ) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        // The session's step times too (its fields are the protocol's own: through serde).
+        let mut c = serde_json::to_value(now.counters).unwrap();
+        c["step_ms_sum"] = 0.0.into();
+        c["step_ms_max"] = 0.0.into();
+        now.counters = serde_json::from_value(c).unwrap();
+        (now, s, req)
+    }
+
+    /// Where each layout's golden bytes are kept.
+    fn golden(name: &str) -> std::path::PathBuf {
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures/snapshots")
+            .join(name)
+    }
+
+    /// Compares `bytes` with the committed golden file `name` (`CHS_BLESS=1` writes it:
+    /// only when a new layout gets its tag, per the upgrade rule in this file's header).
+    fn check_golden(name: &str, bytes: &[u8]) {
+        let path = golden(name);
+        if std::env::var("CHS_BLESS").as_deref() == Ok("1") {
+            std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+            std::fs::write(&path, bytes).unwrap();
+        }
+        let kept = std::fs::read(&path).unwrap_or_else(|e| {
+            panic!(
+                "{}: {e} (a new layout writes it with CHS_BLESS=1)",
+                path.display()
+            )
+        });
+        assert!(
+            kept == bytes,
+            "{name}: today's encoding of the fixed state differs from the committed bytes: a \
+             type a snapshot holds changed, so the layout needs a new tag (see the upgrade \
+             rule at the top of this file)"
+        );
+    }
+
+    /// Golden bytes: the committed bytes of every layout decode and restore the fixed
+    /// session, and today's layout still encodes it to exactly its committed bytes (a
+    /// change to any type a snapshot holds fails here until it gets a new tag).
+    #[test]
+    fn every_layout_has_golden_bytes_that_still_decode() {
+        let (now, s, req) = fixed_state();
+        check_golden("chs-ss04.bin", &now.encode().unwrap());
+        let (now, _, _) = fixed_state();
+        let v3 = V3 {
+            world: now.world,
+            hybrid: now.hybrid,
+            ids: now.ids,
+            last: now.last,
+            decisions: now.decisions,
+            counters: now.counters,
+            running: now.running,
+            interval_ms: now.interval_ms,
+            recent: now.recent,
+            fallbacks: now.fallbacks,
+        };
+        let mut b3 = TAG_V3.to_vec();
+        bincode::serialize_into(&mut b3, &v3).unwrap();
+        check_golden("chs-ss03.bin", &b3);
+        let (now, _, _) = fixed_state();
+        let (seq, request, response) = now.last.clone().unwrap();
+        let r: api::StepResponse = serde_json::from_str(&response).unwrap();
+        let v2 = V2 {
+            world: now.world,
+            hybrid: now.hybrid,
+            ids: now.ids,
+            last: Some((
+                seq,
+                serde_json::from_str(&request).unwrap(),
+                StepResponseV2 {
+                    seq: r.seq,
+                    step: r.step,
+                    map_version: r.map_version,
+                    actions: r.actions,
+                    arrived: r.arrived,
+                    done: r.done,
+                },
+            )),
+            decisions: now.decisions,
+            counters: now.counters,
+            running: now.running,
+            interval_ms: now.interval_ms,
+            recent: now.recent,
+        };
+        check_golden("layout-2.bin", &bincode::serialize(&v2).unwrap());
+        for name in ["chs-ss04.bin", "chs-ss03.bin", "layout-2.bin"] {
+            let bytes = std::fs::read(golden(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+            let back = restored(req.clone(), &s, &bytes);
+            assert_eq!(back.seq(), 2, "{name}");
+            assert_eq!(s.state().session, back.state().session, "{name}");
+        }
     }
 }
