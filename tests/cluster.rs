@@ -719,3 +719,65 @@ fn another_tenants_session_is_neither_redirected_nor_taken_over() {
     assert_eq!(holder(), ["b"]);
     b.kill9();
 }
+
+/// Issue 31's missing bound: a node at `--max-sessions` takes no session over (nor adopts
+/// one): the request is answered 503 naming the limit, and the session's lease stays
+/// where it was for another node to take. Fails without the bound (b takes it over and
+/// holds two).
+#[test]
+fn a_full_node_takes_no_session_over() {
+    let Some(url) = pg::fresh_database("full") else {
+        return;
+    };
+    let at = StoreAt::Postgres(url.clone());
+    let start = |id: &str, port: u16, max: &str| {
+        let advertise = format!("http://127.0.0.1:{port}");
+        let args = [
+            "--node-id",
+            id,
+            "--advertise",
+            &advertise,
+            "--max-sessions",
+            max,
+            "--lease-ttl-ms",
+            "1500",
+            "--renew-ms",
+            "500",
+        ];
+        start_port(&at, port, &args).unwrap()
+    };
+    let (pa, pb) = (haproxy::free_port(), haproxy::free_port());
+    let a = start("a", pa, "4");
+    let b = start("b", pb, "1");
+    let c = reqwest::blocking::Client::builder()
+        .timeout(Duration::from_secs(10))
+        .redirect(reqwest::redirect::Policy::none())
+        .build()
+        .unwrap();
+    let create = |base: &str| {
+        let r = c
+            .post(format!("{base}/v1/sessions"))
+            .json(&json!({"map": {"kind": "rows", "rows": ["......"]},
+                "agents": [{"id": "r", "start": {"row": 0, "col": 0}, "goal": {"row": 0, "col": 5}}]}))
+            .send()
+            .unwrap();
+        common::created(r)
+    };
+    let on_a = create(&a.base);
+    let _on_b = create(&b.base);
+    a.kill9();
+    std::thread::sleep(Duration::from_millis(2000)); // past a's lease, before adoption
+    let r = c
+        .get(format!("{}/v1/sessions/{on_a}", b.base))
+        .send()
+        .unwrap();
+    assert_eq!(r.status(), 503, "b is full");
+    let body = r.text().unwrap();
+    assert!(body.contains("--max-sessions"), "{body}");
+    let holder = pg::query(
+        &url,
+        &format!("SELECT node FROM chs_leases WHERE session = '{on_a}'"),
+    );
+    assert_eq!(holder, ["a"], "b took nothing over");
+    b.kill9();
+}

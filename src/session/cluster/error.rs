@@ -52,6 +52,12 @@ pub enum TakeoverError {
     /// This node did not renew its leases in time: it serves nothing until it does.
     #[error("this node's leases lapsed; it takes no session until it renews")]
     Lapsed,
+    /// This node holds `max_sessions` sessions: it takes no more over.
+    #[error(
+        "this node holds {0} sessions, its limit (--max-sessions), and takes no more over; \
+         send the request to another node"
+    )]
+    Full(u64),
     /// The store did not answer.
     #[error(transparent)]
     Store(#[from] StoreError),

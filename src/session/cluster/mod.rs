@@ -18,6 +18,7 @@ pub mod node_lease;
 mod recovery;
 pub mod registry;
 mod renewal;
+mod slots;
 mod takeover;
 #[cfg(test)]
 mod tests;

@@ -92,6 +92,8 @@ pub struct Registry {
     /// live keyed session, plus at most `max_sessions` entries of deleted ones, each kept
     /// for [`KEY_AFTER_DELETE`] (see [`Keys::prune`]).
     pub(super) keys: Mutex<HashMap<KeyOf, Keyed>>,
+    /// Places within `max_sessions` held by sessions being built (see `slots.rs`).
+    pub(super) pending: AtomicU64,
 }
 
 /// An `Idempotency-Key` in the namespace of its owner.
@@ -281,7 +283,18 @@ impl Registry {
             taking: Mutex::new(()),
             broken: Mutex::new(Default::default()),
             keys: Mutex::new(HashMap::new()),
+            pending: AtomicU64::new(0),
         })
+    }
+
+    /// Holds up to `want` places for new sessions within `max_sessions` (see `slots.rs`).
+    pub(super) fn reserve(&self, want: u64) -> super::slots::Slots<'_> {
+        super::slots::reserve(
+            &self.pending,
+            || self.len() as u64,
+            self.limits.max_sessions,
+            want,
+        )
     }
 
     pub fn len(&self) -> usize {
@@ -380,7 +393,9 @@ impl Registry {
                 };
             }
         }
-        if self.len() as u64 >= self.limits.max_sessions {
+        // Held until the session is in the map: racing creates cannot all pass.
+        let place = self.reserve(1);
+        if place.n == 0 {
             return Err(CreateError::Full(self.limits.max_sessions));
         }
         let session =

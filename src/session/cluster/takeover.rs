@@ -67,6 +67,11 @@ impl Registry {
         if !self.serving() {
             return Err(TakeoverError::Lapsed);
         }
+        // Within max_sessions, counting the sessions being built: held until it is in.
+        let place = self.reserve(1);
+        if place.n == 0 {
+            return Err(TakeoverError::Full(self.limits.max_sessions));
+        }
         match store.acquire(id)? {
             Located::Unknown => Ok(Whereabouts::Unknown),
             Located::Elsewhere { node, address } => Ok(Whereabouts::Elsewhere { node, address }),
@@ -88,7 +93,7 @@ impl Registry {
         }
     }
 
-    /// Takes over (at most `max`) sessions of nodes that have been expired for longer than
+    /// Takes over (at most `max`, and within `max_sessions`) sessions of nodes that have been expired for longer than
     /// a lease, which nobody asked for meanwhile, and serves them (a simulated world's clock
     /// runs again here). Returns how many were recovered.
     pub(in crate::session) fn adopt_orphans(
@@ -102,8 +107,12 @@ impl Registry {
         if !self.serving() {
             return Ok(0);
         }
+        let places = self.reserve(max as u64);
+        if places.n == 0 {
+            return Ok(0);
+        }
         let mut n = 0;
-        for st in store.adopt(lease.node.lease_ttl, max)? {
+        for st in store.adopt(lease.node.lease_ttl, places.n as usize)? {
             let key = st.key.clone();
             match self.restore(st) {
                 Ok(_) => {

@@ -584,3 +584,46 @@ fn a_session_above_limits_lowered_since_is_recovered() {
     assert!(matches!(e, SessionError::Limit { .. }), "{e:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Creates racing each other cannot pass `max_sessions` together: each holds its place
+/// from the check until its session is in (without the count of places being filled, all
+/// eight passed the check while the first was still being built).
+#[test]
+fn racing_creates_stay_within_max_sessions() {
+    let limits = Limits {
+        max_sessions: 2,
+        ..Limits::default()
+    };
+    let r = Registry::new(net(), limits);
+    let big = || -> api::CreateSession {
+        serde_json::from_value(serde_json::json!({
+            "map": {"kind": "generate", "generator": "random", "width": 200, "height": 200,
+                    "density": 0.2, "seed": 1},
+            "random_agents": {"count": 64, "seed": 2}
+        }))
+        .expect("a valid request")
+    };
+    let start = std::sync::Barrier::new(8);
+    let outcomes: Vec<bool> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..8)
+            .map(|_| {
+                s.spawn(|| {
+                    start.wait();
+                    match r.create(big(), None) {
+                        Ok(_) => true,
+                        Err(CreateError::Full(2)) => false,
+                        Err(e) => panic!("{e}"),
+                    }
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    assert_eq!(outcomes.iter().filter(|ok| **ok).count(), 2, "{outcomes:?}");
+    assert_eq!(r.len(), 2);
+    assert_eq!(
+        r.pending.load(Ordering::Acquire),
+        0,
+        "every place was given back"
+    );
+}
