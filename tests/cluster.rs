@@ -114,6 +114,25 @@ fn drive(base: String, id: String, stop: Arc<AtomicBool>, acks: Arc<Mutex<Acks>>
     }
 }
 
+/// A node on `port` advertising its own address, with a 1.5 s lease renewed every 0.5 s
+/// (so that a lease lapses within the tests' waits), plus `extra` flags.
+fn fast_node(at: &StoreAt, id: &str, port: u16, extra: &[&str]) -> Proc {
+    let advertise = format!("http://127.0.0.1:{port}");
+    let mut args = vec!["--node-id", id, "--advertise", &advertise];
+    args.extend(["--lease-ttl-ms", "1500", "--renew-ms", "500"]);
+    args.extend(extra);
+    start_port(at, port, &args).unwrap()
+}
+
+/// A client that shows redirects instead of following them.
+fn no_redirects() -> reqwest::blocking::Client {
+    reqwest::blocking::Client::builder()
+        .timeout(Duration::from_secs(10))
+        .redirect(reqwest::redirect::Policy::none())
+        .build()
+        .unwrap()
+}
+
 /// What the WebSocket watcher saw.
 #[derive(Default)]
 struct Watched {
@@ -432,21 +451,11 @@ fn a_node_paused_past_its_lease_stops_serving_and_its_session_moves() {
         return;
     };
     let at = StoreAt::Postgres(url.clone());
-    let timing = ["--lease-ttl-ms", "1500", "--renew-ms", "500"];
-    let start = |id: &str, port: u16| {
-        let advertise = format!("http://127.0.0.1:{port}");
-        let mut args = vec!["--node-id", id, "--advertise", &advertise];
-        args.extend(timing);
-        start_port(&at, port, &args).unwrap()
-    };
+    let start = |id: &str, port: u16| fast_node(&at, id, port, &[]);
     let (pa, pb) = (haproxy::free_port(), haproxy::free_port());
     let a = start("a", pa);
     let b = start("b", pb);
-    let c = reqwest::blocking::Client::builder()
-        .timeout(Duration::from_secs(10))
-        .redirect(reqwest::redirect::Policy::none())
-        .build()
-        .unwrap();
+    let c = no_redirects();
     let r = c
         .post(format!("{}/v1/sessions", a.base))
         .json(&json!({"map": {"kind": "rows", "rows": ["......"]},
@@ -548,20 +557,7 @@ fn a_clock_driven_session_of_a_dead_node_is_adopted_and_steps_on() {
         return;
     };
     let at = StoreAt::Postgres(url.clone());
-    let start = |id: &str, port: u16| {
-        let advertise = format!("http://127.0.0.1:{port}");
-        let args = [
-            "--node-id",
-            id,
-            "--advertise",
-            &advertise,
-            "--lease-ttl-ms",
-            "1500",
-            "--renew-ms",
-            "500",
-        ];
-        start_port(&at, port, &args).unwrap()
-    };
+    let start = |id: &str, port: u16| fast_node(&at, id, port, &[]);
     let a = start("a", haproxy::free_port());
     let b = start("b", haproxy::free_port());
     let c = client();
@@ -647,30 +643,12 @@ fn another_tenants_session_is_neither_redirected_nor_taken_over() {
         return;
     };
     let at = StoreAt::Postgres(url.clone());
-    let start = |id: &str, port: u16| {
-        let advertise = format!("http://127.0.0.1:{port}");
-        let args = [
-            "--node-id",
-            id,
-            "--advertise",
-            &advertise,
-            "--token",
-            "tenant-one,tenant-two",
-            "--lease-ttl-ms",
-            "1500",
-            "--renew-ms",
-            "500",
-        ];
-        start_port(&at, port, &args).unwrap()
-    };
+    let start =
+        |id: &str, port: u16| fast_node(&at, id, port, &["--token", "tenant-one,tenant-two"]);
     let (pa, pb) = (haproxy::free_port(), haproxy::free_port());
     let a = start("a", pa);
     let b = start("b", pb);
-    let c = reqwest::blocking::Client::builder()
-        .timeout(Duration::from_secs(10))
-        .redirect(reqwest::redirect::Policy::none())
-        .build()
-        .unwrap();
+    let c = no_redirects();
     let r = c
         .post(format!("{}/v1/sessions", a.base))
         .bearer_auth("tenant-one")
@@ -730,30 +708,11 @@ fn a_full_node_takes_no_session_over() {
         return;
     };
     let at = StoreAt::Postgres(url.clone());
-    let start = |id: &str, port: u16, max: &str| {
-        let advertise = format!("http://127.0.0.1:{port}");
-        let args = [
-            "--node-id",
-            id,
-            "--advertise",
-            &advertise,
-            "--max-sessions",
-            max,
-            "--lease-ttl-ms",
-            "1500",
-            "--renew-ms",
-            "500",
-        ];
-        start_port(&at, port, &args).unwrap()
-    };
+    let start = |id: &str, port: u16, max: &str| fast_node(&at, id, port, &["--max-sessions", max]);
     let (pa, pb) = (haproxy::free_port(), haproxy::free_port());
     let a = start("a", pa, "4");
     let b = start("b", pb, "1");
-    let c = reqwest::blocking::Client::builder()
-        .timeout(Duration::from_secs(10))
-        .redirect(reqwest::redirect::Policy::none())
-        .build()
-        .unwrap();
+    let c = no_redirects();
     let create = |base: &str| {
         let r = c
             .post(format!("{base}/v1/sessions"))

@@ -208,42 +208,9 @@ mod tests {
         s
     }
 
-    #[test]
-    fn snapshots_of_every_earlier_layout_are_read_back() {
-        let (s, req) = stepped();
-        let now = s.snapshot_state();
-        // The same state as version 2 wrote it: no tag, the last step in bincode.
-        let (seq, request, response) = now.last.clone().unwrap();
-        let r: api::StepResponse = serde_json::from_str(&response).unwrap();
-        let old = V2 {
-            world: now.world,
-            hybrid: now.hybrid,
-            ids: now.ids,
-            last: Some((
-                seq,
-                serde_json::from_str(&request).unwrap(),
-                StepResponseV2 {
-                    seq: r.seq,
-                    step: r.step,
-                    map_version: r.map_version,
-                    actions: r.actions.clone(),
-                    arrived: r.arrived.clone(),
-                    done: r.done,
-                },
-            )),
-            decisions: now.decisions,
-            counters: now.counters,
-            running: now.running,
-            interval_ms: now.interval_ms,
-            recent: now.recent,
-        };
-        let bytes = bincode::serialize(&old).unwrap();
-        let back = restored(req.clone(), &s, &bytes);
-        assert_eq!(s.state().session, back.state().session);
-        assert_eq!(back.seq(), 2);
-        // Layout 3: its tag, then the snapshot without the fallback's count.
-        let now = s.snapshot_state();
-        let v3 = V3 {
+    /// `now` as layout 3 held it (without the fallback's count).
+    fn as_v3(now: SessionSnapshot) -> V3 {
+        V3 {
             world: now.world,
             hybrid: now.hybrid,
             ids: now.ids,
@@ -254,7 +221,48 @@ mod tests {
             interval_ms: now.interval_ms,
             recent: now.recent,
             fallbacks: now.fallbacks,
-        };
+        }
+    }
+
+    /// `now` as version 2 held it: the last step in bincode, no budget counters.
+    fn as_v2(now: SessionSnapshot) -> V2 {
+        let (seq, request, response) = now.last.clone().unwrap();
+        let r: api::StepResponse = serde_json::from_str(&response).unwrap();
+        V2 {
+            world: now.world,
+            hybrid: now.hybrid,
+            ids: now.ids,
+            last: Some((
+                seq,
+                serde_json::from_str(&request).unwrap(),
+                StepResponseV2 {
+                    seq: r.seq,
+                    step: r.step,
+                    map_version: r.map_version,
+                    actions: r.actions,
+                    arrived: r.arrived,
+                    done: r.done,
+                },
+            )),
+            decisions: now.decisions,
+            counters: now.counters,
+            running: now.running,
+            interval_ms: now.interval_ms,
+            recent: now.recent,
+        }
+    }
+
+    #[test]
+    fn snapshots_of_every_earlier_layout_are_read_back() {
+        let (s, req) = stepped();
+        // The same state as version 2 wrote it: no tag, the last step in bincode.
+        let old = as_v2(s.snapshot_state());
+        let bytes = bincode::serialize(&old).unwrap();
+        let back = restored(req.clone(), &s, &bytes);
+        assert_eq!(s.state().session, back.state().session);
+        assert_eq!(back.seq(), 2);
+        // Layout 3: its tag, then the snapshot without the fallback's count.
+        let v3 = as_v3(s.snapshot_state());
         let mut bytes = TAG_V3.to_vec();
         bincode::serialize_into(&mut bytes, &v3).unwrap();
         let back = restored(req.clone(), &s, &bytes);
@@ -345,47 +353,11 @@ mod tests {
     fn every_layout_has_golden_bytes_that_still_decode() {
         let (now, s, req) = fixed_state();
         check_golden("chs-ss04.bin", &now.encode().unwrap());
-        let (now, _, _) = fixed_state();
-        let v3 = V3 {
-            world: now.world,
-            hybrid: now.hybrid,
-            ids: now.ids,
-            last: now.last,
-            decisions: now.decisions,
-            counters: now.counters,
-            running: now.running,
-            interval_ms: now.interval_ms,
-            recent: now.recent,
-            fallbacks: now.fallbacks,
-        };
+        let v3 = as_v3(fixed_state().0);
         let mut b3 = TAG_V3.to_vec();
         bincode::serialize_into(&mut b3, &v3).unwrap();
         check_golden("chs-ss03.bin", &b3);
-        let (now, _, _) = fixed_state();
-        let (seq, request, response) = now.last.clone().unwrap();
-        let r: api::StepResponse = serde_json::from_str(&response).unwrap();
-        let v2 = V2 {
-            world: now.world,
-            hybrid: now.hybrid,
-            ids: now.ids,
-            last: Some((
-                seq,
-                serde_json::from_str(&request).unwrap(),
-                StepResponseV2 {
-                    seq: r.seq,
-                    step: r.step,
-                    map_version: r.map_version,
-                    actions: r.actions,
-                    arrived: r.arrived,
-                    done: r.done,
-                },
-            )),
-            decisions: now.decisions,
-            counters: now.counters,
-            running: now.running,
-            interval_ms: now.interval_ms,
-            recent: now.recent,
-        };
+        let v2 = as_v2(fixed_state().0);
         check_golden("layout-2.bin", &bincode::serialize(&v2).unwrap());
         for name in ["chs-ss04.bin", "chs-ss03.bin", "layout-2.bin"] {
             let bytes = std::fs::read(golden(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
