@@ -21,9 +21,15 @@ info:
     - Reconnect: `subscribe` with `since_seq` (the last `seq` seen) replays the step results
       after it while the server still holds them (the last 64), or sends a snapshot.
     - Slow consumers: each socket has a bounded buffer (`ws_buffer` of `GET /v1/limits`,
-      256 by default). A socket that falls behind loses the oldest events and receives
-      `lagged` with the number missed; it should send `resync` for a fresh snapshot. The
-      session never waits for a socket.
+      256 by default; fewer for large fleets, so that a session buffers about 64 MiB of
+      step results at most). A socket that falls behind loses the oldest events and
+      receives `lagged` with the number missed; it should send `resync` for a fresh
+      snapshot. The session never waits for a socket.
+    - Bounds and moves: a server holds at most `max_websockets` sockets (`GET
+      /v1/limits`); one more is refused with 503 at the handshake. In a cluster, a node
+      that lets a session go (its lease lapsed, or another node took it) closes its
+      sockets with code 1012: connect again (through the proxy, or to the node a REST
+      request redirects to) and `subscribe` with `since_seq` to resume.
     - Keep-alive: the server pings every 15 s and closes a socket silent for 45 s; clients
       may also send `ping` (answered by `pong` with the same `nonce`).
     - Physical robots (external sessions): under the session's `config.execution`

@@ -1085,3 +1085,49 @@ async fn a_map_header_larger_than_its_text_is_refused_and_the_server_lives() {
     assert_eq!(st, 200, "the server still answers");
     s.stop().await;
 }
+
+/// WebSockets have a bound of their own (`--max-websockets`): one more is answered 503
+/// naming the flag, and a closed socket frees its place. (Sockets live outside the
+/// request concurrency limit, and nothing bounded them.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn websockets_beyond_their_limit_are_refused_and_a_closed_one_frees_its_place() {
+    let s = Server::with(
+        Limits {
+            max_websockets: 2,
+            ..Limits::default()
+        },
+        Vec::new(),
+    )
+    .await;
+    let id = s
+        .create(json!({"map": {"kind": "rows", "rows": ["...."]}}))
+        .await;
+    let mut first = ws_connect(&s, &id).await;
+    let _second = ws_connect(&s, &id).await;
+    ws_next(&mut first).await;
+    let url = format!("ws://{}/v1/sessions/{id}/ws", s.addr);
+    match tokio_tungstenite::connect_async(&url).await {
+        Err(tokio_tungstenite::tungstenite::Error::Http(r)) => {
+            assert_eq!(r.status(), 503);
+            let body = String::from_utf8_lossy(r.body().as_deref().unwrap_or_default()).to_string();
+            assert!(body.contains("--max-websockets"), "{body}");
+        }
+        other => panic!("a third socket: {:?}", other.map(|_| ())),
+    }
+    first.close(None).await.unwrap();
+    drop(first);
+    let mut again = None;
+    for _ in 0..50 {
+        if let Ok((ws, _)) = tokio_tungstenite::connect_async(&url).await {
+            again = Some(ws);
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+    ws_next(
+        again
+            .as_mut()
+            .expect("a closed socket's place is free again"),
+    )
+    .await;
+}

@@ -26,8 +26,13 @@ pub struct Limits {
     pub max_concurrency: u64,
     /// A request taking longer is answered 503 (`--request-timeout-ms`).
     pub request_timeout_ms: u64,
-    /// Events buffered per WebSocket viewer before it is told it lagged.
+    /// Events buffered per WebSocket viewer before it is told it lagged (fewer for large
+    /// fleets: a session's buffer holds about 64 MiB of step results at most).
     pub ws_buffer: u64,
+    /// WebSockets open at once; one more is answered 503 (`--max-websockets`). Sockets
+    /// live long, outside `max_concurrency`, so they have a bound of their own.
+    #[serde(default = "default_max_websockets")]
+    pub max_websockets: u64,
     /// A client that has not sent a request's headers within this is disconnected, and one
     /// that has not sent its body within this is answered 408 (`--header-timeout-ms`):
     /// slow clients cannot hold connections open.
@@ -45,7 +50,12 @@ impl Default for Limits {
             max_concurrency: 512,
             request_timeout_ms: 30_000,
             ws_buffer: 256,
+            max_websockets: default_max_websockets(),
             header_timeout_ms: 10_000,
         }
     }
+}
+
+fn default_max_websockets() -> u64 {
+    1024
 }

@@ -114,6 +114,9 @@ pub struct ServeArgs {
     /// Events buffered per WebSocket viewer before it is told it lagged.
     #[arg(long, env = "CHS_WS_BUFFER", default_value_t = Limits::default().ws_buffer)]
     ws_buffer: u64,
+    /// WebSockets open at once; one more is answered 503.
+    #[arg(long, env = "CHS_MAX_WEBSOCKETS", default_value_t = Limits::default().max_websockets)]
+    max_websockets: u64,
     /// A client that sends no headers within this is disconnected; one that sends no
     /// body within this is answered 408.
     #[arg(long, env = "CHS_HEADER_TIMEOUT_MS", default_value_t = Limits::default().header_timeout_ms)]
@@ -157,6 +160,7 @@ impl TryFrom<ServeArgs> for ServeConfig {
             max_concurrency: a.max_concurrency,
             request_timeout_ms: a.request_timeout_ms,
             ws_buffer: a.ws_buffer,
+            max_websockets: a.max_websockets,
             header_timeout_ms: a.header_timeout_ms,
         };
         for (name, v) in [
@@ -167,6 +171,7 @@ impl TryFrom<ServeArgs> for ServeConfig {
             ("--max-concurrency", limits.max_concurrency),
             ("--request-timeout-ms", limits.request_timeout_ms),
             ("--ws-buffer", limits.ws_buffer),
+            ("--max-websockets", limits.max_websockets),
             ("--max-agent-cells", limits.max_agent_cells),
             ("--header-timeout-ms", limits.header_timeout_ms),
         ] {

@@ -36,6 +36,14 @@ pub struct AppState {
     /// fleets on two cores then time-sliced each other, and every step of every fleet was
     /// slow. Waiting requests queue here in arrival order (tokio's semaphore is fair).
     workers: Arc<tokio::sync::Semaphore>,
+    /// WebSockets open at once (`max_websockets`): a socket holds a permit for its life.
+    pub(super) websockets: Arc<tokio::sync::Semaphore>,
+}
+
+fn registry_limits_websockets(r: &Registry) -> usize {
+    usize::try_from(r.limits.max_websockets)
+        .unwrap_or(usize::MAX)
+        .min(tokio::sync::Semaphore::MAX_PERMITS)
 }
 
 /// The default of [`AppState::with_workers`]: four per core, so that a worker waiting on the
@@ -47,7 +55,6 @@ pub fn default_workers() -> usize {
 impl AppState {
     pub fn new(registry: Arc<Registry>, tokens: Vec<String>, model_name: String) -> Self {
         AppState {
-            registry,
             metrics: Arc::new(metrics::Metrics::default()),
             tokens: Arc::new(tokens),
             draining: Arc::new(AtomicBool::new(false)),
@@ -55,6 +62,10 @@ impl AppState {
             model_name: Arc::new(model_name),
             cors_origins: Arc::new(Vec::new()),
             workers: Arc::new(tokio::sync::Semaphore::new(default_workers())),
+            websockets: Arc::new(tokio::sync::Semaphore::new(registry_limits_websockets(
+                &registry,
+            ))),
+            registry,
         }
     }
 
@@ -105,6 +116,14 @@ impl AppState {
         F: FnOnce(&Handle) -> Result<T, SessionError> + Send + 'static,
     {
         let id = h.id;
+        // This session's turn first, a worker after: requests waiting for one session
+        // hold no worker that another session could use.
+        let turn = h
+            .turn
+            .clone()
+            .acquire_owned()
+            .await
+            .map_err(|e| ApiError::Internal(format!("session {id}: turn closed: {e}")))?;
         let permit = self
             .workers
             .clone()
@@ -112,7 +131,7 @@ impl AppState {
             .await
             .map_err(|e| ApiError::Internal(format!("session {id}: workers closed: {e}")))?;
         tokio::task::spawn_blocking(move || {
-            let _permit = permit;
+            let _held = (turn, permit);
             if h.is_closed() {
                 return Err(ApiError::no_session(&h.id.to_string()));
             }

@@ -13,6 +13,7 @@ use chs_api::limits::Limits;
 use chs_api::Problem;
 use serde_json::{json, Value};
 use std::sync::Arc;
+use std::time::Duration;
 use tower::ServiceExt;
 
 /// A router over a registry of sessions that plan with a fixed net.
@@ -532,4 +533,36 @@ async fn an_offset_beyond_its_maximum_is_refused() {
         (422, Some("offset")),
         "{p:?}"
     );
+}
+
+/// Requests waiting for one busy session hold no worker: another session is served at
+/// once though three requests queue behind the first one's lock (with the worker taken
+/// before the session's turn, they held both workers and the other session waited).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn requests_waiting_for_one_session_leave_the_workers_to_others() {
+    let registry = Registry::new(Arc::new(FixedNet::shipped_shape()), Limits::default());
+    let req =
+        || serde_json::from_value(json!({"map": {"kind": "rows", "rows": ["...."]}})).unwrap();
+    let busy = registry.create(req(), None).unwrap();
+    let other = registry.create(req(), None).unwrap();
+    let state = AppState::new(registry, Vec::new(), "fixed".into()).with_workers(2);
+    let hold = Duration::from_millis(1500);
+    let mut queued = Vec::new();
+    for _ in 0..4 {
+        let (state, busy) = (state.clone(), busy.clone());
+        queued.push(tokio::spawn(async move {
+            state.read(busy, move |_| std::thread::sleep(hold)).await
+        }));
+    }
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let t = std::time::Instant::now();
+    state.read(other, |_| ()).await.unwrap();
+    assert!(
+        t.elapsed() < Duration::from_millis(700),
+        "the other session waited {:?} for a worker",
+        t.elapsed()
+    );
+    for q in queued {
+        q.await.unwrap().unwrap();
+    }
 }

@@ -57,11 +57,21 @@ pub async fn upgrade(
         detail: format!("this route is a WebSocket: {}", e.body_text()),
         field: None,
     })?;
+    let Ok(place) = state.websockets.clone().try_acquire_owned() else {
+        return Err(ApiError::Unavailable(format!(
+            "this server has {} WebSockets open, its limit (--max-websockets): close one, or \
+             try again later",
+            state.limits().max_websockets
+        )));
+    };
     let max = state.limits().max_body_bytes as usize;
     Ok(ws
         .max_message_size(max)
         .max_frame_size(max)
-        .on_upgrade(move |socket| run(socket, state, h)))
+        .on_upgrade(move |socket| async move {
+            run(socket, state, h).await;
+            drop(place);
+        }))
 }
 
 /// What the receiving task asks the sending task to do.
@@ -224,6 +234,18 @@ async fn next_event(
     }
 }
 
+/// Returns once the node has let the session go (never, if its handle is dropped first).
+async fn until_gone(gone: &mut tokio::sync::watch::Receiver<bool>) {
+    loop {
+        if *gone.borrow_and_update() {
+            return;
+        }
+        if gone.changed().await.is_err() {
+            return std::future::pending().await;
+        }
+    }
+}
+
 /// Sends a close frame, giving a client that does not read one second to take it.
 async fn close(
     sink: &mut futures_util::stream::SplitSink<WebSocket, Message>,
@@ -272,6 +294,7 @@ async fn send_loop(
     let mut ping = tokio::time::interval(PING_EVERY);
     ping.tick().await;
     let mut closing = state.closing.subscribe();
+    let mut gone = h.watch_gone();
     loop {
         let msg: Arc<Event> = tokio::select! {
             o = out.recv() => match o {
@@ -325,6 +348,12 @@ async fn send_loop(
             }
             _ = closing.changed() => {
                 close(&mut sink, 1001, "server shutting down").await;
+                break;
+            }
+            _ = until_gone(&mut gone) => {
+                // 1012: the client should connect again; the node that holds the session
+                // then serves it (or this one, once it takes it back).
+                close(&mut sink, 1012, "this node no longer holds the session: connect again").await;
                 break;
             }
         };

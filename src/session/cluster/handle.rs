@@ -5,8 +5,9 @@
 //! under the session's lock. Snapshots are handed to the store's background thread
 //! (`store/snapshotter.rs`): a step waits for its log entry only.
 
+use super::node_lease::Lease;
 use crate::session::protocol::{Session, SessionError};
-use crate::session::store::{Entry, SnapshotSlot, Snapshotted, Snapshotter, Store};
+use crate::session::store::{Entry, Fence, SnapshotSlot, Snapshotted, Snapshotter, Store};
 use chs_api as api;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, Weak};
@@ -23,6 +24,9 @@ pub struct Handle {
     pub(super) session: Mutex<Session>,
     pub(super) closed: AtomicBool,
     pub(super) store: Option<Arc<Store>>,
+    /// The lease epoch this handle was built under: its writes name it, so that a handle
+    /// from before this node let the session go and took it back commits nothing.
+    pub(super) fence: Fence,
     /// Writes this session's snapshots (with a store).
     pub(super) snapshotter: Option<Arc<Snapshotter>>,
     pub(super) snapshots: SnapshotSlot,
@@ -35,6 +39,17 @@ pub struct Handle {
     /// This node no longer surely holds the session's lease (it could not renew in time):
     /// it is not served from here again (the registry has let it go).
     pub(super) released: AtomicBool,
+    /// With a shared store, this node's leases: once they are no longer surely its own
+    /// the session is not served, by any path (a request, a WebSocket message, its
+    /// clock), even before the lease thread lets it go.
+    pub(super) lease: Option<Arc<Lease>>,
+    /// Turns true when this node lets the session go ([`Handle::let_go`]): its WebSockets
+    /// close, telling their clients to connect again (to the node that holds it then).
+    pub(super) gone: tokio::sync::watch::Sender<bool>,
+    /// One operation of this session at a time holds a server worker: the others wait
+    /// here, before taking one (`http/state.rs`), so that many requests to one session
+    /// cannot hold every worker while they wait for its lock.
+    pub turn: Arc<tokio::sync::Semaphore>,
 }
 
 impl Handle {
@@ -48,6 +63,17 @@ impl Handle {
 
     pub fn is_closed(&self) -> bool {
         self.closed.load(Ordering::Acquire)
+    }
+
+    /// This node lets the session go: nothing more is served from this handle.
+    pub(super) fn let_go(&self) {
+        self.released.store(true, Ordering::Release);
+        self.gone.send_replace(true);
+    }
+
+    /// Turns true once this node has let the session go (see [`Handle::gone`]).
+    pub fn watch_gone(&self) -> tokio::sync::watch::Receiver<bool> {
+        self.gone.subscribe()
     }
 
     /// Reads the session. A session whose last change could not be stored is not served:
@@ -98,9 +124,10 @@ impl Handle {
         out
     }
 
-    /// Refuses a session this node let go.
+    /// Refuses a session this node let go, or may have lost.
     fn held(&self) -> Result<()> {
-        if self.released.load(Ordering::Acquire) {
+        let lapsed = self.lease.as_ref().is_some_and(|l| !l.serving());
+        if lapsed || self.released.load(Ordering::Acquire) {
             return Err(SessionError::Unavailable(format!(
                 "session {}: this node no longer holds its lease; send the request again \
                  (the node that holds it answers, or this one takes it back)",
@@ -136,7 +163,7 @@ impl Handle {
         let Some(store) = &self.store else {
             return Ok(());
         };
-        if let Err(e) = store.append(self.id, s.logged, &e) {
+        if let Err(e) = store.append(self.id, s.logged, &e, self.fence) {
             self.failed.store(true, Ordering::Release);
             return Err(SessionError::Unavailable(format!(
                 "session {}: {e}",
@@ -268,5 +295,8 @@ impl Snapshotted for Handle {
     }
     fn closed(&self) -> bool {
         self.is_closed()
+    }
+    fn fence(&self) -> Fence {
+        self.fence
     }
 }

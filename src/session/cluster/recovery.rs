@@ -46,14 +46,23 @@ impl Registry {
 
     /// Rebuilds one stored session and serves it; returns the entries it replayed. A
     /// session that cannot be rebuilt is marked broken (it stays in the store, and this
-    /// node does not try it again).
+    /// node does not try it again) and, in a cluster, its lease is given up: no node is
+    /// then named as its holder, so none redirects a client to this one, which would
+    /// answer 404 (each node finds it broken itself, once).
     pub(super) fn restore(self: &Arc<Self>, st: Stored) -> std::result::Result<u64, RebuildError> {
         let id = Uuid::parse_str(&st.key);
+        let (key, fence) = (st.key.clone(), st.fence);
         let r = match self.rebuild(st) {
             Ok(rebuilt) => rebuilt,
             Err(why) => {
                 if let (Ok(id), Ok(mut b)) = (id, self.broken.lock()) {
                     b.insert(id);
+                }
+                if let Some(store) = self.store.as_ref().filter(|_| self.shared()) {
+                    if let Err(e) = store.release(&key, fence) {
+                        tracing::warn!(session = %key, error = %e,
+                            "the lease of a session that cannot be recovered was not given up");
+                    }
                 }
                 return Err(why);
             }
@@ -70,7 +79,7 @@ impl Registry {
                 },
             );
         }
-        self.insert(r.session, rec.serial, r.covered);
+        self.insert(r.session, rec.serial, r.covered, fence);
         Ok(r.replayed)
     }
 

@@ -16,7 +16,9 @@ pub use super::handle::{Handle, StepCost};
 use super::node_lease::Lease;
 use crate::learned::PolicyNet;
 use crate::session::protocol::{Session, SessionError};
-use crate::session::store::{Node, Record, SnapshotSlot, Snapshotter, Store, StoreAt, StoreError};
+use crate::session::store::{
+    Fence, Node, Record, SnapshotSlot, Snapshotter, Store, StoreAt, StoreError,
+};
 use chs_api as api;
 use chs_api::limits::Limits;
 use std::collections::HashMap;
@@ -185,7 +187,7 @@ impl Registry {
         if let (Some(lease), Some(store)) = (&r.lease, &r.store) {
             let sent = std::time::Instant::now();
             match store.renew(node.lease_ttl / 2) {
-                Ok(()) => lease.renewed(sent),
+                Ok(_) => lease.renewed(sent),
                 Err(e) => tracing::warn!(error = %e, "lease renewal failed"),
             }
         }
@@ -304,12 +306,14 @@ impl Registry {
         self.len() == 0
     }
 
-    /// Registers a session whose stored snapshot covers its first `covered` log entries.
+    /// Registers a session whose stored snapshot covers its first `covered` log entries,
+    /// held under `fence`.
     pub(super) fn insert(
         self: &Arc<Self>,
         session: Session,
         serial: u64,
         covered: u64,
+        fence: Fence,
     ) -> Arc<Handle> {
         let simulated = session.is_simulated();
         let handle = Arc::new_cyclic(|me| Handle {
@@ -319,11 +323,15 @@ impl Registry {
             session: Mutex::new(session),
             closed: AtomicBool::new(false),
             store: self.store.clone(),
+            fence,
             snapshotter: self.snapshotter.clone(),
             snapshots: SnapshotSlot::starting_at(covered),
             me: me.clone(),
             failed: AtomicBool::new(false),
             released: AtomicBool::new(false),
+            lease: self.lease.clone(),
+            gone: tokio::sync::watch::channel(false).0,
+            turn: Arc::new(tokio::sync::Semaphore::new(1)),
         });
         if let Ok(mut m) = self.sessions.write() {
             m.insert(handle.id, handle.clone());
@@ -402,8 +410,9 @@ impl Registry {
             Session::create(req.clone(), self.model.clone(), &self.limits, owner.clone())?;
         let serial = self.serial.fetch_add(1, Ordering::Relaxed);
         let id = session.id;
+        let mut fence = Fence::default();
         if let Some(store) = &self.store {
-            store
+            fence = store
                 .create(&Record {
                     id,
                     owner: owner.clone(),
@@ -424,7 +433,7 @@ impl Registry {
                 },
             );
         }
-        Ok(Created::New(self.insert(session, serial, 0)))
+        Ok(Created::New(self.insert(session, serial, 0, fence)))
     }
 
     /// Whether sessions this node does not hold may be held by other nodes (a shared
@@ -471,7 +480,7 @@ impl Registry {
             return Ok(None); // a racing delete got here first
         }
         if let Some(store) = &self.store {
-            if let Err(e) = store.delete(id) {
+            if let Err(e) = store.delete(id, h.fence) {
                 h.closed.store(false, Ordering::Release);
                 return Err(SessionError::Unavailable(e.to_string()));
             }

@@ -11,6 +11,7 @@
 
 use super::node_lease::{Lease, ADOPT_AT_ONCE};
 use super::registry::Registry;
+use crate::session::store::Renewed;
 use std::sync::atomic::Ordering;
 use std::sync::Weak;
 use std::time::Instant;
@@ -30,7 +31,13 @@ impl Registry {
             r.lapse(&lease);
             let sent = Instant::now();
             match store.renew(every) {
-                Ok(()) => {
+                Ok(renewed) => {
+                    if renewed == Renewed::AfterALapse {
+                        // The leases had expired before this renewal reached the store (a
+                        // pause after the check above): other nodes may hold sessions this
+                        // one still has, so they are let go before it serves again.
+                        r.lapse_now(&lease);
+                    }
                     lease.renewed(sent);
                     if lease.lapsed.swap(false, Ordering::AcqRel) {
                         tracing::warn!("leases renewed again: sessions are taken back on request");
@@ -57,6 +64,21 @@ impl Registry {
                 sessions = n,
                 ttl_ms = lease.node.lease_ttl.as_millis() as u64,
                 "leases not renewed in time: this node stops serving the sessions it held"
+            );
+        }
+    }
+
+    /// Lets every session go now: the store says the leases lapsed before the renewal
+    /// that just succeeded, whatever this node's clock said.
+    fn lapse_now(&self, lease: &Lease) {
+        let n = self.release_all();
+        if n > 0 {
+            lease.lapsed.store(true, Ordering::Release);
+            tracing::error!(
+                sessions = n,
+                "the leases had expired in the store before this renewal reached it (a \
+                 pause?): this node lets go the sessions it held, and takes them again on \
+                 request"
             );
         }
     }

@@ -61,7 +61,7 @@ impl Registry {
         // back from the store, or redirected to the node that fenced it).
         let failed = self.sessions.write().ok().and_then(|mut m| m.remove(&id));
         if let Some(h) = failed {
-            h.released.store(true, Ordering::Release);
+            h.let_go();
             tracing::warn!(session = %id, "a session whose change could not be stored is let go, and found again in the store");
         }
         if !self.serving() {
@@ -136,7 +136,7 @@ impl Registry {
             Err(_) => return 0,
         };
         for h in &gone {
-            h.released.store(true, Ordering::Release);
+            h.let_go();
         }
         gone.len()
     }

@@ -73,7 +73,7 @@ impl Session {
             api::World::External => external_world(&req.config, &grid, &fleet)?,
         };
         let hybrid = hybrid_for(&req, &grid, fleet.specs.len(), model)?;
-        let (events, _) = broadcast::channel(limits.ws_buffer.max(1) as usize);
+        let (events, _) = broadcast::channel(event_buffer(limits, fleet.specs.len()));
         let cfg = &req.config;
         let n = fleet.specs.len();
         Ok(Session {
@@ -308,4 +308,35 @@ fn hybrid_for(
         hybrid.report_cells(0, &walls);
     }
     Ok(hybrid)
+}
+
+/// About what a session's broadcast channel may hold, in bytes: a viewer that lags keeps
+/// the events it has not read alive, and for a large fleet `ws_buffer` step results are
+/// hundreds of megabytes.
+pub const EVENT_BUFFER_BYTES: usize = 64 << 20;
+
+/// The events a session buffers for its slowest viewer: `ws_buffer`, fewer where that many
+/// step results of `agents` robots would hold more than [`EVENT_BUFFER_BYTES`] (estimated
+/// as an event estimates itself, with paths of 16 cells), and never fewer than 4.
+fn event_buffer(limits: &Limits, agents: usize) -> usize {
+    let per_event = 256 * agents.max(1) + 16 * 16 * agents;
+    let fits = (EVENT_BUFFER_BYTES / per_event).max(4);
+    (limits.ws_buffer.max(1) as usize).min(fits)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Small fleets buffer `ws_buffer` events; large ones fewer, within about
+    /// [`EVENT_BUFFER_BYTES`] of step results, and never fewer than 4.
+    #[test]
+    fn a_sessions_event_buffer_is_bounded_in_bytes() {
+        let limits = Limits::default();
+        assert_eq!(event_buffer(&limits, 8), 256);
+        let big = event_buffer(&limits, 10_000);
+        assert!((4..256).contains(&big), "{big}");
+        assert!(big * 512 * 10_000 <= EVENT_BUFFER_BYTES);
+        assert_eq!(event_buffer(&limits, 10_000_000), 4);
+    }
 }

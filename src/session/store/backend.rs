@@ -194,6 +194,17 @@ impl Node {
     }
 }
 
+/// What a renewal found of this node's leases before it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Renewed {
+    /// They were still fresh: nobody could have taken a session of this node meanwhile.
+    Continuously,
+    /// They had expired (or this process never renewed before): other nodes may have
+    /// taken its sessions, so none held from before may be served without being taken
+    /// again, however fresh the lease is now.
+    AfterALapse,
+}
+
 /// What a node found of a session it does not hold.
 pub enum Acquired {
     /// The store has no such session.
@@ -208,9 +219,29 @@ pub enum Acquired {
     Taken(RawStored),
 }
 
+/// The lease epoch under which a node holds a session (the PostgreSQL store's fencing
+/// token). Every write names the fence of the handle that makes it, not the one the node
+/// holds now: a handle from before the node let the session go and took it back (a
+/// WebSocket, a request that waited) commits nothing under the new epoch. The embedded
+/// store has one node, and every session has fence 0 there.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Fence(pub i64);
+
+/// One log entry to append: session key, entry number, bytes, and the fence it is written
+/// under.
+#[derive(Clone, Debug)]
+pub struct Append {
+    pub key: String,
+    pub n: u64,
+    pub bytes: Vec<u8>,
+    pub fence: Fence,
+}
+
 /// One stored session as its bytes.
 pub struct RawStored {
     pub key: String,
+    /// The fence this node holds it under (taken at start, on a takeover or an adoption).
+    pub fence: Fence,
     pub record: Vec<u8>,
     /// `(entries it covers, state)`.
     pub snapshot: Option<(u64, Vec<u8>)>,
@@ -220,21 +251,31 @@ pub struct RawStored {
 
 /// An engine that keeps a store's bytes, with the contract in this module's doc.
 pub trait Backend: Send + Sync {
-    fn create(&self, key: &str, record: &[u8]) -> Result<(), StoreError>;
-    fn append(&self, key: &str, n: u64, entry: &[u8]) -> Result<(), StoreError>;
-    /// Appends several entries (of different sessions), in one commit where the engine can
-    /// (redb: all or none). The default appends them one by one, for an engine whose own
-    /// commits are cheap: an error there may leave the earlier ones stored, and every entry
-    /// of the batch is then answered with it (their sessions refuse changes until a restart
-    /// recovers what was stored, which a retried step then finds).
-    fn append_many(&self, entries: &[(String, u64, Vec<u8>)]) -> Result<(), StoreError> {
-        for (key, n, bytes) in entries {
-            self.append(key, *n, bytes)?;
-        }
+    /// Records a new session; returns the fence its creator holds it under.
+    fn create(&self, key: &str, record: &[u8]) -> Result<Fence, StoreError>;
+    /// Appends one entry under `a.fence` (refused, writing nothing, when the fence moved).
+    fn append(&self, a: &Append) -> Result<(), StoreError>;
+    /// Whether [`Backend::append_many`] commits a batch at once (one transaction, one
+    /// fsync: redb), so that appends of many sessions are worth grouping (`group.rs`). An
+    /// engine without it (PostgreSQL, whose pool commits sessions side by side and flushes
+    /// their WAL together) gets each append on its own: one slow or fenced entry then
+    /// holds up or fails nobody else's.
+    fn batches(&self) -> bool {
+        false
+    }
+    /// Appends several entries (of different sessions) in one commit, all or none (called
+    /// only where [`Backend::batches`]).
+    fn append_many(&self, entries: &[Append]) -> Result<(), StoreError> {
+        entries.iter().try_for_each(|a| self.append(a))
+    }
+    fn snapshot(&self, key: &str, upto: u64, state: &[u8], fence: Fence) -> Result<(), StoreError>;
+    fn delete(&self, key: &str, fence: Fence) -> Result<(), StoreError>;
+    /// Gives up the lease held under `fence` (a session this node took but cannot
+    /// recover), so that no node is named as its holder: other nodes then answer it
+    /// themselves instead of redirecting to this one. The default: one node, no leases.
+    fn release(&self, _key: &str, _fence: Fence) -> Result<(), StoreError> {
         Ok(())
     }
-    fn snapshot(&self, key: &str, upto: u64, state: &[u8]) -> Result<(), StoreError>;
-    fn delete(&self, key: &str) -> Result<(), StoreError>;
     fn load(&self) -> Result<Vec<RawStored>, StoreError>;
     /// Whether other nodes share this store (then sessions this node does not hold may be
     /// held elsewhere, and leases must be renewed). The default: one node.
@@ -242,9 +283,10 @@ pub trait Backend: Send + Sync {
         false
     }
     /// Renews this node's leases, within `deadline` (an error when the store did not
-    /// confirm in time). The default: nothing to renew.
-    fn renew(&self, _deadline: Duration) -> Result<(), StoreError> {
-        Ok(())
+    /// confirm in time, or another process renews this node id). The default: nothing to
+    /// renew, never lapsed.
+    fn renew(&self, _deadline: Duration) -> Result<Renewed, StoreError> {
+        Ok(Renewed::Continuously)
     }
     /// Finds a session this node does not hold, taking it over when its lease expired.
     /// The default: a single node loaded every session at start, so it is unknown.

@@ -9,7 +9,7 @@
 //! Exists apart from the store's rules (`rules.rs`) because it is one engine behind the
 //! [`Backend`] seam, as PostgreSQL (`postgres/`) is the other.
 
-use super::backend::{err, Backend, RawStored, StoreError, FORMAT};
+use super::backend::{err, Append, Backend, Fence, RawStored, StoreError, FORMAT};
 use redb::{Database, ReadableTable, ReadableTableMetadata, TableDefinition};
 use std::path::Path;
 
@@ -90,26 +90,31 @@ impl Redb {
 }
 
 impl Backend for Redb {
-    fn create(&self, key: &str, bytes: &[u8]) -> Result<(), StoreError> {
+    fn create(&self, key: &str, bytes: &[u8]) -> Result<Fence, StoreError> {
         let tx = self.db.begin_write().map_err(|e| err("store")(&e))?;
         {
             let mut t = tx.open_table(SESSIONS).map_err(|e| err("store")(&e))?;
             t.insert(key, bytes).map_err(|e| err("store")(&e))?;
         }
-        tx.commit().map_err(|e| err("commit")(&e))
+        tx.commit().map_err(|e| err("commit")(&e))?;
+        Ok(Fence::default())
     }
 
-    fn append(&self, key: &str, n: u64, bytes: &[u8]) -> Result<(), StoreError> {
-        self.append_many(&[(key.to_string(), n, bytes.to_vec())])
+    fn append(&self, a: &Append) -> Result<(), StoreError> {
+        self.append_many(std::slice::from_ref(a))
+    }
+
+    fn batches(&self) -> bool {
+        true
     }
 
     /// One transaction (one fsync) for the whole batch.
-    fn append_many(&self, entries: &[(String, u64, Vec<u8>)]) -> Result<(), StoreError> {
+    fn append_many(&self, entries: &[Append]) -> Result<(), StoreError> {
         let tx = self.db.begin_write().map_err(|e| err("store")(&e))?;
         {
             let mut t = tx.open_table(LOG).map_err(|e| err("store")(&e))?;
-            for (key, n, bytes) in entries {
-                t.insert((key.as_str(), *n), bytes.as_slice())
+            for a in entries {
+                t.insert((a.key.as_str(), a.n), a.bytes.as_slice())
                     .map_err(|e| err("store")(&e))?;
             }
         }
@@ -117,7 +122,7 @@ impl Backend for Redb {
     }
 
     /// The snapshot first (`snapshots.redb`), the log entries it covers dropped after.
-    fn snapshot(&self, key: &str, upto: u64, state: &[u8]) -> Result<(), StoreError> {
+    fn snapshot(&self, key: &str, upto: u64, state: &[u8], _: Fence) -> Result<(), StoreError> {
         let mut value = upto.to_le_bytes().to_vec();
         value.extend_from_slice(state);
         let tx = self.snaps.begin_write().map_err(|e| err("snapshots")(&e))?;
@@ -146,7 +151,7 @@ impl Backend for Redb {
 
     /// Its record and log first (then it is gone for recovery), its snapshot after (one
     /// left behind by a crash in between is dropped at the next load).
-    fn delete(&self, key: &str) -> Result<(), StoreError> {
+    fn delete(&self, key: &str, _: Fence) -> Result<(), StoreError> {
         let tx = self.db.begin_write().map_err(|e| err("store")(&e))?;
         {
             tx.open_table(SESSIONS)
@@ -195,6 +200,7 @@ impl Backend for Redb {
             }
             out.push(RawStored {
                 key,
+                fence: Fence::default(),
                 record,
                 snapshot,
                 entries,

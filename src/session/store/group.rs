@@ -10,13 +10,20 @@
 //! the others, each of which returns its own result. Nobody returns before its entry is
 //! committed, so the durability contract is the backend's; only the fsyncs are shared.
 //! Entries of one session never race (a session appends under its lock, one at a time).
+//! A batch that fails is committed again entry by entry, so that one entry that cannot be
+//! stored fails its own session only.
+//!
+//! Only for engines that commit a batch at once ([`Backend::batches`]): elsewhere a batch
+//! would be one statement after another, and one slow entry would hold up every other.
+//!
+//! [`Backend::batches`]: super::backend::Backend::batches
 
-use super::backend::StoreError;
+use super::backend::{Append, StoreError};
 use std::collections::HashMap;
 use std::sync::{Condvar, Mutex};
 
-/// One entry waiting: session key, entry number, bytes.
-pub type Pending = (String, u64, Vec<u8>);
+/// One entry waiting.
+pub type Pending = Append;
 
 /// Tickets are handed out in order, and every entry waiting goes into the next batch, so
 /// the entries waiting are exactly the tickets `done_below..next_ticket`.
@@ -69,13 +76,11 @@ impl Group {
                     from,
                     upto,
                 };
-                let result = commit(&entries);
+                let failures = commit_each_on_failure(&entries, &commit);
                 std::mem::forget(guard);
                 st = self.state.lock().map_err(poisoned)?;
-                if let Err(e) = result {
-                    for t in from..upto {
-                        st.failed.insert(t, e.0.clone());
-                    }
+                for (i, e) in failures {
+                    st.failed.insert(from + i as u64, e.0);
                 }
                 st.done_below = upto;
                 st.leading = false;
@@ -84,6 +89,23 @@ impl Group {
             }
             st = self.turn.wait(st).map_err(poisoned)?;
         }
+    }
+}
+
+/// Commits `entries` at once; when that fails, each on its own (the batch wrote nothing:
+/// all or none). Returns the entries that failed, by index, with why.
+fn commit_each_on_failure(
+    entries: &[Pending],
+    commit: &impl Fn(&[Pending]) -> Result<(), StoreError>,
+) -> Vec<(usize, StoreError)> {
+    match commit(entries) {
+        Ok(()) => Vec::new(),
+        Err(e) if entries.len() == 1 => vec![(0, e)],
+        Err(_) => entries
+            .iter()
+            .enumerate()
+            .filter_map(|(i, a)| commit(std::slice::from_ref(a)).err().map(|e| (i, e)))
+            .collect(),
     }
 }
 
@@ -114,28 +136,39 @@ mod tests {
     use super::*;
     use std::sync::atomic::{AtomicUsize, Ordering};
 
-    /// Every append returns only after a commit that held it, with that commit's result;
-    /// appends that wait together share one commit.
+    fn entry(key: &str, n: u64) -> Pending {
+        Append {
+            key: key.into(),
+            n,
+            bytes: Vec::new(),
+            fence: Default::default(),
+        }
+    }
+
+    /// Every append returns only after a commit that held it, with its own result;
+    /// appends that wait together share one commit, and an entry that cannot be stored
+    /// fails alone (its batch is committed again entry by entry).
     #[test]
-    fn appends_share_commits_and_get_their_own_results() {
+    fn appends_share_commits_and_only_a_bad_entry_fails() {
         let g = Group::default();
         let committed = Mutex::new(Vec::new());
         let commits = AtomicUsize::new(0);
+        let failed = Mutex::new(Vec::new());
         std::thread::scope(|s| {
             for t in 0..8u64 {
-                let (g, committed, commits) = (&g, &committed, &commits);
+                let (g, committed, commits, failed) = (&g, &committed, &commits, &failed);
                 s.spawn(move || {
                     for n in 0..50u64 {
-                        let r = g.append((format!("s{t}"), n, vec![t as u8]), |batch| {
+                        let r = g.append(entry(&format!("s{t}"), n), |batch| {
                             commits.fetch_add(1, Ordering::Relaxed);
                             std::thread::sleep(std::time::Duration::from_micros(200));
-                            if batch.iter().any(|(k, n, _)| k == "s3" && *n == 7) {
+                            if batch.iter().any(|a| a.key == "s3" && a.n == 7) {
                                 return Err(StoreError("disk full".into()));
                             }
                             committed
                                 .lock()
                                 .unwrap()
-                                .extend(batch.iter().map(|(k, n, _)| (k.clone(), *n)));
+                                .extend(batch.iter().map(|a| (a.key.clone(), a.n)));
                             Ok(())
                         });
                         let mine = (format!("s{t}"), n);
@@ -147,6 +180,7 @@ mod tests {
                             Err(e) => {
                                 assert_eq!(e.0, "disk full");
                                 assert!(!committed.lock().unwrap().contains(&mine));
+                                failed.lock().unwrap().push(mine);
                             }
                         }
                     }
@@ -155,9 +189,11 @@ mod tests {
         });
         let n = commits.load(Ordering::Relaxed);
         assert!(n < 400, "{n} commits for 400 appends: none shared");
-        assert!(
-            committed.lock().unwrap().len() < 400,
-            "the failed batch is not committed"
+        assert_eq!(*failed.lock().unwrap(), vec![("s3".to_string(), 7)]);
+        assert_eq!(
+            committed.lock().unwrap().len(),
+            399,
+            "all but the bad entry"
         );
     }
 
@@ -167,13 +203,13 @@ mod tests {
         let g = Group::default();
         std::thread::scope(|s| {
             let a = s.spawn(|| {
-                g.append(("a".into(), 0, vec![]), |_| {
+                g.append(entry("a", 0), |_| {
                     std::thread::sleep(std::time::Duration::from_millis(100));
                     panic!("disk on fire");
                 })
             });
             std::thread::sleep(std::time::Duration::from_millis(20));
-            let b = g.append(("b".into(), 0, vec![]), |_| Ok(()));
+            let b = g.append(entry("b", 0), |_| Ok(()));
             assert!(b.is_ok(), "{b:?}");
             assert!(a.join().is_err(), "the panic reaches its own caller");
         });

@@ -21,9 +21,12 @@ mod postgres;
 mod rules;
 mod snapshot_codec;
 mod snapshotter;
+#[cfg(test)]
+pub(in crate::session) mod test_db;
 
 pub use backend::{
-    Backend, Node, NodeError, StoreAt, StoreError, StoreUrlError, FORMAT, LEASE_TTL, RENEW_EVERY,
+    Append, Backend, Fence, Node, NodeError, Renewed, StoreAt, StoreError, StoreUrlError, FORMAT,
+    LEASE_TTL, RENEW_EVERY,
 };
 pub use embedded::Redb;
 pub use rules::{owner_key, Entry, Located, Record, Store, Stored, SNAPSHOT_EVERY};

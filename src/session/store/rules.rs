@@ -17,7 +17,9 @@
 //! redb files ([`Redb`], `embedded.rs`, the default) or PostgreSQL (`postgres/`) with the
 //! same contract.
 
-use super::backend::{err, Acquired, Backend, Node, RawStored, StoreAt, StoreError};
+use super::backend::{
+    err, Acquired, Append, Backend, Fence, Node, RawStored, Renewed, StoreAt, StoreError,
+};
 use super::embedded::Redb;
 use super::group::Group;
 use super::postgres::Postgres;
@@ -68,6 +70,8 @@ pub enum Entry {
 /// What the store holds of one session; the parts that failed to decode say why.
 pub struct Stored {
     pub key: String,
+    /// The fence this node holds it under ([`Fence`]).
+    pub fence: Fence,
     pub record: Result<Record, serde_json::Error>,
     /// `(entries it covers, state)`.
     pub snapshot: Option<(u64, Vec<u8>)>,
@@ -114,14 +118,15 @@ impl Store {
         }
     }
 
-    /// Records a new session.
-    pub fn create(&self, rec: &Record) -> Result<(), StoreError> {
+    /// Records a new session; returns the fence its writes name.
+    pub fn create(&self, rec: &Record) -> Result<Fence, StoreError> {
         let bytes = serde_json::to_vec(rec).map_err(|e| err("encode")(&e))?;
         self.backend.create(&rec.id.to_string(), &bytes)
     }
 
-    /// Appends entry number `n` of session `id` (durable when this returns).
-    pub fn append(&self, id: Uuid, n: u64, e: &Entry) -> Result<(), StoreError> {
+    /// Appends entry number `n` of session `id` under `fence` (durable when this returns;
+    /// refused when the session's lease moved past `fence`).
+    pub fn append(&self, id: Uuid, n: u64, e: &Entry, fence: Fence) -> Result<(), StoreError> {
         #[cfg(test)]
         {
             let ms = self
@@ -132,16 +137,29 @@ impl Store {
                 return Err(StoreError("append failed (test hook)".into()));
             }
         }
-        let bytes = serde_json::to_vec(e).map_err(|e| err("encode")(&e))?;
+        let a = Append {
+            key: id.to_string(),
+            n,
+            bytes: serde_json::to_vec(e).map_err(|e| err("encode")(&e))?,
+            fence,
+        };
+        if !self.backend.batches() {
+            return self.backend.append(&a);
+        }
         // Shared with the appends of other sessions that wait meanwhile (`group.rs`).
-        self.group.append((id.to_string(), n, bytes), |batch| {
-            self.backend.append_many(batch)
-        })
+        self.group
+            .append(a, |batch| self.backend.append_many(batch))
     }
 
     /// Stores a snapshot covering the first `upto` entries of session `id`, then drops
     /// those entries from the log. A snapshot older than the stored one is not written.
-    pub fn snapshot(&self, id: Uuid, upto: u64, state: &[u8]) -> Result<(), StoreError> {
+    pub fn snapshot(
+        &self,
+        id: Uuid,
+        upto: u64,
+        state: &[u8],
+        fence: Fence,
+    ) -> Result<(), StoreError> {
         #[cfg(test)]
         if self
             .fail_snapshots
@@ -149,12 +167,18 @@ impl Store {
         {
             return Err(StoreError("snapshot write failed (test hook)".into()));
         }
-        self.backend.snapshot(&id.to_string(), upto, state)
+        self.backend.snapshot(&id.to_string(), upto, state, fence)
     }
 
-    /// Forgets a session.
-    pub fn delete(&self, id: Uuid) -> Result<(), StoreError> {
-        self.backend.delete(&id.to_string())
+    /// Forgets a session (held under `fence`).
+    pub fn delete(&self, id: Uuid, fence: Fence) -> Result<(), StoreError> {
+        self.backend.delete(&id.to_string(), fence)
+    }
+
+    /// Gives up the lease on a session this node took under `fence` but cannot serve
+    /// ([`Backend::release`]).
+    pub fn release(&self, key: &str, fence: Fence) -> Result<(), StoreError> {
+        self.backend.release(key, fence)
     }
 
     /// Every stored session, for recovery. Fails only when the store itself cannot be read;
@@ -169,7 +193,7 @@ impl Store {
     }
 
     /// Renews this node's leases within `deadline` ([`Backend::renew`]).
-    pub fn renew(&self, deadline: std::time::Duration) -> Result<(), StoreError> {
+    pub fn renew(&self, deadline: std::time::Duration) -> Result<Renewed, StoreError> {
         self.backend.renew(deadline)
     }
 
@@ -219,6 +243,7 @@ pub enum Located {
 
 fn decode(raw: RawStored) -> Stored {
     Stored {
+        fence: raw.fence,
         record: serde_json::from_slice::<Record>(&raw.record),
         snapshot: raw.snapshot,
         entries: raw

@@ -13,6 +13,7 @@
 //! replays it. Each session has at most one snapshot waiting (a newer one replaces it), so
 //! a slow disk costs memory of one snapshot per session, not a queue.
 
+use super::backend::Fence;
 use super::rules::{Store, SNAPSHOT_EVERY};
 use crate::session::protocol::SessionSnapshot;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -32,6 +33,8 @@ pub trait Snapshotted: Send + Sync {
     fn slot(&self) -> &SnapshotSlot;
     /// Whether it was deleted (its snapshot is then not written).
     fn closed(&self) -> bool;
+    /// The fence its writes name ([`Fence`]).
+    fn fence(&self) -> Fence;
 }
 
 /// The snapshot bookkeeping of one session (inside its holder, [`Snapshotted::slot`]).
@@ -181,7 +184,7 @@ impl Writer {
             .map_err(|e| format!("encode: {e}"))
             .and_then(|bytes| {
                 self.store
-                    .snapshot(h.id(), upto, &bytes)
+                    .snapshot(h.id(), upto, &bytes, h.fence())
                     .map_err(|e| e.to_string())
             });
         match stored {

@@ -13,6 +13,7 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 
 mod limits;
+mod postgres;
 
 fn net() -> Arc<dyn PolicyNet> {
     Arc::new(FixedNet::shipped_shape())

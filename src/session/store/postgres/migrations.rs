@@ -28,6 +28,11 @@ pub const MIGRATIONS: &[(i32, &str, &str)] = &[
         "0003_nodes.sql",
         include_str!("../../../../migrations/0003_nodes.sql"),
     ),
+    (
+        4,
+        "0004_incarnations.sql",
+        include_str!("../../../../migrations/0004_incarnations.sql"),
+    ),
 ];
 
 /// The advisory lock key migrations hold ("chs mig" in ASCII).

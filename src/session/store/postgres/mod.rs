@@ -24,9 +24,12 @@ mod error_chain;
 mod migrations;
 mod ownership;
 
-use super::backend::{redact, Acquired, Backend, Node, RawStored, StoreError, FORMAT};
+use super::backend::{
+    redact, Acquired, Append, Backend, Fence, Node, RawStored, Renewed, StoreError, FORMAT,
+};
 use error_chain::chain;
-use std::collections::{BTreeMap, HashMap};
+use ownership::{fenced, Renewal};
+use std::collections::BTreeMap;
 use std::future::Future;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
@@ -100,8 +103,9 @@ struct Inner {
     next: AtomicUsize,
     /// This node, as its leases name it, and its lease timing.
     node: Node,
-    /// The lease epoch this node holds, by session.
-    epochs: Mutex<HashMap<String, i64>>,
+    /// This process, drawn at open: a renewal is refused while another process renews the
+    /// same node id (`ownership.rs`).
+    incarnation: String,
 }
 
 /// The PostgreSQL backend.
@@ -144,7 +148,7 @@ impl Postgres {
             slots: (0..POOL).map(|_| Mutex::new(None)).collect(),
             next: AtomicUsize::new(0),
             node: node.clone(),
-            epochs: Mutex::new(HashMap::new()),
+            incarnation: uuid::Uuid::new_v4().to_string(),
         });
         let pg = Postgres {
             rt: Some(rt),
@@ -175,9 +179,44 @@ impl Postgres {
             Ok(())
         })?;
         // Alive before anything is claimed, so that no other node takes what this one is
-        // about to load.
-        pg.renew(pg.inner.node.lease_ttl)?;
+        // about to load; after this node's earlier life (killed) let its row expire.
+        pg.first_renewal()?;
         Ok(pg)
+    }
+
+    /// Renews this node's row for the first time. A row another process renews is waited
+    /// for until it expires (a node restarted right after a crash finds its earlier life's
+    /// row still fresh for up to a lease); one still renewed after that belongs to a live
+    /// process with the same node id, and the store is not opened.
+    fn first_renewal(&self) -> Result<(), StoreError> {
+        let node = &self.inner.node;
+        let give_up = std::time::Instant::now() + node.lease_ttl + node.renew_every * 2;
+        loop {
+            match self.renew_once(node.lease_ttl)? {
+                Renewal::Done(_) => return Ok(()),
+                Renewal::Refused(e) if std::time::Instant::now() < give_up => {
+                    tracing::warn!(error = %e, "waiting for the node's earlier process to expire");
+                    std::thread::sleep(node.renew_every.min(Duration::from_millis(250)));
+                }
+                Renewal::Refused(e) => return Err(e),
+            }
+        }
+    }
+
+    /// One renewal, confirmed within `deadline`.
+    fn renew_once(&self, deadline: Duration) -> Result<Renewal, StoreError> {
+        let inner = self.inner.clone();
+        let ttl = i64::try_from(inner.node.lease_ttl.as_millis()).unwrap_or(i64::MAX);
+        self.run(async move {
+            match tokio::time::timeout(deadline, inner.renew(ttl)).await {
+                Ok(r) => r,
+                Err(_) => Err(StoreError(format!(
+                    "{}: the lease renewal was not confirmed within {} ms",
+                    inner.name,
+                    deadline.as_millis()
+                ))),
+            }
+        })
     }
 
     /// Runs `work` on the store's runtime and waits for it (from any thread).
@@ -308,6 +347,7 @@ impl Inner {
             out.insert(
                 key.clone(),
                 RawStored {
+                    fence: Fence(claimed[&key]),
                     key,
                     record: r.get(1),
                     snapshot: None,
@@ -339,14 +379,17 @@ impl Inner {
             }
         }
         tx.commit().await.map_err(|e| self.failed("end", e))?;
-        if let Ok(mut m) = self.epochs.lock() {
-            m.extend(claimed);
-        }
         Ok(out.into_values().collect())
     }
 
-    /// One session's record, snapshot and log, in one consistent snapshot of the database.
-    async fn read_one(&self, client: &Client, key: &str) -> Result<Option<RawStored>, StoreError> {
+    /// One session's record, snapshot and log, in one consistent snapshot of the database,
+    /// as held under `fence`.
+    async fn read_one(
+        &self,
+        client: &Client,
+        key: &str,
+        fence: Fence,
+    ) -> Result<Option<RawStored>, StoreError> {
         let read = |e| self.failed("read a session", e);
         client
             .batch_execute("BEGIN ISOLATION LEVEL REPEATABLE READ READ ONLY")
@@ -380,6 +423,7 @@ impl Inner {
                 .collect();
             Ok(Some(RawStored {
                 key: key.to_string(),
+                fence,
                 record: rec.get(0),
                 snapshot,
                 entries,
@@ -396,31 +440,28 @@ fn n64(n: u64) -> Result<i64, StoreError> {
 }
 
 impl Backend for Postgres {
-    fn create(&self, key: &str, record: &[u8]) -> Result<(), StoreError> {
+    fn create(&self, key: &str, record: &[u8]) -> Result<Fence, StoreError> {
         let (k, record, node) = (key.to_string(), record.to_vec(), self.inner.node.id.clone());
         self.call("create", move |c| async move {
             c.client.execute(&c.create, &[&k, &record, &node]).await
         })?;
-        if let Ok(mut m) = self.inner.epochs.lock() {
-            m.insert(key.to_string(), 1);
-        }
-        Ok(())
+        Ok(Fence(1))
     }
 
-    fn append(&self, key: &str, n: u64, entry: &[u8]) -> Result<(), StoreError> {
-        let epoch = self.inner.epoch(key)?;
-        let (k, n, entry) = (key.to_string(), n64(n)?, entry.to_vec());
+    fn append(&self, a: &Append) -> Result<(), StoreError> {
+        let Fence(epoch) = a.fence;
+        let (k, n, entry) = (a.key.clone(), n64(a.n)?, a.bytes.clone());
         let rows = self.call("append", move |c| async move {
             c.client.execute(&c.append, &[&k, &n, &entry, &epoch]).await
         })?;
         match rows {
             1 => Ok(()),
-            _ => Err(self.inner.fenced(key, epoch)),
+            _ => Err(fenced(&a.key, a.fence)),
         }
     }
 
-    fn snapshot(&self, key: &str, upto: u64, state: &[u8]) -> Result<(), StoreError> {
-        let epoch = self.inner.epoch(key)?;
+    fn snapshot(&self, key: &str, upto: u64, state: &[u8], fence: Fence) -> Result<(), StoreError> {
+        let Fence(epoch) = fence;
         let (key, upto, state) = (key.to_string(), n64(upto)?, state.to_vec());
         self.call("snapshot", move |c| async move {
             c.client
@@ -430,21 +471,21 @@ impl Backend for Postgres {
         })
     }
 
-    fn delete(&self, key: &str) -> Result<(), StoreError> {
-        let epoch = self.inner.epoch(key)?;
+    fn delete(&self, key: &str, fence: Fence) -> Result<(), StoreError> {
+        let Fence(epoch) = fence;
         let k = key.to_string();
         let rows = self.call("delete", move |c| async move {
             c.client.execute(&c.delete, &[&k, &epoch]).await
         })?;
         match rows {
-            1 => {
-                if let Ok(mut m) = self.inner.epochs.lock() {
-                    m.remove(key);
-                }
-                Ok(())
-            }
-            _ => Err(self.inner.fenced(key, epoch)),
+            1 => Ok(()),
+            _ => Err(fenced(key, fence)),
         }
+    }
+
+    fn release(&self, key: &str, fence: Fence) -> Result<(), StoreError> {
+        let (inner, key) = (self.inner.clone(), key.to_string());
+        self.run(async move { inner.release(&key, fence).await })
     }
 
     fn load(&self) -> Result<Vec<RawStored>, StoreError> {
@@ -456,19 +497,11 @@ impl Backend for Postgres {
         true
     }
 
-    fn renew(&self, deadline: Duration) -> Result<(), StoreError> {
-        let inner = self.inner.clone();
-        let ttl = i64::try_from(inner.node.lease_ttl.as_millis()).unwrap_or(i64::MAX);
-        self.run(async move {
-            match tokio::time::timeout(deadline, inner.renew(ttl)).await {
-                Ok(r) => r,
-                Err(_) => Err(StoreError(format!(
-                    "{}: the lease renewal was not confirmed within {} ms",
-                    inner.name,
-                    deadline.as_millis()
-                ))),
-            }
-        })
+    fn renew(&self, deadline: Duration) -> Result<Renewed, StoreError> {
+        match self.renew_once(deadline)? {
+            Renewal::Done(r) => Ok(r),
+            Renewal::Refused(e) => Err(e),
+        }
     }
 
     fn record(&self, key: &str) -> Result<Option<Vec<u8>>, StoreError> {
@@ -509,74 +542,4 @@ impl Drop for Postgres {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// A port nothing listens on: the error says so and names the database.
-    #[test]
-    fn an_unreachable_database_is_a_clear_error() {
-        let port = std::net::TcpListener::bind("127.0.0.1:0")
-            .unwrap()
-            .local_addr()
-            .unwrap()
-            .port();
-        let e = Postgres::open(
-            &format!("postgres://chs:s3cret@127.0.0.1:{port}/chs"),
-            &Node::default(),
-        )
-        .err()
-        .expect("nothing listens there");
-        assert!(e.0.contains("cannot connect to PostgreSQL at"), "{e}");
-        assert!(e.0.contains(&format!("127.0.0.1:{port}/chs")), "{e}");
-        assert!(!e.0.contains("s3cret"), "{e}");
-    }
-
-    /// A database whose default is `synchronous_commit = off` still gets durable commits:
-    /// every connection of the store runs with it on (fails without the startup option).
-    /// Needs a server: `bash scripts/pg.sh cargo test --lib postgres`.
-    #[test]
-    fn postgres_commits_are_synchronous_whatever_the_database_default() {
-        let Ok(base) = std::env::var("CHS_TEST_POSTGRES") else {
-            eprintln!("SKIP: CHS_TEST_POSTGRES is unset (run it through bash scripts/pg.sh)");
-            return;
-        };
-        let name = format!("chs_sync_{}", std::process::id());
-        let (root, _) = base.rsplit_once('/').expect("a URL ending in /database");
-        let url = format!("{root}/{name}");
-        let rt = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .unwrap();
-        let admin = |sql: String, on: String| {
-            rt.block_on(async move {
-                let (c, conn) = tokio_postgres::connect(&on, NoTls).await.unwrap();
-                tokio::spawn(conn);
-                c.batch_execute(&sql).await.unwrap();
-            })
-        };
-        admin(format!("CREATE DATABASE {name}"), base.clone());
-        admin(
-            format!("ALTER DATABASE {name} SET synchronous_commit = off"),
-            base.clone(),
-        );
-        let pg = Postgres::open(&url, &Node::default()).expect("the store opens");
-        let inner = pg.inner.clone();
-        let setting = pg
-            .run(async move {
-                let conn = inner.conn().await?;
-                let row = conn
-                    .client
-                    .query_one("SHOW synchronous_commit", &[])
-                    .await
-                    .map_err(|e| StoreError(e.to_string()))?;
-                Ok(row.get::<_, String>(0))
-            })
-            .unwrap();
-        assert_eq!(
-            setting, "on",
-            "the store's connections commit synchronously"
-        );
-        drop(pg);
-        admin(format!("DROP DATABASE {name} WITH (FORCE)"), base);
-    }
-}
+mod tests;

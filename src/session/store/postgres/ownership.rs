@@ -23,7 +23,7 @@
 //! ([`Backend::adopt`](crate::session::store::Backend::adopt), `FOR UPDATE SKIP LOCKED`).
 
 use super::{Inner, StoreError};
-use crate::session::store::backend::{Acquired, RawStored};
+use crate::session::store::backend::{Acquired, Fence, RawStored, Renewed};
 use std::collections::HashMap;
 use std::time::Duration;
 use tokio_postgres::Client;
@@ -38,10 +38,23 @@ const CLAIM: &[&str] = &[
          SELECT 1 FROM chs_nodes n WHERE n.node = l.node AND n.expires_at > now())
      RETURNING l.session, l.epoch",
 ];
-/// This node is alive, and reached at $2, for $3 more milliseconds (the database's clock).
-const RENEW: &str = "INSERT INTO chs_nodes (node, address, expires_at)
-    VALUES ($1::text, $2::text, now() + $3::bigint * interval '1 millisecond')
-    ON CONFLICT (node) DO UPDATE SET address = EXCLUDED.address, expires_at = EXCLUDED.expires_at";
+/// This node is alive, and reached at $2, for $3 more milliseconds (the database's clock),
+/// renewed by incarnation $4: the row is written only when it names that incarnation or
+/// has expired (`migrations/0004_incarnations.sql`). Returns whether this incarnation's
+/// row was still fresh when renewed (no row: refused, another process renews it).
+const RENEW: &str = "WITH before AS (
+        SELECT expires_at > now() AS fresh FROM chs_nodes
+        WHERE node = $1::text AND incarnation = $4::text)
+    INSERT INTO chs_nodes (node, address, expires_at, incarnation)
+    VALUES ($1::text, $2::text, now() + $3::bigint * interval '1 millisecond', $4::text)
+    ON CONFLICT (node) DO UPDATE SET address = EXCLUDED.address,
+        expires_at = EXCLUDED.expires_at, incarnation = EXCLUDED.incarnation
+    WHERE chs_nodes.incarnation = EXCLUDED.incarnation OR chs_nodes.expires_at <= now()
+    RETURNING coalesce((SELECT fresh FROM before), false)";
+/// The process renewing node $1, and for how much longer (ms), when a renewal is refused.
+const RENEWER: &str = "SELECT incarnation, address,
+        greatest(0, extract(epoch FROM expires_at - now()) * 1000)::bigint
+    FROM chs_nodes WHERE node = $1::text";
 /// Who holds a session's lease, where that node is reached, and whether it is fresh.
 const HOLDER: &str = "SELECT l.epoch, l.node, n.address, coalesce(n.expires_at > now(), false)
     FROM chs_leases l LEFT JOIN chs_nodes n ON n.node = l.node WHERE l.session = $1::text";
@@ -51,35 +64,35 @@ const ADOPT: &str =
     "UPDATE chs_leases l SET epoch = l.epoch + 1, node = $1::text, renewed_at = now()
     WHERE l.session IN (
         SELECT o.session FROM chs_leases o
-        WHERE o.node <> $1::text AND NOT EXISTS (
+        WHERE o.node <> $1::text AND o.node <> '' AND NOT EXISTS (
             SELECT 1 FROM chs_nodes n WHERE n.node = o.node
             AND n.expires_at > now() - $2::bigint * interval '1 millisecond')
         LIMIT $3::bigint FOR UPDATE SKIP LOCKED)
     RETURNING l.session, l.epoch";
+/// Gives up a lease held at epoch $2: it names no node, so no node redirects to a holder
+/// (each answers the session itself, on a request), and no node adopts it unasked.
+const RELEASE: &str =
+    "UPDATE chs_leases SET node = '' WHERE session = $1::text AND epoch = $2::bigint";
 /// Takes a lease if its epoch is still the one read ($3).
 const TAKE: &str = "UPDATE chs_leases SET epoch = epoch + 1, node = $1::text, renewed_at = now()
     WHERE session = $2::text AND epoch = $3::bigint RETURNING epoch";
 
+/// The error of a write whose fence is no longer the lease's.
+pub(super) fn fenced(key: &str, Fence(epoch): Fence) -> StoreError {
+    StoreError(format!(
+        "session {key}: its lease was taken by another node (this write was made under epoch \
+         {epoch}); nothing more is committed under it"
+    ))
+}
+
+/// What one renewal statement did.
+pub(super) enum Renewal {
+    Done(Renewed),
+    /// Another process renews this node id: why, to report.
+    Refused(StoreError),
+}
+
 impl Inner {
-    /// The epoch this node holds for `key`.
-    pub(super) fn epoch(&self, key: &str) -> Result<i64, StoreError> {
-        self.epochs
-            .lock()
-            .ok()
-            .and_then(|m| m.get(key).copied())
-            .ok_or_else(|| StoreError(format!("session {key}: this node holds no lease on it")))
-    }
-
-    pub(super) fn fenced(&self, key: &str, epoch: i64) -> StoreError {
-        if let Ok(mut m) = self.epochs.lock() {
-            m.remove(key);
-        }
-        StoreError(format!(
-            "session {key}: its lease was taken by another node (this node held epoch \
-             {epoch}); this node commits nothing more to it"
-        ))
-    }
-
     /// At start: the leases that name this node and those of expired nodes, taken in one
     /// committed transaction on `client`, by session.
     pub(super) async fn claim(
@@ -107,15 +120,46 @@ impl Inner {
     }
 
     /// The statement of [`Backend::renew`](crate::session::store::Backend::renew): this
-    /// node alive for `ttl_ms` more.
-    pub(super) async fn renew(&self, ttl_ms: i64) -> Result<(), StoreError> {
+    /// node alive for `ttl_ms` more, if this process is the one that renews it.
+    pub(super) async fn renew(&self, ttl_ms: i64) -> Result<Renewal, StoreError> {
         let c = self.conn().await?;
         let address = self.node.advertise.clone().unwrap_or_default();
-        c.client
-            .execute(RENEW, &[&self.node.id, &address, &ttl_ms])
+        let row = c
+            .client
+            .query_opt(
+                RENEW,
+                &[&self.node.id, &address, &ttl_ms, &self.incarnation],
+            )
             .await
-            .map(drop)
-            .map_err(|e| self.failed("renew the leases", e))
+            .map_err(|e| self.failed("renew the leases", e))?;
+        Ok(match row.map(|r| r.get::<_, bool>(0)) {
+            Some(true) => Renewal::Done(Renewed::Continuously),
+            Some(false) => Renewal::Done(Renewed::AfterALapse),
+            None => Renewal::Refused(self.renewed_by_another(&c.client).await),
+        })
+    }
+
+    /// Why a renewal was refused: another process renews this node's row.
+    async fn renewed_by_another(&self, client: &Client) -> StoreError {
+        let other = client
+            .query_opt(RENEWER, &[&self.node.id])
+            .await
+            .ok()
+            .flatten()
+            .map(|r| {
+                (
+                    r.get::<_, String>(0),
+                    r.get::<_, String>(1),
+                    r.get::<_, i64>(2),
+                )
+            });
+        let (incarnation, address, left_ms) = other.unwrap_or_default();
+        StoreError(format!(
+            "node id {:?} is in use: another process (incarnation {incarnation}, address \
+             {address:?}) renews it, its lease fresh for {left_ms} ms more; give every node \
+             its own --node-id",
+            self.node.id
+        ))
     }
 
     /// [`Backend::acquire`](crate::session::store::Backend::acquire): the holder, or the
@@ -146,12 +190,9 @@ impl Inner {
                 .map_err(|e| self.failed("take the lease", e))?;
             let Some(taken) = taken else { continue };
             let epoch: i64 = taken.get(0);
-            let stored = self.read_one(&client, &k).await?;
+            let stored = self.read_one(&client, &k, Fence(epoch)).await?;
             return match stored {
                 Some(st) => {
-                    if let Ok(mut m) = self.epochs.lock() {
-                        m.insert(k, epoch);
-                    }
                     tracing::info!(session = %key, epoch, from = %node, "lease taken over");
                     Ok(Acquired::Taken(st))
                 }
@@ -182,13 +223,20 @@ impl Inner {
             .collect();
         let mut out = Vec::new();
         for (key, epoch) in taken {
-            if let Some(st) = self.read_one(&client, &key).await? {
-                if let Ok(mut m) = self.epochs.lock() {
-                    m.insert(key.clone(), epoch);
-                }
+            if let Some(st) = self.read_one(&client, &key, Fence(epoch)).await? {
                 out.push(st);
             }
         }
         Ok(out)
+    }
+
+    /// [`Backend::release`](crate::session::store::Backend::release).
+    pub(super) async fn release(&self, key: &str, Fence(epoch): Fence) -> Result<(), StoreError> {
+        let c = self.conn().await?;
+        c.client
+            .execute(RELEASE, &[&key, &epoch])
+            .await
+            .map(drop)
+            .map_err(|e| self.failed("release a lease", e))
     }
 }
