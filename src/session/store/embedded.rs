@@ -4,7 +4,8 @@
 //! Two files: `chs.redb` holds the records and the log, the only thing a step waits for;
 //! `snapshots.redb` holds the snapshots, written by the snapshot thread, so that a large
 //! snapshot never holds up another session's commit (redb has one writer per file). Every
-//! commit is an fsync.
+//! commit is an fsync; opening syncs the directory too, so that the files' names survive a
+//! power loss (`tests/crash.rs`' power-loss test fails without it).
 //!
 //! Exists apart from the store's rules (`rules.rs`) because it is one engine behind the
 //! [`Backend`] seam, as PostgreSQL (`postgres/`) is the other.
@@ -30,6 +31,7 @@ impl Redb {
     /// Opens (or creates) `dir/chs.redb` and `dir/snapshots.redb`. A store written in
     /// another format is refused with the format it has.
     pub fn open(dir: &Path) -> Result<Redb, StoreError> {
+        let existed = dir.is_dir();
         std::fs::create_dir_all(dir).map_err(|e| {
             StoreError(format!(
                 "cannot create the data directory {}: {e}",
@@ -74,6 +76,16 @@ impl Redb {
         let tx = snaps.begin_write().map_err(|e| err("snapshots")(&e))?;
         tx.open_table(SNAPSHOTS).map_err(|e| err("snapshots")(&e))?;
         tx.commit().map_err(|e| err("snapshots")(&e))?;
+        // The files' names are durable only once their directory is synced (a file's own
+        // fsync does not promise its name), and so is the directory's when it was made here.
+        sync_dir(dir)?;
+        if !existed {
+            sync_dir(
+                dir.parent()
+                    .filter(|p| !p.as_os_str().is_empty())
+                    .unwrap_or(Path::new(".")),
+            )?;
+        }
         Ok(Redb { db, snaps })
     }
 
@@ -87,6 +99,13 @@ impl Redb {
         }
         tx.commit().map_err(|e| err("commit snapshot")(&e))
     }
+}
+
+/// fsync of a directory: the names in it are on the disk.
+fn sync_dir(dir: &Path) -> Result<(), StoreError> {
+    std::fs::File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(|e| StoreError(format!("cannot sync the directory {}: {e}", dir.display())))
 }
 
 impl Backend for Redb {
