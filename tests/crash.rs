@@ -15,6 +15,12 @@
 //! embedded store and, as `postgres_...`, on a PostgreSQL database when `CHS_TEST_POSTGRES`
 //! names a server (`bash scripts/pg.sh cargo test --test crash postgres`; skipped, saying
 //! so, without one).
+//!
+//! `power_loss_...` is the same with the data directory on `lossyfs` (a FUSE filesystem that
+//! holds every write until it is fsynced): after each kill the power goes too, everything
+//! not synced is dropped (writes, and names whose directory was not synced), the
+//! filesystem is mounted again and the server restarted on it. It needs FUSE, so it runs
+//! where `CHS_TEST_FUSE=1` (`bash scripts/powerloss-test.sh`; skipped, saying so, without).
 
 mod common;
 
@@ -217,18 +223,50 @@ fn tempdir() -> std::path::PathBuf {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn kill_nine_twenty_times_loses_no_acknowledged_step_and_no_event() {
     let dir = tempdir();
-    kill_nine(&StoreAt::Dir(dir.clone())).await;
+    kill_nine(&StoreAt::Dir(dir.clone()), &mut |_| {}).await;
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn postgres_kill_nine_twenty_times_loses_no_acknowledged_step_and_no_event() {
     if let Some(url) = pg::fresh_database("crash") {
-        kill_nine(&StoreAt::Postgres(url)).await;
+        kill_nine(&StoreAt::Postgres(url), &mut |_| {}).await;
     }
 }
 
-async fn kill_nine(at: &StoreAt) {
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn power_loss_twenty_times_loses_no_acknowledged_step_and_no_event() {
+    if std::env::var("CHS_TEST_FUSE").as_deref() != Ok("1") {
+        eprintln!("SKIP: set CHS_TEST_FUSE=1 to mount FUSE (bash scripts/powerloss-test.sh)");
+        return;
+    }
+    let root = tempdir();
+    let (disk, mnt) = (root.join("disk"), root.join("mnt"));
+    std::fs::create_dir_all(&disk).unwrap();
+    std::fs::create_dir_all(&mnt).unwrap();
+    let mut fs = Some(lossyfs::Mounted::mount(&disk, &mnt).unwrap_or_else(|e| panic!("{e}")));
+    let (mut bytes, mut rounds_with_loss) = (0, 0);
+    // The server makes its data directory (and must sync the one above it).
+    kill_nine(&StoreAt::Dir(mnt.join("data")), &mut |round| {
+        let f = fs.take().unwrap();
+        let lost = f.power_loss();
+        f.unmount().unwrap();
+        if lost != lossyfs::Lost::default() {
+            eprintln!("round {round}: the power loss dropped {lost:?}");
+            rounds_with_loss += 1;
+        }
+        bytes += lost.bytes;
+        fs = Some(lossyfs::Mounted::mount(&disk, &mnt).unwrap_or_else(|e| panic!("{e}")));
+    })
+    .await;
+    eprintln!("{rounds_with_loss} power losses dropped unsynced writes, {bytes} bytes in all");
+    drop(fs);
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// Kills the server again and again; `power_loss(round)` runs after each kill, before the
+/// restart.
+async fn kill_nine(at: &StoreAt, power_loss: &mut dyn FnMut(usize)) {
     let kills: usize = std::env::var("CHS_CRASH_KILLS")
         .ok()
         .and_then(|v| v.parse().ok())
@@ -289,6 +327,7 @@ async fn kill_nine(at: &StoreAt) {
         for t in tasks {
             t.await.expect("a client task failed");
         }
+        power_loss(round);
         p = start_on(at, &[]).unwrap();
         let addr = p.base.trim_start_matches("http://").to_string();
         for (k, ctl) in controllers.iter().enumerate() {
@@ -296,14 +335,18 @@ async fn kill_nine(at: &StoreAt) {
                 let c = ctl.lock().unwrap();
                 (c.id.clone(), c.seq())
             };
-            let state: Value = c
+            let r = c
                 .get(format!("{}/v1/sessions/{id}", p.base))
                 .send()
                 .await
-                .unwrap()
-                .json()
-                .await
                 .unwrap();
+            let status = r.status();
+            let state: Value = r.json().await.unwrap();
+            assert_eq!(
+                status, 200,
+                "round {round}, session {k}: seq {acked_seq} was acknowledged and the \
+                 session is answered {status} {state}"
+            );
             let stored = state["session"]["seq"].as_u64().unwrap();
             assert!(
                 stored >= acked_seq,
