@@ -35,4 +35,4 @@ echo "cluster-test: $("$CHS_HAPROXY" -v | head -1)" >&2
 # pg.sh skips (exit 0, a SKIP line) when PostgreSQL cannot be had; the cluster test itself
 # skips, saying so, without CHS_TEST_POSTGRES.
 CHS_REQUIRE_POSTGRES="${CHS_REQUIRE_CLUSTER:-${CHS_REQUIRE_POSTGRES:-}}" \
-  bash scripts/pg.sh cargo test "$@" --test cluster -- --nocapture
+  bash scripts/pg.sh cargo test "$@" --test cluster --test pauses -- --nocapture
