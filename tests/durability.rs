@@ -499,15 +499,16 @@ fn an_external_session_snapshot_round_trips() {
     );
 }
 
-/// Fencing: a second server started on the same database under the same node id (a node
-/// started again while its old process still runs) takes the leases of the sessions it
-/// recovers, and the first, which still holds them in memory, can never commit to them
-/// with its epoch again (its step is refused with 503 and stored nowhere); the second goes
-/// on. The first takes the session back only by raising the epoch, and recovering it from
-/// the store: then the second is fenced.
+/// One node id, one live process: a second server started on the same database under
+/// the node id of one that still runs (a node started twice) waits a lease for it, in
+/// case it is a dead earlier life, and then refuses to start, naming the id and the flag;
+/// the first serves on, its sessions untouched (the two took each other's sessions in
+/// turn, each raising the epoch). After a kill -9, a server started at once under the id
+/// waits for the dead one's lease to expire and recovers everything. (Fencing of a node
+/// whose lease was taken is `tests/pauses.rs` and the store's tests.)
 #[test]
-fn postgres_a_server_whose_lease_was_taken_commits_nothing_more() {
-    let Some(url) = pg::fresh_database("fenced") else {
+fn postgres_a_second_server_under_a_node_id_in_use_is_refused_and_the_first_serves_on() {
+    let Some(url) = pg::fresh_database("twins") else {
         return;
     };
     let at = StoreAt::Postgres(url.clone());
@@ -529,41 +530,32 @@ fn postgres_a_server_whose_lease_was_taken_commits_nothing_more() {
         )
     };
     assert_eq!(step(&a.base, 1).0, 200);
-    let b = start_on(&at, &[]).unwrap();
-    let (st, refused) = step(&a.base, 2);
-    assert_eq!(st, 503, "the old owner's step is refused: {refused}");
-    let state = get(&c, format!("{}/v1/sessions/{id}", b.base));
-    assert_eq!(
-        state["session"]["seq"], 1,
-        "the refused step was not stored"
+    let t = std::time::Instant::now();
+    let refused = start_on(&at, &[])
+        .err()
+        .expect("a second live process is refused");
+    assert!(
+        refused.contains("is in use") && refused.contains("--node-id"),
+        "{refused}"
     );
-    let (st, r) = step(&b.base, 2);
-    assert_eq!(st, 200, "{r}");
+    assert!(
+        t.elapsed() >= std::time::Duration::from_secs(3),
+        "it waited a lease first"
+    );
+    let (st, r) = step(&a.base, 2);
+    assert_eq!(st, 200, "the first serves on: {r}");
     let leases = pg::query(
         &url,
         &format!("SELECT epoch FROM chs_leases WHERE session = '{id}'"),
     );
-    assert_eq!(leases, ["2"]);
-    // Both run under one node id (the host's), so the old one may take the session back,
-    // but only by raising the epoch again, from what the store holds (seq 2, b's step);
-    // then b is the one fenced.
-    let (st, r) = step(&a.base, 3);
-    assert_eq!(st, 200, "{r}");
-    assert_eq!(r["seq"], 3);
-    // b still holds seq 2 in memory: its next step (3) is refused at the commit.
-    assert_eq!(step(&b.base, 3).0, 503, "b's lease was taken in turn");
-    let leases = pg::query(
-        &url,
-        &format!("SELECT epoch FROM chs_leases WHERE session = '{id}'"),
-    );
-    assert_eq!(leases, ["3"]);
+    assert_eq!(leases, ["1"], "nobody took the session");
     a.kill9();
-    b.kill9();
     let p = start_on(&at, &[]).unwrap();
     let state = get(&c, format!("{}/v1/sessions/{id}", p.base));
     assert_eq!(
         (&state["session"]["seq"], &state["session"]["step"]),
-        (&json!(3), &json!(3))
+        (&json!(2), &json!(2))
     );
+    assert_eq!(step(&p.base, 3).0, 200);
     p.kill9();
 }
