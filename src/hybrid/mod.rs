@@ -132,6 +132,26 @@ struct RankState {
     flow_tables: FlowTables,
     /// [`HybridConfig::graded`], for lifelong fleets (`on_target: restart`) only.
     graded: bool,
+    /// A lifelong fleet (`on_target: restart`).
+    lifelong: bool,
+}
+
+/// Under `priority` a lifelong fleet's traffic record decays as `flow_decay` to this
+/// power per step (0.95 -> 0.985): its moves come in the order of the robots' indices, a
+/// stream through a passage loses a step wherever a robot follows a later one, and the
+/// lanes that keep oncoming streams apart must hold longer. wfi_warehouse, seeds
+/// 1000-1031, 128 / 192 robots: 3.00 / 3.36 goals a step at 0.95, 3.18 / 3.88 with this
+/// power, 3.19 / 3.90 at 0.99 (under `soft`, 8 of those seeds, 0.98 was no better than
+/// 0.95: 3.92 / 5.21 against 4.00 / 5.22).
+const SEQUENTIAL_LIFELONG_DECAY: f32 = 0.3;
+
+/// The traffic record's decay per step (`sequential_lifelong`: a lifelong fleet under
+/// `priority`).
+fn flow_decay(cfg: &HybridConfig, sequential_lifelong: bool) -> f32 {
+    match sequential_lifelong {
+        true => cfg.flow_decay.powf(SEQUENTIAL_LIFELONG_DECAY),
+        false => cfg.flow_decay,
+    }
 }
 
 /// The conflict resolution's state (resolve): the inheritance with its swap tables, or the
@@ -162,6 +182,7 @@ impl Hybrid {
         let collision = setup.collision;
         let mut inheritance = Inheritance::new(collision == CollisionSystem::Soft);
         inheritance.index_order = collision == CollisionSystem::Priority;
+        inheritance.knows_order = setup.on_target == OnTarget::Restart;
         inheritance.never_follow = collision == CollisionSystem::BlockBoth;
         inheritance.vanish = cfg.nearer_first && setup.on_target == OnTarget::Finish;
         inheritance.retry = cfg.retry;
@@ -188,12 +209,17 @@ impl Hybrid {
                 rng: rand::SeedableRng::seed_from_u64(setup.seed ^ 0x7a4e),
                 flow: FlowField::for_map(
                     cfg.flow,
-                    cfg.flow_decay,
+                    flow_decay(
+                        &cfg,
+                        collision == CollisionSystem::Priority
+                            && setup.on_target == OnTarget::Restart,
+                    ),
                     setup.dims,
                     cfg.records_traffic(),
                 ),
                 flow_tables: FlowTables::default(),
                 graded: cfg.graded && setup.on_target == OnTarget::Restart,
+                lifelong: setup.on_target == OnTarget::Restart,
             },
             resolution: Resolution {
                 shield: Shield::default(),
@@ -327,7 +353,8 @@ impl Hybrid {
         self.resolution.tables = DistanceTables::default();
         self.rank.flow_tables = FlowTables::default();
         let used = self.cfg.records_traffic();
-        self.rank.flow = FlowField::for_map(self.cfg.flow, self.cfg.flow_decay, self.dims, used);
+        let decay = flow_decay(&self.cfg, self.rank.index_order && self.rank.lifelong);
+        self.rank.flow = FlowField::for_map(self.cfg.flow, decay, self.dims, used);
         self.rescue.reset();
     }
 

@@ -15,22 +15,31 @@ use crate::learned::ActionProbs;
 use crate::sim::FleetObs;
 
 /// One option of an agent under [`Ranking::Progress`]: progress class (-1 a step nearer
-/// the goal, 0 staying, 1 a step away or unknown), the distance to the goal from the cell
-/// it leads to when graded (0 when not: then the class alone orders), taken (someone
-/// stands there who will still be there when this agent moves), the move and the cell.
+/// the goal, 0 staying, 1 a step away or unknown), late (under `priority`: a higher-index
+/// agent stands there, so the move cannot be carried out in this step), the distance to
+/// the goal from the cell it leads to when graded (0 when not: then the class alone
+/// orders), taken (someone stands there who will still be there when this agent moves),
+/// the move and the cell.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(super) struct Key {
     progress: i32,
+    late: bool,
     near: u64,
     taken: bool,
     action: Action,
     cell: u32,
 }
 
+/// What orders an agent's options before the draw, best first.
+type Class = (i32, bool, u64, bool);
+
 impl Key {
-    /// What orders the options before the draw: best first.
-    fn class(&self) -> (i32, u64, bool) {
-        (self.progress, self.near, self.taken)
+    /// What orders the options before the draw: best first. Among the moves of one
+    /// progress class a late one comes after the others however near it leads (graded
+    /// lifelong fleets under `priority`: wfi_warehouse, seeds 1000-1031), since it costs
+    /// a step's wait; without grading `late` is `taken` and orders as before.
+    fn class(&self) -> Class {
+        (self.progress, self.late, self.near, self.taken)
     }
 }
 
@@ -133,6 +142,7 @@ impl Hybrid {
                 let near = if graded { to.unwrap_or(u64::MAX) } else { 0 };
                 Key {
                     progress,
+                    late: taken && self.rank.index_order,
                     near,
                     taken,
                     action,
@@ -156,7 +166,7 @@ impl Hybrid {
         use rand::Rng;
         match (self.cfg.ranking, policy) {
             (Ranking::Progress | Ranking::Proposal, _) => {
-                let mut keyed: Vec<((i32, u64, bool), f32, u32)> = keys
+                let mut keyed: Vec<(Class, f32, u32)> = keys
                     .into_iter()
                     .filter(|k| match policy {
                         Some((_, p)) => {

@@ -76,6 +76,15 @@ pub struct Inheritance {
     /// answered as a wait, so every announced move is executed, and it is retried first
     /// at the next step (`retry`), when the cell has been vacated.
     pub index_order: bool,
+    /// Under `index_order`, the plan knows the order where it is sure of the refusal
+    /// ([`Rules::index_order`]): nobody is planned into the cell of a higher-index agent
+    /// that leaves anyway (someone who can follow it gets the cell), and an agent that
+    /// pushes a higher-index agent away waits. Set for lifelong fleets only: on
+    /// wfi_warehouse (seeds 1000-1031) it took 128 / 192 robots from 2.68 / 2.64 goals a
+    /// step to 3.00 / 3.36 with the late moves ranked last, but where every robot has one
+    /// goal it cost 20x20 / 30 % / 64 agents SR 1.00 -> 0.98 and EL 98.0 -> 100.2 (seeds
+    /// 7000-7099; 40x40 / 30 % / 128: SR 0.97 -> 0.99, EL 141.7 -> 139.9).
+    pub knows_order: bool,
     /// Whether the executor refuses every move into a cell occupied at the start of the
     /// step (`block_both`): then no agent is planned into one.
     pub never_follow: bool,
@@ -191,6 +200,7 @@ impl Inheritance {
                 false => FollowRule::Any,
             },
             push_when_refused: false,
+            index_order: self.index_order && self.knows_order,
         };
         self.pibt.begin(dims.len(), &pos, live());
         let order = self.order(positions, goals, active, dist);

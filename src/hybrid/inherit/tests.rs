@@ -170,6 +170,34 @@ fn under_index_order_a_follower_behind_a_later_robot_waits_one_step() {
     assert_eq!(a, vec![Action::Right, Action::Right]);
 }
 
+/// Under index order the cell a later robot leaves goes to a robot that may follow it
+/// in this step: agent 1 leaves (1, 1) to the right; agent 0 (left of it, before agent 2
+/// in the priority order) could enter only at the next step, agent 2 (above) now.
+#[test]
+fn under_index_order_a_later_robot_s_cell_goes_to_one_that_can_follow_it() {
+    let d = Dims {
+        width: 3,
+        height: 2,
+    };
+    let goals = [Cell::new(1, 2); 3];
+    let far = [u32::MAX; 3];
+    let pos = [Cell::new(1, 0), Cell::new(1, 1), Cell::new(0, 1)];
+    let mut inh = Inheritance::new(false);
+    inh.index_order = true;
+    inh.knows_order = true;
+    // A step of waits, then the priority order 1, 0, 2.
+    let stay: Vec<Vec<Cell>> = pos.iter().map(|&p| vec![p]).collect();
+    inh.resolve(d, &pos, &goals, &[true; 3], &stay, &far, None);
+    inh.age = vec![5, 10, 0];
+    let ranked = vec![
+        vec![Cell::new(1, 1), Cell::new(1, 0)],
+        vec![Cell::new(1, 2), Cell::new(1, 1)],
+        vec![Cell::new(1, 1), Cell::new(0, 1)],
+    ];
+    let (a, _) = inh.resolve(d, &pos, &goals, &[true; 3], &ranked, &far, None);
+    assert_eq!(a, vec![Action::Wait, Action::Right, Action::Down]);
+}
+
 /// A robot of high priority whose way is held by a later robot that wants to stay
 /// still pushes it aside under index order (refusing to plan into a later robot's
 /// cell, the old rule, left both standing for good).

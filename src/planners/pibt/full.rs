@@ -99,6 +99,7 @@ impl Pibt {
             cycles: true,
             follow: FollowRule::Any,
             push_when_refused: true,
+            index_order: false,
         });
         pibt.begin(grid.len(), &[], std::iter::empty());
         Pibt {

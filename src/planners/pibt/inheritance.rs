@@ -41,6 +41,16 @@ pub struct Rules {
     /// wait and push the occupant away now, keeping the cell free so that the agent moves
     /// in at the next step (the full-information planner), or try the next option.
     pub push_when_refused: bool,
+    /// The executor moves agents one at a time in index order (POGEMA's `priority`) while
+    /// the plan is made with [`FollowRule::Any`] (so that an agent of high priority still
+    /// pushes a later one out of its way): a move into the cell of a higher-index agent is
+    /// never carried out in this step. So such a cell is not planned for an agent when
+    /// its occupant is planned to leave already (the cell is left to whoever may follow the
+    /// occupant now, instead of standing empty for a step), and an agent that pushes a
+    /// higher-index agent out of its cell waits, the cell kept free for it to move in at
+    /// the next step (unless its own cell is wanted: then it is planned into the cell and
+    /// the executor's refusal answers for it, as before).
+    pub index_order: bool,
 }
 
 impl Default for Rules {
@@ -49,6 +59,7 @@ impl Default for Rules {
             cycles: true,
             follow: FollowRule::Any,
             push_when_refused: false,
+            index_order: false,
         }
     }
 }
@@ -272,24 +283,43 @@ impl PriorityInheritance {
         if !self.rules.cycles && closes_cycle(&self.next, &self.occ_now, j, here) {
             return Follow::No; // a cycle the executor cannot carry out
         }
+        let pushable = self.occ_next[here as usize] == NONE && self.next[j] == NONE;
+        if self.rules.index_order && j > i {
+            if self.next[j] != NONE {
+                // j leaves, but before i's turn comes round i cannot enter: the cell
+                // is for an agent that may follow j in this step.
+                return Follow::No;
+            }
+            if pushable {
+                return self.wait_and_push(opts, pos, i, j);
+            }
+        }
         if self.rules.follow.allows(i, j) {
             return Follow::Yes;
         }
         // The executor would refuse to let i follow j this step. If nobody needs i's
-        // cell, i waits and pushes j away now, keeping j's cell free so that i can move in
-        // at the next step.
-        if self.rules.push_when_refused
-            && self.occ_next[here as usize] == NONE
-            && self.next[j] == NONE
-        {
-            self.reserve(i, here);
-            let c = pos[j];
-            self.occ_next[c as usize] = PHANTOM;
-            self.phantoms.push(c);
-            self.plan(opts, pos, j);
-            return Follow::Pushed;
+        // cell, i waits and pushes j away now.
+        if self.rules.push_when_refused && pushable {
+            return self.wait_and_push(opts, pos, i, j);
         }
         Follow::No
+    }
+
+    /// Agent `i` waits and pushes agent `j` out of its cell now, keeping that cell free
+    /// so that `i` can move in at the next step.
+    fn wait_and_push<O: Options + ?Sized>(
+        &mut self,
+        opts: &mut O,
+        pos: &[u32],
+        i: usize,
+        j: usize,
+    ) -> Follow {
+        self.reserve(i, pos[i]);
+        let c = pos[j];
+        self.occ_next[c as usize] = PHANTOM;
+        self.phantoms.push(c);
+        self.plan(opts, pos, j);
+        Follow::Pushed
     }
 }
 
