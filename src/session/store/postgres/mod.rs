@@ -28,7 +28,6 @@ use super::backend::{
     redact, Acquired, Append, Backend, Fence, Node, RawStored, Renewed, StoreError, FORMAT,
 };
 use error_chain::chain;
-use ownership::{fenced, Renewal};
 use std::collections::BTreeMap;
 use std::future::Future;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -84,6 +83,21 @@ async fn check_synchronous_commit(client: &Client, name: &str) -> Result<(), Sto
         )));
     }
     Ok(())
+}
+
+/// The error of a write whose fence is no longer the lease's.
+fn fenced(key: &str, Fence(epoch): Fence) -> StoreError {
+    StoreError(format!(
+        "session {key}: its lease was taken by another node (this write was made under epoch \
+         {epoch}); nothing more is committed under it"
+    ))
+}
+
+/// What one renewal statement did.
+pub(super) enum Renewal {
+    Done(Renewed),
+    /// Another process renews this node id: why, to report.
+    Refused(StoreError),
 }
 
 /// One open connection with its prepared statements.

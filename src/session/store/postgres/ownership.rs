@@ -22,7 +22,7 @@
 //! has been expired for a lease more
 //! ([`Backend::adopt`](crate::session::store::Backend::adopt), `FOR UPDATE SKIP LOCKED`).
 
-use super::{Inner, StoreError};
+use super::{Inner, Renewal, StoreError};
 use crate::session::store::backend::{Acquired, Fence, RawStored, Renewed};
 use std::collections::HashMap;
 use std::time::Duration;
@@ -76,21 +76,6 @@ const RELEASE: &str =
 /// Takes a lease if its epoch is still the one read ($3).
 const TAKE: &str = "UPDATE chs_leases SET epoch = epoch + 1, node = $1::text, renewed_at = now()
     WHERE session = $2::text AND epoch = $3::bigint RETURNING epoch";
-
-/// The error of a write whose fence is no longer the lease's.
-pub(super) fn fenced(key: &str, Fence(epoch): Fence) -> StoreError {
-    StoreError(format!(
-        "session {key}: its lease was taken by another node (this write was made under epoch \
-         {epoch}); nothing more is committed under it"
-    ))
-}
-
-/// What one renewal statement did.
-pub(super) enum Renewal {
-    Done(Renewed),
-    /// Another process renews this node id: why, to report.
-    Refused(StoreError),
-}
 
 impl Inner {
     /// At start: the leases that name this node and those of expired nodes, taken in one
