@@ -16,10 +16,12 @@ mod pogema;
 
 pub use ascii::{parse_ascii, to_ascii};
 pub use error::MapError;
-pub use generate::{maze, random_grid, warehouse, warehouse_fitting, MapSpec, WarehouseSpec};
+pub use generate::{
+    maze, random_grid, warehouse, warehouse_fitting, MapSpec, WarehouseSpec, MAX_SIDE,
+};
 pub use instance::{place_agents, Instance};
 pub use lorr::{lorr_warehouse, Floor, LorrSpec};
-pub use movingai::{parse_map, parse_scen, write_map, write_scen, ScenEntry};
+pub use movingai::{map_header_dims, parse_map, parse_scen, write_map, write_scen, ScenEntry};
 pub use pogema::{looks_like_pogema, parse_pogema, PogemaMap};
 
 /// Reads a map from text, guessing the format: MovingAI when it starts with `type`, a

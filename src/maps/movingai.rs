@@ -54,6 +54,16 @@ pub fn parse_map(text: &str) -> Result<Grid, MapError> {
     Grid::from_bool_rows(&rows).map_err(|m| MapError::new(0, m.to_string()))
 }
 
+/// The height and width a MovingAI `.map` header declares, read without sizing anything
+/// by them (the checks of [`parse_map`]'s header; the rows are not read).
+pub fn map_header_dims(text: &str) -> Result<(u32, u32), MapError> {
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| (i + 1, l.trim_end_matches('\r')));
+    parse_map_header(&mut lines, text.len()).map(|(h, w, _)| (h, w))
+}
+
 /// The `.map` header up to its `map` line: height, width and the `map` line's number,
 /// checked against the text's size before anything is sized by them.
 fn parse_map_header<'a>(

@@ -6,7 +6,7 @@
 use super::convert::sim_config;
 use super::error::{Result, SessionError};
 use super::session::{Counters, Session, DEFAULT_INTERVAL_MS};
-use super::validate::{build_map, check_agent, check_config, check_name};
+use super::validate::{build_map, check_agent, check_config, check_name, check_sides};
 use super::world::{External, World};
 use crate::fleet::PolicySetup;
 use crate::grid::{Cell, Grid};
@@ -44,13 +44,16 @@ fn now_secs() -> u64 {
 }
 
 impl Session {
-    /// A new session. `owner` is the creating token (kept for authorization).
+    /// A new session. `owner` is the creating token (kept for authorization). Its map has
+    /// at most 4096 rows and columns (a stored session is recovered with
+    /// [`Session::create_as`], whatever its size).
     pub fn create(
         req: api::CreateSession,
         model: Arc<dyn PolicyNet>,
         limits: &Limits,
         owner: Option<String>,
     ) -> Result<Session> {
+        check_sides(&req.map)?;
         Session::create_as(req, model, limits, owner, Uuid::new_v4(), now_secs())
     }
 

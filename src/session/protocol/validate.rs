@@ -34,7 +34,9 @@ pub fn build_map(src: &api::MapSource, limits: &Limits) -> Result<Grid> {
     let grid = match src {
         api::MapSource::Rows { rows } => grid_of_rows(rows, limits)?,
         api::MapSource::Movingai { text } => {
-            if text.len() as u64 > limits.max_cells * 2 + 1024 {
+            // Saturating: recovery sizes a stored session by `u64::MAX` cells, where
+            // `max_cells * 2 + 1024` wrapped to 1022 bytes (and overflowed in debug builds).
+            if text.len() as u64 > limits.max_cells.saturating_mul(2).saturating_add(1024) {
                 return Err(SessionError::limit(
                     "map.text",
                     format!("the map text is larger than {} cells", limits.max_cells),
@@ -67,6 +69,35 @@ pub fn build_map(src: &api::MapSource, limits: &Limits) -> Result<Grid> {
         }
     };
     Ok(grid)
+}
+
+/// Refuses a new map with more than [`maps::MAX_SIDE`] (4096) rows or columns, before
+/// it is built: positions are documented below 4096 (`Pos`, `CellUpdate`), and generated
+/// maps were already held to it. A 1 x 38,661 row was accepted, and its answers named
+/// columns the document rules out. Checked for new sessions only (`Session::create`): a
+/// session stored before the bound is recovered whatever its size. A MovingAI text whose
+/// header does not read is left to [`build_map`] to refuse.
+pub(super) fn check_sides(src: &api::MapSource) -> Result<()> {
+    let (h, w, field) = match src {
+        api::MapSource::Rows { rows } => (
+            rows.len() as u64,
+            rows.first().map_or(0, |r| r.chars().count()) as u64,
+            "map.rows",
+        ),
+        api::MapSource::Movingai { text } => match maps::map_header_dims(text) {
+            Ok((h, w)) => (h as u64, w as u64, "map.text"),
+            Err(_) => return Ok(()),
+        },
+        api::MapSource::Generate(g) => (g.height as u64, g.width as u64, "map"),
+    };
+    let max = maps::MAX_SIDE as u64;
+    if h > max || w > max {
+        return Err(SessionError::field(
+            field,
+            format!("a map has at most {max} rows and {max} columns; this one is {h} x {w}"),
+        ));
+    }
+    Ok(())
 }
 
 /// Refuses a map of no cell, or of more cells than `limits` allow (`field` names it).
@@ -326,6 +357,53 @@ mod tests {
         );
         gen.density = 0.2;
         assert!(build_map(&api::MapSource::Generate(gen), &limits).is_ok());
+    }
+
+    #[test]
+    fn a_new_map_has_at_most_4096_rows_and_columns() {
+        let wide = rows(&[&".".repeat(4097)]);
+        assert_eq!(field(check_sides(&wide)), "map.rows");
+        assert!(check_sides(&rows(&[&".".repeat(4096)])).is_ok());
+        let tall = api::MapSource::Rows {
+            rows: vec![".".into(); 4097],
+        };
+        assert_eq!(field(check_sides(&tall)), "map.rows");
+        let text = format!(
+            "type octile\nheight 1\nwidth 5000\nmap\n{}\n",
+            ".".repeat(5000)
+        );
+        let text = api::MapSource::Movingai { text };
+        assert_eq!(field(check_sides(&text)), "map.text");
+        // Within the cell limit, so only the side bound refuses it; recovery (which does
+        // not call check_sides) still builds it.
+        assert!(build_map(&text, &Limits::default()).is_ok());
+        let lying = api::MapSource::Movingai {
+            text: "type octile\nheight 1\nwidth 99999\nmap\n.\n".into(),
+        };
+        assert!(check_sides(&lying).is_ok(), "left to build_map");
+        assert_eq!(field(build_map(&lying, &Limits::default())), "map.text");
+    }
+
+    /// Recovery builds a stored session's map with `u64::MAX` cells allowed: the text's
+    /// size bound saturates (it wrapped to 1,022 bytes, so that a stored MovingAI session
+    /// of a larger text could not be recovered in a release build, and overflowed in a
+    /// debug one).
+    #[test]
+    fn a_map_text_is_built_under_unbounded_limits() {
+        let row = ".".repeat(64);
+        let text = format!(
+            "type octile\nheight 64\nwidth 64\nmap\n{}",
+            format!("{row}\n").repeat(64)
+        );
+        assert!(text.len() > 1022);
+        let unbounded = Limits {
+            max_cells: u64::MAX,
+            max_agents: u64::MAX,
+            max_agent_cells: u64::MAX,
+            ..Limits::default()
+        };
+        let g = build_map(&api::MapSource::Movingai { text }, &unbounded).unwrap();
+        assert_eq!(g.dims().width, 64);
     }
 
     #[test]
