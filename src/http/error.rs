@@ -188,7 +188,7 @@ pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
     serde_path_to_error::deserialize::<_, T>(value).map_err(|e| {
         let path = e.path().to_string();
         let inner = e.into_inner();
-        let field = (path != ".").then_some(path);
+        let field = field_of(&path, &inner.to_string());
         let detail = match &field {
             Some(f) => format!("{f}: {inner}"),
             None => inner.to_string(),
@@ -199,6 +199,23 @@ pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
             agent: None,
         }
     })
+}
+
+/// The field a decoding error is about: its path, and for a missing field the field
+/// itself (serde names the object that lacks it: `.` for the body, so that a step without
+/// `seq` named no field, only its detail did). `None` when the body as a whole is wrong
+/// (not an object).
+fn field_of(path: &str, message: &str) -> Option<String> {
+    let missing = message
+        .strip_prefix("missing field `")
+        .and_then(|rest| rest.split_once('`'))
+        .map(|(name, _)| name);
+    match (path, missing) {
+        (".", Some(name)) => Some(name.to_string()),
+        (".", None) => None,
+        (path, Some(name)) => Some(format!("{path}.{name}")),
+        (path, None) => Some(path.to_string()),
+    }
 }
 
 fn integral_floats(v: &mut serde_json::Value) {
@@ -462,6 +479,18 @@ mod tests {
             decode::<Body>(br#"{"m": 1}"#),
             Err(ApiError::Unprocessable { .. })
         ));
+        // A missing field is named, at the top and nested; a body that is no object names
+        // none.
+        let missing = |body: &[u8]| match decode::<chs_api::StepRequest>(body).unwrap_err() {
+            ApiError::Unprocessable { field, .. } => field,
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(missing(br#"{"agents": []}"#).as_deref(), Some("seq"));
+        assert_eq!(
+            missing(br#"{"seq": 1, "agents": [{"id": "a"}]}"#).as_deref(),
+            Some("agents[0].position")
+        );
+        assert_eq!(missing(b"5"), None);
         // A nested field is named by its path.
         let step = br#"{"seq": 1, "agents": [{"id": "a", "position": {"row": 1.0, "col": -1}}]}"#;
         match decode::<chs_api::StepRequest>(step).unwrap_err() {
