@@ -138,9 +138,17 @@ pub async fn limits(State(s): State<AppState>, _c: Caller) -> Json<api::limits::
 /// gets the session the first one created (`Idempotent-Replayed: true`), not a second one;
 /// the same key with another request is refused (422).
 #[utoipa::path(post, path = "/v1/sessions", tag = "sessions",
-    params(("Idempotency-Key" = Option<String>, Header,
+    params(("Idempotency-Key" = Option<String>, Header, min_length = 1, max_length = 255,
+        pattern = "^[!-~]{1,255}$",
         description = "1 to 255 visible ASCII characters, unique per intended session")),
-    request_body = api::CreateSession,
+    request_body(content = api::CreateSession, example = json!({
+        "map": {"kind": "rows", "rows": ["........", "...##...", "........"]},
+        "agents": [
+            {"id": "r1", "start": {"row": 0, "col": 0}, "goal": {"row": 2, "col": 7}},
+            {"id": "r2", "start": {"row": 2, "col": 0}, "goal": {"row": 0, "col": 7}}
+        ],
+        "config": {"obs_radius": 1}
+    })),
     responses((status = 201, body = api::SessionState,
         headers(("location" = String, description = "The session's URL"),
                 ("idempotent-replayed" = String, description = "`true` on a retry's answer"))),

@@ -149,3 +149,147 @@ fn no_route_is_added_beside_the_table() {
         );
     }
 }
+
+/// The path parameters of an operation of the document.
+fn path_params(op: &Value) -> Vec<String> {
+    op["parameters"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter(|p| p["in"] == "path")
+        .filter_map(|p| p["name"].as_str().map(str::to_string))
+        .collect()
+}
+
+/// A link parameter's `$response.body#...` expression evaluated on a response body.
+fn resolve(expr: &Value, body: &Value) -> String {
+    let pointer = expr
+        .as_str()
+        .and_then(|e| e.strip_prefix("$response.body#"))
+        .unwrap_or_else(|| panic!("{expr} is not a body expression"));
+    let v = body
+        .pointer(pointer)
+        .unwrap_or_else(|| panic!("{pointer} is not in the create answer {body}"));
+    v.as_str().map(str::to_string).unwrap_or(v.to_string())
+}
+
+/// A stateful client (schemathesis) reaches the session routes only through links: every
+/// operation with an `{id}` path parameter is linked from the create answer, and every link
+/// leads to a real session (each one followed on a new session is not a 404).
+#[tokio::test]
+async fn every_session_operation_is_linked_from_the_create_answer() {
+    let doc = committed();
+    let (create_path, created) = super::openapi::CREATE;
+    let links = doc["paths"][create_path]["post"]["responses"][created]["links"]
+        .as_object()
+        .cloned()
+        .unwrap_or_default();
+    let mut targets = Vec::new();
+    for (path, m) in operations(&doc) {
+        let op = &doc["paths"][&path][&m];
+        let params = path_params(op);
+        if !params.iter().any(|p| p == "id") {
+            continue;
+        }
+        let op_id = op["operationId"].as_str().expect("an operationId");
+        let link = links
+            .values()
+            .find(|l| l["operationId"] == op_id)
+            .unwrap_or_else(|| {
+                panic!(
+                    "{} {path} ({op_id}) has no link from the create answer",
+                    m.to_uppercase()
+                )
+            });
+        for p in &params {
+            assert!(
+                link["parameters"].get(format!("path.{p}")).is_some(),
+                "the link to {op_id} does not fill {{{p}}}"
+            );
+        }
+        targets.push((path, m, link.clone()));
+    }
+    assert!(
+        targets.len() >= 11,
+        "only {} session operations",
+        targets.len()
+    );
+    for link in links.values() {
+        assert!(
+            targets.iter().any(|(_, _, l)| l == link),
+            "a link to {} names no session operation",
+            link["operationId"]
+        );
+    }
+    let registry = Registry::new(Arc::new(FixedNet::shipped_shape()), Limits::default());
+    let app = router(AppState::new(registry, Vec::new(), "fixed".into()));
+    for (path, m, link) in targets {
+        let body = serde_json::json!({
+            "map": {"kind": "rows", "rows": ["....", "...."]},
+            "agents": [{"id": "a", "start": {"row": 0, "col": 0}, "goal": {"row": 1, "col": 3}}]
+        });
+        let req = Request::builder()
+            .method(Method::POST)
+            .uri("/v1/sessions")
+            .header("content-type", "application/json")
+            .body(Body::from(body.to_string()))
+            .unwrap();
+        let res = app.clone().oneshot(req).await.unwrap();
+        assert_eq!(res.status(), StatusCode::CREATED);
+        let bytes = axum::body::to_bytes(res.into_body(), usize::MAX)
+            .await
+            .unwrap();
+        let answer: Value = serde_json::from_slice(&bytes).unwrap();
+        let mut uri = path.clone();
+        for (name, expr) in link["parameters"].as_object().unwrap() {
+            let name = name.strip_prefix("path.").expect("a path parameter");
+            uri = uri.replace(&format!("{{{name}}}"), &resolve(expr, &answer));
+        }
+        assert!(!uri.contains('{'), "{uri}: a parameter left unfilled");
+        let req = Request::builder()
+            .method(Method::from_bytes(m.to_uppercase().as_bytes()).unwrap())
+            .uri(&uri)
+            .body(Body::empty())
+            .unwrap();
+        let res = app.clone().oneshot(req).await.unwrap();
+        assert_ne!(
+            res.status(),
+            StatusCode::NOT_FOUND,
+            "{} {uri}, the link {}, found nothing",
+            m.to_uppercase(),
+            link["operationId"]
+        );
+    }
+}
+
+/// Each map variant of the document is one closed object with its `kind`, as the server
+/// decodes it: the `generate` one was an `allOf` of `GeneratorSpec` (no field beyond its
+/// own) and `kind`, which no body satisfied, so schemathesis never made a session.
+#[test]
+fn every_map_variant_is_one_closed_object() {
+    let doc = committed();
+    let variants = doc["components"]["schemas"]["MapSource"]["oneOf"]
+        .as_array()
+        .expect("MapSource is a oneOf");
+    let mut kinds = Vec::new();
+    for v in variants {
+        assert_eq!(v["type"], "object", "{v}");
+        assert_eq!(v["additionalProperties"], false, "{v}");
+        assert!(v["required"].as_array().unwrap().contains(&"kind".into()));
+        kinds.push(
+            v["properties"]["kind"]["enum"][0]
+                .as_str()
+                .unwrap()
+                .to_string(),
+        );
+        if kinds.last().unwrap() == "generate" {
+            for field in ["generator", "width", "height", "density", "seed"] {
+                assert!(
+                    v["properties"].get(field).is_some(),
+                    "generate lacks {field}"
+                );
+            }
+        }
+    }
+    assert_eq!(kinds, ["rows", "movingai", "generate"]);
+}
