@@ -205,6 +205,24 @@ fn killed_server(at: &StoreAt) {
         assert_eq!(st, 200, "{r}");
         apply(&mut env, &r, &ids);
     }
+    // The answered branch, in every run (the kill above lands before, during or after
+    // step 41, and mostly before its answer): a step answered 200 and the server killed
+    // at once is stored, and its retry gets the answer byte for byte.
+    seq += 1;
+    let body = json!({"seq": seq, "agents": reports(&env, &ids, &mut obs)});
+    let (st, answered) = post(&c, format!("{}/v1/sessions/{id}/step", p.base), &body);
+    assert_eq!(st, 200, "{answered}");
+    p.kill9();
+    let p = start_on(at, &[]).unwrap();
+    let state = get(&c, format!("{}/v1/sessions/{id}", p.base));
+    assert_eq!(
+        (&state["session"]["seq"], &state["session"]["step"]),
+        (&json!(seq), &json!(seq)),
+        "a step answered right before a kill -9 is stored, once"
+    );
+    let (st, again) = post(&c, format!("{}/v1/sessions/{id}/step", p.base), &body);
+    assert_eq!((st, &again), (200, &answered));
+    apply(&mut env, &answered, &ids);
     // A create retried after the restart finds the session made before it.
     let k2 = c
         .post(format!("{}/v1/sessions", p.base))
