@@ -740,3 +740,53 @@ fn a_full_node_takes_no_session_over() {
     assert_eq!(holder, ["a"], "b took nothing over");
     b.kill9();
 }
+
+/// A node stopped gracefully (SIGTERM) gives its sessions up as it goes: once it has
+/// finished its requests it expires its leases in the store, so another node takes a
+/// session over on its very next request (no redirect to the stopped node, no wait for
+/// the lease), and a restart under the same node id starts at once. (Without it, a planned
+/// restart paused its sessions for the rest of the lease.)
+#[test]
+fn a_node_stopped_gracefully_hands_its_sessions_over_at_once() {
+    let Some(url) = pg::fresh_database("retired") else {
+        return;
+    };
+    let at = StoreAt::Postgres(url.clone());
+    let (pa, pb) = (haproxy::free_port(), haproxy::free_port());
+    let a = fast_node(&at, "a", pa, &["--log-level", "info"]);
+    let b = fast_node(&at, "b", pb, &[]);
+    let c = no_redirects();
+    let r = c
+        .post(format!("{}/v1/sessions", a.base))
+        .json(&json!({"map": {"kind": "rows", "rows": ["......"]},
+            "agents": [{"id": "r", "start": {"row": 0, "col": 0}, "goal": {"row": 0, "col": 5}}]}))
+        .send()
+        .unwrap();
+    let id = common::created(r);
+    let step = |base: &str, seq: u64| {
+        c.post(format!("{base}/v1/sessions/{id}/step"))
+            .json(&json!({"seq": seq}))
+            .send()
+            .unwrap()
+    };
+    assert_eq!(step(&a.base, 1).status(), 200);
+    assert_eq!(step(&b.base, 2).status(), 307, "held by a");
+    a.signal("TERM");
+    let t = Instant::now();
+    while c.get(format!("{}/healthz", a.base)).send().is_ok() {
+        assert!(t.elapsed() < Duration::from_secs(10), "a did not stop");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let r = step(&b.base, 2);
+    assert_eq!(
+        r.status(),
+        200,
+        "b takes the session over at once: {}",
+        r.text().unwrap_or_default()
+    );
+    let logs = a.logs();
+    assert!(logs.contains("this node's leases expired"), "{logs}");
+    let a = fast_node(&at, "a", pa, &[]);
+    assert_eq!(step(&a.base, 3).status(), 307, "b holds it now");
+    assert_eq!(step(&b.base, 3).status(), 200);
+}

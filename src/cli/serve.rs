@@ -283,9 +283,11 @@ pub fn run(c: ServeConfig) -> Result<(), String> {
             addr.to_string()
         };
         announce(&c, &registry, &host).await?;
-        chs::http::serve(listener, state, chs::http::shutdown_signal())
-            .await
-            .map_err(|e| format!("server failed: {e}"))?;
+        let served = chs::http::serve(listener, state, chs::http::shutdown_signal()).await;
+        // Requests are done (or the server failed): the other nodes may take over now.
+        let retiring = registry.clone();
+        let _ = tokio::task::spawn_blocking(move || retiring.retire()).await;
+        served.map_err(|e| format!("server failed: {e}"))?;
         tracing::info!("stopped");
         Ok::<(), String>(())
     })

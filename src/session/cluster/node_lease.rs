@@ -29,6 +29,10 @@ pub struct Lease {
     valid_until: Mutex<Option<Instant>>,
     /// Set once a lapse let the sessions go, cleared by the next renewal.
     pub(super) lapsed: AtomicBool,
+    /// Set when the node stops ([`Registry::retire`]): nothing is renewed any more.
+    ///
+    /// [`Registry::retire`]: super::registry::Registry::retire
+    pub(super) retired: AtomicBool,
 }
 
 impl Lease {
@@ -37,16 +41,19 @@ impl Lease {
             node,
             valid_until: Mutex::new(None),
             lapsed: AtomicBool::new(false),
+            retired: AtomicBool::new(false),
         }
     }
 
     /// Whether this node's leases are still its own (it may serve their sessions).
     pub fn serving(&self) -> bool {
-        self.valid_until
-            .lock()
-            .ok()
-            .and_then(|v| *v)
-            .is_some_and(|t| Instant::now() < t)
+        !self.retired.load(std::sync::atomic::Ordering::Acquire)
+            && self
+                .valid_until
+                .lock()
+                .ok()
+                .and_then(|v| *v)
+                .is_some_and(|t| Instant::now() < t)
     }
 
     /// A renewal sent at `sent` was confirmed.

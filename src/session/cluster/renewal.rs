@@ -25,6 +25,9 @@ impl Registry {
             let (Some(lease), Some(store)) = (r.lease.clone(), r.store.clone()) else {
                 return;
             };
+            if lease.retired.load(Ordering::Acquire) {
+                return;
+            }
             let every = lease.node.renew_every;
             // Before renewing: a node that slept past its deadline (paused, starved) may have
             // lost its sessions meanwhile, even if the renewal below succeeds.
@@ -52,6 +55,27 @@ impl Registry {
             drop((r, store));
             let spent = sent.elapsed();
             std::thread::sleep(every.saturating_sub(spent));
+        }
+    }
+
+    /// This node stops (after a graceful shutdown finished its requests): it renews no
+    /// more, lets every session go and expires its leases in the store now, so that the
+    /// other nodes take its sessions on their next request (a planned restart moves them
+    /// without waiting out the lease). A restart under the same node id starts at once.
+    pub fn retire(&self) {
+        let (Some(lease), Some(store)) = (&self.lease, &self.store) else {
+            return;
+        };
+        lease.retired.store(true, Ordering::Release);
+        let n = self.release_all();
+        match store.retire() {
+            Ok(()) => tracing::info!(
+                sessions = n,
+                "this node's leases expired: the other nodes take its sessions"
+            ),
+            Err(e) => {
+                tracing::warn!(error = %e, "the leases could not be given up; they expire on their own")
+            }
         }
     }
 

@@ -288,6 +288,12 @@ pub trait Backend: Send + Sync {
     fn renew(&self, _deadline: Duration) -> Result<Renewed, StoreError> {
         Ok(Renewed::Continuously)
     }
+    /// This node stops (a graceful shutdown): its leases expire now, so that the other
+    /// nodes take its sessions on their next request instead of waiting out the lease.
+    /// The default: nothing to give up.
+    fn retire(&self) -> Result<(), StoreError> {
+        Ok(())
+    }
     /// Finds a session this node does not hold, taking it over when its lease expired.
     /// The default: a single node loaded every session at start, so it is unknown.
     /// The stored record of session `key` (`None`: no such session), without taking

@@ -193,6 +193,11 @@ impl Store {
     }
 
     /// Renews this node's leases within `deadline` ([`Backend::renew`]).
+    /// Expires this node's leases now ([`Backend::retire`]).
+    pub fn retire(&self) -> Result<(), StoreError> {
+        self.backend.retire()
+    }
+
     pub fn renew(&self, deadline: std::time::Duration) -> Result<Renewed, StoreError> {
         self.backend.renew(deadline)
     }

@@ -518,6 +518,11 @@ impl Backend for Postgres {
         }
     }
 
+    fn retire(&self) -> Result<(), StoreError> {
+        let inner = self.inner.clone();
+        self.run(async move { inner.retire().await })
+    }
+
     fn record(&self, key: &str) -> Result<Option<Vec<u8>>, StoreError> {
         let (inner, key) = (self.inner.clone(), key.to_string());
         self.run(async move {

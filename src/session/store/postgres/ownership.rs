@@ -51,6 +51,9 @@ const RENEW: &str = "WITH before AS (
         expires_at = EXCLUDED.expires_at, incarnation = EXCLUDED.incarnation
     WHERE chs_nodes.incarnation = EXCLUDED.incarnation OR chs_nodes.expires_at <= now()
     RETURNING coalesce((SELECT fresh FROM before), false)";
+/// Node $1's row, renewed by incarnation $2, expires now (a graceful shutdown).
+const RETIRE: &str = "UPDATE chs_nodes SET expires_at = now()
+    WHERE node = $1::text AND incarnation = $2::text";
 /// The process renewing node $1, and for how much longer (ms), when a renewal is refused.
 const RENEWER: &str = "SELECT incarnation, address,
         greatest(0, extract(epoch FROM expires_at - now()) * 1000)::bigint
@@ -122,6 +125,16 @@ impl Inner {
             Some(false) => Renewal::Done(Renewed::AfterALapse),
             None => Renewal::Refused(self.renewed_by_another(&c.client).await),
         })
+    }
+
+    /// [`Backend::retire`](crate::session::store::Backend::retire).
+    pub(super) async fn retire(&self) -> Result<(), StoreError> {
+        let c = self.conn().await?;
+        c.client
+            .execute(RETIRE, &[&self.node.id, &self.incarnation])
+            .await
+            .map(drop)
+            .map_err(|e| self.failed("retire the node", e))
     }
 
     /// Why a renewal was refused: another process renews this node's row.
