@@ -12,6 +12,12 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 . scripts/target-dir.sh
 EXAMPLES="${EXAMPLES:-40}"
+# The stateful phase needs more: most generated creates are refused (sizes, fleets), and
+# only a session that was created leads its links to the session routes. At 200 (about
+# 5 s) every session route was reached with a real session (seed 1, 2026-12-24: remove
+# an agent 200, cells 200, map 200, step 409 / 422 from the session, the WebSocket 400
+# without an upgrade); at 40 the agent route was not.
+STATEFUL_EXAMPLES="${STATEFUL_EXAMPLES:-200}"
 VENV=.tools/venv
 if [ ! -x "$VENV/bin/schemathesis" ]; then
   python3 -m venv "$VENV" || { echo "error: python3 -m venv failed: install python3-venv" >&2; exit 1; }
@@ -48,4 +54,4 @@ printf '[parameters]\n"path.id" = "%s"\n"path.agent" = "a3"\n' "$ID" >"$CONF"
 EMPTY=$(mktemp --suffix .toml)
 "$VENV/bin/schemathesis" --config-file "$EMPTY" run "$URL/openapi.json" --checks "$CHECKS" \
   --phases stateful \
-  --max-examples "$EXAMPLES" --workers 1 --seed 1 --suppress-health-check all
+  --max-examples "$STATEFUL_EXAMPLES" --workers 1 --seed 1 --suppress-health-check all
