@@ -58,6 +58,13 @@ fn postgres_a_session_no_node_can_recover_is_not_redirected_to_the_node_that_fai
         "node c answers it itself, not with a redirect to b"
     );
     assert_eq!(b.locate(id, None).unwrap(), Whereabouts::Unknown);
+    // A node starting now (without --skip-broken) is not stopped by it: a lease given up
+    // is tried on request only.
+    let at = StoreAt::Postgres(db.url.clone());
+    let (d, report) = Registry::open_as(net(), Limits::default(), Some(&at), &fast("d"), false)
+        .expect("a given-up lease does not stop a start");
+    assert!(report.broken.is_empty());
+    assert_eq!(d.locate(id, None).unwrap(), Whereabouts::Unknown);
 }
 
 /// When a renewal reaches the store after the leases expired there (the node paused

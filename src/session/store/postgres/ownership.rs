@@ -29,13 +29,15 @@ use std::time::Duration;
 use tokio_postgres::Client;
 
 /// At start: takes the leases that name this node and those whose node expired (a session
-/// without a lease, from before schema 2, gets one first).
+/// without a lease, from before schema 2, gets one first). A lease given up (it names no
+/// node: a session a node could not recover) is not taken at start, where it would stop
+/// the start of every node that restarts: it is tried on request, where it is a 404.
 const CLAIM: &[&str] = &[
     "INSERT INTO chs_leases (session, epoch, node) SELECT id, 0, $1::text FROM chs_sessions
      ON CONFLICT (session) DO NOTHING",
     "UPDATE chs_leases l SET epoch = l.epoch + 1, node = $1::text, renewed_at = now()
-     WHERE l.node = $1::text OR NOT EXISTS (
-         SELECT 1 FROM chs_nodes n WHERE n.node = l.node AND n.expires_at > now())
+     WHERE l.node = $1::text OR (l.node <> '' AND NOT EXISTS (
+         SELECT 1 FROM chs_nodes n WHERE n.node = l.node AND n.expires_at > now()))
      RETURNING l.session, l.epoch",
 ];
 /// This node is alive, and reached at $2, for $3 more milliseconds (the database's clock),
