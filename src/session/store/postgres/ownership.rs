@@ -5,7 +5,9 @@
 //! Fencing (`migrations/0002_leases.sql`): each session has a lease row with an epoch. A
 //! node creating a session holds epoch 1; a node taking a session (at start, or later on a
 //! request) raises the epoch and only then reads the session. Every commit names the
-//! epoch this node holds and locks the lease row (`FOR SHARE`) while it checks it, so a
+//! epoch its session's handle was built under ([`Fence`]: not the one the node holds
+//! now, so a handle from before the node let the session go and took it back is fenced
+//! too) and locks the lease row (`FOR SHARE`) while it checks it, so a
 //! commit either lands before a takeover (which waits for the lock, and the new owner then
 //! reads it) or finds the epoch moved and writes nothing: a node whose lease was taken can
 //! never commit to that session again (its session is then taken out of service, 503).
@@ -21,6 +23,14 @@
 //! simulated world stepping on its clock) are adopted by the live nodes once their node
 //! has been expired for a lease more
 //! ([`Backend::adopt`](crate::session::store::Backend::adopt), `FOR UPDATE SKIP LOCKED`).
+//!
+//! Incarnations (`migrations/0004_incarnations.sql`): a node's row is renewed only by the
+//! process that holds it (or taken over once it expired), so two processes started with
+//! one node id cannot both hold its leases. A renewal says whether the row was still
+//! fresh ([`Renewed`]): one that comes after an expiry makes the node let go of what it
+//! held. A lease given up (a session no node could recover) names no node: nobody
+//! redirects to a holder, claims it at start, or adopts it. A node that stops gracefully
+//! expires its row at once ([`Backend::retire`](crate::session::store::Backend::retire)).
 
 use super::{Inner, Renewal, StoreError};
 use crate::session::store::backend::{Acquired, Fence, RawStored, Renewed};
