@@ -58,13 +58,11 @@ fn postgres_a_session_no_node_can_recover_is_not_redirected_to_the_node_that_fai
         "node c answers it itself, not with a redirect to b"
     );
     assert_eq!(b.locate(id, None).unwrap(), Whereabouts::Unknown);
-    // A node starting now (without --skip-broken) is not stopped by it: a lease given up
-    // is tried on request only.
+    // A node starting now reports it, as a single node would: it stops the start unless
+    // told to skip it (nothing broken is forgotten).
     let at = StoreAt::Postgres(db.url.clone());
-    let (d, report) = Registry::open_as(net(), Limits::default(), Some(&at), &fast("d"), false)
-        .expect("a given-up lease does not stop a start");
-    assert!(report.broken.is_empty());
-    assert_eq!(d.locate(id, None).unwrap(), Whereabouts::Unknown);
+    let refused = Registry::open_as(net(), Limits::default(), Some(&at), &fast("d"), false);
+    assert!(matches!(refused, Err(OpenError::Broken { ref broken, .. }) if broken.len() == 1));
 }
 
 /// When a renewal reaches the store after the leases expired there (the node paused

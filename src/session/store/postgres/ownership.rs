@@ -29,7 +29,7 @@
 //! one node id cannot both hold its leases. A renewal says whether the row was still
 //! fresh ([`Renewed`]): one that comes after an expiry makes the node let go of what it
 //! held. A lease given up (a session no node could recover) names no node: nobody
-//! redirects to a holder, claims it at start, or adopts it. A node that stops gracefully
+//! redirects to a holder or adopts it; a node that starts claims it, and reports it. A node that stops gracefully
 //! expires its row at once ([`Backend::retire`](crate::session::store::Backend::retire)).
 
 use super::{Inner, Renewal, StoreError};
@@ -40,14 +40,15 @@ use tokio_postgres::Client;
 
 /// At start: takes the leases that name this node and those whose node expired (a session
 /// without a lease, from before schema 2, gets one first). A lease given up (it names no
-/// node: a session a node could not recover) is not taken at start, where it would stop
-/// the start of every node that restarts: it is tried on request, where it is a 404.
+/// node: a session a node could not recover) is taken too, so that a start reports it as
+/// on a single node (it stops the start unless `--skip-broken`): nothing broken is
+/// forgotten.
 const CLAIM: &[&str] = &[
     "INSERT INTO chs_leases (session, epoch, node) SELECT id, 0, $1::text FROM chs_sessions
      ON CONFLICT (session) DO NOTHING",
     "UPDATE chs_leases l SET epoch = l.epoch + 1, node = $1::text, renewed_at = now()
-     WHERE l.node = $1::text OR (l.node <> '' AND NOT EXISTS (
-         SELECT 1 FROM chs_nodes n WHERE n.node = l.node AND n.expires_at > now()))
+     WHERE l.node = $1::text OR NOT EXISTS (
+         SELECT 1 FROM chs_nodes n WHERE n.node = l.node AND n.expires_at > now())
      RETURNING l.session, l.epoch",
 ];
 /// This node is alive, and reached at $2, for $3 more milliseconds (the database's clock),
