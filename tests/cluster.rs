@@ -124,6 +124,17 @@ fn fast_node(at: &StoreAt, id: &str, port: u16, extra: &[&str]) -> Proc {
     start_port(at, port, &args).unwrap()
 }
 
+/// The cluster tests' small session: one robot on a 1 x 6 floor.
+fn one_robot() -> Value {
+    json!({"map": {"kind": "rows", "rows": ["......"]},
+        "agents": [{"id": "r", "start": {"row": 0, "col": 0}, "goal": {"row": 0, "col": 5}}]})
+}
+
+/// Step `seq`, sent to `url` (a session's step route, on some node).
+fn step_at(c: &reqwest::blocking::Client, url: &str, seq: u64) -> reqwest::blocking::Response {
+    c.post(url).json(&json!({"seq": seq})).send().unwrap()
+}
+
 /// A client that shows redirects instead of following them.
 fn no_redirects() -> reqwest::blocking::Client {
     reqwest::blocking::Client::builder()
@@ -365,20 +376,6 @@ fn three_nodes_behind_haproxy_lose_no_step_when_one_is_killed_every_ten_seconds(
         let a = a.lock().unwrap();
         let last = a.last().map_or(0, |x| x.1);
         total += a.len();
-        let state: Value = c
-            .get(format!("{}/v1/sessions/{id}", proxy.base))
-            .send()
-            .unwrap()
-            .json()
-            .unwrap();
-        assert_eq!(
-            state["session"]["seq"], last,
-            "{id}: the store has every acknowledged step"
-        );
-        assert_eq!(
-            state["session"]["step"], last,
-            "{id}: no step applied twice"
-        );
         let counted = pg::query(
             &url,
             &format!(
@@ -387,22 +384,9 @@ fn three_nodes_behind_haproxy_lose_no_step_when_one_is_killed_every_ten_seconds(
             ),
         );
         assert_eq!(counted, [last.to_string()], "{id}: one log entry per step");
-        let logged = pg::query(
-            &url,
-            &format!(
-                "SELECT convert_from(entry, 'UTF8') FROM chs_log WHERE session = '{id}' ORDER BY n"
-            ),
-        );
-        compared += logged.len();
-        for e in &logged {
-            let e: Value = serde_json::from_str(e).unwrap();
-            let seq = e["response"]["seq"].as_u64().unwrap();
-            assert_eq!(
-                &e["response"],
-                &a[seq as usize - 1].2,
-                "{id}: the stored answer of seq {seq} is the one acknowledged"
-            );
-        }
+        compared += pg::check_stored_answers(&c, &proxy.base, &url, id, last, |seq| {
+            a[seq as usize - 1].2.clone()
+        });
     }
     assert!(
         compared > 0,
@@ -458,17 +442,12 @@ fn a_node_paused_past_its_lease_stops_serving_and_its_session_moves() {
     let c = no_redirects();
     let r = c
         .post(format!("{}/v1/sessions", a.base))
-        .json(&json!({"map": {"kind": "rows", "rows": ["......"]},
-            "agents": [{"id": "r", "start": {"row": 0, "col": 0}, "goal": {"row": 0, "col": 5}}]}))
+        .json(&one_robot())
         .send()
         .unwrap();
     let id = common::created(r);
-    let step = |base: &str, seq: u64| {
-        c.post(format!("{base}/v1/sessions/{id}/step?x=1"))
-            .json(&json!({"seq": seq}))
-            .send()
-            .unwrap()
-    };
+    let step =
+        |base: &str, seq: u64| step_at(&c, &format!("{base}/v1/sessions/{id}/step?x=1"), seq);
     assert_eq!(step(&a.base, 1).status(), 200);
     let moved = step(&b.base, 2);
     assert_eq!(moved.status(), 307, "held by a, fresh");
@@ -652,8 +631,7 @@ fn another_tenants_session_is_neither_redirected_nor_taken_over() {
     let r = c
         .post(format!("{}/v1/sessions", a.base))
         .bearer_auth("tenant-one")
-        .json(&json!({"map": {"kind": "rows", "rows": ["......"]},
-            "agents": [{"id": "r", "start": {"row": 0, "col": 0}, "goal": {"row": 0, "col": 5}}]}))
+        .json(&one_robot())
         .send()
         .unwrap();
     let id = common::created(r);
@@ -716,8 +694,7 @@ fn a_full_node_takes_no_session_over() {
     let create = |base: &str| {
         let r = c
             .post(format!("{base}/v1/sessions"))
-            .json(&json!({"map": {"kind": "rows", "rows": ["......"]},
-                "agents": [{"id": "r", "start": {"row": 0, "col": 0}, "goal": {"row": 0, "col": 5}}]}))
+            .json(&one_robot())
             .send()
             .unwrap();
         common::created(r)
@@ -758,17 +735,11 @@ fn a_node_stopped_gracefully_hands_its_sessions_over_at_once() {
     let c = no_redirects();
     let r = c
         .post(format!("{}/v1/sessions", a.base))
-        .json(&json!({"map": {"kind": "rows", "rows": ["......"]},
-            "agents": [{"id": "r", "start": {"row": 0, "col": 0}, "goal": {"row": 0, "col": 5}}]}))
+        .json(&one_robot())
         .send()
         .unwrap();
     let id = common::created(r);
-    let step = |base: &str, seq: u64| {
-        c.post(format!("{base}/v1/sessions/{id}/step"))
-            .json(&json!({"seq": seq}))
-            .send()
-            .unwrap()
-    };
+    let step = |base: &str, seq: u64| step_at(&c, &format!("{base}/v1/sessions/{id}/step"), seq);
     assert_eq!(step(&a.base, 1).status(), 200);
     assert_eq!(step(&b.base, 2).status(), 307, "held by a");
     a.signal("TERM");

@@ -352,34 +352,7 @@ fn pausing_the_busiest_node_ten_times_loses_no_step_and_serves_nothing_stale() {
             last,
             "{id}: every seq up to the last acknowledged"
         );
-        let state: Value = c
-            .get(format!("{}/v1/sessions/{id}", proxy.base))
-            .send()
-            .unwrap()
-            .json()
-            .unwrap();
-        assert_eq!(
-            state["session"]["seq"], last,
-            "{id}: the store has every acknowledged step"
-        );
-        assert_eq!(
-            state["session"]["step"], last,
-            "{id}: no step applied twice"
-        );
-        let logged = pg::query(
-            &url,
-            &format!(
-                "SELECT convert_from(entry, 'UTF8') FROM chs_log WHERE session = '{id}' ORDER BY n"
-            ),
-        );
-        for e in &logged {
-            let e: Value = serde_json::from_str(e).unwrap();
-            let seq = e["response"]["seq"].as_u64().unwrap();
-            assert_eq!(
-                &e["response"], &a[&seq].1,
-                "{id}: the stored answer of seq {seq} is the one acknowledged"
-            );
-        }
+        pg::check_stored_answers(&c, &proxy.base, &url, id, last, |seq| a[&seq].1.clone());
     }
     println!(
         "pauses: {ROUNDS} rounds, {total} steps acknowledged, the woken node asked {asked} times \

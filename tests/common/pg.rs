@@ -83,3 +83,47 @@ pub fn query(url: &str, sql: &str) -> Vec<String> {
             .collect()
     })
 }
+
+/// The cluster tests' check that the store holds what was acknowledged: the seq and step
+/// count of session `id` read through `base` are `last` (every acknowledged step stored,
+/// none applied twice), and each log entry still in the store holds the answer
+/// `acked(seq)` returns for its seq. Returns how many entries were compared.
+pub fn check_stored_answers(
+    c: &reqwest::blocking::Client,
+    base: &str,
+    url: &str,
+    id: &str,
+    last: u64,
+    acked: impl Fn(u64) -> serde_json::Value,
+) -> usize {
+    let state: serde_json::Value = c
+        .get(format!("{base}/v1/sessions/{id}"))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    assert_eq!(
+        state["session"]["seq"], last,
+        "{id}: the store has every acknowledged step"
+    );
+    assert_eq!(
+        state["session"]["step"], last,
+        "{id}: no step applied twice"
+    );
+    let logged = query(
+        url,
+        &format!(
+            "SELECT convert_from(entry, 'UTF8') FROM chs_log WHERE session = '{id}' ORDER BY n"
+        ),
+    );
+    for e in &logged {
+        let e: serde_json::Value = serde_json::from_str(e).unwrap();
+        let seq = e["response"]["seq"].as_u64().unwrap();
+        assert_eq!(
+            e["response"],
+            acked(seq),
+            "{id}: the stored answer of seq {seq} is the one acknowledged"
+        );
+    }
+    logged.len()
+}
