@@ -185,6 +185,28 @@ impl LossyFs {
         // A panic in one operation must not stop the others.
         self.state.lock().unwrap_or_else(|e| e.into_inner())
     }
+
+    /// Removes the name `name` in `parent` with `rm` (a file or an empty directory): it is
+    /// no longer a new name waiting for its directory's sync, and its page records go.
+    fn remove(
+        &self,
+        parent: INodeNo,
+        name: &OsStr,
+        reply: ReplyEmpty,
+        rm: impl FnOnce(&Path) -> io::Result<()>,
+    ) {
+        let mut s = self.lock();
+        let r = s.child(parent, name).and_then(|p| {
+            rm(&p).map_err(Errno::from)?;
+            s.new_names.remove(&p);
+            s.forget_path(&p);
+            Ok(())
+        });
+        match r {
+            Ok(()) => reply.ok(),
+            Err(e) => reply.error(e),
+        }
+    }
 }
 
 /// Opens `path` for reading and, where allowed, writing.
@@ -291,32 +313,12 @@ impl Filesystem for LossyFs {
     }
 
     fn unlink(&self, _req: &Request, parent: INodeNo, name: &OsStr, reply: ReplyEmpty) {
-        let mut s = self.lock();
-        let r = s.child(parent, name).and_then(|p| {
-            std::fs::remove_file(&p).map_err(Errno::from)?;
-            s.new_names.remove(&p);
-            // Its unsynced writes stay for handles still open; they can never be synced.
-            s.forget_path(&p);
-            Ok(())
-        });
-        match r {
-            Ok(()) => reply.ok(),
-            Err(e) => reply.error(e),
-        }
+        // Its unsynced writes stay for handles still open; they can never be synced.
+        self.remove(parent, name, reply, |p| std::fs::remove_file(p));
     }
 
     fn rmdir(&self, _req: &Request, parent: INodeNo, name: &OsStr, reply: ReplyEmpty) {
-        let mut s = self.lock();
-        let r = s.child(parent, name).and_then(|p| {
-            std::fs::remove_dir(&p).map_err(Errno::from)?;
-            s.new_names.remove(&p);
-            s.forget_path(&p);
-            Ok(())
-        });
-        match r {
-            Ok(()) => reply.ok(),
-            Err(e) => reply.error(e),
-        }
+        self.remove(parent, name, reply, |p| std::fs::remove_dir(p));
     }
 
     fn rename(
