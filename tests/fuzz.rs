@@ -6,11 +6,13 @@
 //!
 //! `PROPTEST_CASES=20000 cargo test --release --test fuzz` for a longer run.
 
+mod common;
+
 use chs::http::error::decode;
 use chs_api as api;
 use proptest::prelude::*;
 use std::path::Path;
-use std::sync::{Arc, OnceLock};
+use std::sync::OnceLock;
 
 fn corpus(dir: &str) -> Vec<Vec<u8>> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -96,15 +98,6 @@ fn mutate(mut v: Vec<u8>, edits: &[Edit]) -> Vec<u8> {
         }
     }
     v
-}
-
-fn model() -> Arc<chs::learned::onnx::PolicyModel> {
-    static M: OnceLock<Arc<chs::learned::onnx::PolicyModel>> = OnceLock::new();
-    M.get_or_init(|| {
-        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join(chs::learned::onnx::SHIPPED_MODEL);
-        Arc::new(chs::learned::onnx::PolicyModel::load(&p, &Default::default()).unwrap())
-    })
-    .clone()
 }
 
 fn small_limits() -> api::limits::Limits {
@@ -223,7 +216,9 @@ fn exercise(bytes: &[u8]) {
     let _ = decode::<api::NewGoal>(bytes);
     let _ = decode::<api::Clock>(bytes);
     if let Ok(req) = decode::<api::CreateSession>(bytes) {
-        if let Ok(mut s) = chs::session::Session::create(req, model(), &small_limits(), None) {
+        if let Ok(mut s) =
+            chs::session::Session::create(req, common::model(), &small_limits(), None)
+        {
             let _ = s.tick();
             let _ = s.step(api::StepRequest {
                 seq: 1,

@@ -20,6 +20,8 @@
 //! `PROPTEST_CASES` sets the cases of each target (CI: 500 each):
 //! `PROPTEST_CASES=100000 nice cargo test --release --test fuzz_http -- --nocapture`.
 
+mod common;
+
 use axum::body::Body;
 use axum::http::{header, HeaderValue, Method, Request};
 use chs_api as api;
@@ -30,8 +32,7 @@ use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::fmt::Write as _;
-use std::path::Path;
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::{Mutex, OnceLock};
 use std::time::Instant;
 use tower::ServiceExt;
 
@@ -62,17 +63,8 @@ fn runtime() -> &'static tokio::runtime::Runtime {
     })
 }
 
-fn model() -> Arc<chs::learned::onnx::PolicyModel> {
-    static M: OnceLock<Arc<chs::learned::onnx::PolicyModel>> = OnceLock::new();
-    M.get_or_init(|| {
-        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join(chs::learned::onnx::SHIPPED_MODEL);
-        Arc::new(chs::learned::onnx::PolicyModel::load(&p, &Default::default()).unwrap())
-    })
-    .clone()
-}
-
 fn app() -> axum::Router {
-    let registry = chs::session::registry::Registry::new(model(), limits());
+    let registry = chs::session::registry::Registry::new(common::model(), limits());
     chs::http::router(chs::http::AppState::new(
         registry,
         Vec::new(),

@@ -21,9 +21,19 @@ pub struct Server {
     pub task: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
 }
 
+/// The shipped model, loaded once per test binary (it is read-only; the fuzz targets ask
+/// for it in every case).
 pub fn model() -> Arc<PolicyModel> {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(chs::learned::onnx::SHIPPED_MODEL);
-    Arc::new(PolicyModel::load(&path, &LoadOptions::default()).expect("the shipped model loads"))
+    static MODEL: std::sync::OnceLock<Arc<PolicyModel>> = std::sync::OnceLock::new();
+    MODEL
+        .get_or_init(|| {
+            let path =
+                PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(chs::learned::onnx::SHIPPED_MODEL);
+            Arc::new(
+                PolicyModel::load(&path, &LoadOptions::default()).expect("the shipped model loads"),
+            )
+        })
+        .clone()
 }
 
 impl Server {
