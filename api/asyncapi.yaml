@@ -39,6 +39,11 @@ info:
       new `goal` (the next task, one round trip a step) and `hold: true` (the robot stands
       still this step; nobody is sent into its cell). An arrived robot under `finish` stays
       an obstacle on its cell until it is removed or given a new goal.
+    - Robots that turn (`config.motion: rotate`): every agent has a `heading` (`N`, `E`,
+      `S`, `W`) in its spec, its reports and its state; a step result's action is
+      `forward`, `turn_cw`, `turn_ccw` or `wait` (LoRR's indices 0 to 3 in `action`), with
+      the `heading` it leaves the robot in. `forward` drives one cell the way the robot
+      faces; a turn keeps it in its cell.
     - Labels: a step result's action has `mode` `planner`, `policy`, `inheritance` or
       `fallback` (who chose the executed action; `inheritance` where the conflict
       resolution overrode the agent's own proposal, and then `shielded` is true;

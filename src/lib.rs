@@ -3,6 +3,8 @@
 //! The engine and the server of the CHS planning service.
 //!
 //! - [`grid`]: the 4-connected grid, cells and POGEMA's actions.
+//! - [`motion`]: headings and rotation actions (LoRR's model), and how a joint move
+//!   becomes the commands of robots that turn.
 //! - [`distance`]: the one source of distance tables (BFS, per goal, contraflow).
 //! - [`maps`]: MovingAI and ASCII formats, generators, instances.
 //! - [`sim`]: the POGEMA-compatible simulator and its metrics.
@@ -27,7 +29,7 @@
 //!
 //! ```text
 //! layer 0: grid
-//! layer 1: distance
+//! layer 1: distance motion
 //! layer 2: maps
 //! layer 3: sim
 //! layer 4: knowledge
@@ -57,6 +59,7 @@ pub mod hybrid;
 pub mod knowledge;
 pub mod learned;
 pub mod maps;
+pub mod motion;
 pub mod planners;
 pub mod plot;
 pub mod sim;

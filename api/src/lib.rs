@@ -9,7 +9,9 @@
 //! Conventions:
 //! - Cells are `{"row": r, "col": c}`, row 0 at the top, as in POGEMA and MovingAI (where
 //!   x is the column).
-//! - Actions use POGEMA's indices: 0 wait, 1 up, 2 down, 3 left, 4 right.
+//! - Actions use POGEMA's indices: 0 wait, 1 up, 2 down, 3 left, 4 right. Under
+//!   `config.motion: "rotate"` robots have a heading (`N`, `E`, `S`, `W`) and actions use
+//!   the League of Robot Runners' indices: 0 forward, 1 turn_cw, 2 turn_ccw, 3 wait.
 //! - Map rows are strings: `.` free, `#` blocked, `?` never seen (knowledge views only).
 //! - Unknown fields in requests are rejected, so a typo never passes silently.
 
@@ -88,6 +90,9 @@ pub struct AgentSpec {
     pub id: String,
     pub start: Pos,
     pub goal: Pos,
+    /// `motion: rotate` only: where it faces at the start (absent = `N`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub heading: Option<Heading>,
 }
 
 /// Agents placed by the service: distinct random starts and goals in the largest
@@ -135,6 +140,31 @@ pub enum OnTarget {
     Nothing,
     /// Simulated sessions: a new random goal is drawn (lifelong).
     Restart,
+}
+
+/// How the robots move.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Motion {
+    /// In four directions with no heading (POGEMA's model): `up`, `down`, `left`,
+    /// `right`, `wait`.
+    #[default]
+    Grid,
+    /// Differential drives (the League of Robot Runners' model): each robot has a
+    /// `heading`, and its actions are `forward` (one cell the way it faces), `turn_cw`,
+    /// `turn_ccw` (a quarter turn in place) and `wait`, each taking a step.
+    Rotate,
+}
+
+/// Where a robot faces under `motion: rotate`: north is up the map (row - 1), east is
+/// right (col + 1).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub enum Heading {
+    #[default]
+    N,
+    E,
+    S,
+    W,
 }
 
 /// How an external controller carries out a step's joint action.
@@ -245,6 +275,10 @@ pub struct SessionConfig {
     /// on the machine's speed. 0.1..=60000.
     #[schema(minimum = 0.1, maximum = 60000)]
     pub step_budget_ms: Option<f64>,
+    /// How the robots move: `grid` (four directions, POGEMA) or `rotate` (a heading and
+    /// quarter turns, the League of Robot Runners). Under `rotate` every agent has a
+    /// `heading` and a turn takes a step.
+    pub motion: Motion,
 }
 
 impl Default for SessionConfig {
@@ -267,6 +301,7 @@ impl Default for SessionConfig {
             max_steps: None,
             step_interval_ms: None,
             step_budget_ms: None,
+            motion: Motion::Grid,
         }
     }
 }
@@ -393,6 +428,9 @@ pub struct AgentState {
     pub goal: Pos,
     /// Still being planned for (`finish` turns an arrived agent inactive).
     pub active: bool,
+    /// `motion: rotate`: where it faces (absent under `grid`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub heading: Option<Heading>,
     /// On its goal now (or, under `finish`, arrived).
     pub arrived: bool,
     /// The mode of its last decision (absent before the first step).
@@ -432,6 +470,9 @@ pub struct AgentReport {
     /// looping robot. Its action is `wait`.
     #[serde(default)]
     pub hold: bool,
+    /// `motion: rotate`: where it faces now (absent = where the last answer turned it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub heading: Option<Heading>,
 }
 
 /// A cell found blocked or free (a dynamic obstacle appearing or going away).
@@ -470,10 +511,15 @@ pub struct StepRequest {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct AgentAction {
     pub id: String,
-    /// POGEMA index: 0 wait, 1 up, 2 down, 3 left, 4 right.
+    /// POGEMA index: 0 wait, 1 up, 2 down, 3 left, 4 right. Under `motion: rotate`,
+    /// LoRR's: 0 forward, 1 turn_cw, 2 turn_ccw, 3 wait.
     pub action: u8,
-    /// `wait`, `up`, `down`, `left` or `right`.
+    /// `wait`, `up`, `down`, `left` or `right`; under `motion: rotate` `forward`,
+    /// `turn_cw`, `turn_ccw` or `wait`.
     pub action_name: String,
+    /// `motion: rotate`: where the robot faces once the action is done.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub heading: Option<Heading>,
     /// The cell the action leads to.
     pub next: Pos,
     pub mode: Mode,

@@ -32,6 +32,7 @@ use crate::fleet::{PolicySetup, PolicyStats};
 use crate::grid::Action;
 use crate::knowledge::ShareConfig;
 use crate::maps::Instance;
+use crate::motion::{self, Heading, Motion};
 use crate::sim::{
     default_max_steps, Delays, DynamicEvent, Env, EpisodeMetrics, FleetObs, SimConfig, TaskStream,
 };
@@ -49,6 +50,9 @@ pub struct Disturbances {
     pub delay: f64,
     /// Robots frozen for [`crate::sim::FREEZE_STEPS`] steps at a random time.
     pub freeze: usize,
+    /// How the robots move: on the grid, or turning in place first (each robot's first
+    /// heading drawn from the episode's seed).
+    pub motion: Motion,
 }
 
 /// Runs one episode to the end and records it.
@@ -116,17 +120,20 @@ pub fn run_episode_with(
     let mut actions: Vec<Action> = Vec::with_capacity(inst.agents());
     let mut step_ms = Vec::with_capacity(sim.max_steps.min(1 << 16) as usize);
     let mut mem = 0;
+    let mut body = Bodies::new(world.motion, inst.agents(), sim.seed);
     while !env.is_done() {
         env.observe(&mut obs);
+        obs.headings.clone_from(&body.headings);
         let t = Instant::now();
         pol.act(&obs, &mut actions);
         step_ms.push(t.elapsed().as_secs_f64() * 1e3);
-        let out = if delays.is_none() {
-            env.step(&actions)
+        let failed = if delays.is_none() {
+            &[][..]
         } else {
-            let failed = delays.draw(env.step_count(), actions.len());
-            env.step_failing(&actions, failed)
+            delays.draw(env.step_count(), actions.len())
         };
+        body.realize(&env, &obs, &mut actions, failed);
+        let out = env.step_failing(&actions, failed);
         if !out.map_changes.is_empty() {
             pol.map_changed(&out.map_changes);
         }
@@ -142,7 +149,51 @@ pub fn run_episode_with(
         steps,
         step_ms,
         stats,
+        turns: body.turns,
     })
+}
+
+/// The headings of a rotating fleet beside the simulator that moves it (empty under grid
+/// motion), and the turns made.
+struct Bodies {
+    headings: Vec<Heading>,
+    turns: u64,
+}
+
+impl Bodies {
+    fn new(motion: Motion, agents: usize, seed: u64) -> Bodies {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x7u64.rotate_right(3));
+        let headings = match motion {
+            Motion::Grid => Vec::new(),
+            Motion::Rotate => (0..agents)
+                .map(|_| Heading::ALL[rng.random_range(0..4)])
+                .collect(),
+        };
+        Bodies { headings, turns: 0 }
+    }
+
+    /// Under rotation, the joint move becomes the robots' commands (`actions` the moves
+    /// they make), and every robot that does not fail turns as told.
+    fn realize(&mut self, env: &Env, obs: &FleetObs, actions: &mut [Action], failed: &[bool]) {
+        if self.headings.is_empty() {
+            return;
+        }
+        let commands = motion::realize(
+            env.dims(),
+            &obs.positions,
+            &obs.active,
+            &self.headings,
+            actions,
+        );
+        for (i, c) in commands.into_iter().enumerate() {
+            if !failed.get(i).copied().unwrap_or(false) {
+                let turned = self.headings[i].after(c);
+                self.turns += (turned != self.headings[i]) as u64;
+                self.headings[i] = turned;
+            }
+        }
+    }
 }
 
 /// Random dynamic obstacles for one episode: `per_step` free cells (not starts or goals)
@@ -280,6 +331,7 @@ fn run_job(spec: &BenchSpec, job: &Job) -> Result<EpisodeRecord, BenchError> {
         events: random_events(&inst, spec.dynamic_per_step, max_steps, job.seed),
         delay: spec.delay,
         freeze: spec.freeze,
+        motion: spec.motion,
     };
     let learned = Learned {
         net: spec.model.clone(),
@@ -295,9 +347,10 @@ fn run_job(spec: &BenchSpec, job: &Job) -> Result<EpisodeRecord, BenchError> {
         agents: job.agents,
         seed: job.seed,
         policy: job.policy.name().into(),
-        label: match &spec.label {
-            Some(l) => format!("{} ({l})", job.policy.name()),
-            None => job.policy.name().into(),
+        label: match (&spec.label, spec.motion) {
+            (Some(l), _) => format!("{} ({l})", job.policy.name()),
+            (None, Motion::Rotate) => format!("{} (rotate)", job.policy.name()),
+            (None, Motion::Grid) => job.policy.name().into(),
         },
         knowledge: format!("{:?}", spec.share.mode).to_lowercase(),
         collision: format!("{:?}", spec.collision).to_lowercase(),
@@ -319,6 +372,8 @@ fn run_job(spec: &BenchSpec, job: &Job) -> Result<EpisodeRecord, BenchError> {
         peak_rss_per_episode: per_episode,
         fallbacks: run.stats.fallbacks,
         stalls: run.stats.stalls,
+        motion: spec.motion.name().into(),
+        turns: run.turns,
     })
 }
 
@@ -350,6 +405,7 @@ mod tests {
             model: None,
             hybrid: Default::default(),
             label: None,
+            motion: Motion::Grid,
         };
         let (eps, rows) = run(&spec, &|_, _| {}).unwrap();
         assert_eq!(eps.len(), 12);

@@ -61,6 +61,16 @@ pub struct EpisodeRecord {
     /// What the never-stuck fallback did (the hybrid's; zero for the other policies).
     #[serde(default)]
     pub stalls: crate::fleet::StallStats,
+    /// `grid` or `rotate` (`--motion`).
+    #[serde(default = "grid")]
+    pub motion: String,
+    /// Quarter turns made in the episode (0 under grid motion).
+    #[serde(default)]
+    pub turns: u64,
+}
+
+fn grid() -> String {
+    "grid".into()
 }
 
 pub(super) fn no_budget(f: &crate::fleet::Fallbacks) -> bool {
@@ -79,6 +89,8 @@ pub struct EpisodeRun {
     /// Planning time of each step, in milliseconds.
     pub step_ms: Vec<f64>,
     pub stats: PolicyStats,
+    /// Quarter turns made (0 under grid motion).
+    pub turns: u64,
 }
 
 fn is_zero_f64(v: &f64) -> bool {

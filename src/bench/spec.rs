@@ -56,4 +56,6 @@ pub struct BenchSpec {
     pub hybrid: crate::hybrid::HybridConfig,
     /// A name for this run's variant (an ablation), kept in every row.
     pub label: Option<String>,
+    /// How the robots move (`--motion`): on the grid, or turning first.
+    pub motion: crate::motion::Motion,
 }

@@ -10,6 +10,7 @@ use chs::hybrid::{CrowdPolicy, HiddenUpkeep, HybridConfig};
 use chs::knowledge::{KnowledgeMode, ShareConfig};
 use chs::learned::brain::Sampling;
 use chs::learned::encode::ObstacleSource;
+use chs::motion::Motion;
 use chs::sim::{CollisionSystem, OnTarget};
 use clap::Args;
 use std::io::IsTerminal;
@@ -64,6 +65,10 @@ pub struct BenchArgs {
     /// sensor); try it with `--collision simultaneous`.
     #[arg(long, default_value_t = 0.0, value_name = "P")]
     delay: f64,
+    /// How robots move: `grid` (POGEMA's four moves) or `rotate` (LoRR's: a heading,
+    /// forward and quarter turns, each a step; first headings drawn from the seed).
+    #[arg(long, value_enum, default_value_t = Motion::Grid)]
+    motion: Motion,
     /// K robots stand still for 20 steps each, from a random step.
     #[arg(long, default_value_t = 0, value_name = "K")]
     freeze: usize,
@@ -339,6 +344,7 @@ fn spec(a: &BenchArgs, source: MapSource, threads: usize) -> Result<BenchSpec, S
         model,
         hybrid: a.hybrid.config(),
         label: a.label.clone(),
+        motion: a.motion,
     };
     if a.share_period == 0 {
         return Err("--share-period must be at least 1".into());

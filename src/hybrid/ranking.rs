@@ -10,8 +10,9 @@
 
 use super::{Hybrid, HybridConfig, Ranking};
 use crate::distance::FLOW_SCALE;
-use crate::grid::{Action, Cell, Passability};
+use crate::grid::{Action, Cell, Dims, Passability};
 use crate::learned::ActionProbs;
+use crate::motion::{self, Command, Heading};
 use crate::sim::FleetObs;
 
 /// One option of an agent under [`Ranking::Progress`]: progress class (-1 a step nearer
@@ -19,10 +20,13 @@ use crate::sim::FleetObs;
 /// agent stands there, so the move cannot be carried out in this step), the distance to
 /// the goal from the cell it leads to when graded (0 when not: then the class alone
 /// orders), taken (someone stands there who will still be there when this agent moves),
-/// the move and the cell.
+/// the move and the cell. A rotating robot ([`FleetObs::headings`]) also counts the
+/// quarter turns the move needs first, each a step: its options order by progress plus
+/// turns, then by progress (a turn towards the goal before a wait).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(super) struct Key {
     progress: i32,
+    turns: i32,
     late: bool,
     near: u64,
     taken: bool,
@@ -31,15 +35,22 @@ pub(super) struct Key {
 }
 
 /// What orders an agent's options before the draw, best first.
-type Class = (i32, bool, u64, bool);
+type Class = (i32, i32, bool, u64, bool);
 
 impl Key {
     /// What orders the options before the draw: best first. Among the moves of one
     /// progress class a late one comes after the others however near it leads (graded
     /// lifelong fleets under `priority`: wfi_warehouse, seeds 1000-1031), since it costs
-    /// a step's wait; without grading `late` is `taken` and orders as before.
+    /// a step's wait; without grading `late` is `taken` and orders as before. Without
+    /// turns (grid motion) the first two entries are equal and order as before.
     fn class(&self) -> Class {
-        (self.progress, self.late, self.near, self.taken)
+        (
+            self.progress + self.turns,
+            self.progress,
+            self.late,
+            self.near,
+            self.taken,
+        )
     }
 }
 
@@ -140,8 +151,12 @@ impl Hybrid {
                     c != here && o != u32::MAX && !(self.rank.index_order && (o as usize) < i);
                 // Graded: nearer first within the class, an unknown distance last.
                 let near = if graded { to.unwrap_or(u64::MAX) } else { 0 };
+                let turns = obs.headings.get(i).map_or(0, |&h| {
+                    turning(dims, h, action, here, c, progress, &distance)
+                });
                 Key {
                     progress,
+                    turns,
                     late: taken && self.rank.index_order,
                     near,
                     taken,
@@ -217,6 +232,47 @@ impl Hybrid {
             }
         }
     }
+}
+
+/// What turning adds to the progress class of option `action` (to cell `to`) of a robot
+/// at `here` facing `h`, so that the sum estimates the change of its cost to go on
+/// (cell, heading) states: a cell's cost is its distance plus the quarter turns before the
+/// robot faces a neighbour nearer the goal ([`facing`]). Driving ahead adds what that
+/// count changes by from `here` to `to`; an option that needs a turn first turns in place
+/// (the robot stays: its cell progress does not count), so its sum is what the turn
+/// changes the count by (-1 for a turn towards the goal, like a step nearer); waiting
+/// adds nothing.
+fn turning(
+    dims: Dims,
+    h: Heading,
+    action: Action,
+    here: u32,
+    to: u32,
+    progress: i32,
+    distance: &dyn Fn(u32) -> Option<u64>,
+) -> i32 {
+    let now = facing(dims, here, h, distance);
+    match motion::toward(h, action) {
+        Command::Wait => 0,
+        Command::Forward => facing(dims, to, h, distance) - now,
+        turn => facing(dims, here, h.after(turn), distance) - now - progress,
+    }
+}
+
+/// Quarter turns before a robot at `x` facing `h` faces a neighbour nearer the goal (0
+/// where none is: on the goal, or with no distance known).
+fn facing(dims: Dims, x: u32, h: Heading, distance: &dyn Fn(u32) -> Option<u64>) -> i32 {
+    let Some(dx) = distance(x) else { return 0 };
+    Heading::ALL
+        .iter()
+        .filter(|d| {
+            dims.step(x, d.forward())
+                .and_then(distance)
+                .is_some_and(|dy| dy < dx)
+        })
+        .map(|&d| h.turns_to(d) as i32)
+        .min()
+        .unwrap_or(0)
 }
 
 /// Whether agent `k`, in policy mode, goes through the network this step: always, unless

@@ -129,6 +129,7 @@ impl Hybrid {
             // A robot parked on its goal is where it wants to be, not looping.
             let looped = looped && obs.positions[i] != obs.goals[i];
             let next = self.plan_agent(obs, i, w, &mut out_of_time);
+            let next = self.along_heading(obs, i, next);
             w.planned[i] = next;
             w.reasons[i] = self.switch(obs, i, next, looped, actions);
         }
@@ -174,6 +175,35 @@ impl Hybrid {
                 // Not "no path": it has not been searched for yet.
                 Some(obs.positions[i])
             }
+        }
+    }
+
+    /// A rotating robot's next cell: the one ahead of it where that is as near the goal
+    /// as D* Lite's choice (a shortest path that needs no turn now), else D* Lite's.
+    fn along_heading(&self, obs: &FleetObs, i: usize, next: Option<Cell>) -> Option<Cell> {
+        let (Some(&heading), Some(c)) = (obs.headings.get(i), next) else {
+            return next;
+        };
+        let here = self.dims.idx(obs.positions[i]);
+        let Some(ahead) = self.dims.step(here, heading.forward()) else {
+            return next;
+        };
+        let ahead = self.dims.cell(ahead);
+        let cost = |c: Cell| self.fleet.cost_to_goal(i, c);
+        let free = !self
+            .fleet
+            .knowledge
+            .view(i)
+            .is_blocked(self.dims.idx(ahead));
+        if c != obs.positions[i]
+            && ahead != c
+            && free
+            && cost(ahead).is_some()
+            && cost(ahead) == cost(c)
+        {
+            Some(ahead)
+        } else {
+            next
         }
     }
 

@@ -25,6 +25,9 @@ pub struct FleetObs {
     /// Planners treat them as obstacles nobody can push; empty means none (the simulator
     /// holds nobody).
     pub held: Vec<bool>,
+    /// Where each robot faces, for robots that turn ([`crate::motion::Motion::Rotate`]):
+    /// planners then rank moves along the heading first. Empty under grid motion.
+    pub headings: Vec<crate::motion::Heading>,
 }
 
 impl FleetObs {

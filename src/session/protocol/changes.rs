@@ -5,6 +5,7 @@
 
 use super::error::{Result, SessionError};
 use super::session::Session;
+use super::turning::{first_headings, heading_of};
 use super::validate::{check_agent, check_cells, free_cell, in_range};
 use super::world::World;
 use crate::grid::Cell;
@@ -30,6 +31,10 @@ impl Session {
             };
             debug_assert_eq!(i, self.ids.len());
             self.index.insert(a.id.clone(), i);
+            if self.rotating() {
+                self.headings
+                    .push(a.heading.map_or(crate::motion::Heading::North, heading_of));
+            }
             self.ids.push(a.id);
             self.decisions.push(None);
         }
@@ -62,6 +67,7 @@ impl Session {
                 ),
             ));
         }
+        first_headings(self.config.motion, agents)?;
         let grid = self.world.grid();
         let labels = self.is_simulated().then(|| grid.components());
         let mut index = self.index.clone();

@@ -6,6 +6,7 @@
 use super::convert::sim_config;
 use super::error::{Result, SessionError};
 use super::session::{Counters, Session, DEFAULT_INTERVAL_MS};
+use super::turning::first_headings;
 use super::validate::{build_map, check_agent, check_config, check_name, check_sides};
 use super::world::{External, World};
 use crate::fleet::PolicySetup;
@@ -79,6 +80,11 @@ impl Session {
         let (events, _) = broadcast::channel(event_buffer(limits, fleet.specs.len()));
         let cfg = &req.config;
         let n = fleet.specs.len();
+        let mut headings = first_headings(cfg.motion, &req.agents)?;
+        if cfg.motion == api::Motion::Rotate {
+            // The drawn agents face north.
+            headings.resize(n, crate::motion::Heading::North);
+        }
         Ok(Session {
             id,
             owner,
@@ -101,6 +107,8 @@ impl Session {
             max_agent_cells: limits.max_agent_cells,
             obs: FleetObs::default(),
             actions: Vec::new(),
+            headings,
+            commands: Vec::new(),
             held: Default::default(),
             logged: 0,
         })

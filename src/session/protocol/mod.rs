@@ -33,6 +33,7 @@ mod session;
 mod snapshot;
 mod step;
 mod subscribers;
+mod turning;
 mod validate;
 mod view;
 mod world;

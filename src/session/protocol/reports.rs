@@ -93,6 +93,8 @@ pub(super) struct Reports {
     pub held: Vec<bool>,
     /// `(report index, slot, goal)`.
     pub goals: Vec<(usize, usize, Cell)>,
+    /// `(slot, heading)` of the robots that report one (`motion: rotate`).
+    pub headings: Vec<(usize, api::Heading)>,
 }
 
 /// Checks a step's reports against the external world `x` as a whole (each agent reported
@@ -111,6 +113,7 @@ pub(super) fn check_reports(
     let mut seen = vec![false; next.len()];
     let mut held = vec![false; next.len()];
     let mut goals = Vec::new();
+    let mut headings = Vec::new();
     for (k, a) in reports.iter().enumerate() {
         // The field's name is only written out for an error (two strings per robot and
         // step otherwise).
@@ -136,6 +139,9 @@ pub(super) fn check_reports(
         if let Some(g) = a.goal {
             goals.push((k, i, Cell::from(g)));
         }
+        if let Some(h) = a.heading {
+            headings.push((i, h));
+        }
         if let Some(rows) = &a.window {
             let out = &mut windows[i * side * side..(i + 1) * side * side];
             parse_window(rows, side, &|| format!("{}.window", field()), &a.id, out)?;
@@ -147,6 +153,7 @@ pub(super) fn check_reports(
         windows,
         held,
         goals,
+        headings,
     })
 }
 
@@ -247,6 +254,7 @@ mod tests {
             window: window.map(|w| w.iter().map(|r| r.to_string()).collect()),
             goal: None,
             hold: false,
+            heading: None,
         }
     }
 

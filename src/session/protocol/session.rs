@@ -10,6 +10,7 @@ use super::event::Event;
 use super::world::World;
 use crate::grid::Action;
 use crate::hybrid::{Decision, Hybrid};
+use crate::motion::{Command, Heading};
 use crate::sim::FleetObs;
 use chs_api as api;
 use std::collections::{HashMap, VecDeque};
@@ -72,6 +73,10 @@ pub struct Session {
     pub(super) max_agent_cells: u64,
     pub(super) obs: FleetObs,
     pub(super) actions: Vec<Action>,
+    /// Where each robot faces (`config.motion: rotate`; empty under grid motion).
+    pub(super) headings: Vec<Heading>,
+    /// The last step's commands (`config.motion: rotate`), what its answer and log hold.
+    pub(super) commands: Vec<Command>,
     /// While a change is being committed: its events, sent once the store has it
     /// (`None`: events go out at once, for a session without a store's commit around it).
     pub(super) held: std::cell::RefCell<Option<Vec<Arc<Event>>>>,
@@ -110,6 +115,9 @@ impl Session {
 
     /// The joint action of the last step, POGEMA indices (what the log records).
     pub fn last_actions(&self) -> Vec<u8> {
+        if self.config.motion == api::Motion::Rotate {
+            return self.commands.iter().map(|c| c.index()).collect();
+        }
         self.actions.iter().map(|a| a.index()).collect()
     }
 

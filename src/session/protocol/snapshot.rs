@@ -36,6 +36,8 @@ pub struct SessionSnapshot {
     pub(in crate::session) fallbacks: crate::fleet::Fallbacks,
     /// Agent-steps the never-stuck fallback drove, since the session was created.
     pub(in crate::session) stall_steps: u64,
+    /// Where each robot faces (`config.motion: rotate`; empty under grid motion).
+    pub(in crate::session) headings: Vec<crate::motion::Heading>,
 }
 
 #[derive(serde::Serialize, serde::Deserialize)]
@@ -74,6 +76,7 @@ impl Session {
                 .collect(),
             fallbacks: self.hybrid.fallback_sums(),
             stall_steps: self.hybrid.stall_stats().agent_steps,
+            headings: self.headings.clone(),
         }
     }
 
@@ -115,6 +118,13 @@ impl Session {
         };
         self.hybrid.restore_fallbacks(snap.fallbacks);
         self.hybrid.restore_stall_steps(snap.stall_steps);
+        if self.rotating() && snap.headings.len() != n {
+            return Err(SessionError::Internal(format!(
+                "the snapshot has {} headings for {n} agents of robots that turn",
+                snap.headings.len()
+            )));
+        }
+        self.headings = snap.headings;
         self.decisions = snap.decisions;
         self.counters = snap.counters;
         self.running = snap.running;

@@ -13,6 +13,7 @@ use super::validate::check_cells;
 use super::world::World;
 use crate::grid::{Action, Cell};
 use crate::hybrid::{self, Decision};
+use crate::motion::Command;
 use crate::sim::CollisionSystem;
 use chs_api as api;
 use std::sync::Arc;
@@ -32,6 +33,9 @@ struct Checked {
 /// under a budget depends on the clock, so planning it again need not give it again.
 struct Logged {
     actions: Vec<Action>,
+    /// The commands, when the robots turn (`actions` then follow from them and the
+    /// headings once the step's reports are in).
+    commands: Option<Vec<Command>>,
     decisions: Vec<Decision>,
     /// The step budget's fallbacks as the response reported them (zero without a budget).
     fallbacks: crate::fleet::Fallbacks,
@@ -158,6 +162,7 @@ impl Session {
     /// Validates the whole request (and a replay's log entry) against the session.
     fn check_step(&self, req: &api::StepRequest, recorded: Option<Recorded>) -> Result<Checked> {
         check_cells(self.world.dims(), &req.cells, "cells")?;
+        self.check_report_headings(&req.agents)?;
         let reports = match &self.world {
             World::Simulated(env) => {
                 if !req.agents.is_empty() {
@@ -199,13 +204,20 @@ impl Session {
                 self.world.agents()
             )));
         }
-        let actions = logged
-            .iter()
-            .map(|&a| {
-                Action::from_index(a)
-                    .ok_or_else(|| SessionError::Internal(format!("logged action index {a}")))
-            })
-            .collect::<Result<Vec<Action>>>()?;
+        let commands = match self.rotating() {
+            true => Some(self.logged_commands(seq, logged)?),
+            false => None,
+        };
+        let actions = match &commands {
+            Some(c) => vec![Action::Wait; c.len()],
+            None => logged
+                .iter()
+                .map(|&a| {
+                    Action::from_index(a)
+                        .ok_or_else(|| SessionError::Internal(format!("logged action index {a}")))
+                })
+                .collect::<Result<Vec<Action>>>()?,
+        };
         let mut decisions: Vec<Decision> = actions
             .iter()
             .map(|&action| Decision {
@@ -223,6 +235,7 @@ impl Session {
         let fallbacks = response.budget.as_ref().map(Into::into).unwrap_or_default();
         Ok(Logged {
             actions,
+            commands,
             decisions,
             fallbacks,
         })
@@ -240,6 +253,11 @@ impl Session {
                 x.set_goal(i, g);
                 self.hybrid.reset_agent(i);
             }
+            for &(i, h) in &r.headings {
+                if let Some(slot) = self.headings.get_mut(i) {
+                    *slot = super::turning::heading_of(h);
+                }
+            }
             arrived = x.settle();
         }
         let t0 = std::time::Instant::now();
@@ -249,19 +267,24 @@ impl Session {
             World::Simulated(env) => env.observe(&mut self.obs),
             World::External(x) => x.observe(&mut self.obs),
         }
+        self.obs.headings.clone_from(&self.headings);
         let mut actions = std::mem::take(&mut self.actions);
         let decided: Vec<Decision> = match checked.recorded {
             None => {
                 self.hybrid
                     .step(&self.obs, &mut actions)
                     .map_err(|e| SessionError::Policy(Arc::new(e)))?;
-                self.hybrid.decisions().to_vec()
+                let mut decided = self.hybrid.decisions().to_vec();
+                self.turn(None, &mut actions, &mut decided);
+                decided
             }
             Some(logged) => {
                 actions = logged.actions;
+                let mut decided = logged.decisions;
+                self.turn(logged.commands, &mut actions, &mut decided);
                 self.hybrid
-                    .replay(&self.obs, logged.decisions.clone(), logged.fallbacks);
-                logged.decisions
+                    .replay(&self.obs, decided.clone(), logged.fallbacks);
+                decided
             }
         };
         let step_before = self.world.step_count();
@@ -350,10 +373,12 @@ impl Session {
                     .map(|c| dims.cell(c))
                     .unwrap_or(from);
                 let (mode, reason) = chooser_of(&d);
+                let (action, name) = self.answered(i, &d);
                 api::AgentAction {
                     id: self.ids[i].clone(),
-                    action: d.action.index(),
-                    action_name: d.action.name().to_string(),
+                    action,
+                    action_name: name.to_string(),
+                    heading: self.heading(i),
                     next: next.into(),
                     mode,
                     reason,

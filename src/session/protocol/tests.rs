@@ -20,6 +20,7 @@ fn agent(id: &str, start: (u32, u32), goal: (u32, u32)) -> api::AgentSpec {
         id: id.into(),
         start: api::Pos::new(start.0, start.1),
         goal: api::Pos::new(goal.0, goal.1),
+        heading: None,
     }
 }
 
@@ -65,6 +66,7 @@ fn report(id: &str, row: u32, col: u32) -> api::AgentReport {
         window: None,
         goal: None,
         hold: false,
+        heading: None,
     }
 }
 
@@ -541,4 +543,38 @@ fn the_network_decides_only_when_the_session_asks_for_it() {
         api::SessionConfig::default().crowd_policy,
         api::CrowdPolicy::Planner
     );
+}
+
+/// Robots that turn: a replay from the log (which holds the commands) turns and moves
+/// them as the live steps did, and a snapshot keeps their headings.
+#[test]
+fn a_rotating_session_replays_its_commands_and_keeps_its_headings() {
+    let rotating = || {
+        let mut req = request(api::World::Simulated, two_robots());
+        req.config.motion = api::Motion::Rotate;
+        create(req).unwrap()
+    };
+    let mut live = rotating();
+    let mut again = rotating();
+    while !live.is_done() {
+        let r = live.tick().unwrap();
+        let (req, commands) = (live.last_request().cloned().unwrap(), live.last_actions());
+        assert!(
+            commands.iter().all(|&c| c <= 3),
+            "LoRR's indices: {commands:?}"
+        );
+        assert_eq!(again.replay_step(req, &commands, (*r).clone()).unwrap(), r);
+    }
+    assert_eq!(again.state().agents, live.state().agents);
+    assert!(live.state().agents.iter().all(|a| a.heading.is_some()));
+    let mut back = rotating();
+    back.restore(live.snapshot_state()).unwrap();
+    let headings = |s: &Session| {
+        s.state()
+            .agents
+            .iter()
+            .map(|a| a.heading)
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(headings(&back), headings(&live));
 }

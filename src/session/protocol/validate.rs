@@ -453,6 +453,7 @@ mod tests {
             id: id.into(),
             start: api::Pos::new(start.0, start.1),
             goal: api::Pos::new(goal.0, goal.1),
+            heading: None,
         };
         let index: HashMap<String, usize> = [("a".to_string(), 0)].into();
         let taken: HashMap<Cell, String> = [(Cell::new(0, 0), "a".to_string())].into();

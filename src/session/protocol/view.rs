@@ -44,6 +44,7 @@ impl Session {
             position: self.world.position(i).into(),
             goal: self.world.goal(i).into(),
             active,
+            heading: self.heading(i),
             arrived: self.world.has_arrived(i),
             mode: d.map(|d| mode_of(d.reason).0),
             reason: d.map(|d| mode_of(d.reason).1),

@@ -219,6 +219,7 @@ pub fn reports_of(env: &Env, ids: &[String], obs: &mut FleetObs) -> Vec<chs_api:
                 window: Some(window),
                 goal: None,
                 hold: false,
+                heading: None,
             }
         })
         .collect()

@@ -7,7 +7,7 @@
 //! encoding, which takes new optional fields). Every earlier layout is still read:
 //! version 2 (no tag, until the step budget added `budget` to a step's answer) and
 //! version 3 (`chs-ss03`, until the never-stuck fallback added its count of driven
-//! agent-steps).
+//! agent-steps) and version 4 (`chs-ss04`, until robots that turn added their headings).
 //!
 //! The upgrade rule: a change to any type a snapshot holds (the engine's state included)
 //! gets a new tag; the struct of the layout it replaces moves here, whole, with a `From`
@@ -23,7 +23,9 @@ use crate::session::protocol::{json, Counters, SessionSnapshot, WorldState};
 use chs_api as api;
 
 /// The start of a snapshot written in the current layout.
-const TAG: &[u8; 8] = b"chs-ss04";
+const TAG: &[u8; 8] = b"chs-ss05";
+/// The start of a snapshot of version 4.
+const TAG_V4: &[u8; 8] = b"chs-ss04";
 /// The start of a snapshot of version 3.
 const TAG_V3: &[u8; 8] = b"chs-ss03";
 
@@ -46,7 +48,7 @@ pub enum SnapshotCodecError {
 }
 
 /// The layout of [`TAG`].
-const LAYOUT: u8 = 4;
+const LAYOUT: u8 = 5;
 
 /// What a decode error adds about the layout it tried: nothing for the current one.
 fn layout_note(layout: u8) -> String {
@@ -71,6 +73,11 @@ impl SessionSnapshot {
         if let Some(rest) = bytes.strip_prefix(TAG) {
             return bincode::deserialize(rest).map_err(tried(LAYOUT));
         }
+        if let Some(rest) = bytes.strip_prefix(TAG_V4) {
+            return bincode::deserialize::<V4>(rest)
+                .map(SessionSnapshot::from)
+                .map_err(tried(4));
+        }
         if let Some(rest) = bytes.strip_prefix(TAG_V3) {
             return bincode::deserialize::<V3>(rest)
                 .map(SessionSnapshot::from)
@@ -89,9 +96,80 @@ struct StepResponseV2 {
     seq: u64,
     step: u32,
     map_version: u64,
-    actions: Vec<api::AgentAction>,
+    actions: Vec<AgentActionV2>,
     arrived: Vec<String>,
     done: bool,
+}
+
+/// An agent's action as version 2 stored it in bincode (before `heading`).
+#[derive(serde::Deserialize)]
+#[cfg_attr(test, derive(serde::Serialize))]
+struct AgentActionV2 {
+    id: String,
+    action: u8,
+    action_name: String,
+    next: api::Pos,
+    mode: api::Mode,
+    reason: api::Reason,
+    shielded: bool,
+    after: Vec<String>,
+}
+
+impl From<AgentActionV2> for api::AgentAction {
+    fn from(a: AgentActionV2) -> api::AgentAction {
+        api::AgentAction {
+            id: a.id,
+            action: a.action,
+            action_name: a.action_name,
+            heading: None,
+            next: a.next,
+            mode: a.mode,
+            reason: a.reason,
+            shielded: a.shielded,
+            after: a.after,
+        }
+    }
+}
+
+/// A step's request as version 2 stored it in bincode (before a report's `heading`).
+#[derive(serde::Deserialize)]
+#[cfg_attr(test, derive(serde::Serialize))]
+struct StepRequestV2 {
+    seq: u64,
+    agents: Vec<AgentReportV2>,
+    cells: Vec<api::CellUpdate>,
+}
+
+/// An agent's report as version 2 stored it in bincode.
+#[derive(serde::Deserialize)]
+#[cfg_attr(test, derive(serde::Serialize))]
+struct AgentReportV2 {
+    id: String,
+    position: api::Pos,
+    window: Option<Vec<String>>,
+    goal: Option<api::Pos>,
+    hold: bool,
+}
+
+impl From<StepRequestV2> for api::StepRequest {
+    fn from(r: StepRequestV2) -> api::StepRequest {
+        api::StepRequest {
+            seq: r.seq,
+            agents: r
+                .agents
+                .into_iter()
+                .map(|a| api::AgentReport {
+                    id: a.id,
+                    position: a.position,
+                    window: a.window,
+                    goal: a.goal,
+                    hold: a.hold,
+                    heading: None,
+                })
+                .collect(),
+            cells: r.cells,
+        }
+    }
 }
 
 /// A snapshot as version 2 stored it: the last step in bincode, no budget counters.
@@ -101,7 +179,7 @@ struct V2 {
     world: WorldState,
     hybrid: HybridState,
     ids: Vec<String>,
-    last: Option<(u64, api::StepRequest, StepResponseV2)>,
+    last: Option<(u64, StepRequestV2, StepResponseV2)>,
     decisions: Vec<Option<Decision>>,
     counters: Counters,
     running: bool,
@@ -125,6 +203,43 @@ struct V3 {
     fallbacks: crate::fleet::Fallbacks,
 }
 
+/// A snapshot as version 4 stored it: no headings (every session's robots moved on the
+/// grid).
+#[derive(serde::Deserialize)]
+#[cfg_attr(test, derive(serde::Serialize))]
+struct V4 {
+    world: WorldState,
+    hybrid: HybridState,
+    ids: Vec<String>,
+    last: Option<(u64, String, String)>,
+    decisions: Vec<Option<Decision>>,
+    counters: Counters,
+    running: bool,
+    interval_ms: u64,
+    recent: Vec<(u64, u64, String)>,
+    fallbacks: crate::fleet::Fallbacks,
+    stall_steps: u64,
+}
+
+impl From<V4> for SessionSnapshot {
+    fn from(v: V4) -> SessionSnapshot {
+        SessionSnapshot {
+            world: v.world,
+            hybrid: v.hybrid,
+            ids: v.ids,
+            last: v.last,
+            decisions: v.decisions,
+            counters: v.counters,
+            running: v.running,
+            interval_ms: v.interval_ms,
+            recent: v.recent,
+            fallbacks: v.fallbacks,
+            stall_steps: v.stall_steps,
+            headings: Vec::new(),
+        }
+    }
+}
+
 impl From<V3> for SessionSnapshot {
     fn from(v: V3) -> SessionSnapshot {
         SessionSnapshot {
@@ -139,6 +254,7 @@ impl From<V3> for SessionSnapshot {
             recent: v.recent,
             fallbacks: v.fallbacks,
             stall_steps: 0,
+            headings: Vec::new(),
         }
     }
 }
@@ -150,11 +266,12 @@ impl From<V2> for SessionSnapshot {
             hybrid: v.hybrid,
             ids: v.ids,
             last: v.last.map(|(seq, request, r)| {
+                let request = api::StepRequest::from(request);
                 let response = api::StepResponse {
                     seq: r.seq,
                     step: r.step,
                     map_version: r.map_version,
-                    actions: r.actions,
+                    actions: r.actions.into_iter().map(Into::into).collect(),
                     arrived: r.arrived,
                     done: r.done,
                     budget: None,
@@ -168,6 +285,7 @@ impl From<V2> for SessionSnapshot {
             recent: v.recent,
             fallbacks: Default::default(),
             stall_steps: 0,
+            headings: Vec::new(),
         }
     }
 }
@@ -208,6 +326,23 @@ mod tests {
         s
     }
 
+    /// `now` as layout 4 held it (without headings).
+    fn as_v4(now: SessionSnapshot) -> V4 {
+        V4 {
+            world: now.world,
+            hybrid: now.hybrid,
+            ids: now.ids,
+            last: now.last,
+            decisions: now.decisions,
+            counters: now.counters,
+            running: now.running,
+            interval_ms: now.interval_ms,
+            recent: now.recent,
+            fallbacks: now.fallbacks,
+            stall_steps: now.stall_steps,
+        }
+    }
+
     /// `now` as layout 3 held it (without the fallback's count).
     fn as_v3(now: SessionSnapshot) -> V3 {
         V3 {
@@ -234,12 +369,42 @@ mod tests {
             ids: now.ids,
             last: Some((
                 seq,
-                serde_json::from_str(&request).unwrap(),
+                {
+                    let q: api::StepRequest = serde_json::from_str(&request).unwrap();
+                    StepRequestV2 {
+                        seq: q.seq,
+                        agents: q
+                            .agents
+                            .into_iter()
+                            .map(|a| AgentReportV2 {
+                                id: a.id,
+                                position: a.position,
+                                window: a.window,
+                                goal: a.goal,
+                                hold: a.hold,
+                            })
+                            .collect(),
+                        cells: q.cells,
+                    }
+                },
                 StepResponseV2 {
                     seq: r.seq,
                     step: r.step,
                     map_version: r.map_version,
-                    actions: r.actions,
+                    actions: r
+                        .actions
+                        .into_iter()
+                        .map(|a| AgentActionV2 {
+                            id: a.id,
+                            action: a.action,
+                            action_name: a.action_name,
+                            next: a.next,
+                            mode: a.mode,
+                            reason: a.reason,
+                            shielded: a.shielded,
+                            after: a.after,
+                        })
+                        .collect(),
                     arrived: r.arrived,
                     done: r.done,
                 },
@@ -265,6 +430,13 @@ mod tests {
         let v3 = as_v3(s.snapshot_state());
         let mut bytes = TAG_V3.to_vec();
         bincode::serialize_into(&mut bytes, &v3).unwrap();
+        let back = restored(req.clone(), &s, &bytes);
+        assert_eq!(s.state().session, back.state().session);
+        assert_eq!(back.seq(), 2);
+        // Layout 4: its tag, then the snapshot without headings.
+        let v4 = as_v4(s.snapshot_state());
+        let mut bytes = TAG_V4.to_vec();
+        bincode::serialize_into(&mut bytes, &v4).unwrap();
         let back = restored(req.clone(), &s, &bytes);
         assert_eq!(s.state().session, back.state().session);
         assert_eq!(back.seq(), 2);
@@ -352,14 +524,23 @@ mod tests {
     #[test]
     fn every_layout_has_golden_bytes_that_still_decode() {
         let (now, s, req) = fixed_state();
-        check_golden("chs-ss04.bin", &now.encode().unwrap());
+        check_golden("chs-ss05.bin", &now.encode().unwrap());
+        let v4 = as_v4(fixed_state().0);
+        let mut b4 = TAG_V4.to_vec();
+        bincode::serialize_into(&mut b4, &v4).unwrap();
+        check_golden("chs-ss04.bin", &b4);
         let v3 = as_v3(fixed_state().0);
         let mut b3 = TAG_V3.to_vec();
         bincode::serialize_into(&mut b3, &v3).unwrap();
         check_golden("chs-ss03.bin", &b3);
         let v2 = as_v2(fixed_state().0);
         check_golden("layout-2.bin", &bincode::serialize(&v2).unwrap());
-        for name in ["chs-ss04.bin", "chs-ss03.bin", "layout-2.bin"] {
+        for name in [
+            "chs-ss05.bin",
+            "chs-ss04.bin",
+            "chs-ss03.bin",
+            "layout-2.bin",
+        ] {
             let bytes = std::fs::read(golden(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
             let back = restored(req.clone(), &s, &bytes);
             assert_eq!(back.seq(), 2, "{name}");
