@@ -144,3 +144,35 @@ def test_session_handle_numbers_steps(client):
     r2 = s.step(reports(moved))
     assert (r1.seq, r2.seq, s.seq) == (1, 2, 2)
     assert s.get_session().session.step == 2
+
+
+def test_robots_that_turn_drive_the_way_they_face(client):
+    """`config.motion: "rotate"`: headings in the specs, reports and answers; every
+    `forward` leads one cell the way the robot faces, a turn keeps it in its cell."""
+    from chs_client import AHEAD, COMMANDS, turned
+    specs = [AgentSpec("r1", Pos(0, 0), Pos(5, 7), heading="S"),
+             AgentSpec("r2", Pos(5, 0), Pos(0, 7), heading="W")]
+    s = client.create_session(ROWS, specs, config={"obs_radius": 1, "motion": "rotate"})
+    at = {"r1": (Pos(0, 0), "S"), "r2": (Pos(5, 0), "W")}
+    turns = 0
+    for seq in range(1, 40):
+        reps = [AgentReport(i, p, window=window((p.row, p.col)), heading=h)
+                for i, (p, h) in at.items()]
+        r = client.step(s.id, seq, reps)
+        for a in r.actions:
+            p, h = at[a.id]
+            assert a.action_name == COMMANDS[a.action]
+            if a.action_name == "forward":
+                dr, dc = AHEAD[h]
+                assert a.next == Pos(p.row + dr, p.col + dc)
+            else:
+                assert a.next == p
+                turns += a.action_name.startswith("turn")
+            assert a.heading == turned(h, a.action_name)
+            at[a.id] = (a.next, a.heading)
+        if at["r1"][0] == Pos(5, 7) and at["r2"][0] == Pos(0, 7):
+            break
+    assert at["r1"][0] == Pos(5, 7) and at["r2"][0] == Pos(0, 7), at
+    assert turns > 0
+    assert {a.heading for a in client.get_session(s.id).agents} <= set("NESW")
+    client.delete_session(s.id)

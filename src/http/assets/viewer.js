@@ -608,6 +608,7 @@
       ctx.lineTo(x + rad * 0.55, y - rad * 0.4);
       ctx.stroke();
     }
+    if (a.heading && s >= 6) drawHeading(ctx, x, y, rad, a.heading);
     const badge = !done && REASON_COLOR[a.reason];
     if (badge) {
       const b = Math.max(2, Math.round(s * 0.34));
@@ -620,6 +621,17 @@
         ctx.strokeRect(bx + 0.5, by + 0.5, b - 1, b - 1);
       }
     }
+  }
+
+  /** Robots that turn (`motion: rotate`): a white notch on the side the robot faces. */
+  function drawHeading(ctx, x, y, rad, heading) {
+    const [dx, dy] = { N: [0, -1], E: [1, 0], S: [0, 1], W: [-1, 0] }[heading] || [0, 0];
+    ctx.strokeStyle = '#ffffff';
+    ctx.lineWidth = Math.max(1.2, rad * 0.3);
+    ctx.beginPath();
+    ctx.moveTo(x + dx * rad * 0.2, y + dy * rad * 0.2);
+    ctx.lineTo(x + dx * rad * 0.95, y + dy * rad * 0.95);
+    ctx.stroke();
   }
 
   function drawShield(ctx, a, s) {

@@ -9,15 +9,15 @@ play POGEMA episodes through the service (imported on demand: it needs `pogema`)
 
 from .client import ChsConnectionError, ChsError, Client, Session
 from .server import LocalServer
-from .types import (ACTIONS, MOVES, AgentAction, AgentReport, AgentSpec, AgentState,
+from .types import (ACTIONS, AHEAD, COMMANDS, HEADINGS, MOVES, AgentAction, AgentReport, AgentSpec, AgentState,
                     Arrival, CellUpdate, ChangeAck, Hello, Pos, ServerEvent, SessionState,
-                    SessionSummary, StepResponse, StepResult, parse_event)
+                    SessionSummary, StepResponse, StepResult, parse_event, turned)
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Client", "Session", "ChsError", "ChsConnectionError", "LocalServer",
-    "ACTIONS", "MOVES", "Pos", "AgentSpec", "AgentReport", "AgentAction", "AgentState",
+    "ACTIONS", "MOVES", "COMMANDS", "HEADINGS", "AHEAD", "turned", "Pos", "AgentSpec", "AgentReport", "AgentAction", "AgentState",
     "CellUpdate", "ChangeAck", "StepResponse", "SessionSummary", "SessionState",
     "ServerEvent", "Hello", "StepResult", "Arrival", "parse_event",
 ]

@@ -17,6 +17,22 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 ACTIONS: Tuple[str, ...] = ("wait", "up", "down", "left", "right")
 #: The (row, col) offset of each action.
 MOVES: Tuple[Tuple[int, int], ...] = ((0, 0), (-1, 0), (1, 0), (0, -1), (0, 1))
+#: Robots that turn (`config.motion: "rotate"`): LoRR's action indices, 0 forward,
+#: 1 turn_cw, 2 turn_ccw, 3 wait.
+COMMANDS: Tuple[str, ...] = ("forward", "turn_cw", "turn_ccw", "wait")
+#: Headings clockwise from north, and the (row, col) offset of `forward` for each.
+HEADINGS: Tuple[str, ...] = ("N", "E", "S", "W")
+AHEAD: Dict[str, Tuple[int, int]] = {"N": (-1, 0), "E": (0, 1), "S": (1, 0), "W": (0, -1)}
+
+
+def turned(heading: str, command: str) -> str:
+    """The heading after `command` (`turn_cw`, `turn_ccw`; others keep it)."""
+    k = HEADINGS.index(heading)
+    if command == "turn_cw":
+        return HEADINGS[(k + 1) % 4]
+    if command == "turn_ccw":
+        return HEADINGS[(k + 3) % 4]
+    return heading
 
 
 def _known(d: Dict[str, Any], names: Sequence[str]) -> Dict[str, Any]:
@@ -57,27 +73,34 @@ PosLike = Union[Pos, Dict[str, Any], Tuple[int, int], List[int]]
 
 @dataclass
 class AgentSpec:
-    """One robot of a new session or of `POST .../agents`: its id, start and goal."""
+    """One robot of a new session or of `POST .../agents`: its id, start and goal, and
+    (robots that turn, `config.motion: "rotate"`) its first heading, `N`, `E`, `S` or `W`."""
 
     id: str
     start: Pos
     goal: Pos
+    heading: Optional[str] = None
 
     def to_dict(self) -> Dict[str, Any]:
-        return {"id": self.id, "start": Pos.of(self.start).to_dict(),
-                "goal": Pos.of(self.goal).to_dict()}
+        d: Dict[str, Any] = {"id": self.id, "start": Pos.of(self.start).to_dict(),
+                             "goal": Pos.of(self.goal).to_dict()}
+        if self.heading is not None:
+            d["heading"] = self.heading
+        return d
 
 
 @dataclass
 class AgentReport:
     """One robot's report in a step: where it is, what it senses, optionally its next
-    goal (lifelong controllers: one round trip a step) and whether it is held."""
+    goal (lifelong controllers: one round trip a step), whether it is held, and (robots
+    that turn) where it faces."""
 
     id: str
     position: Pos
     window: Optional[List[str]] = None
     goal: Optional[Pos] = None
     hold: bool = False
+    heading: Optional[str] = None
 
     def to_dict(self) -> Dict[str, Any]:
         d: Dict[str, Any] = {"id": self.id, "position": Pos.of(self.position).to_dict()}
@@ -87,6 +110,8 @@ class AgentReport:
             d["goal"] = Pos.of(self.goal).to_dict()
         if self.hold:
             d["hold"] = True
+        if self.heading is not None:
+            d["heading"] = self.heading
         return d
 
 
@@ -104,9 +129,11 @@ class CellUpdate:
 
 @dataclass
 class AgentAction:
-    """One robot's decision: `action` (POGEMA index), the cell it leads to, who chose it
-    (`mode`), why, whether the shield changed it, and `after`: under `simultaneous`
-    execution the robots that must have left the entered cell before this move."""
+    """One robot's decision: `action` (POGEMA index; for robots that turn LoRR's, see
+    `COMMANDS`), the cell it leads to, who chose it (`mode`), why, whether the shield
+    changed it, `after`: under `simultaneous` execution the robots that must have left the
+    entered cell before this move, and `heading`: for robots that turn, where it faces
+    once the action is done."""
 
     id: str
     action: int
@@ -116,15 +143,17 @@ class AgentAction:
     reason: str
     shielded: bool
     after: List[str] = field(default_factory=list)
+    heading: Optional[str] = None
     extra: Dict[str, Any] = field(default_factory=dict)
 
     @classmethod
     def from_dict(cls, d: Dict[str, Any]) -> "AgentAction":
-        names = ("id", "action", "action_name", "next", "mode", "reason", "shielded", "after")
+        names = ("id", "action", "action_name", "next", "mode", "reason", "shielded", "after",
+                 "heading")
         return cls(id=d["id"], action=int(d["action"]), action_name=d["action_name"],
                    next=Pos.from_dict(d["next"]), mode=d["mode"], reason=d["reason"],
                    shielded=bool(d["shielded"]), after=list(d.get("after") or []),
-                   extra=_known(d, names))
+                   heading=d.get("heading"), extra=_known(d, names))
 
 
 @dataclass
@@ -162,15 +191,18 @@ class AgentState:
     path: List[Pos]
     mode: Optional[str] = None
     reason: Optional[str] = None
+    heading: Optional[str] = None
     extra: Dict[str, Any] = field(default_factory=dict)
 
     @classmethod
     def from_dict(cls, d: Dict[str, Any]) -> "AgentState":
-        names = ("id", "position", "goal", "active", "arrived", "path", "mode", "reason")
+        names = ("id", "position", "goal", "active", "arrived", "path", "mode", "reason",
+                 "heading")
         return cls(id=d["id"], position=Pos.from_dict(d["position"]),
                    goal=Pos.from_dict(d["goal"]), active=bool(d["active"]),
                    arrived=bool(d["arrived"]), path=[Pos.from_dict(p) for p in d["path"]],
-                   mode=d.get("mode"), reason=d.get("reason"), extra=_known(d, names))
+                   mode=d.get("mode"), reason=d.get("reason"), heading=d.get("heading"),
+                   extra=_known(d, names))
 
 
 @dataclass
