@@ -99,6 +99,14 @@ run stay40 --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs,p
 # The same under sequential execution (POGEMA's priority rule), and without the
 # never-stuck fallback (#30), which only fleets whose arrived robots stay use.
 run stay40seq --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs --on-target nothing --collision priority --label "arrived robots stay, sequential"
+# Robots that turn (#33, --motion rotate: a heading, forward and quarter turns, each a
+# step): the paper's 40x40 table under both executions, delays, and the 30 % / 128 cell
+# with a longer step limit.
+run rot40seq --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs --motion rotate --collision priority
+run rot40sim --size 40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --policy chs --motion rotate --collision simultaneous
+run rot40-d1 --size 40 --density 0.3 --agents 64,128 --policy chs --motion rotate --collision simultaneous --delay 0.1 --label "rotate, delay 0.1"
+run rot40-d3 --size 40 --density 0.3 --agents 64,128 --policy chs --motion rotate --collision simultaneous --delay 0.3 --label "rotate, delay 0.3"
+run rot40-long --size 40 --density 0.3 --agents 128 --policy chs --motion rotate --collision priority --max-steps 1000 --label "rotate, 1000-step limit"
 abl stay40-norescue --size 40 --density 0.3 --agents 8,16,32,64,128 --policy chs --on-target nothing --collision simultaneous --no-rescue --label "arrived robots stay, no fallback"
 # Lifelong (--on-target restart, #20): throughput, step times and memory. One worker thread
 # and one process per policy, so that each episode's peak RSS is its own. POGEMA's
@@ -143,6 +151,18 @@ if [ -f "$MAPS/wfi_warehouse.pogema.txt" ]; then
     --step-budget-ms 5 --label "step budget 5 ms"
   lifelong+=("Lifelong on wfi_warehouse with a 5 ms step budget=$out/life-wfi-budget.json")
 fi
+# Robots that turn on wfi_warehouse, under both executions (not soft: a turning fleet's
+# answers are checked for collisions under the rules a controller carries them out by).
+if [ -f "$MAPS/wfi_warehouse.pogema.txt" ]; then
+  for c in priority simultaneous; do
+    echo "== life-wfi-rot-$c ($LIFE_SEEDS seeds, lifelong, rotate)" >&2
+    $chs bench --model "$MODEL" --seeds "$LIFE_SEEDS" --threads 1 --on-target restart --collision "$c" \
+      --obs-radius 5 --max-steps 256 --map "$MAPS/wfi_warehouse.pogema.txt" --agents 128,192 --policy chs \
+      --motion rotate --json "$out/life-wfi-rot-$c.json" >/dev/null
+  done
+  lifelong+=("Robots that turn, lifelong wfi_warehouse, sequential (priority; the published rows are for robots that do not turn)=$out/life-wfi-rot-priority.json")
+  lifelong+=("Robots that turn, lifelong wfi_warehouse, simultaneous (the published rows are for robots that do not turn)=$out/life-wfi-rot-simultaneous.json")
+fi
 life 1 life-lorr-10k --lorr 140x500 --agents 10000 --policy chs --step-budget-ms 500 --label "step budget 500 ms"
 lifelong+=("Lifelong on the LoRR-style 140x500 warehouse, 10,000 robots, 500 ms step budget (one seed)=$out/life-lorr-10k.json")
 python3 scripts/results.py docs/results.md \
@@ -180,6 +200,11 @@ python3 scripts/results.py docs/results.md \
   "Arrived robots stay on their goals (on_target nothing), simultaneous execution, 40x40=$out/stay40.json" \
   "Arrived robots stay on their goals, sequential execution, 40x40=$out/stay40seq.json" \
   "Arrived robots stay on their goals, without the never-stuck fallback, 40x40, 30 %=$out/stay40-norescue.json" \
+  "Robots that turn, sequential execution (priority), 40x40=$out/rot40seq.json" \
+  "Robots that turn, simultaneous execution, 40x40=$out/rot40sim.json" \
+  "Robots that turn, simultaneous, 30 %, each robot fails a step with probability 0.1=$out/rot40-d1.json" \
+  "Robots that turn, simultaneous, 30 %, each robot fails a step with probability 0.3=$out/rot40-d3.json" \
+  "Robots that turn, 30 %, 128 agents, sequential, 1000-step limit (not the paper's protocol)=$out/rot40-long.json" \
   "${lifelong[@]}"
 # From outside (#30): real POGEMA generates, executes and scores each episode, chs plans
 # over REST through the Python adapter (seeds 9000-9099, nothing known up front). Needs
