@@ -28,6 +28,9 @@ struct HighNode {
     parent: Option<usize>,
     priority: Vec<f64>,
     order: Vec<usize>,
+    /// The agents in the order the low level constrains them: `order`, or with
+    /// [`Search::with_focus`] the focused agents first.
+    constrain: Vec<usize>,
     tree: VecDeque<LowNode>,
 }
 
@@ -81,6 +84,8 @@ pub struct Search {
     /// With [`Search::with_shortcuts`]: each configuration's successors found so far
     /// (generated, or found again), to return the fewest steps among them.
     edges: Option<Vec<Vec<usize>>>,
+    /// With [`Search::with_focus`]: each agent's rank in the low level's constraint order.
+    focus: Option<Vec<u32>>,
 }
 
 impl Search {
@@ -109,6 +114,7 @@ impl Search {
             from: vec![0; n],
             expansions: 0,
             edges: None,
+            focus: None,
         };
         let mut start = starts.to_vec();
         s.normalise(&mut start);
@@ -132,6 +138,17 @@ impl Search {
     /// this is LaCAM*'s rewiring with every step costing one.
     pub fn with_shortcuts(mut self) -> Search {
         self.edges = Some(vec![Vec::new()]);
+        self
+    }
+
+    /// The low level constrains agents by ascending `rank` (ties by priority), instead of
+    /// by priority alone: LaCAM's constraint tree grows five-fold with each agent before the
+    /// one constrained, so the agents a way out depends on come first. The root is made
+    /// again with this order.
+    pub fn with_focus(mut self, rank: Vec<u32>) -> Search {
+        self.focus = Some(rank);
+        let root = &mut self.nodes[0];
+        root.constrain = constrain_order(&root.order, self.focus.as_deref());
         self
     }
 
@@ -194,6 +211,7 @@ impl Search {
             constraints: Vec::new(),
         });
         HighNode {
+            constrain: constrain_order(&order, self.focus.as_deref()),
             config,
             parent,
             priority,
@@ -260,8 +278,8 @@ impl Search {
     /// cells as a constraint, one child each.
     fn expand_low(&mut self, grid: &Grid, top: usize, low: &LowNode) {
         let depth = low.constraints.len();
-        if depth < self.nodes[top].order.len() {
-            let i = self.nodes[top].order[depth];
+        if depth < self.nodes[top].constrain.len() {
+            let i = self.nodes[top].constrain[depth];
             let here = self.nodes[top].config[i];
             let mut cands: Vec<u32> = std::iter::once(here)
                 .chain(
@@ -352,6 +370,16 @@ impl Search {
             .map(|&i| self.nodes[i].config.clone())
             .collect()
     }
+}
+
+/// The low level's constraint order: `order` (by priority), stably sorted by `focus`'s
+/// rank where there is one.
+fn constrain_order(order: &[usize], focus: Option<&[u32]>) -> Vec<usize> {
+    let mut c = order.to_vec();
+    if let Some(rank) = focus {
+        c.sort_by_key(|&i| rank[i]);
+    }
+    c
 }
 
 /// Solves the instance from `starts` to `goals` on `grid`, arrived agents leaving. Returns

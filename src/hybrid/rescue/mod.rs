@@ -5,22 +5,32 @@
 //! goal behind another robot's goal in a corridor, can hold robots until the step limit.
 //! LaCAM (Okumura 2023) is complete for the same moves. So each agent's best distance to its
 //! goal is tracked; an agent that has not bettered it for [`STALL_STEPS`] steps while off
-//! its goal is stalled ([`STALL_STEPS_FINISH`] where arrived robots leave). The stalled agents, the robots within [`RADIUS`] of them and those
-//! standing on their planned paths form a group; everyone else is a fixed obstacle. LaCAM
-//! searches, on the fleet's known map (unknown cells free, as D* Lite assumes), from where
-//! the group stands to a configuration where every stalled agent is on its goal or
-//! [`GAIN`] moves nearer it. Its PIBT follows the executor's rule (in index order under
-//! `sequential`, no cycle where none executes), so what it plans is carried out.
+//! its goal is stalled ([`STALL_STEPS_FINISH`] where arrived robots leave). The stalled
+//! agents near the longest stalled one ([`CLUSTER`]), the robots within [`RADIUS`] of them
+//! and those standing on their planned paths form a group; everyone else is a fixed
+//! obstacle. LaCAM searches, on the fleet's known map (unknown cells free, as D* Lite
+//! assumes), from where the group stands to a configuration where every stalled agent is
+//! on its goal or [`GAIN`] moves nearer it. Its PIBT follows the executor's rule (in index
+//! order under `sequential`, no cycle where none executes), so what it plans is carried
+//! out; its low level constrains the robots nearest the stalled agents first.
+//!
+//! When LaCAM fails, the next group is the corridor puzzle (`puzzle.rs`) of the longest
+//! stalled agent: the few robots on its way, searched breadth first, one move at a time.
+//! That is the jam LaCAM's limits left for good: goals stacked in a dead end in the wrong
+//! order, robots on the outer goals that must come out first. The two alternate while
+//! the stall lasts.
 //!
 //! While the search runs (under a step budget it resumes across steps) the group waits;
 //! then each member is sent to its cell of the next configuration, first in the
 //! inheritance's order. The plan is dropped when the world leaves it (a robot failed to
 //! move, a wall was found, a goal changed: a later stall triggers a new search) or when it
-//! ends. A search that fails waits [`STALL_STEPS`] steps before the next.
+//! ends. A failed LaCAM search is followed by the puzzle at once, a failed puzzle waits
+//! [`STALL_STEPS`] steps before the next search.
 //!
 //! It serves fleets whose robots stay on their goals (`nothing`), where PIBT alone leaves
 //! a goal behind a goal for good: there it took SR at 40x40 / 30 % from 0.60 to 0.95
-//! (128 agents, simultaneous, seeds 7000-7099). Where arrived robots leave (`finish`) jams
+//! (128 agents, simultaneous, seeds 7000-7099), and with the puzzle to 1.00 (sequential:
+//! 0.86 to 0.95, 2026-12-24). Where arrived robots leave (`finish`) jams
 //! thin out by themselves and it did not pay (sequential 128 agents: SR 0.97 with and
 //! without it, EL 141.7 without, 144.6 with it even when triggered only after 64 steps;
 //! POGEMA 20x20 / 30 % / 64: SR 0.98 without, 0.95 with), so it is off there
@@ -34,6 +44,9 @@ use crate::grid::{Cell, Dims, Grid, Passability, UNREACHABLE};
 use crate::planners::lacam::{LacamLimits, Search, Status, GONE};
 use crate::planners::{FollowRule, Pibt};
 use crate::sim::{CollisionSystem, FleetObs};
+use puzzle::{Puzzle, Scene};
+
+mod puzzle;
 
 /// Steps without a new best distance to the goal after which an agent is stalled, where
 /// arrived robots stay (`nothing`).
@@ -65,6 +78,11 @@ const MAX_NODES: usize = 5_000;
 /// simultaneous: 0.92 -> 0.89; sequential 0.83 -> 0.42, seeds 7000-7099, at radius 2):
 /// under a budget only the clock cuts a search, and the group then waits for the rest.
 const EXPANSIONS_PER_STEP: usize = usize::MAX;
+/// Stalled agents within this Chebyshev distance of the longest stalled one are searched
+/// for with it; the others wait for a later group (a search for every stalled agent of
+/// the fleet at once has to free jams far apart together: sequential, 128 agents, seeds
+/// 7000-7099, SR 0.94 without, 0.95 with it).
+const CLUSTER: u32 = 2 * RADIUS;
 /// The most stalled agents one group is built around (those stalled longest).
 const MAX_STALLED: usize = 16;
 /// The most low-level expansions (PIBT calls) of one search.
@@ -72,12 +90,21 @@ const MAX_EXPANSIONS: usize = 20_000;
 
 /// Where the current group is.
 enum Phase {
-    Searching(Box<Search>),
+    /// LaCAM on the group's map, with its configuration generator.
+    Searching {
+        search: Box<Search>,
+        pibt: Box<Pibt>,
+    },
+    /// The corridor puzzle of one stalled agent (`puzzle.rs`).
+    Puzzling(Box<Puzzle>),
     Following {
         plan: Vec<Vec<u32>>,
         at: usize,
         /// Steps since `at` last advanced.
         waited: u32,
+        /// Configurations followed at most ([`MAX_FOLLOW`] for LaCAM's plans; a puzzle's
+        /// are shortest and followed to their end).
+        cut: usize,
     },
 }
 
@@ -87,7 +114,6 @@ struct Group {
     members: Vec<usize>,
     goals: Vec<Cell>,
     grid: Grid,
-    pibt: Pibt,
     phase: Phase,
     /// The cells the plan uses: nobody outside the group is sent into them, so that the
     /// robots the search took for fixed obstacles stay out of its way.
@@ -105,11 +131,36 @@ enum Follow {
 }
 
 impl Group {
+    /// Follows `plan` from its start, its cells kept from everyone else.
+    fn follow_plan(&mut self, plan: Vec<Vec<u32>>, cut: usize) {
+        for c in plan.iter().flatten().filter(|&&c| c != GONE) {
+            self.footprint[*c as usize] = true;
+        }
+        // A member that arrives on the way enters its goal.
+        for (k, &goal) in self.goals.iter().enumerate() {
+            if plan.iter().any(|c| c[k] == GONE) {
+                self.footprint[self.grid.dims().idx(goal) as usize] = true;
+            }
+        }
+        self.phase = Phase::Following {
+            plan,
+            at: 0,
+            waited: 0,
+            cut,
+        };
+    }
+
     /// The next configuration's cells, once the fleet is checked to be on the plan and
     /// none of them is known blocked now (`blocked`: the plan was made when they were
     /// unknown, and a wall found on the way drops it).
     fn follow(&mut self, obs: &FleetObs, blocked: impl Fn(usize, u32) -> bool) -> Follow {
-        let Phase::Following { plan, at, waited } = &mut self.phase else {
+        let Phase::Following {
+            plan,
+            at,
+            waited,
+            cut,
+        } = &mut self.phase
+        else {
             return Follow::Off;
         };
         let dims = self.grid.dims();
@@ -137,7 +188,7 @@ impl Group {
         while *at + 1 < plan.len() && (0..members.len()).all(|k| reached(k, plan[*at + 1][k])) {
             *at += 1;
         }
-        if *at + 1 >= plan.len() || *at >= MAX_FOLLOW {
+        if *at + 1 >= plan.len() || *at >= *cut {
             return Follow::Done;
         }
         *waited = if *at == was { *waited + 1 } else { 0 };
@@ -270,35 +321,35 @@ impl Rescue {
         let Some(g) = self.group.as_mut() else {
             return out;
         };
-        if let Phase::Searching(search) = &mut g.phase {
-            let before = search.nodes();
-            let status = search.run(&g.grid, &mut g.pibt, EXPANSIONS_PER_STEP, || {
-                !budgeted || in_time()
-            });
-            self.stats.nodes += (search.nodes() - before) as u64;
+        let status = match &mut g.phase {
+            Phase::Searching { search, pibt } => {
+                let before = search.nodes();
+                let status = search.run(&g.grid, pibt, EXPANSIONS_PER_STEP, || {
+                    !budgeted || in_time()
+                });
+                self.stats.nodes += (search.nodes() - before) as u64;
+                Some((status, false))
+            }
+            Phase::Puzzling(puzzle) => {
+                let before = puzzle.states();
+                let status = puzzle.run(|| !budgeted || in_time());
+                self.stats.nodes += (puzzle.states() - before) as u64;
+                Some((status, true))
+            }
+            Phase::Following { .. } => None,
+        };
+        if let Some((status, puzzle)) = status {
             match status {
                 Status::Solved(plan) => {
                     self.stats.solved += 1;
                     self.failures = 0;
-                    for c in plan.iter().flatten().filter(|&&c| c != GONE) {
-                        g.footprint[*c as usize] = true;
-                    }
-                    // A member that arrives on the way enters its goal.
-                    for (k, &goal) in g.goals.iter().enumerate() {
-                        if plan.iter().any(|c| c[k] == GONE) {
-                            g.footprint[g.grid.dims().idx(goal) as usize] = true;
-                        }
-                    }
-                    g.phase = Phase::Following {
-                        plan,
-                        at: 0,
-                        waited: 0,
-                    };
+                    g.follow_plan(plan, if puzzle { usize::MAX } else { MAX_FOLLOW });
                 }
                 Status::Failed => {
                     self.stats.failed += 1;
                     self.failures += 1;
-                    self.retry_at = step + STALL_STEPS;
+                    // After LaCAM, the puzzle is tried at once (`stalled_group`).
+                    self.retry_at = step + if puzzle { STALL_STEPS } else { 1 };
                     self.release();
                     return out;
                 }
@@ -336,8 +387,9 @@ impl Rescue {
     }
 
     /// This step's stalled agents, ascending: movable, off their goals, with a known
-    /// distance not bettered for the patience of their fleet; the longest stalled first
-    /// when there are more than [`MAX_STALLED`].
+    /// distance not bettered for the patience of their fleet, within [`CLUSTER`] of the
+    /// longest stalled one; the longest stalled first when there are more than
+    /// [`MAX_STALLED`].
     fn stalled(&self, obs: &FleetObs) -> Vec<usize> {
         let patience = if self.vanish {
             STALL_STEPS_FINISH
@@ -353,11 +405,17 @@ impl Rescue {
                     && self.best[i] != u32::MAX
             })
             .collect();
-        if stalled.len() > MAX_STALLED {
-            stalled.sort_by_key(|&i| (std::cmp::Reverse(self.idle[i]), i));
-            stalled.truncate(MAX_STALLED);
-            stalled.sort_unstable();
+        stalled.sort_by_key(|&i| (std::cmp::Reverse(self.idle[i]), i));
+        if let Some(&lead) = stalled.first() {
+            let p = obs.positions[lead];
+            let near = |i: usize| {
+                let q = obs.positions[i];
+                p.row.abs_diff(q.row).max(p.col.abs_diff(q.col)) <= CLUSTER
+            };
+            stalled.retain(|&i| near(i));
         }
+        stalled.truncate(MAX_STALLED);
+        stalled.sort_unstable();
         stalled
     }
 
@@ -389,39 +447,46 @@ impl Rescue {
     }
 
     /// The group of this step's stalled agents, with its search started; `None` when
-    /// nobody is stalled.
+    /// nobody is stalled. Right after LaCAM failed, the corridor puzzle of the longest
+    /// stalled agent that has one; otherwise (or without one) LaCAM.
     fn stalled_group(&mut self, obs: &FleetObs, fleet: &DStarFleet) -> Option<Group> {
-        let n = obs.len();
         let dims = obs.dims?;
         let stalled = self.stalled(obs);
         if stalled.is_empty() {
             return None;
         }
         let mut occ = vec![u32::MAX; dims.len()];
-        for i in (0..n).filter(|&i| obs.active[i]) {
+        for i in (0..obs.len()).filter(|&i| obs.active[i]) {
             occ[dims.idx(obs.positions[i]) as usize] = i as u32;
         }
-        let rule = match self.collision {
-            CollisionSystem::Priority => FollowRule::LowerIndexOnly,
-            CollisionSystem::BlockBoth => FollowRule::Never,
-            CollisionSystem::Soft | CollisionSystem::Simultaneous => FollowRule::Any,
-        };
+        let puzzle = (self.failures % 2 == 1 && !self.vanish)
+            .then(|| self.puzzle_group(obs, fleet, &stalled, &occ))
+            .flatten();
+        let group = puzzle.unwrap_or_else(|| self.lacam_group(obs, fleet, &stalled, &occ));
+        self.stats.searches += 1;
+        Some(group)
+    }
+
+    /// LaCAM's group for `stalled`: the smallest (from the radius the last failures left)
+    /// in which every stalled agent can get its gain at all with the others standing still.
+    fn lacam_group(
+        &self,
+        obs: &FleetObs,
+        fleet: &DStarFleet,
+        stalled: &[usize],
+        occ: &[u32],
+    ) -> Group {
+        let dims = obs.dims.expect("a fleet with agents has a map");
         let seed = self.seed ^ (self.stats.searches.wrapping_mul(0x9e37_79b9));
-        // The smallest group (from the radius the last failures left) in which every
-        // stalled agent can get its gain at all with the others standing still.
         let mut level = self.failures.min(MAX_LEVEL);
         let (members, grid, pibt, starts) = loop {
-            let members = group_of(obs, fleet, &stalled, &occ, RADIUS << level);
-            let grid = group_grid(dims, fleet, &members, &occ);
-            let goals: Vec<u32> = members.iter().map(|&i| dims.idx(obs.goals[i])).collect();
+            let members = group_of(obs, fleet, stalled, occ, RADIUS << level);
+            let grid = group_grid(dims, fleet, &members, occ);
             let starts: Vec<u32> = members
                 .iter()
                 .map(|&i| dims.idx(obs.positions[i]))
                 .collect();
-            let pibt = Pibt::new(&grid, &goals, seed)
-                .with_cycles(self.collision == CollisionSystem::Soft)
-                .with_rule(rule)
-                .with_vanishing(self.vanish);
+            let pibt = self.group_pibt(obs, &grid, &members, stalled, &starts, seed);
             let reachable = members.iter().enumerate().all(|(k, i)| {
                 stalled.binary_search(i).is_err() || pibt.distance(k, starts[k]) != UNREACHABLE
             });
@@ -432,22 +497,107 @@ impl Rescue {
         };
         let goals: Vec<Cell> = members.iter().map(|&i| obs.goals[i]).collect();
         let goal_idx: Vec<u32> = goals.iter().map(|&c| dims.idx(c)).collect();
-        let targets = self.targets(&members, &stalled, &starts, &goal_idx, &pibt);
+        let targets = self.targets(&members, stalled, &starts, &goal_idx, &pibt);
+        let pibt_goals: Vec<u32> = (0..members.len())
+            .map(|k| pibt.goal(k).unwrap_or(GONE))
+            .collect();
         let limits = LacamLimits {
             max_nodes: MAX_NODES,
             max_expansions: MAX_EXPANSIONS,
         };
-        let search = Search::new(&grid, &starts, &goal_idx, self.vanish, &pibt, limits, seed)
-            .with_targets(targets)
-            .with_shortcuts();
-        self.stats.searches += 1;
-        Some(Group {
+        let rank = nearness(&grid, &members, stalled, &starts);
+        let search = Search::new(
+            &grid,
+            &starts,
+            &pibt_goals,
+            self.vanish,
+            &pibt,
+            limits,
+            seed,
+        )
+        .with_targets(targets)
+        .with_shortcuts()
+        .with_focus(rank);
+        Group {
             members,
             goals,
             footprint: vec![false; grid.len()],
             grid,
-            pibt,
-            phase: Phase::Searching(Box::new(search)),
+            phase: Phase::Searching {
+                search: Box::new(search),
+                pibt: Box::new(pibt),
+            },
+        }
+    }
+
+    /// LaCAM's generator for a group. Where arrived robots stay, only the stalled agents
+    /// head for their goals: every other member heads back to where it stands, so that it
+    /// steps aside when pushed and returns instead of wandering off to its own goal
+    /// (which gave the search configurations without end: SR 0.86 -> 0.89 sequential,
+    /// 0.95 -> 0.97 simultaneous, 128 agents, seeds 7000-7099).
+    fn group_pibt(
+        &self,
+        obs: &FleetObs,
+        grid: &Grid,
+        members: &[usize],
+        stalled: &[usize],
+        starts: &[u32],
+        seed: u64,
+    ) -> Pibt {
+        let dims = grid.dims();
+        let goals: Vec<u32> = members
+            .iter()
+            .zip(starts)
+            .map(
+                |(&i, &s)| match self.vanish || stalled.binary_search(&i).is_ok() {
+                    true => dims.idx(obs.goals[i]),
+                    false => s,
+                },
+            )
+            .collect();
+        let rule = match self.collision {
+            CollisionSystem::Priority => FollowRule::LowerIndexOnly,
+            CollisionSystem::BlockBoth => FollowRule::Never,
+            CollisionSystem::Soft | CollisionSystem::Simultaneous => FollowRule::Any,
+        };
+        Pibt::new(grid, &goals, seed)
+            .with_cycles(self.collision == CollisionSystem::Soft)
+            .with_rule(rule)
+            .with_vanishing(self.vanish)
+    }
+
+    /// The corridor puzzle (`puzzle.rs`) of the longest stalled agent among `stalled` that
+    /// has robots on its way, as a group; `None` when none has.
+    fn puzzle_group(
+        &self,
+        obs: &FleetObs,
+        fleet: &DStarFleet,
+        stalled: &[usize],
+        occ: &[u32],
+    ) -> Option<Group> {
+        let dims = obs.dims?;
+        let known = known_grid(dims, fleet, stalled);
+        let positions: Vec<u32> = obs.positions.iter().map(|&c| dims.idx(c)).collect();
+        let goals: Vec<u32> = obs.goals.iter().map(|&c| dims.idx(c)).collect();
+        let movable = |i: usize| obs.active[i] && !obs.is_held(i);
+        let scene = Scene {
+            dims,
+            known: &known,
+            occ,
+            positions: &positions,
+            goals: &goals,
+            movable: &movable,
+        };
+        let mut order = stalled.to_vec();
+        order.sort_by_key(|&i| (std::cmp::Reverse(self.idle[i]), i));
+        let puzzle = order.iter().find_map(|&i| Puzzle::new(&scene, i, GAIN))?;
+        let members = puzzle.agents.clone();
+        Some(Group {
+            goals: members.iter().map(|&i| obs.goals[i]).collect(),
+            footprint: vec![false; dims.len()],
+            grid: known,
+            members,
+            phase: Phase::Puzzling(Box::new(puzzle)),
         })
     }
 
@@ -465,6 +615,20 @@ impl Rescue {
             self.release();
         }
     }
+}
+
+/// Each member's distance on `grid` from the nearest stalled agent (0 for the stalled).
+fn nearness(grid: &Grid, members: &[usize], stalled: &[usize], starts: &[u32]) -> Vec<u32> {
+    let mut rank = vec![UNREACHABLE; members.len()];
+    for (k, i) in members.iter().enumerate() {
+        if stalled.binary_search(i).is_ok() {
+            let d = crate::distance::bfs(grid, starts[k]);
+            for (r, &s) in rank.iter_mut().zip(starts) {
+                *r = (*r).min(d[s as usize]);
+            }
+        }
+    }
+    rank
 }
 
 /// The stalled agents, the movable robots within Chebyshev `radius` of one, and those on
@@ -510,20 +674,30 @@ fn group_of(
     (0..n).filter(|&i| in_group[i]).collect()
 }
 
-/// The map a group searches on: what the fleet knows blocked (every member's knowledge,
-/// unknown cells free), and every robot outside the group as a fixed obstacle.
+/// The map a group searches on: what the fleet knows blocked ([`known_grid`]), and every
+/// robot outside the group as a fixed obstacle.
 fn group_grid(dims: Dims, fleet: &DStarFleet, members: &[usize], occ: &[u32]) -> Grid {
-    let mut grid = Grid::new(dims.height, dims.width);
-    let views: Vec<usize> = if fleet.knowledge.common() {
-        members.first().copied().into_iter().collect()
-    } else {
-        members.to_vec()
-    };
+    let mut grid = known_grid(dims, fleet, members);
     for c in 0..dims.len() as u32 {
         let o = occ[c as usize];
-        let outsider = o != u32::MAX && members.binary_search(&(o as usize)).is_err();
-        let known = views.iter().any(|&i| fleet.knowledge.view(i).is_blocked(c));
-        if outsider || known {
+        if o != u32::MAX && members.binary_search(&(o as usize)).is_err() {
+            grid.set_blocked(c, true);
+        }
+    }
+    grid
+}
+
+/// What the fleet knows blocked (the knowledge of every agent in `who`, unknown cells
+/// free), without robots.
+fn known_grid(dims: Dims, fleet: &DStarFleet, who: &[usize]) -> Grid {
+    let mut grid = Grid::new(dims.height, dims.width);
+    let views: Vec<usize> = if fleet.knowledge.common() {
+        who.first().copied().into_iter().collect()
+    } else {
+        who.to_vec()
+    };
+    for c in 0..dims.len() as u32 {
+        if views.iter().any(|&i| fleet.knowledge.view(i).is_blocked(c)) {
             grid.set_blocked(c, true);
         }
     }

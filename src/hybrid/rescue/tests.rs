@@ -107,3 +107,28 @@ fn on_discovered_floors_the_fallback_sends_nobody_into_a_wall_or_a_robot() {
     }
     assert!(driven > 0, "no stalled group on these floors");
 }
+
+/// A dead-end corridor whose two outer goals are taken by robots standing on them, the
+/// third robot's goal at its end: they must come out, let it pass and go back in, which
+/// LaCAM's greedy generator did not find (the corridor puzzle does).
+fn two_goals_at_the_mouth() -> Instance {
+    let grid = parse_ascii("......\n......\n@@.@@@\n@@.@@@\n@@.@@@\n@@.@@@").unwrap();
+    Instance {
+        grid,
+        starts: vec![Cell::new(0, 2), Cell::new(2, 2), Cell::new(3, 2)],
+        goals: vec![Cell::new(5, 2), Cell::new(2, 2), Cell::new(3, 2)],
+    }
+}
+
+#[test]
+fn two_goals_at_a_corridors_mouth_let_the_inner_goal_through_under_every_execution() {
+    for collision in [
+        CollisionSystem::Simultaneous,
+        CollisionSystem::Priority,
+        CollisionSystem::Soft,
+    ] {
+        let (with, driven) = run(&two_goals_at_the_mouth(), collision, true, 160);
+        assert!(with.is_some(), "{collision:?}: stuck with the fallback");
+        assert!(driven > 0, "{collision:?}: the fallback drove nobody");
+    }
+}
