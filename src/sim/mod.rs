@@ -11,6 +11,7 @@ mod delays;
 mod error;
 mod metrics;
 mod obs;
+mod round_robin;
 mod step;
 mod tasks;
 
@@ -20,6 +21,7 @@ pub use delays::{Delays, FREEZE_STEPS};
 pub use error::SimError;
 pub use metrics::EpisodeMetrics;
 pub use obs::{agent_windows, goal_in_window, obstacle_windows, window_offset, FleetObs};
+pub use round_robin::RoundRobin;
 pub use tasks::TaskStream;
 
 use crate::grid::{Cell, Dims, Grid};
@@ -167,6 +169,12 @@ const NONE: u32 = u32::MAX;
 impl Env {
     /// Starts an episode. The instance must be valid (see [`Instance::validate`]).
     pub fn new(inst: &Instance, cfg: SimConfig) -> Result<Env, SimError> {
+        Env::with_tasks(inst, cfg, TaskStream::Component)
+    }
+
+    /// [`Env::new`] with the rule for `restart` goals set before the first arrivals are
+    /// settled (a robot may start on its goal; see [`Env::set_tasks`]).
+    pub fn with_tasks(inst: &Instance, cfg: SimConfig, tasks: TaskStream) -> Result<Env, SimError> {
         inst.validate()?;
         let grid = inst.grid.clone();
         let n = inst.agents();
@@ -211,7 +219,9 @@ impl Env {
             claims: vec![0; cells],
             tasks: TaskStream::Component,
         };
-        // An agent that starts on its goal has arrived (impossible with valid instances).
+        env.set_tasks(tasks)?;
+        // An agent that starts on its goal has arrived (except where the task rule counts
+        // only arrivals after a move).
         env.settle_arrivals(&mut StepOutcome::default());
         Ok(env)
     }
@@ -427,7 +437,7 @@ impl Env {
                         self.arrival[i] = None;
                     }
                 }
-                OnTarget::Restart if on_goal => {
+                OnTarget::Restart if on_goal && (self.step > 0 || self.tasks.counts_at_start()) => {
                     self.m.goals_reached += 1;
                     if self.arrival[i].is_none() {
                         self.arrival[i] = Some(self.step);
@@ -465,7 +475,7 @@ impl Env {
     /// Agent `i`'s next goal, drawn by the task stream; `i` stands on its current goal.
     fn next_goal(&mut self, i: usize) -> u32 {
         let here = self.pos[i];
-        match &self.tasks {
+        match &mut self.tasks {
             TaskStream::Component => self.draw_goal(i),
             TaskStream::Pool { targets } => draw_other(&mut self.rng, targets, here),
             TaskStream::Errands { shelves, stations } => {
@@ -476,6 +486,7 @@ impl Env {
                 };
                 draw_other(&mut self.rng, from, here)
             }
+            TaskStream::RoundRobin(r) => r.assign(i).unwrap_or(here),
         }
     }
 
@@ -555,6 +566,9 @@ impl Env {
             TaskStream::Pool { targets } => !targets.is_empty() && ok(targets),
             TaskStream::Errands { shelves, stations } => {
                 !shelves.is_empty() && !stations.is_empty() && ok(shelves) && ok(stations)
+            }
+            TaskStream::RoundRobin(r) => {
+                !r.cells().is_empty() && ok(r.cells()) && r.robots() == self.pos.len()
             }
         };
         if !fine {

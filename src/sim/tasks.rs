@@ -20,6 +20,10 @@
 //!   is the fetch-and-deliver pattern of the League of Robot Runners' fulfilment
 //!   warehouses, whose task files list errands in that spirit (its `Competition Setup`).
 //!   Goals may coincide: many robots deliver to one station.
+//! - [`TaskStream::RoundRobin`], the League of Robot Runners' 2023 rule (`roundrobin`,
+//!   [`super::RoundRobin`]): each robot's next task is the next card of a fixed list dealt
+//!   round the fleet. A task is finished only after a move, so a robot that starts on its
+//!   first task finishes it at step 1, not at step 0.
 
 use super::error::SimError;
 use crate::grid::{Cell, Grid};
@@ -41,9 +45,17 @@ pub enum TaskStream {
         shelves: Vec<u32>,
         stations: Vec<u32>,
     },
+    /// LoRR 2023's `roundrobin` task rule (last, so that stored snapshots keep their tags).
+    RoundRobin(super::RoundRobin),
 }
 
 impl TaskStream {
+    /// Whether a robot standing on its goal before any move has reached it (LoRR checks
+    /// tasks only after a move).
+    pub(super) fn counts_at_start(&self) -> bool {
+        !matches!(self, TaskStream::RoundRobin(_))
+    }
+
     /// POGEMA's target pool: every cell free and on the map, at least one.
     pub fn pool(grid: &Grid, targets: &[Cell]) -> Result<TaskStream, SimError> {
         Ok(TaskStream::Pool {
