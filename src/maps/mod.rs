@@ -11,6 +11,7 @@ mod error;
 mod generate;
 mod instance;
 mod lorr;
+mod lorr_instance;
 mod movingai;
 mod pogema;
 
@@ -21,6 +22,9 @@ pub use generate::{
 };
 pub use instance::{place_agents, Instance};
 pub use lorr::{lorr_warehouse, Floor, LorrSpec};
+#[cfg(test)]
+pub(crate) use lorr_instance::fixture::lorr_fixture;
+pub use lorr_instance::{read_lorr_instance, LorrAssignment, LorrError, LorrInstance};
 pub use movingai::{map_header_dims, parse_map, parse_scen, write_map, write_scen, ScenEntry};
 pub use pogema::{looks_like_pogema, parse_pogema, PogemaMap};
 
