@@ -4,13 +4,19 @@
 //! This file builds the jobs and runs them on worker threads; beside it, `summary` turns
 //! episodes into the table's rows (with the paper's numbers), `lifelong` measures and
 //! prints what a `restart` run reports (throughput, step-time quantiles, memory), `replan`
-//! is `chs bench-replan`'s experiment and `inference` `chs bench-inference`'s timing. Their items
+//! is `chs bench-replan`'s experiment and `inference` `chs bench-inference`'s timing;
+//! `lorr` plays a League of Robot Runners instance by the competition's rules (its judge,
+//! output JSON and the archive's best-known counts beside it). Their items
 //! are re-exported here, so every path stays `chs::bench::...`.
 
 mod error;
 mod inference;
 mod jobs;
 mod lifelong;
+mod lorr;
+mod lorr_archive;
+mod lorr_judge;
+mod lorr_output;
 mod record;
 mod replan;
 mod spec;
@@ -19,6 +25,10 @@ mod summary;
 pub use error::BenchError;
 pub use inference::{inference_latency, InferenceLatency};
 pub use lifelong::{format_lifelong_table, peak_rss_bytes, reset_peak_rss};
+pub use lorr::{format_lorr_table, lorr_setup, run_lorr, LorrBench, LorrResult, LorrSetup};
+pub use lorr_archive::{best_known, best_solution_path, simulation_steps};
+pub use lorr_judge::{grid_targets, judge, LorrFault};
+pub use lorr_output::{LorrLog, LorrMotion};
 pub use record::{EpisodeRecord, EpisodeRun};
 pub use replan::{replan_experiment, ReplanResult};
 pub use spec::{BenchSpec, MapSource};

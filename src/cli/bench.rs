@@ -84,6 +84,21 @@ pub struct BenchArgs {
     /// Fraction of the racks of a `--lorr` warehouse left out at random, in [0, 1).
     #[arg(long, requires = "lorr", default_value_t = 0.0)]
     lorr_missing: f64,
+    /// League of Robot Runners 2023 instance JSONs (comma-separated), played by the
+    /// competition's rules: its map, agents and tasks files, the `roundrobin` task rule,
+    /// its validity check, errands against the archive's best-known count. Steps from the
+    /// archive's simulation_time.json unless --max-steps; see docs/lorr.md.
+    #[arg(long, value_delimiter = ',', conflicts_with_all = ["map", "lorr", "scen"])]
+    lorr_instance: Vec<PathBuf>,
+    /// LoRR: the planning limit per step in milliseconds (the competition's is 1000); a
+    /// plan that takes longer costs a timestep without moves per tick it missed. The step
+    /// budget (--step-budget-ms) defaults to it.
+    #[arg(long, default_value_t = 1000.0, value_name = "MS")]
+    lorr_tick_ms: f64,
+    /// LoRR: write each run in the competition's output JSON (PlanViz replays it): a file
+    /// for one instance, a folder for several.
+    #[arg(long, value_name = "PATH")]
+    lorr_output: Option<PathBuf>,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -226,6 +241,9 @@ impl HybridArgs {
 }
 
 pub fn run(a: BenchArgs) -> Result<(), String> {
+    if !a.lorr_instance.is_empty() {
+        return super::lorr::run(lorr_args(&a)?);
+    }
     let source = map_source(&a)?;
     let threads = threads(a.threads);
     let spec = spec(&a, source, threads)?;
@@ -260,6 +278,45 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
         }
     }
     Ok(())
+}
+
+/// A LoRR run's settings: one policy, the first seed, the step budget defaulting to the
+/// tick.
+fn lorr_args(a: &BenchArgs) -> Result<super::lorr::LorrArgs, String> {
+    let [policy] = a.policy[..] else {
+        return Err("--lorr-instance plays one policy at a time (--policy chs, for one)".into());
+    };
+    let net = if policy.needs_model() {
+        let m = load_model(&a.model, a.ort_threads, 1).map_err(|e| e.to_string())?;
+        Some(std::sync::Arc::new(m) as std::sync::Arc<dyn chs::learned::PolicyNet>)
+    } else {
+        None
+    };
+    let mut hybrid = a.hybrid.config();
+    hybrid.step_budget_ms = hybrid.step_budget_ms.or(Some(a.lorr_tick_ms));
+    Ok(super::lorr::LorrArgs {
+        instances: a.lorr_instance.clone(),
+        steps: a.max_steps,
+        tick_ms: a.lorr_tick_ms,
+        output: a.lorr_output.clone(),
+        json: a.json.clone(),
+        bench: bench::LorrBench {
+            instance: PathBuf::new(),
+            steps: a.max_steps,
+            policy,
+            learned: chs::catalog::Learned { net, hybrid },
+            share: ShareConfig {
+                mode: a.knowledge,
+                period: a.share_period.max(1),
+                range: a.comm_range,
+            },
+            obs_radius: a.obs_radius,
+            seed: a.first_seed,
+            tick_ms: a.lorr_tick_ms,
+            motion: bench::LorrMotion::Grid,
+            record: false,
+        },
+    })
 }
 
 /// Where the instances come from: a map file (MovingAI with an optional scenario, or

@@ -9,6 +9,7 @@ pub mod dataset;
 mod files;
 pub mod health;
 pub mod inference;
+mod lorr;
 mod model;
 pub mod replan;
 pub mod serve;
