@@ -39,8 +39,9 @@ impl Instance {
         }
     }
 
-    /// Checks that starts and goals are free, in bounds, pairwise distinct and that each
-    /// goal is reachable from its start on the true map.
+    /// Checks that starts and goals are free and in bounds, that starts are pairwise
+    /// distinct and that each goal is reachable from its start on the true map. Goals may
+    /// be shared (a station several robots deliver to: `docs/shared-goals.md`).
     pub fn validate(&self) -> Result<(), MapError> {
         match self.problem() {
             None => Ok(()),
@@ -64,7 +65,6 @@ impl Instance {
         }
         let labels = self.grid.components();
         let mut seen_s = std::collections::HashSet::new();
-        let mut seen_g = std::collections::HashSet::new();
         for (i, (&s, &g)) in self.starts.iter().zip(&self.goals).enumerate() {
             for (what, c) in [("start", s), ("goal", g)] {
                 if !self.grid.contains(c) {
@@ -76,9 +76,6 @@ impl Instance {
             }
             if !seen_s.insert(s) {
                 return Some((Some(i), format!("start {s} is another agent's start")));
-            }
-            if !seen_g.insert(g) {
-                return Some((Some(i), format!("goal {g} is another agent's goal")));
             }
             if labels[self.grid.idx(s) as usize] != labels[self.grid.idx(g) as usize] {
                 return Some((

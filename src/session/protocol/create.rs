@@ -187,14 +187,14 @@ fn fleet_of(req: &api::CreateSession, grid: &Grid, total: u64) -> Result<Fleet> 
     Ok(Fleet { specs, index })
 }
 
-/// The engine's simulator on `grid`, once every goal is reachable and distinct.
+/// The engine's simulator on `grid`, once every goal is reachable (goals may be shared).
 fn simulated_world(req: &api::CreateSession, grid: &Grid, fleet: &Fleet) -> Result<World> {
     let inst = maps::Instance {
         grid: grid.clone(),
         starts: fleet.specs.iter().map(|s| s.start).collect(),
         goals: fleet.specs.iter().map(|s| s.goal).collect(),
     };
-    // Reachability and distinct goals, named by agent id.
+    // Reachability, named by agent id.
     if let Some((k, detail)) = inst.problem() {
         let agent = k.and_then(|k| fleet.specs.get(k)).map(|s| s.id.clone());
         let field = match k {
@@ -217,25 +217,10 @@ fn simulated_world(req: &api::CreateSession, grid: &Grid, fleet: &Fleet) -> Resu
     Ok(World::Simulated(Box::new(env)))
 }
 
-/// Robots reported by an outside controller, standing at their starts. Under `nothing`
-/// agents stay on their goals, so goals must differ.
+/// Robots reported by an outside controller, standing at their starts. Goals may be
+/// shared, in every `on_target` mode (a station's queue: `docs/shared-goals.md`), as in
+/// step reports.
 fn external_world(cfg: &api::SessionConfig, grid: &Grid, fleet: &Fleet) -> Result<World> {
-    if cfg.on_target == api::OnTarget::Nothing {
-        let mut seen = HashMap::new();
-        for s in &fleet.specs {
-            if let Some(other) = seen.insert(s.goal, s.id.clone()) {
-                return Err(SessionError::agent(
-                    format!("agents[{}].goal", fleet.index[&s.id]),
-                    &s.id,
-                    format!(
-                        "goal {} is also agent {other:?}'s goal; with on_target \
-                         \"nothing\" goals must differ",
-                        s.goal
-                    ),
-                ));
-            }
-        }
-    }
     let side = 2 * cfg.obs_radius as usize + 1;
     let mut x = External {
         grid: grid.clone(),

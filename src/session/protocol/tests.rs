@@ -147,12 +147,15 @@ fn create_refuses_bad_input_naming_field_and_agent() {
     ));
     assert_eq!(field_of(&same), Some("agents[1].start"));
 
-    let mut nothing = request(
-        ext,
-        vec![agent("p", (0, 0), (3, 3)), agent("q", (1, 0), (3, 3))],
-    );
-    nothing.config.on_target = api::OnTarget::Nothing;
-    assert_eq!(field_of(&refused(nothing)), Some("agents[1].goal"));
+    // A shared goal (a station) is no error, in either world (docs/shared-goals.md).
+    for world in [ext, sim] {
+        let mut shared = request(
+            world,
+            vec![agent("p", (0, 0), (3, 3)), agent("q", (1, 0), (3, 3))],
+        );
+        shared.config.on_target = api::OnTarget::Nothing;
+        assert!(create(shared).is_ok());
+    }
 
     let mut crowd = request(sim, Vec::new());
     crowd.random_agents = Some(api::RandomFleet { count: 30, seed: 0 });
