@@ -9,6 +9,7 @@ mod cost;
 mod dstar;
 pub mod lacam;
 mod pibt;
+pub mod station;
 
 pub use astar::{AStar, AStarResult};
 pub use cost::INF;

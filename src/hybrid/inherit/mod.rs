@@ -128,6 +128,7 @@ impl Options for Ranked<'_> {
         if !options.contains(&here) {
             options.push(here);
         }
+        crate::planners::station::keep_out_of_held_goal(&mut options, i, self.goals, view.occ_now);
         let urgent = self.urgent.get(i).copied().unwrap_or(false);
         let swap_with = match self.terrain {
             Some(t) if self.swap && !urgent && t.in_time() => {

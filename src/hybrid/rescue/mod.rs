@@ -185,6 +185,21 @@ pub(super) struct Rescue {
     pub stats: StallStats,
 }
 
+/// Per agent, whether its goal is a shared goal another robot holds now.
+fn queued(obs: &FleetObs) -> Vec<bool> {
+    let Some(dims) = obs.dims else {
+        return vec![false; obs.len()];
+    };
+    let goals: Vec<u32> = obs.goals.iter().map(|&g| dims.idx(g)).collect();
+    let mut occ = vec![u32::MAX; dims.len()];
+    for i in (0..obs.len()).filter(|&i| obs.active[i]) {
+        occ[dims.idx(obs.positions[i]) as usize] = i as u32;
+    }
+    (0..obs.len())
+        .map(|i| obs.active[i] && crate::planners::station::goal_held(i, &goals, &occ))
+        .collect()
+}
+
 /// No goal yet.
 const NO_GOAL: Cell = Cell {
     row: u32::MAX,
@@ -335,19 +350,22 @@ impl Rescue {
         self.group = None;
     }
 
-    /// This step's stalled agents, ascending: movable, off their goals, with a known
-    /// distance not bettered for the patience of their fleet; the longest stalled first
-    /// when there are more than [`MAX_STALLED`].
+    /// This step's stalled agents, ascending: movable, off their goals, not waiting for a
+    /// shared goal another robot holds ([`crate::planners::station`]: a queue, not a jam),
+    /// with a known distance not bettered for the patience of their fleet; the longest
+    /// stalled first when there are more than [`MAX_STALLED`].
     fn stalled(&self, obs: &FleetObs) -> Vec<usize> {
         let patience = if self.vanish {
             STALL_STEPS_FINISH
         } else {
             STALL_STEPS
         };
+        let queued = queued(obs);
         let mut stalled: Vec<usize> = (0..obs.len())
             .filter(|&i| {
                 obs.active[i]
                     && !obs.is_held(i)
+                    && !queued[i]
                     && obs.positions[i] != obs.goals[i]
                     && self.idle.get(i).is_some_and(|&t| t >= patience)
                     && self.best[i] != u32::MAX

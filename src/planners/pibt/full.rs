@@ -66,6 +66,7 @@ impl Options for TrueDistances<'_> {
         let dist = &self.dist[i];
         let occ_now = view.occ_now;
         cands.sort_by_key(|&c| (dist[c as usize], occ_now[c as usize] != NONE && c != here));
+        super::super::station::keep_out_of_held_goal(&mut cands, i, self.goals, occ_now);
         // The swap technique (Okumura, LaCAM3): when the agent in the way must come through
         // here and cannot step aside, move away instead and pull it along.
         let swap_with = if self.swap {
