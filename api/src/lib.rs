@@ -87,6 +87,8 @@ pub struct AgentSpec {
     #[schema(min_length = 1, max_length = 64, pattern = "^[A-Za-z0-9._:-]{1,64}$")]
     pub id: String,
     pub start: Pos,
+    /// A free cell. Agents may share a goal (a station): under `on_target: nothing` the
+    /// first to arrive holds it and the others wait near it for their turn.
     pub goal: Pos,
 }
 

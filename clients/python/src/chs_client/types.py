@@ -57,7 +57,10 @@ PosLike = Union[Pos, Dict[str, Any], Tuple[int, int], List[int]]
 
 @dataclass
 class AgentSpec:
-    """One robot of a new session or of `POST .../agents`: its id, start and goal."""
+    """One robot of a new session or of `POST .../agents`: its id, start and goal.
+
+    Robots may share a goal (a station): under `on_target="nothing"` the first to arrive
+    holds it and the others wait near it for their turn (docs/shared-goals.md)."""
 
     id: str
     start: Pos
