@@ -218,4 +218,17 @@ if [ -x "$PY" ] && "$PY" -c 'import pogema' 2>/dev/null; then
 else
   echo "== the POGEMA section skipped: run bash clients/python/test.sh once for its venv" >&2
 fi
+# League of Robot Runners 2023 (#33): the Main Round's random instances by the
+# competition's rules, from a copy of the Benchmark-Archive outside the project
+# ($LORR_DATA, default ../lorr-data; docs/lorr.md). A step of its own: skipped, saying
+# so, when the archive is not there.
+set +e
+CHS="$chs" MODEL="$MODEL" OUT="$out/lorr" bash scripts/lorr-bench.sh > "$out/lorr.md"
+lorr_rc=$?
+set -e
+case $lorr_rc in
+  0) cat "$out/lorr.md" >> docs/results.md ;;
+  3) echo "== the LoRR section skipped: no archive at ${LORR_DATA:-../lorr-data} (bash scripts/lorr-fetch.sh ARCHIVE, docs/lorr.md)" >&2 ;;
+  *) echo "== the LoRR section failed (exit $lorr_rc)" >&2; exit "$lorr_rc" ;;
+esac
 echo "wrote docs/results.md (seeds per cell: $SEEDS, ablations: $ABL_SEEDS)" >&2
