@@ -88,6 +88,13 @@ pub enum LorrError {
     },
     #[error("{}: the tasks file lists no task (a LoRR instance needs at least one)", path.display())]
     NoTasks { path: PathBuf },
+    #[error("{}: agents {first} and {second} both start on cell {cell} (each robot needs a cell of its own)", path.display())]
+    SameStart {
+        path: PathBuf,
+        first: u32,
+        second: usize,
+        cell: u32,
+    },
 }
 
 impl LorrError {
@@ -324,11 +331,12 @@ fn check_distinct(path: &Path, grid: &Grid, starts: &[u32]) -> Result<(), LorrEr
     for (i, &s) in starts.iter().enumerate() {
         let other = first[s as usize];
         if other != u32::MAX {
-            return Err(LorrError::line(
-                path,
-                0,
-                format!("agents {other} and {i} both start on cell {s}"),
-            ));
+            return Err(LorrError::SameStart {
+                path: path.to_path_buf(),
+                first: other,
+                second: i,
+                cell: s,
+            });
         }
         first[s as usize] = i as u32;
     }
