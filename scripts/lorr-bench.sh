@@ -40,6 +40,12 @@ run() { # name, then chs bench arguments
 run mr-1s --policy chs --lorr-instance "$main" --lorr-output "$out/outputs"
 run mr-100ms --policy chs --lorr-instance "$main" --lorr-tick-ms 100
 run mr-pibt --policy pibt --lorr-instance "$main"
+# Robots that turn (--motion rotate, LoRR's own model: the comparison the best-known
+# counts are for), at 1 s and 100 ms, PIBT under the same rule beside them.
+mkdir -p "$out/outputs-rot"
+run mr-rot-1s --policy chs --motion rotate --lorr-instance "$main" --lorr-output "$out/outputs-rot"
+run mr-rot-100ms --policy chs --motion rotate --lorr-instance "$main" --lorr-tick-ms 100
+run mr-rot-pibt --policy pibt --motion rotate --lorr-instance "$main"
 # The variants tried on the Example Instances (1,000 steps each, seeds 0-2 for chs).
 tune=()
 for v in "chs" "chs --first-seed 1" "chs --first-seed 2" "chs --flow 0.5" \
@@ -69,9 +75,10 @@ if [ "${LARGE:-0}" = 1 ]; then
   run mr-paris-1s --policy chs --lorr-instance "$(list "$mr/city.domain" MR23-I-01.json MR23-I-02.json)"
   large+=("$out/mr-paris-1s.json")
 fi
-checks=""
+checks="" rotchecks=""
 for f in "${random[@]}"; do
   checks+="- $f: $(python3 scripts/lorr_check.py "$mr/random.domain/$f.json" "$out/outputs/$f-output.json")"$'\n'
+  rotchecks+="- $f: $(python3 scripts/lorr_check.py "$mr/random.domain/$f.json" "$out/outputs-rot/$f-output.json")"$'\n'
 done
 cat <<EOF
 
@@ -104,6 +111,26 @@ Each 1 s run's output JSON (the Start-Kit's format, action model \`MAPF\`), repl
 valid, the tasks recounted):
 
 $checks
+### With rotations (\`--motion rotate\`, the model the best-known runs had)
+
+Every robot starts facing east (the Start-Kit's orientation 0) and turns a quarter a step;
+chs plans cells, ranking moves by progress plus the turns they cost, and
+\`motion::realize\` makes them \`forward\` / turn commands (docs/results.md, "Robots that
+turn"). Nothing was tuned for rotation on these instances.
+
+At 1 s:
+$(python3 scripts/lorr_results.py "$out/mr-rot-1s.json")
+
+At a 100 ms tick:
+$(python3 scripts/lorr_results.py "$out/mr-rot-100ms.json")
+
+The full-information PIBT under the same rule (no turn costs in its ranking), for reference:
+$(python3 scripts/lorr_results.py "$out/mr-rot-pibt.json")
+
+Each 1 s output (action model \`MAPF_T\`, the letters \`F\`, \`R\`, \`C\`, \`W\`), replayed by
+\`scripts/lorr_check.py\`:
+
+$rotchecks
 EOF
 if [ ${#large[@]} -gt 0 ]; then
   echo "The Main Round's Paris instances (city.domain), 1 s:"

@@ -12,7 +12,10 @@ chs (tag `2023-archive` of MAPF-Competition/Start-Kit):
   map or into an obstacle, no vertex conflict, no edge (swap) conflict.
 
 The Start-Kit's own evaluation mode replays only the rotating model's letters (F, R, C,
-W), so grid moves (PlanViz's `MAPF` model: U = row - 1, D, L, R, W, T) are replayed here.
+W), so grid moves (PlanViz's `MAPF` model: U = row - 1, D, L, R, W, T) are replayed here,
+and so are the rotating model's (`MAPF_T`, `--motion rotate`: F forward the way the robot
+faces, R clockwise, C counter-clockwise, W; every robot starts facing east, the Start-Kit's
+orientation 0, `ActionModelWithRotate::result_state`).
 
     python3 scripts/lorr_check.py INSTANCE.json OUTPUT.json
 
@@ -23,6 +26,22 @@ import os
 import sys
 
 MOVES = {"U": (-1, 0), "D": (1, 0), "L": (0, -1), "R": (0, 1), "W": (0, 0), "T": (0, 0)}
+# The Start-Kit's orientations: 0 east, 1 south, 2 west, 3 north.
+AHEAD = [(0, 1), (1, 0), (0, -1), (-1, 0)]
+
+
+def step_of(model, letter, heading):
+    """The (d_row, d_col) and the new heading of one letter under `model`."""
+    if model == "MAPF":
+        return MOVES[letter], heading
+    if letter == "F":
+        return AHEAD[heading], heading
+    if letter == "R":
+        return (0, 0), (heading + 1) % 4
+    if letter == "C":
+        return (0, 0), (heading + 3) % 4
+    assert letter in "WT", f"{letter!r} is no MAPF_T action"
+    return (0, 0), heading
 
 
 def ints(path, take=None):
@@ -51,6 +70,8 @@ def replay(grid, width, agents, tasks, out):
     steps = len(paths[0]) if paths else 0
     assert all(len(p) == steps for p in paths), "paths of different lengths"
     pos = [divmod(a, width) for a in agents]
+    heading = [0] * n
+    model = out["actionModel"]
     counter, cells, current = [0] * n, [], [None] * n
     events = [[] for _ in range(n)]
 
@@ -67,7 +88,7 @@ def replay(grid, width, agents, tasks, out):
     for t in range(1, steps + 1):
         nxt = []
         for k in range(n):
-            dr, dc = MOVES[paths[k][t - 1]]
+            (dr, dc), heading[k] = step_of(model, paths[k][t - 1], heading[k])
             nxt.append((pos[k][0] + dr, pos[k][1] + dc))
         vertex, edge = {}, {}
         for k in range(n):
@@ -115,8 +136,8 @@ def main():
         problems.append("tasks differ from the recount")
     if out["sumOfCost"] != len(agents) * steps or out["makespan"] != steps:
         problems.append("sumOfCost or makespan differ from teamSize * steps and steps")
-    if out["actionModel"] != "MAPF":
-        problems.append(f"actionModel {out['actionModel']!r}: this check replays MAPF")
+    if out["actionModel"] not in ("MAPF", "MAPF_T"):
+        problems.append(f"actionModel {out['actionModel']!r}: this check replays MAPF and MAPF_T")
     print(f"{steps} steps, {finished} tasks finished, {len(out['errors'])} refused or late "
           f"steps, AllValid {out['AllValid']}")
     for p in problems:

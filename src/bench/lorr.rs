@@ -14,13 +14,14 @@
 use super::error::BenchError;
 use super::lorr_archive::{best_known, simulation_steps};
 use super::lorr_judge::{grid_targets, judge};
-use super::lorr_output::{LorrLog, LorrMotion};
+use super::lorr_output::{LorrLog, Step};
 use super::summary::quantile;
 use crate::catalog::{self, Learned, PolicyKind};
 use crate::fleet::{FleetPolicy, PolicySetup};
 use crate::grid::Action;
 use crate::knowledge::ShareConfig;
 use crate::maps::{read_lorr_instance, Instance, LorrAssignment, LorrInstance};
+use crate::motion::{self, Heading, Motion};
 use crate::sim::{CollisionSystem, Env, FleetObs, OnTarget, RoundRobin, SimConfig, TaskStream};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -39,7 +40,8 @@ pub struct LorrBench {
     pub seed: u64,
     /// The competition's planning limit per step, milliseconds.
     pub tick_ms: f64,
-    pub motion: LorrMotion,
+    /// Grid moves, or robots that turn (LoRR's own model; every robot starts facing east).
+    pub motion: Motion,
     /// Keep what the output JSON needs (memory: two bytes per robot and step).
     pub record: bool,
 }
@@ -119,8 +121,19 @@ pub fn run_lorr(b: &LorrBench, setup: LorrSetup) -> Result<LorrResult, BenchErro
     let mut pol = catalog::build(b.policy, &setup, &b.learned)?;
     let mut log = LorrLog::new(b.motion, inst.grid.dims(), &inst.starts, &first);
     let mut tally = Tally::default();
+    let mut headings = match b.motion {
+        Motion::Grid => Vec::new(),
+        Motion::Rotate => vec![Heading::East; inst.starts.len()],
+    };
     while !env.is_done() {
-        play_step(&mut env, pol.as_mut(), b.tick_ms, &mut log, &mut tally);
+        play_step(
+            &mut env,
+            pol.as_mut(),
+            b.tick_ms,
+            &mut log,
+            &mut tally,
+            &mut headings,
+        );
     }
     Ok(result(b, &inst, &env, best, tally, log, started))
 }
@@ -157,23 +170,36 @@ struct Tally {
 }
 
 /// One planner call and the timesteps it costs: the late ones (no robot moves), then its
-/// joint action, carried out when the Start-Kit's rule allows it.
+/// joint action (turning robots' commands, `headings` non-empty), carried out when the
+/// Start-Kit's rule allows it.
 fn play_step(
     env: &mut Env,
     pol: &mut dyn FleetPolicy,
     tick_ms: f64,
     log: &mut LorrLog,
     tally: &mut Tally,
+    headings: &mut [Heading],
 ) {
     let mut obs = FleetObs::default();
     let mut actions: Vec<Action> = Vec::with_capacity(env.agents());
     env.observe(&mut obs);
+    obs.headings = headings.to_vec();
     let t = Instant::now();
     pol.act(&obs, &mut actions);
+    let commands = (!headings.is_empty()).then(|| {
+        motion::realize(
+            env.dims(),
+            &obs.positions,
+            &obs.active,
+            headings,
+            &mut actions,
+        )
+    });
     let ms = t.elapsed().as_secs_f64() * 1e3;
     tally.plan_ms.push(ms);
     log.planner_time(ms / 1e3);
     let waits = vec![Action::Wait; env.agents()];
+    let waited = vec![Step::Move(Action::Wait); env.agents()];
     let missed = (ms / tick_ms).ceil() as u32;
     if missed > 1 {
         tally.late_plans += 1;
@@ -183,7 +209,7 @@ fn play_step(
             return;
         }
         tally.late_steps += 1;
-        carry_out(env, pol, None, &waits, None, log);
+        carry_out(env, pol, None, (&waits, &waited), None, log);
     }
     if env.is_done() {
         return;
@@ -192,27 +218,34 @@ fn play_step(
         .map(|i| env.grid().idx(env.position(i)))
         .collect();
     let fault = judge(env.grid(), &pos, &grid_targets(env.dims(), &pos, &actions));
+    let asked: Vec<Step> = match &commands {
+        Some(c) => c.iter().map(|&c| Step::Turn(c)).collect(),
+        None => actions.iter().map(|&a| Step::Move(a)).collect(),
+    };
     let done = if fault.is_some() {
         tally.invalid += 1;
-        &waits
+        (&waits[..], &waited[..])
     } else {
-        &actions
+        for (h, c) in headings.iter_mut().zip(commands.iter().flatten()) {
+            *h = h.after(*c);
+        }
+        (&actions[..], &asked[..])
     };
-    carry_out(env, pol, Some(&actions), done, fault.as_ref(), log);
+    carry_out(env, pol, Some(&asked), done, fault.as_ref(), log);
 }
 
 /// Steps the world with `done` and records the timestep.
 fn carry_out(
     env: &mut Env,
     pol: &mut dyn FleetPolicy,
-    asked: Option<&[Action]>,
-    done: &[Action],
+    asked: Option<&[Step]>,
+    (done, steps): (&[Action], &[Step]),
     fault: Option<&super::lorr_judge::LorrFault>,
     log: &mut LorrLog,
 ) {
     let out = env.step(done);
     let t = env.step_count();
-    log.step(t, asked, done, fault);
+    log.step(t, asked, steps, fault);
     for &k in &out.new_goals {
         let next = env.grid().idx(env.goal(k));
         log.finished(k, next, t);
@@ -242,7 +275,7 @@ fn result(
         agents: inst.starts.len(),
         steps,
         policy: b.policy.name().into(),
-        motion: format!("{:?}", b.motion).to_lowercase(),
+        motion: b.motion.name().into(),
         tick_ms: b.tick_ms,
         step_budget_ms: b.learned.hybrid.step_budget_ms,
         errands,
@@ -319,7 +352,7 @@ mod tests {
             obs_radius: 4,
             seed: 0,
             tick_ms: 1000.0,
-            motion: LorrMotion::Grid,
+            motion: Motion::Grid,
             record: true,
         }
     }

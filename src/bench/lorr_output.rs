@@ -10,39 +10,41 @@
 //! message]`, `-1` for no robot), `events` (per robot `[task id, timestep, "assigned" |
 //! "finished"]`) and `tasks` (`[task id, row, col]`).
 //!
-//! Our robots have no heading yet: the action model is PlanViz's `MAPF` (grid moves, `U`
-//! up = row - 1, `D`, `L`, `R`, `W` wait, `T` no action in time), every start heading `E`
-//! (the Start-Kit's heading 0). The rotating model writes `MAPF_T` with `F`, `R`, `C`,
-//! `W` through [`LorrMotion`].
+//! Robots that move on the grid write PlanViz's `MAPF` (grid moves, `U` up = row - 1, `D`,
+//! `L`, `R`, `W` wait, `T` no action in time); robots that turn (`--motion rotate`) write the
+//! Start-Kit's own `MAPF_T` (`F` forward, `R` clockwise, `C` counter-clockwise, `W`). Every
+//! start heading is `E` (the Start-Kit's heading 0).
 
 use super::lorr_judge::LorrFault;
 use crate::grid::{Action, Dims};
+use crate::motion::{Command, Motion};
 use serde_json::{json, Value};
 
-/// The robots' motion model, as LoRR names it.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum LorrMotion {
-    /// Moves in four directions and waits, no heading (`chs`'s model today).
-    #[default]
-    Grid,
+/// The output's `actionModel` for `motion`.
+fn action_model(motion: Motion) -> &'static str {
+    match motion {
+        Motion::Grid => "MAPF",
+        Motion::Rotate => "MAPF_T",
+    }
 }
 
-impl LorrMotion {
-    /// The output's `actionModel`.
-    pub fn action_model(self) -> &'static str {
-        match self {
-            LorrMotion::Grid => "MAPF",
-        }
-    }
+/// One robot's action in a timestep: a grid move, or a turning robot's command.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Step {
+    Move(Action),
+    Turn(Command),
+}
 
-    /// An action's letter in `actualPaths` and `plannerPaths`.
-    pub fn letter(self, a: Action) -> u8 {
-        match (self, a) {
-            (LorrMotion::Grid, Action::Up) => b'U',
-            (LorrMotion::Grid, Action::Down) => b'D',
-            (LorrMotion::Grid, Action::Left) => b'L',
-            (LorrMotion::Grid, Action::Right) => b'R',
-            (LorrMotion::Grid, Action::Wait) => b'W',
+impl Step {
+    /// Its letter in `actualPaths` and `plannerPaths`.
+    fn letter(self) -> u8 {
+        match self {
+            Step::Move(Action::Up) => b'U',
+            Step::Move(Action::Down) => b'D',
+            Step::Move(Action::Left) => b'L',
+            Step::Move(Action::Right) => b'R',
+            Step::Move(Action::Wait) | Step::Turn(Command::Wait) => b'W',
+            Step::Turn(c) => c.lorr_letter() as u8,
         }
     }
 }
@@ -53,7 +55,7 @@ const TIMEOUT: u8 = b'T';
 /// Everything of a run that its output JSON needs, recorded step by step.
 #[derive(Clone, Debug)]
 pub struct LorrLog {
-    motion: LorrMotion,
+    motion: Motion,
     dims: Dims,
     starts: Vec<u32>,
     actual: Vec<Vec<u8>>,
@@ -72,7 +74,7 @@ pub struct LorrLog {
 impl LorrLog {
     /// A log whose robots start at `starts` with their first tasks `first` (ids 0..n,
     /// assigned at timestep 0).
-    pub fn new(motion: LorrMotion, dims: Dims, starts: &[u32], first: &[u32]) -> LorrLog {
+    pub fn new(motion: Motion, dims: Dims, starts: &[u32], first: &[u32]) -> LorrLog {
         let mut log = LorrLog {
             motion,
             dims,
@@ -105,13 +107,13 @@ impl LorrLog {
     pub fn step(
         &mut self,
         t: u32,
-        asked: Option<&[Action]>,
-        done: &[Action],
+        asked: Option<&[Step]>,
+        done: &[Step],
         fault: Option<&LorrFault>,
     ) {
         for (k, &a) in done.iter().enumerate() {
-            self.actual[k].push(self.motion.letter(a));
-            let p = asked.map_or(TIMEOUT, |asked| self.motion.letter(asked[k]));
+            self.actual[k].push(a.letter());
+            let p = asked.map_or(TIMEOUT, |asked| asked[k].letter());
             self.planned[k].push(p);
         }
         match (asked, fault) {
@@ -166,7 +168,7 @@ impl LorrLog {
         };
         let n = self.starts.len();
         json!({
-            "actionModel": self.motion.action_model(),
+            "actionModel": action_model(self.motion),
             "AllValid": if self.all_valid { "Yes" } else { "No" },
             "teamSize": n,
             "start": self.starts.iter().map(|&s| { let (r, c) = rc(s); json!([r, c, "E"]) }).collect::<Vec<_>>(),
@@ -190,15 +192,11 @@ mod tests {
     #[test]
     fn a_log_writes_the_start_kits_fields() {
         let dims = crate::grid::Grid::new(2, 3).dims();
-        let mut log = LorrLog::new(LorrMotion::Grid, dims, &[0, 5], &[2, 3]);
+        let mut log = LorrLog::new(Motion::Grid, dims, &[0, 5], &[2, 3]);
         log.planner_time(0.01);
-        log.step(
-            1,
-            Some(&[Action::Right, Action::Wait]),
-            &[Action::Right, Action::Wait],
-            None,
-        );
-        log.step(2, None, &[Action::Wait, Action::Wait], None);
+        let steps = [Step::Move(Action::Right), Step::Move(Action::Wait)];
+        log.step(1, Some(&steps), &steps, None);
+        log.step(2, None, &[Step::Move(Action::Wait); 2], None);
         log.finished(0, 4, 2);
         let j = log.to_json();
         assert_eq!(j["actionModel"], "MAPF");
@@ -215,5 +213,14 @@ mod tests {
         );
         assert_eq!(j["tasks"], json!([[0, 0, 2], [1, 1, 0], [2, 1, 1]]));
         assert_eq!(j["errors"], json!([[-1, -1, 2, "incorrect vector size"]]));
+        // Robots that turn write the Start-Kit's own model and letters.
+        let mut log = LorrLog::new(Motion::Rotate, dims, &[0, 5], &[2, 3]);
+        let steps = [Step::Turn(Command::Forward), Step::Turn(Command::TurnCcw)];
+        log.step(1, Some(&steps), &steps, None);
+        let steps = [Step::Turn(Command::TurnCw), Step::Turn(Command::Wait)];
+        log.step(2, Some(&steps), &steps, None);
+        let j = log.to_json();
+        assert_eq!(j["actionModel"], "MAPF_T");
+        assert_eq!(j["actualPaths"], json!(["F,R", "C,W"]));
     }
 }

@@ -28,7 +28,7 @@ pub use lifelong::{format_lifelong_table, peak_rss_bytes, reset_peak_rss};
 pub use lorr::{format_lorr_table, lorr_setup, run_lorr, LorrBench, LorrResult, LorrSetup};
 pub use lorr_archive::{best_known, best_solution_path, simulation_steps};
 pub use lorr_judge::{grid_targets, judge, LorrFault};
-pub use lorr_output::{LorrLog, LorrMotion};
+pub use lorr_output::{LorrLog, Step as LorrStep};
 pub use record::{EpisodeRecord, EpisodeRun};
 pub use replan::{replan_experiment, ReplanResult};
 pub use spec::{BenchSpec, MapSource};

@@ -318,7 +318,7 @@ fn lorr_args(a: &BenchArgs) -> Result<super::lorr::LorrArgs, String> {
             obs_radius: a.obs_radius,
             seed: a.first_seed,
             tick_ms: a.lorr_tick_ms,
-            motion: bench::LorrMotion::Grid,
+            motion: a.motion,
             record: false,
         },
     })

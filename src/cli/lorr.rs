@@ -4,7 +4,7 @@
 //! summary JSON and, when asked, the competition's output JSON of each run.
 
 use super::files::write_json;
-use chs::bench::{self, LorrBench, LorrMotion, LorrResult};
+use chs::bench::{self, LorrBench, LorrResult};
 use std::path::{Path, PathBuf};
 
 /// What `chs bench` hands over for a LoRR run.
@@ -57,7 +57,7 @@ pub fn run(a: LorrArgs) -> Result<(), String> {
     if let Some(path) = &a.json {
         let doc = serde_json::json!({
             "command": std::env::args().collect::<Vec<_>>().join(" "),
-            "motion": format!("{:?}", LorrMotion::Grid).to_lowercase(),
+            "motion": rows.first().map(|r| r.motion.clone()),
             "lorr": rows,
         });
         write_json(path, &doc)?;
