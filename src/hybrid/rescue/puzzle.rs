@@ -219,7 +219,7 @@ fn way(scene: &Scene<'_>, dist: &[u32], start: u32, target: u32) -> Vec<u32> {
             .dims
             .neighbors(at)
             .into_iter()
-            .filter(|&v| dist[v as usize] + 1 == d)
+            .filter(|&v| dist[v as usize].checked_add(1) == Some(d))
             .min_by_key(|&v| scene.occ[v as usize] != u32::MAX);
         let Some(v) = next else { break };
         way.push(v);
