@@ -289,7 +289,7 @@ fn result(
         plan_ms_p50: quantile(ms, 0.5),
         plan_ms_p99: quantile(ms, 0.99),
         plan_ms_max: ms.iter().copied().fold(0.0, f64::max),
-        peak_rss_bytes: super::peak_rss_bytes().unwrap_or(0),
+        peak_rss_bytes: super::lifelong::peak_rss_bytes().unwrap_or(0),
         wall_s: started.elapsed().as_secs_f64(),
         log: b.record.then_some(log),
     }

@@ -238,7 +238,7 @@ fn read_map(path: &Path) -> Result<Grid, LorrError> {
         }
         out.push('\n');
     }
-    super::parse_map(&out).map_err(|err| LorrError::Map {
+    super::movingai::parse_map(&out).map_err(|err| LorrError::Map {
         path: path.to_path_buf(),
         err,
     })

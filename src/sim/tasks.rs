@@ -46,7 +46,7 @@ pub enum TaskStream {
         stations: Vec<u32>,
     },
     /// LoRR 2023's `roundrobin` task rule (last, so that stored snapshots keep their tags).
-    RoundRobin(super::RoundRobin),
+    RoundRobin(super::round_robin::RoundRobin),
 }
 
 impl TaskStream {
