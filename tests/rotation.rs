@@ -2,8 +2,9 @@
 //! robots drive only the way they face and turn a quarter a step gets them through a
 //! corridor swap (one ducks into a bay) and turns a whole train around, under both
 //! executions, with no two robots ever in one cell, no swap, and every `forward` the way
-//! the robot faces; a simulated session reports headings and commands; a heading where
-//! robots do not turn is refused, naming the field.
+//! the robot faces; a station that four turning robots share serves each in turn; a
+//! simulated session reports headings and commands; a heading where robots do not turn is
+//! refused, naming the field.
 
 mod common;
 
@@ -40,6 +41,8 @@ fn turned(h: char, cw: bool) -> char {
 struct Fleet {
     ids: Vec<String>,
     bodies: HashMap<String, Body>,
+    /// New goals to send in the next report (a robot's next errand).
+    next_goals: HashMap<String, (i64, i64)>,
     seq: u64,
 }
 
@@ -51,6 +54,7 @@ impl Fleet {
                 .iter()
                 .map(|&(id, at, heading)| (id.to_string(), Body { at, heading }))
                 .collect(),
+            next_goals: HashMap::new(),
             seq: 0,
         }
     }
@@ -63,8 +67,12 @@ impl Fleet {
             .iter()
             .map(|i| {
                 let b = self.bodies[i];
-                json!({"id": i, "position": {"row": b.at.0, "col": b.at.1},
-                       "heading": b.heading.to_string()})
+                let mut r = json!({"id": i, "position": {"row": b.at.0, "col": b.at.1},
+                       "heading": b.heading.to_string()});
+                if let Some(g) = self.next_goals.remove(i) {
+                    r["goal"] = json!({"row": g.0, "col": g.1});
+                }
+                r
             })
             .collect();
         let (st, r) = s
@@ -215,6 +223,48 @@ async fn a_train_facing_the_wrong_way_turns_around_and_drives_home() {
             .map(|r| (r.0.to_string(), r.3))
             .collect::<HashMap<_, _>>();
         until_all_home(&s, &id, &mut fleet, &goals, 80).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_station_shared_by_turning_robots_serves_each_in_turn() {
+    let s = Server::start().await;
+    let rows = ["......."; 5];
+    let station = (2, 3);
+    // Robots, where they start facing which way, and their home (the next errand).
+    let robots = [
+        ("a", (0, 0), 'S', (0, 1)),
+        ("b", (0, 6), 'W', (0, 5)),
+        ("c", (4, 0), 'N', (4, 1)),
+        ("d", (4, 6), 'E', (4, 5)),
+    ];
+    for execution in ["simultaneous", "sequential"] {
+        let specs = robots.map(|r| (r.0, r.1, r.2, station));
+        let id = rotating_session(&s, &rows, &specs, execution).await;
+        let mut fleet = Fleet::new(&robots.map(|r| (r.0, r.1, r.2)));
+        let mut served: Vec<&str> = Vec::new();
+        let home = |f: &Fleet| robots.iter().all(|r| f.bodies[r.0].at == r.3);
+        for _ in 0..150 {
+            fleet.step(&s, &id).await;
+            for (rid, _, _, h) in robots {
+                if fleet.bodies[rid].at == station && !served.contains(&rid) {
+                    // Served: its next errand is home.
+                    served.push(rid);
+                    fleet.next_goals.insert(rid.to_string(), h);
+                }
+            }
+            if served.len() == robots.len() && home(&fleet) {
+                break;
+            }
+        }
+        let mut each = served.clone();
+        each.sort_unstable();
+        assert_eq!(each, ["a", "b", "c", "d"], "{execution}: served {served:?}");
+        assert!(
+            home(&fleet),
+            "{execution}: not all home: {:?}",
+            fleet.bodies
+        );
     }
 }
 
