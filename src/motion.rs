@@ -243,5 +243,20 @@ pub fn realize(
     commands
 }
 
+/// Turns every robot as its command says, except the robots marked in `failed` (they did
+/// nothing this step; shorter than the fleet means the rest did not fail). Returns the
+/// quarter turns made.
+pub fn turn(headings: &mut [Heading], commands: &[Command], failed: &[bool]) -> u64 {
+    let mut turns = 0;
+    for (i, (h, &c)) in headings.iter_mut().zip(commands).enumerate() {
+        if !failed.get(i).copied().unwrap_or(false) {
+            let turned = h.after(c);
+            turns += (turned != *h) as u64;
+            *h = turned;
+        }
+    }
+    turns
+}
+
 #[cfg(test)]
 mod tests;

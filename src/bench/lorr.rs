@@ -226,8 +226,8 @@ fn play_step(
         tally.invalid += 1;
         (&waits[..], &waited[..])
     } else {
-        for (h, c) in headings.iter_mut().zip(commands.iter().flatten()) {
-            *h = h.after(*c);
+        if let Some(c) = &commands {
+            motion::turn(headings, c, &[]);
         }
         (&actions[..], &asked[..])
     };

@@ -196,13 +196,7 @@ impl Bodies {
             &self.headings,
             actions,
         );
-        for (i, c) in commands.into_iter().enumerate() {
-            if !failed.get(i).copied().unwrap_or(false) {
-                let turned = self.headings[i].after(c);
-                self.turns += (turned != self.headings[i]) as u64;
-                self.headings[i] = turned;
-            }
-        }
+        self.turns += motion::turn(&mut self.headings, &commands, failed);
     }
 }
 

@@ -22,7 +22,7 @@ use std::path::{Path, PathBuf};
 /// every 2023 instance uses is played; the variant is here so that a rule can be added.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum LorrAssignment {
-    /// `roundrobin`: the Start-Kit's `InfAssignSystem` ([`crate::sim::RoundRobin`]).
+    /// `roundrobin`: the Start-Kit's `InfAssignSystem` (the simulator's `RoundRobin`).
     RoundRobin,
 }
 

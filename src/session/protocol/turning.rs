@@ -123,9 +123,7 @@ impl Session {
         for (d, &a) in decided.iter_mut().zip(actions.iter()) {
             d.action = a;
         }
-        for (h, &c) in self.headings.iter_mut().zip(&commands) {
-            *h = h.after(c);
-        }
+        motion::turn(&mut self.headings, &commands, &[]);
         self.commands = commands;
     }
 
