@@ -10,7 +10,9 @@ adapter's default `execution: sequential` plans for) and POGEMA's own metrics.
         --first-seed 9000 [--unknown-map] [--on-target finish|nothing] [--json out.json]
     python3 scripts/pogema_bench.py --render out.json [more.json ...]   # a markdown table
 
-Prints one row per cell: CSR (the paper's SR), ISR, EL (steps until every agent arrived,
+Prints one row per cell: CSR (the paper's SR), the episodes proven unsolvable
+(`chs_client.solvable`: POGEMA does not check that agents can pass each other) and the CSR
+of the others, ISR, EL (steps until every agent arrived,
 the step limit when not all did), POGEMA's `ep_length`, and the steps where POGEMA's move
 differed from the one chs announced (`disagree`, 0 when the plan is what POGEMA executes).
 """
@@ -47,9 +49,10 @@ def render(paths):
         out.append(f"`{c0['execution']}` execution{delay}, `on_target: {c0['on_target']}`, "
                    f"{'floor plan known' if c0['known_map'] else 'nothing known up front'}, "
                    f"{c0.get('size', 40)}x{c0.get('size', 40)} (`{os.path.basename(path)}`):\n")
-        out.append("| density | agents | episodes | CSR | ISR | EL | POGEMA ep_length "
+        out.append("| density | agents | episodes | CSR | proven unsolvable | CSR of the rest "
+                   "| ISR | EL | POGEMA ep_length "
                    "| moves POGEMA did not carry out | collisions | paper CHS SR / EL |")
-        out.append("|---|---|---|---|---|---|---|---|---|---|")
+        out.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
         for c in cells:
             eps = c["episodes"]
             m = lambda k: statistics.mean(r[k] for r in eps)  # noqa: E731
@@ -57,6 +60,7 @@ def render(paths):
             paper = (f"{paper[0]:.2f} / {paper[1]:.1f}"
                      if paper and c.get("size", 40) == 40 and c["on_target"] == "finish" else "")
             out.append(f"| {c['density']:.2f} | {c['agents']} | {len(eps)} | {m('csr'):.2f} "
+                       f"| {_unsolvable(eps)} | {_csr_of_rest(eps)} "
                        f"| {m('isr'):.3f} | {m('el'):.1f} | {m('ep_length'):.1f} "
                        f"| {sum(r['disagreements'] for r in eps)} "
                        f"| {sum(r.get('collisions', 0) for r in eps)} | {paper} |")
@@ -64,10 +68,26 @@ def render(paths):
     return "\n".join(out)
 
 
+def _unsolvable(eps) -> str:
+    """Episodes proven unsolvable (`chs_client.solvable`); `-` where the file predates the check."""
+    if any("unsolvable" not in r for r in eps):
+        return "-"
+    return str(sum(1 for r in eps if r["unsolvable"]))
+
+
+def _csr_of_rest(eps) -> str:
+    """CSR over the episodes not proven unsolvable."""
+    if any("unsolvable" not in r for r in eps):
+        return "-"
+    rest = [r["csr"] for r in eps if not r["unsolvable"]]
+    return f"{statistics.mean(rest):.2f}" if rest else "-"
+
+
 def cell(client, args, n, density):
     from pogema import GridConfig, pogema_v0
 
     from chs_client.pogema import play
+    from chs_client.solvable import unsolvable_agents
     rows = []
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         # `simultaneous` is executed by the adapter (after, delays, collisions counted) on
@@ -76,9 +96,16 @@ def cell(client, args, n, density):
         gc = GridConfig(size=args.size, density=density, num_agents=n, seed=seed,
                         on_target=args.on_target, max_episode_steps=args.max_steps,
                         obs_radius=4, collision_system=rule)
-        r = play(pogema_v0(gc), client, seed=seed, execution=args.execution,
+        env = pogema_v0(gc)
+        env.reset(seed=seed)
+        grid = env.unwrapped.grid
+        stuck = unsolvable_agents(grid.get_obstacles(ignore_borders=True),
+                                  grid.get_agents_xy(ignore_borders=True),
+                                  grid.get_targets_xy(ignore_borders=True), args.on_target)
+        r = play(env, client, seed=seed, execution=args.execution,
                  known_map=not args.unknown_map, delay=args.delay)
         rows.append({"seed": seed, "csr": r.metrics.get("CSR", 0.0),
+                     "unsolvable": stuck,
                      "isr": r.metrics.get("ISR", 0.0),
                      "el": r.steps if r.metrics.get("CSR", 0.0) == 1.0 else args.max_steps,
                      "ep_length": r.metrics.get("ep_length", float("nan")),
@@ -112,7 +139,8 @@ def main() -> int:
     if args.max_steps is None:
         args.max_steps = {20: 256, 40: 320, 80: 480}.get(args.size, 320)
     out = []
-    print(f"{'dens':>5} {'agents':>6} {'eps':>4} {'CSR':>5} {'ISR':>6} {'EL':>7} "
+    print(f"{'dens':>5} {'agents':>6} {'eps':>4} {'CSR':>5} {'unsol':>5} {'rest':>5} "
+          f"{'ISR':>6} {'EL':>7} "
           f"{'ep_length':>9} {'disagree':>8} {'collide':>7} {'s/ep':>6}")
     from chs_client.server import LocalServer
     with LocalServer(args.bin) as srv:
@@ -122,7 +150,8 @@ def main() -> int:
                 t = time.monotonic()
                 rows = cell(client, args, n, density)
                 m = lambda k: statistics.mean(r[k] for r in rows)  # noqa: E731
-                print(f"{density:5.2f} {n:6d} {len(rows):4d} {m('csr'):5.2f} {m('isr'):6.3f} "
+                print(f"{density:5.2f} {n:6d} {len(rows):4d} {m('csr'):5.2f} "
+                      f"{_unsolvable(rows):>5} {_csr_of_rest(rows):>5} {m('isr'):6.3f} "
                       f"{m('el'):7.2f} {m('ep_length'):9.2f} "
                       f"{sum(r['disagreements'] for r in rows):8d} "
                       f"{sum(r['collisions'] for r in rows):7d} "
