@@ -71,8 +71,15 @@ const PATH_CELLS: usize = 16;
 const MAX_FOLLOW: usize = 32;
 /// Steps a plan may stand still (robots that failed to move) before it is dropped.
 const PLAN_PATIENCE: u32 = 3;
-/// The most configurations one search generates before it gives up.
-const MAX_NODES: usize = 5_000;
+/// The most configurations one search generates before it gives up. A search that finds
+/// a way out finds it early; the long ones mostly fail, and under a step budget the group
+/// waits through them: at 5,000 (with [`MAX_EXPANSIONS`] 20,000 and the puzzle's 200,000
+/// placements) a 5 ms budget took SR from 0.95 to 0.81 (40x40 / 30 % / 128 agents, arrived
+/// robots staying, `sequential`, seeds 7000-7199; 0.93 to 0.75 on 7200-7299), the fallback
+/// alone (its search left uncut, the rest budgeted: 0.94). At these limits the same budget
+/// gives 0.92 (0.93), `simultaneous` 0.98 -> 0.99 (0.99), and without a budget SR is the
+/// same (0.95 / 0.99 at 128 agents, 0.99 / 1.00 at 64, 2026-12-24) at half the time a step.
+const MAX_NODES: usize = 1_000;
 /// The most low-level expansions (PIBT calls) of one step's share of a search: none
 /// without a step budget (the limits below bound a search). Spreading searches over steps
 /// at 512 expansions a step, the group waiting, cost SR (robots staying, 128 agents,
@@ -86,8 +93,8 @@ const EXPANSIONS_PER_STEP: usize = usize::MAX;
 const CLUSTER: u32 = 2 * RADIUS;
 /// The most stalled agents one group is built around (those stalled longest).
 const MAX_STALLED: usize = 16;
-/// The most low-level expansions (PIBT calls) of one search.
-const MAX_EXPANSIONS: usize = 20_000;
+/// The most low-level expansions (PIBT calls) of one search (see [`MAX_NODES`]).
+const MAX_EXPANSIONS: usize = 4_000;
 
 /// Where the current group is.
 enum Phase {

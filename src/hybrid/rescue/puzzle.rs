@@ -24,8 +24,9 @@ use std::collections::{HashMap, VecDeque};
 pub const MAX_AGENTS: usize = 4;
 /// Cells within this many moves of the stalled agent's way make the puzzle's floor.
 const REACH: u32 = 5;
-/// The most placements one puzzle explores before it gives up.
-const MAX_STATES: usize = 200_000;
+/// The most placements one puzzle explores before it gives up (200,000 until 2026-12-24:
+/// see the fallback's `MAX_NODES`).
+const MAX_STATES: usize = 20_000;
 /// Bits of a placement that hold one robot's cell (the floor has fewer cells).
 const BITS: u32 = 12;
 const NO_CELL: u16 = u16::MAX;
