@@ -7,9 +7,17 @@
 //! sequences to `.npz` shards with a `manifest.json` (format in `training/README.md`).
 //! Steps where the agent sees more than 4 other agents, where CHS hands control to the
 //! policy, are marked in `crowded` and up-weighted in `weights`.
+//!
+//! The second teacher is the fleet's own stalls (issue 34, [`Teacher::Stalls`]): the
+//! hybrid drives the fleet with arrived robots staying, and only the steps where its
+//! never-stuck fallback moves an agent are written, one sequence per agent and stall,
+//! labelled with the fallback's move. Those are the states where the planner alone fails
+//! and the data a stall-breaker learns from (as MAPF-GPT-DDG fine-tunes on its failures).
 
+use crate::fleet::FleetPolicy;
 use crate::fleet::PolicySetup;
 use crate::grid::Action;
+use crate::hybrid::{HybridConfig, Reason};
 use crate::knowledge::{FleetKnowledge, KnowledgeMode, ShareConfig};
 use crate::learned::encode::{encode_agent, EncodeConfig, SCALARS};
 use crate::maps::{maze, place_agents, random_grid, warehouse, Instance, WarehouseSpec};
@@ -21,9 +29,29 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
+/// Who drives the episodes and labels their steps.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+pub enum Teacher {
+    /// Full-information LaCAM drives every agent, and every step is a sample.
+    #[default]
+    Lacam,
+    /// The hybrid drives with arrived robots staying (`nothing`) under `collision`; the
+    /// samples are the steps where the never-stuck fallback moves an agent.
+    Stalls,
+}
+
 /// What `chs dataset` generates.
 #[derive(Clone, Debug, Serialize)]
 pub struct DatasetSpec {
+    pub teacher: Teacher,
+    /// The executor of [`Teacher::Stalls`]'s episodes (LaCAM's are `soft`).
+    pub collision: CollisionSystem,
+    /// The network the hybrid is built with under [`Teacher::Stalls`] (its crowd rule is
+    /// the planner, so it does not decide; the hybrid needs one to be built).
+    #[serde(skip)]
+    pub net: Option<std::sync::Arc<dyn crate::learned::PolicyNet>>,
     pub out: PathBuf,
     pub episodes: usize,
     pub first_seed: u64,
@@ -80,6 +108,9 @@ struct EpisodeData {
     seqs: Vec<Seq>,
     arrivals: usize,
     kind: usize,
+    /// The fleet's size (the expert's `seqs` hold one per agent, the stalls' one per
+    /// stall).
+    agents: usize,
 }
 
 /// Why a dataset cannot be written: a setting out of its range, the engine refusing an
@@ -151,6 +182,112 @@ fn episode_instance(spec: &DatasetSpec, seed: u64) -> Result<(Instance, usize), 
 }
 
 fn run_episode(spec: &DatasetSpec, seed: u64) -> Result<EpisodeData, DatasetError> {
+    match spec.teacher {
+        Teacher::Lacam => run_expert_episode(spec, seed),
+        Teacher::Stalls => {
+            let (inst, kind) = episode_instance(spec, seed)?;
+            run_stall_episode(spec, &inst, kind, seed)
+        }
+    }
+}
+
+/// An episode driven by the hybrid, arrived robots staying: each agent's stretches of
+/// steps moved by the never-stuck fallback, cut at `seq_len`, each its own sequence.
+fn run_stall_episode(
+    spec: &DatasetSpec,
+    inst: &Instance,
+    kind: usize,
+    seed: u64,
+) -> Result<EpisodeData, DatasetError> {
+    let dims = inst.grid.dims();
+    let n = inst.agents();
+    let sim = SimConfig {
+        obs_radius: spec.obs_radius,
+        on_target: OnTarget::Nothing,
+        collision: spec.collision,
+        max_steps: spec.max_steps,
+        seed,
+    };
+    let mut env = Env::new(inst, sim)?;
+    let share = ShareConfig {
+        mode: KnowledgeMode::Shared,
+        period: 1,
+        range: None,
+    };
+    let setup = PolicySetup {
+        dims,
+        collision: spec.collision,
+        on_target: OnTarget::Nothing,
+        agents: n,
+        share,
+        known: Some(&inst.grid),
+        seed,
+    };
+    let net = spec
+        .net
+        .clone()
+        .ok_or("the stalls teacher needs the hybrid's model (--model)")?;
+    let mut hybrid =
+        crate::catalog::hybrid(&setup, net, HybridConfig::default()).map_err(|e| e.to_string())?;
+    let mut knowledge = FleetKnowledge::new(share, dims, n, None)?;
+    let mut obs = FleetObs::default();
+    let mut open: Vec<Option<Seq>> = (0..n).map(|_| None).collect();
+    let mut seqs = Vec::new();
+    let mut actions = Vec::new();
+    let (mut buf, mut sc) = (vec![0u8; spec.encode.obs_len()], [0f32; SCALARS]);
+    while !env.is_done() {
+        env.observe(&mut obs);
+        knowledge.observe(&obs);
+        knowledge.share(obs.step, &obs.positions, &obs.active);
+        hybrid.act(&obs, &mut actions);
+        for i in 0..n {
+            let stalled = obs.active[i]
+                && hybrid
+                    .decisions()
+                    .get(i)
+                    .is_some_and(|d| d.reason == Reason::Stall);
+            if !stalled {
+                seqs.extend(open[i].take());
+                continue;
+            }
+            encode_agent(
+                &spec.encode,
+                &knowledge,
+                &obs,
+                i,
+                inst.starts[i],
+                &mut buf,
+                &mut sc,
+            );
+            let s = open[i].get_or_insert_with(Seq::default);
+            s.obs.extend_from_slice(&buf);
+            s.scalars.extend_from_slice(&sc);
+            let others = obs
+                .agent_window(i)
+                .iter()
+                .map(|&b| b as usize)
+                .sum::<usize>();
+            s.actions.push(actions[i].index());
+            s.crowded.push(u8::from(others > 5));
+            if s.actions.len() >= spec.seq_len {
+                seqs.extend(open[i].take());
+            }
+        }
+        env.step(&actions);
+    }
+    seqs.extend(open.into_iter().flatten());
+    let arrivals = (env.metrics().isr * n as f64).round() as usize;
+    Ok(EpisodeData {
+        seqs,
+        arrivals,
+        kind,
+        agents: n,
+    })
+}
+
+/// An episode driven by full-information LaCAM (or by the DAgger student), every step of
+/// every agent a sample.
+fn run_expert_episode(spec: &DatasetSpec, seed: u64) -> Result<EpisodeData, DatasetError> {
     let (inst, kind) = episode_instance(spec, seed)?;
     let dims = inst.grid.dims();
     let sim = SimConfig {
@@ -218,6 +355,7 @@ fn run_episode(spec: &DatasetSpec, seed: u64) -> Result<EpisodeData, DatasetErro
         seqs,
         arrivals,
         kind,
+        agents: n,
     })
 }
 
@@ -408,7 +546,7 @@ impl DatasetStats {
             self.episodes += 1;
             self.kinds[e.kind] += 1;
             self.expert_arrivals += e.arrivals;
-            self.expert_agents += e.seqs.len();
+            self.expert_agents += e.agents;
             for s in &e.seqs {
                 if !s.actions.is_empty() {
                     self.sequences += 1;
@@ -426,7 +564,10 @@ fn write_manifest(spec: &DatasetSpec, stats: &DatasetStats) -> Result<(), Datase
         "format": "chs-expert-sequences",
         "version": 1,
         "command": std::env::args().collect::<Vec<_>>().join(" "),
-        "expert": "lacam (full information, executed atomically, soft collisions)",
+        "expert": match spec.teacher {
+            Teacher::Lacam => "lacam (full information, executed atomically, soft collisions)".to_string(),
+            Teacher::Stalls => format!("stalls: the never-stuck fallback's moves in the hybrid's episodes (arrived robots staying, {:?} collisions)", spec.collision),
+        },
         "dagger": spec.student_path.as_ref().map(|p| serde_json::json!({"student": p, "beta": spec.beta})),
         "spec": spec,
         "window": spec.encode.window,
@@ -447,4 +588,93 @@ fn write_manifest(spec: &DatasetSpec, stats: &DatasetStats) -> Result<(), Datase
     )
     .map_err(|e| format!("cannot write {}: {e}", mpath.display()))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grid::Cell;
+    use crate::learned::FixedNet;
+    use crate::maps::parse_ascii;
+
+    fn spec(teacher: Teacher) -> DatasetSpec {
+        DatasetSpec {
+            teacher,
+            collision: CollisionSystem::Priority,
+            net: Some(std::sync::Arc::new(FixedNet::shipped_shape())),
+            out: PathBuf::new(),
+            episodes: 1,
+            first_seed: 0,
+            size: 16,
+            density_min: 0.2,
+            density_max: 0.2,
+            agents: 2,
+            max_steps: 200,
+            seq_len: 32,
+            encode: EncodeConfig::default(),
+            obs_radius: 2,
+            maze_percent: 0,
+            warehouse_percent: 0,
+            crowd_weight: 3.0,
+            episodes_per_shard: 1,
+            threads: 1,
+            student: None,
+            student_path: None,
+            beta: 0.3,
+        }
+    }
+
+    /// Two robots whose goals lie one behind the other in a dead end, the robot for the
+    /// inner goal arriving second: only the fallback gets it in, and only its steps are
+    /// written, each labelled with the move the fallback made.
+    #[test]
+    fn the_stalls_teacher_writes_the_fallback_s_steps_only() {
+        let grid = parse_ascii("......\n@@@.@@\n@@@.@@\n@@@.@@").unwrap();
+        let inst = Instance {
+            grid,
+            starts: vec![Cell::new(0, 2), Cell::new(0, 0)],
+            goals: vec![Cell::new(1, 3), Cell::new(3, 3)],
+        };
+        for collision in [CollisionSystem::Priority, CollisionSystem::Simultaneous] {
+            let spec = DatasetSpec {
+                collision,
+                ..spec(Teacher::Stalls)
+            };
+            let ep = run_stall_episode(&spec, &inst, 0, 3).unwrap();
+            assert_eq!(ep.arrivals, 2, "{collision:?}: both robots on their goals");
+            assert!(!ep.seqs.is_empty(), "{collision:?}: the fallback's steps");
+            let steps: usize = ep.seqs.iter().map(|s| s.actions.len()).sum();
+            assert!(
+                steps < 200,
+                "{collision:?}: not every step is the fallback's"
+            );
+            assert!(
+                ep.seqs.iter().flat_map(|s| &s.actions).any(|&a| a != 0),
+                "{collision:?}: the fallback moves someone"
+            );
+            for s in &ep.seqs {
+                assert!(s.actions.len() <= spec.seq_len);
+                assert_eq!(s.obs.len(), s.actions.len() * spec.encode.obs_len());
+                assert_eq!(s.scalars.len(), s.actions.len() * SCALARS);
+            }
+        }
+    }
+
+    #[test]
+    fn the_stalls_teacher_needs_a_model() {
+        let spec = DatasetSpec {
+            net: None,
+            ..spec(Teacher::Stalls)
+        };
+        let grid = parse_ascii("....\n....").unwrap();
+        let inst = Instance {
+            grid,
+            starts: vec![Cell::new(0, 0)],
+            goals: vec![Cell::new(1, 3)],
+        };
+        let err = run_stall_episode(&spec, &inst, 0, 1)
+            .err()
+            .expect("refused");
+        assert!(err.to_string().contains("--model"), "{err}");
+    }
 }

@@ -1,9 +1,12 @@
 //! `chs dataset`: the flags of the expert demonstrations (LaCAM, or DAgger with a student
-//! policy) that train the learned policy; `chs::dataset` writes them.
+//! policy, or the fleet's own stalls with the never-stuck fallback's moves) that train the
+//! learned policy; `chs::dataset` writes them.
 
 use super::model::{load_model, threads};
+use chs::dataset::Teacher;
 use chs::learned::encode::ObstacleSource;
 use chs::learned::PolicyNet;
+use chs::sim::CollisionSystem;
 use clap::Args;
 use std::path::PathBuf;
 
@@ -56,6 +59,17 @@ pub struct DatasetArgs {
     /// DAgger: probability per step that the expert drives instead of the student.
     #[arg(long, default_value_t = 0.3)]
     beta: f64,
+    /// Who drives and labels: `lacam` (full information, every step) or `stalls` (the
+    /// hybrid with arrived robots staying; only the steps its never-stuck fallback
+    /// moves an agent, with the fallback's moves).
+    #[arg(long, value_enum, default_value_t = Teacher::Lacam)]
+    teacher: Teacher,
+    /// The executor of the `stalls` episodes.
+    #[arg(long, value_enum, default_value_t = CollisionSystem::Priority)]
+    collision: CollisionSystem,
+    /// The model the hybrid is built with (`stalls`).
+    #[arg(long, default_value = "models/epom-int8.onnx")]
+    model: PathBuf,
 }
 
 pub fn run(a: DatasetArgs) -> Result<(), String> {
@@ -76,7 +90,16 @@ pub fn run(a: DatasetArgs) -> Result<(), String> {
         }
         None => None,
     };
+    let net = match a.teacher {
+        Teacher::Stalls => Some(std::sync::Arc::new(
+            load_model(&a.model, 1, threads(a.threads)).map_err(|e| e.to_string())?,
+        ) as std::sync::Arc<dyn PolicyNet>),
+        Teacher::Lacam => None,
+    };
     let spec = chs::dataset::DatasetSpec {
+        teacher: a.teacher,
+        collision: a.collision,
+        net,
         out: a.out,
         episodes: a.episodes,
         first_seed: a.first_seed,
