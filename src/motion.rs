@@ -201,18 +201,27 @@ pub fn toward(heading: Heading, want: Action) -> Command {
 /// The commands that carry out the joint move `actions` (conflict-free under the
 /// execution it was planned for) for robots at `positions` facing `headings`; `actions`
 /// becomes the grid move each robot makes (`wait` for a robot that turns or waits).
-/// Inactive robots (`active[i]` false) wait and hold no cell.
+/// Inactive robots (`active[i]` false) wait and hold no cell. A robot told to wait turns
+/// towards the move it `wanted` (when given: the planner's first choice before the
+/// conflicts were resolved) instead: it keeps its cell either way, and it can go as soon
+/// as the way is free.
 pub fn realize(
     dims: Dims,
     positions: &[Cell],
     active: &[bool],
     headings: &[Heading],
     actions: &mut [Action],
+    wanted: &[Action],
 ) -> Vec<Command> {
     let n = actions.len();
     let mut commands: Vec<Command> = (0..n)
         .map(|i| match active.get(i) {
-            Some(true) => toward(headings[i], actions[i]),
+            Some(true) => match (actions[i], wanted.get(i)) {
+                (Action::Wait, Some(&w)) if toward(headings[i], w) != Command::Forward => {
+                    toward(headings[i], w)
+                }
+                (a, _) => toward(headings[i], a),
+            },
             _ => Command::Wait,
         })
         .collect();

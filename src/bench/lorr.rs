@@ -193,6 +193,7 @@ fn play_step(
             &obs.active,
             headings,
             &mut actions,
+            pol.wanted(),
         )
     });
     let ms = t.elapsed().as_secs_f64() * 1e3;

@@ -142,7 +142,7 @@ pub fn run_episode_with(
         } else {
             delays.draw(env.step_count(), actions.len())
         };
-        body.realize(&env, &obs, &mut actions, failed);
+        body.realize(&env, &obs, &mut actions, pol.wanted(), failed);
         let out = env.step_failing(&actions, failed);
         if !out.map_changes.is_empty() {
             pol.map_changed(&out.map_changes);
@@ -185,7 +185,14 @@ impl Bodies {
 
     /// Under rotation, the joint move becomes the robots' commands (`actions` the moves
     /// they make), and every robot that does not fail turns as told.
-    fn realize(&mut self, env: &Env, obs: &FleetObs, actions: &mut [Action], failed: &[bool]) {
+    fn realize(
+        &mut self,
+        env: &Env,
+        obs: &FleetObs,
+        actions: &mut [Action],
+        wanted: &[Action],
+        failed: &[bool],
+    ) {
         if self.headings.is_empty() {
             return;
         }
@@ -195,6 +202,7 @@ impl Bodies {
             &obs.active,
             &self.headings,
             actions,
+            wanted,
         );
         self.turns += motion::turn(&mut self.headings, &commands, failed);
     }

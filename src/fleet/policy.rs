@@ -44,6 +44,12 @@ pub trait FleetPolicy: Send {
     /// `full` knowledge mode use this; the others discover changes by observing.
     fn map_changed(&mut self, _changes: &[(Cell, bool)]) {}
     fn stats(&self) -> PolicyStats;
+    /// The move each agent wanted first at the last step, before the conflicts were
+    /// resolved (empty when the policy does not rank moves). Robots that turn face it
+    /// while they wait ([`crate::motion::realize`]).
+    fn wanted(&self) -> &[Action] {
+        &[]
+    }
 }
 
 /// What a policy is built from.

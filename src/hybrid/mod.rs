@@ -117,6 +117,8 @@ pub struct Hybrid {
     resolution: Resolution,
     budget: BudgetState,
     decisions: Vec<Decision>,
+    /// Each agent's first-ranked move of the last step (see [`FleetPolicy::wanted`]).
+    wanted: Vec<Action>,
     stats: HybridStats,
 }
 
@@ -233,6 +235,7 @@ impl Hybrid {
                 fallback_sums: Fallbacks::default(),
             },
             decisions: Vec::new(),
+            wanted: Vec::new(),
             stats: HybridStats::default(),
         })
     }
@@ -389,5 +392,8 @@ impl FleetPolicy for Hybrid {
             stalls: self.rescue.stats,
             ..self.fleet.stats()
         }
+    }
+    fn wanted(&self) -> &[Action] {
+        &self.wanted
     }
 }

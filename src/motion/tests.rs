@@ -44,12 +44,12 @@ fn a_robot_that_turns_holds_up_the_train_behind_it() {
     let pos = [Cell::new(0, 0), Cell::new(0, 1), Cell::new(0, 2)];
     let heads = [Heading::East, Heading::East, Heading::North];
     let mut acts = [Action::Right; 3];
-    let cmds = realize(dims, &pos, &[true; 3], &heads, &mut acts);
+    let cmds = realize(dims, &pos, &[true; 3], &heads, &mut acts, &[]);
     assert_eq!(cmds, [Command::Wait, Command::Wait, Command::TurnCw]);
     assert_eq!(acts, [Action::Wait; 3]);
     // Facing the way they go, all three drive.
     let mut acts = [Action::Right; 3];
-    let cmds = realize(dims, &pos, &[true; 3], &[Heading::East; 3], &mut acts);
+    let cmds = realize(dims, &pos, &[true; 3], &[Heading::East; 3], &mut acts, &[]);
     assert_eq!(cmds, [Command::Forward; 3]);
     assert_eq!(acts, [Action::Right; 3]);
 }
@@ -77,12 +77,39 @@ fn conflict_free(dims: Dims, pos: &[Cell], acts: &[Action]) -> bool {
     })
 }
 
+#[test]
+fn a_robot_told_to_wait_turns_towards_the_move_it_wanted() {
+    // The front robot of two waits for a free cell to its north while facing east; the
+    // one behind it wanted to follow east and already faces that way.
+    let dims = Dims {
+        width: 3,
+        height: 2,
+    };
+    let pos = [Cell::new(1, 1), Cell::new(1, 0)];
+    let heads = [Heading::East, Heading::East];
+    let mut acts = [Action::Wait; 2];
+    let cmds = realize(
+        dims,
+        &pos,
+        &[true; 2],
+        &heads,
+        &mut acts,
+        &[Action::Up, Action::Right],
+    );
+    assert_eq!(cmds, [Command::TurnCcw, Command::Wait]);
+    assert_eq!(acts, [Action::Wait; 2], "both keep their cells");
+    // Without a wish, a wait is a wait.
+    let cmds = realize(dims, &pos, &[true; 2], &heads, &mut acts, &[]);
+    assert_eq!(cmds, [Command::Wait; 2]);
+}
+
 proptest! {
     #[test]
     fn realized_commands_stay_conflict_free(
         cells in proptest::collection::btree_set(0u32..36, 1..12),
         wants in proptest::collection::vec(0u8..5, 12),
         heads in proptest::collection::vec(0u8..4, 12),
+        wished in proptest::collection::vec(0u8..5, 12),
     ) {
         let dims = Dims { width: 6, height: 6 };
         let pos: Vec<Cell> = cells.iter().map(|&c| dims.cell(c)).collect();
@@ -98,7 +125,9 @@ proptest! {
         }
         let heads: Vec<Heading> = (0..n).map(|i| Heading::ALL[heads[i] as usize]).collect();
         let planned = acts.clone();
-        let cmds = realize(dims, &pos, &vec![true; n], &heads, &mut acts);
+        // The planner's first choices before the resolution (any move at all).
+        let wished: Vec<Action> = (0..n).map(|i| Action::from_index(wished[i]).unwrap()).collect();
+        let cmds = realize(dims, &pos, &vec![true; n], &heads, &mut acts, &wished);
         prop_assert!(conflict_free(dims, &pos, &acts));
         for i in 0..n {
             prop_assert_eq!(acts[i], cmds[i].movement(heads[i]));
@@ -109,6 +138,12 @@ proptest! {
             }
             if planned[i] != Action::Wait && Heading::of(planned[i]) != Some(heads[i]) {
                 prop_assert_eq!(cmds[i], toward(heads[i], planned[i]));
+            }
+            if planned[i] == Action::Wait {
+                // A robot told to wait never drives; it turns towards its wish, if any.
+                let turn = toward(heads[i], wished[i]);
+                let want = if turn == Command::Forward { Command::Wait } else { turn };
+                prop_assert_eq!(cmds[i], want);
             }
         }
     }

@@ -10,6 +10,7 @@
 
 use super::error::{Result, SessionError};
 use super::session::Session;
+use crate::fleet::FleetPolicy;
 use crate::grid::Action;
 use crate::hybrid::Decision;
 use crate::motion::{self, Command, Heading};
@@ -118,6 +119,7 @@ impl Session {
                 &self.obs.active,
                 &self.headings,
                 actions,
+                FleetPolicy::wanted(&self.hybrid),
             ),
         };
         for (d, &a) in decided.iter_mut().zip(actions.iter()) {
