@@ -17,7 +17,11 @@ fn key(name: &str) -> &str {
     name.split_once('-').map_or(name, |(_, k)| k)
 }
 
+/// The folder above the instance's domain folder (`Main Round Evaluation Instances`), from
+/// the instance's absolute path, so that a bare file name given from inside the domain
+/// folder finds it too.
 fn round_folder(instance: &Path) -> PathBuf {
+    let instance = std::path::absolute(instance).unwrap_or_else(|_| instance.to_path_buf());
     let dir = instance.parent().unwrap_or(Path::new("."));
     dir.parent().unwrap_or(Path::new(".")).to_path_buf()
 }
@@ -130,5 +134,13 @@ mod tests {
         );
         assert_eq!(simulation_steps(p, "MR23-I-03").unwrap(), None);
         assert_eq!(best_known(p, "MR23-I-03").unwrap(), None);
+        // A bare file name is the current folder's: the round is its parent.
+        let here = std::env::current_dir().unwrap();
+        assert_eq!(
+            best_solution_path(Path::new("MR23-I-03.json"), "MR23-I-03"),
+            here.parent()
+                .unwrap()
+                .join("best_solutions/MR23-I-03.json.zip")
+        );
     }
 }

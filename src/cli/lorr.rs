@@ -73,8 +73,13 @@ fn output_path(out: &Path, name: &str, instances: usize) -> PathBuf {
     }
 }
 
-/// The output JSON without indentation (a 10,000-robot run's paths are large).
+/// The output JSON without indentation (a 10,000-robot run's paths are large), its folder
+/// made first (`--lorr-output DIR` with several instances names a folder that may not exist).
 fn write_compact(path: &Path, value: &serde_json::Value) -> Result<(), String> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| format!("cannot create the folder {}: {e}", dir.display()))?;
+    }
     let f =
         std::fs::File::create(path).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
     serde_json::to_writer(std::io::BufWriter::new(f), value)
