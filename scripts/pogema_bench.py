@@ -45,6 +45,9 @@ def render(paths):
         if not cells:
             continue
         c0 = cells[0]
+        if c0.get("map"):
+            out.append(_render_map(path, cells))
+            continue
         delay = f", delay {c0['delay']}" if c0.get("delay") else ""
         out.append(f"`{c0['execution']}` execution{delay}, `on_target: {c0['on_target']}`, "
                    f"{'floor plan known' if c0['known_map'] else 'nothing known up front'}, "
@@ -66,6 +69,28 @@ def render(paths):
                        f"| {sum(r.get('collisions', 0) for r in eps)} | {paper} |")
         out.append("")
     return "\n".join(out)
+
+
+def _render_map(path, cells) -> str:
+    """A fixed map's cells: POGEMA's average throughput (lifelong) or CSR per agent count."""
+    c0 = cells[0]
+    life = c0["on_target"] == "restart"
+    metric = "throughput" if life else "csr"
+    delay = f", delay {c0['delay']}" if c0.get("delay") else ""
+    lines = [f"`{c0['execution']}` execution{delay}, `on_target: {c0['on_target']}`, "
+             f"{c0['map']}, radius {c0['obs_radius']}, {c0['max_steps']} steps, "
+             f"{'floor plan known' if c0['known_map'] else 'nothing known up front'} "
+             f"(`{os.path.basename(path)}`):\n",
+             f"| agents | episodes | {'throughput' if life else 'CSR'} | goals sent "
+             "| moves POGEMA did not carry out | collisions |",
+             "|---|---|---|---|---|---|"]
+    for c in cells:
+        eps = c["episodes"]
+        lines.append(f"| {c['agents']} | {len(eps)} | {statistics.mean(r[metric] for r in eps):.3f} "
+                     f"| {sum(r['goals_sent'] for r in eps)} "
+                     f"| {sum(r['disagreements'] for r in eps)} "
+                     f"| {sum(r['collisions'] for r in eps)} |")
+    return "\n".join(lines) + "\n"
 
 
 def _unsolvable(eps) -> str:
@@ -95,7 +120,7 @@ def cell(client, args, n, density):
         rule = "soft" if args.execution == "simultaneous" else "priority"
         gc = GridConfig(size=args.size, density=density, num_agents=n, seed=seed,
                         on_target=args.on_target, max_episode_steps=args.max_steps,
-                        obs_radius=4, collision_system=rule)
+                        obs_radius=args.obs_radius, collision_system=rule)
         env = pogema_v0(gc)
         env.reset(seed=seed)
         grid = env.unwrapped.grid
@@ -114,6 +139,56 @@ def cell(client, args, n, density):
     return rows
 
 
+def lifelong_cell(client, args, n, text):
+    """One cell on a fixed POGEMA map: each episode's throughput and execution counts."""
+    from pogema import GridConfig, pogema_v0
+
+    from chs_client.pogema import play
+    rows = []
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
+        rule = "soft" if args.execution == "simultaneous" else "priority"
+        gc = GridConfig(map=text, num_agents=n, seed=seed, on_target=args.on_target,
+                        max_episode_steps=args.max_steps, obs_radius=args.obs_radius,
+                        collision_system=rule)
+        r = play(pogema_v0(gc), client, seed=seed, execution=args.execution,
+                 known_map=not args.unknown_map, delay=args.delay)
+        rows.append({"seed": seed, "throughput": r.metrics.get("avg_throughput", float("nan")),
+                     "csr": r.metrics.get("CSR", float("nan")),
+                     "goals_sent": r.goals_sent, "disagreements": r.disagreements,
+                     "collisions": r.collisions, "failed_moves": r.failed_moves,
+                     "wall_s": r.wall_s})
+    return rows
+
+
+def lifelong_main(args) -> int:
+    """`--map`: the cells of each agent count on that map (lifelong with `restart`)."""
+    from chs_client.server import LocalServer
+    text = open(args.map).read()
+    name = os.path.basename(args.map).split(".")[0]
+    out = []
+    metric = "throughput" if args.on_target == "restart" else "csr"
+    print(f"{'map':>16} {'agents':>6} {'eps':>4} {metric:>10} {'disagree':>8} {'collide':>7} "
+          f"{'s/ep':>6}")
+    with LocalServer(args.bin) as srv:
+        client = srv.client()
+        for n in [int(a) for a in args.agents.split(",")]:
+            t = time.monotonic()
+            rows = lifelong_cell(client, args, n, text)
+            print(f"{name:>16} {n:6d} {len(rows):4d} "
+                  f"{statistics.mean(r[metric] for r in rows):10.3f} "
+                  f"{sum(r['disagreements'] for r in rows):8d} "
+                  f"{sum(r['collisions'] for r in rows):7d} "
+                  f"{(time.monotonic() - t) / len(rows):6.1f}", flush=True)
+            out.append({"map": name, "agents": n, "execution": args.execution,
+                        "delay": args.delay, "on_target": args.on_target,
+                        "obs_radius": args.obs_radius, "max_steps": args.max_steps,
+                        "known_map": not args.unknown_map, "episodes": rows})
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=1)
+    return 0
+
+
 def main() -> int:
     if len(sys.argv) > 2 and sys.argv[1] == "--render":
         print(render(sys.argv[2:]))
@@ -128,7 +203,15 @@ def main() -> int:
     ap.add_argument("--first-seed", type=int, default=9000)
     ap.add_argument("--max-steps", type=int, default=None)
     ap.add_argument("--execution", default="sequential", choices=["sequential", "simultaneous"])
-    ap.add_argument("--on-target", default="finish", choices=["finish", "nothing"])
+    ap.add_argument("--on-target", default="finish", choices=["finish", "nothing", "restart"],
+                    help="restart: lifelong (each agent gets a new target on arrival), with "
+                         "--map; the cell's metric is POGEMA's avg_throughput")
+    ap.add_argument("--map", default=None,
+                    help="a POGEMA map file (`.` free, `#` or `!` blocked, `@` start and `$` "
+                         "target pools), e.g. ../shared/maps/wfi_warehouse.pogema.txt, instead "
+                         "of a random --size / --density map")
+    ap.add_argument("--obs-radius", type=int, default=None,
+                    help="the agents' view radius (default 4; 5 with --map, as pogema-benchmark)")
     ap.add_argument("--delay", type=float, default=0.0,
                     help="simultaneous only: each robot fails to move in a step with this "
                          "probability (the adapter's executor)")
@@ -136,8 +219,14 @@ def main() -> int:
                     help="send an all-free floor plan: chs knows only what the windows show")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
+    if args.on_target == "restart" and not args.map:
+        ap.error("--on-target restart needs --map (lifelong runs are on a fixed floor)")
+    if args.obs_radius is None:
+        args.obs_radius = 5 if args.map else 4
     if args.max_steps is None:
-        args.max_steps = {20: 256, 40: 320, 80: 480}.get(args.size, 320)
+        args.max_steps = 256 if args.map else {20: 256, 40: 320, 80: 480}.get(args.size, 320)
+    if args.map:
+        return lifelong_main(args)
     out = []
     print(f"{'dens':>5} {'agents':>6} {'eps':>4} {'CSR':>5} {'unsol':>5} {'rest':>5} "
           f"{'ISR':>6} {'EL':>7} "

@@ -119,6 +119,8 @@ pub struct Hybrid {
     decisions: Vec<Decision>,
     /// Each agent's first-ranked move of the last step (see [`FleetPolicy::wanted`]).
     wanted: Vec<Action>,
+    /// The goals of the last step, until a goal changes ([`Hybrid::notice_lifelong`]).
+    last_goals: Vec<Cell>,
     stats: HybridStats,
 }
 
@@ -236,6 +238,7 @@ impl Hybrid {
             },
             decisions: Vec::new(),
             wanted: Vec::new(),
+            last_goals: Vec::new(),
             stats: HybridStats::default(),
         })
     }
@@ -287,6 +290,7 @@ impl Hybrid {
     /// step's budget fell back to when it was planned (it depended on the clock).
     pub fn replay(&mut self, obs: &FleetObs, decisions: Vec<Decision>, fallbacks: Fallbacks) {
         let n = obs.len();
+        self.notice_lifelong(obs);
         self.fleet.observe(obs);
         while self.history.len() < n {
             self.history.push(VecDeque::new());
@@ -307,6 +311,32 @@ impl Hybrid {
         self.decisions = decisions;
         self.budget.fallbacks = fallbacks;
         self.budget.fallback_sums.add(&fallbacks);
+    }
+
+    /// An external fleet whose robots get new goals (a lifelong controller over REST, whose
+    /// session runs with `on_target: nothing`) is planned as a lifelong one from the first
+    /// goal change on: the graded ranking, the index order known to the inheritance, and
+    /// under `priority` the slower decay of the traffic record, as for `on_target:
+    /// restart` (an external `sequential` wfi_warehouse fleet through the adapter got 2.65
+    /// goals a step without them, seeds 9000-9001, 128 robots).
+    fn notice_lifelong(&mut self, obs: &FleetObs) {
+        if self.rank.lifelong {
+            return;
+        }
+        let changed = (0..obs.len().min(self.last_goals.len()))
+            .any(|i| obs.active[i] && self.last_goals[i] != obs.goals[i]);
+        self.last_goals.clone_from(&obs.goals);
+        if !changed {
+            return;
+        }
+        self.rank.lifelong = true;
+        self.rank.graded = self.cfg.graded;
+        self.resolution.inheritance.knows_order = true;
+        if self.rank.index_order {
+            let decay = flow_decay(&self.cfg, true);
+            self.rank.flow =
+                FlowField::for_map(self.cfg.flow, decay, self.dims, self.cfg.records_traffic());
+        }
     }
 
     fn count(&mut self, reason: Reason) {
@@ -395,5 +425,57 @@ impl FleetPolicy for Hybrid {
     }
     fn wanted(&self) -> &[Action] {
         &self.wanted
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::knowledge::ShareConfig;
+    use crate::learned::FixedNet;
+    use crate::maps::{parse_ascii, Instance};
+    use crate::sim::{Env, SimConfig};
+
+    /// An external fleet (`on_target: nothing`) whose robot gets a new goal is planned as
+    /// a lifelong one from then on; one whose goals never change is not.
+    #[test]
+    fn a_goal_change_makes_an_external_fleet_lifelong() {
+        let inst = Instance {
+            grid: parse_ascii("......\n......\n......").unwrap(),
+            starts: vec![Cell::new(0, 0), Cell::new(2, 0)],
+            goals: vec![Cell::new(0, 5), Cell::new(2, 5)],
+        };
+        let sim = SimConfig {
+            obs_radius: 2,
+            on_target: OnTarget::Nothing,
+            collision: CollisionSystem::Priority,
+            max_steps: 50,
+            seed: 1,
+        };
+        let mut env = Env::new(&inst, sim).unwrap();
+        let setup = PolicySetup {
+            dims: inst.grid.dims(),
+            collision: CollisionSystem::Priority,
+            on_target: OnTarget::Nothing,
+            agents: 2,
+            share: ShareConfig::default(),
+            known: Some(&inst.grid),
+            seed: 1,
+        };
+        let net = Arc::new(FixedNet::shipped_shape());
+        let mut h = Hybrid::new(&setup, net, HybridConfig::default()).unwrap();
+        let (mut obs, mut actions) = (FleetObs::default(), Vec::new());
+        for _ in 0..3 {
+            env.observe(&mut obs);
+            h.act(&obs, &mut actions);
+            env.step(&actions);
+        }
+        assert!(!h.rank.lifelong && !h.resolution.inheritance.knows_order);
+        env.set_goal(0, Cell::new(1, 3)).unwrap();
+        env.observe(&mut obs);
+        h.act(&obs, &mut actions);
+        assert!(h.rank.lifelong, "a new goal: lifelong");
+        assert_eq!(h.rank.graded, HybridConfig::default().graded);
+        assert!(h.resolution.inheritance.knows_order);
     }
 }

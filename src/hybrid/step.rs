@@ -71,6 +71,7 @@ impl Hybrid {
     fn observe(&mut self, obs: &FleetObs, actions: &mut Vec<Action>) -> Work {
         let n = obs.len();
         let t0 = Instant::now();
+        self.notice_lifelong(obs);
         self.fleet.observe(obs);
         let t1 = Instant::now();
         let deadlines: Option<Deadlines> = self.cfg.step_budget_ms.map(|b| {
