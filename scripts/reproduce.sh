@@ -227,6 +227,14 @@ if [ -x "$PY" ] && "$PY" -c 'import pogema' 2>/dev/null; then
   pb simnothing40 --density 0,0.15,0.3 --agents 8,16,32,64,128 --execution simultaneous --on-target nothing
   pb delay01 --density 0.3 --agents 64,128 --execution simultaneous --delay 0.1
   pb delay03 --density 0.3 --agents 64,128 --execution simultaneous --delay 0.3
+  # Lifelong through the adapter: POGEMA's own wfi_warehouse episodes (its start and
+  # target pools, radius 5, 256 steps), the next target sent in the step report.
+  for e in sequential simultaneous; do
+    echo "== pogema life-$e ($LIFE_SEEDS seeds)" >&2
+    "$PY" scripts/pogema_bench.py --seeds "$LIFE_SEEDS" --first-seed 9000 --unknown-map \
+      --map "$MAPS/wfi_warehouse.pogema.txt" --on-target restart --agents 128,192 \
+      --execution "$e" --json "$out/pogema-life-$e.json" >/dev/null
+  done
   {
     echo
     echo "## Through POGEMA: both executions, played by real POGEMA 1.4.0"
@@ -238,7 +246,7 @@ if [ -x "$PY" ] && "$PY" -c 'import pogema' 2>/dev/null; then
     echo "moves, every collision counted, on POGEMA's \`soft\` rule. \`moves POGEMA did not carry out\`:"
     echo "agent-steps where POGEMA's executed move differed from the one it was sent.)"
     echo
-    python3 scripts/pogema_bench.py --render "$out"/pogema-{seq40,seq20,nothing40,sim40,sim20,simnothing40,delay01,delay03}.json
+    python3 scripts/pogema_bench.py --render "$out"/pogema-{seq40,seq20,nothing40,sim40,sim20,simnothing40,delay01,delay03,life-sequential,life-simultaneous}.json
   } >> docs/results.md
 else
   echo "== the POGEMA section skipped: run bash clients/python/test.sh once for its venv" >&2
