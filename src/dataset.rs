@@ -199,42 +199,20 @@ fn run_stall_episode(
     kind: usize,
     seed: u64,
 ) -> Result<EpisodeData, DatasetError> {
-    let dims = inst.grid.dims();
     let n = inst.agents();
-    let sim = SimConfig {
-        obs_radius: spec.obs_radius,
-        on_target: OnTarget::Nothing,
-        collision: spec.collision,
-        max_steps: spec.max_steps,
-        seed,
-    };
-    let mut env = Env::new(inst, sim)?;
-    let share = ShareConfig {
-        mode: KnowledgeMode::Shared,
-        period: 1,
-        range: None,
-    };
-    let setup = PolicySetup {
-        dims,
-        collision: spec.collision,
-        on_target: OnTarget::Nothing,
-        agents: n,
-        share,
-        known: Some(&inst.grid),
-        seed,
-    };
+    let (mut env, setup, mut knowledge) =
+        episode_world(spec, inst, seed, OnTarget::Nothing, spec.collision)?;
     let net = spec
         .net
         .clone()
         .ok_or("the stalls teacher needs the hybrid's model (--model)")?;
     let mut hybrid =
         crate::catalog::hybrid(&setup, net, HybridConfig::default()).map_err(|e| e.to_string())?;
-    let mut knowledge = FleetKnowledge::new(share, dims, n, None)?;
     let mut obs = FleetObs::default();
     let mut open: Vec<Option<Seq>> = (0..n).map(|_| None).collect();
     let mut seqs = Vec::new();
     let mut actions = Vec::new();
-    let (mut buf, mut sc) = (vec![0u8; spec.encode.obs_len()], [0f32; SCALARS]);
+    let mut enc = Encoder::new(spec);
     while !env.is_done() {
         env.observe(&mut obs);
         knowledge.observe(&obs);
@@ -250,25 +228,8 @@ fn run_stall_episode(
                 seqs.extend(open[i].take());
                 continue;
             }
-            encode_agent(
-                &spec.encode,
-                &knowledge,
-                &obs,
-                i,
-                inst.starts[i],
-                &mut buf,
-                &mut sc,
-            );
             let s = open[i].get_or_insert_with(Seq::default);
-            s.obs.extend_from_slice(&buf);
-            s.scalars.extend_from_slice(&sc);
-            let others = obs
-                .agent_window(i)
-                .iter()
-                .map(|&b| b as usize)
-                .sum::<usize>();
-            s.actions.push(actions[i].index());
-            s.crowded.push(u8::from(others > 5));
+            enc.push(s, &knowledge, &obs, i, inst.starts[i], actions[i]);
             if s.actions.len() >= spec.seq_len {
                 seqs.extend(open[i].take());
             }
@@ -276,32 +237,30 @@ fn run_stall_episode(
         env.step(&actions);
     }
     seqs.extend(open.into_iter().flatten());
-    let arrivals = (env.metrics().isr * n as f64).round() as usize;
-    Ok(EpisodeData {
-        seqs,
-        arrivals,
-        kind,
-        agents: n,
-    })
+    Ok(EpisodeData::of(&env, seqs, kind, n))
 }
 
-/// An episode driven by full-information LaCAM (or by the DAgger student), every step of
-/// every agent a sample.
-fn run_expert_episode(spec: &DatasetSpec, seed: u64) -> Result<EpisodeData, DatasetError> {
-    let (inst, kind) = episode_instance(spec, seed)?;
-    let dims = inst.grid.dims();
+/// The simulator of an episode, the setup its driver is built from (shared knowledge,
+/// shared every step) and the knowledge the samples are encoded from.
+fn episode_world<'a>(
+    spec: &DatasetSpec,
+    inst: &'a Instance,
+    seed: u64,
+    on_target: OnTarget,
+    collision: CollisionSystem,
+) -> Result<(Env, PolicySetup<'a>, FleetKnowledge), DatasetError> {
     let sim = SimConfig {
         obs_radius: spec.obs_radius,
-        on_target: OnTarget::Finish,
-        collision: CollisionSystem::Soft,
+        on_target,
+        collision,
         max_steps: spec.max_steps,
         seed,
     };
-    let mut env = Env::new(&inst, sim)?;
+    let env = Env::new(inst, sim)?;
     let setup = PolicySetup {
-        dims,
-        collision: CollisionSystem::Soft,
-        on_target: OnTarget::Finish,
+        dims: inst.grid.dims(),
+        collision,
+        on_target,
         agents: inst.agents(),
         share: ShareConfig {
             mode: KnowledgeMode::Shared,
@@ -311,8 +270,77 @@ fn run_expert_episode(spec: &DatasetSpec, seed: u64) -> Result<EpisodeData, Data
         known: Some(&inst.grid),
         seed,
     };
+    let knowledge = FleetKnowledge::new(setup.share, setup.dims, inst.agents(), None)?;
+    Ok((env, setup, knowledge))
+}
+
+impl EpisodeData {
+    /// The episode's sequences, with the arrivals of the finished `env`.
+    fn of(env: &Env, seqs: Vec<Seq>, kind: usize, agents: usize) -> EpisodeData {
+        EpisodeData {
+            seqs,
+            arrivals: (env.metrics().isr * agents as f64).round() as usize,
+            kind,
+            agents,
+        }
+    }
+}
+
+/// Encodes an agent's step and appends it to a sequence (its buffers reused).
+struct Encoder<'a> {
+    spec: &'a DatasetSpec,
+    buf: Vec<u8>,
+    scalars: [f32; SCALARS],
+}
+
+impl<'a> Encoder<'a> {
+    fn new(spec: &'a DatasetSpec) -> Self {
+        Encoder {
+            spec,
+            buf: vec![0u8; spec.encode.obs_len()],
+            scalars: [0f32; SCALARS],
+        }
+    }
+
+    /// Agent `i`'s encoded observation, `action` and whether it was crowded (more than 4
+    /// other agents in view), appended to `s`.
+    fn push(
+        &mut self,
+        s: &mut Seq,
+        knowledge: &FleetKnowledge,
+        obs: &FleetObs,
+        i: usize,
+        start: crate::grid::Cell,
+        action: Action,
+    ) {
+        let spec = self.spec;
+        encode_agent(
+            &spec.encode,
+            knowledge,
+            obs,
+            i,
+            start,
+            &mut self.buf,
+            &mut self.scalars,
+        );
+        let r = spec.obs_radius as i64;
+        let others = obs.agent_window(i).iter().map(|&b| b as i64).sum::<i64>() - 1;
+        debug_assert!(others >= 0 && others <= (2 * r + 1) * (2 * r + 1));
+        s.obs.extend_from_slice(&self.buf);
+        s.scalars.extend_from_slice(&self.scalars);
+        s.actions.push(action.index());
+        s.crowded.push(u8::from(others > 4));
+    }
+}
+
+/// An episode driven by full-information LaCAM (or by the DAgger student), every step of
+/// every agent a sample.
+fn run_expert_episode(spec: &DatasetSpec, seed: u64) -> Result<EpisodeData, DatasetError> {
+    let (inst, kind) = episode_instance(spec, seed)?;
+    let (mut env, setup, mut knowledge) =
+        episode_world(spec, &inst, seed, OnTarget::Finish, CollisionSystem::Soft)?;
     let mut expert = crate::catalog::expert(&setup).map_err(|e| e.to_string())?;
-    let mut knowledge = FleetKnowledge::new(setup.share, dims, inst.agents(), None)?;
+    let mut enc = Encoder::new(spec);
     let mut obs = FleetObs::default();
     let n = inst.agents();
     let mut student = spec.student.as_ref().map(|m| {
@@ -331,7 +359,7 @@ fn run_expert_episode(spec: &DatasetSpec, seed: u64) -> Result<EpisodeData, Data
         knowledge.observe(&obs);
         knowledge.share(obs.step, &obs.positions, &obs.active);
         let next = expert.next_cells(&obs);
-        record_step(spec, &knowledge, &obs, &inst.starts, &next, &mut seqs);
+        record_step(&mut enc, &knowledge, &obs, &inst.starts, &next, &mut seqs);
         let expert_drives = student.is_none() || rng.random_bool(spec.beta);
         let mut actions: Vec<Action> = (0..n)
             .map(|i| Action::between(obs.positions[i], next[i]).unwrap_or(Action::Wait))
@@ -350,52 +378,25 @@ fn run_expert_episode(spec: &DatasetSpec, seed: u64) -> Result<EpisodeData, Data
         }
         env.step(&actions);
     }
-    let arrivals = (env.metrics().isr * n as f64).round() as usize;
-    Ok(EpisodeData {
-        seqs,
-        arrivals,
-        kind,
-        agents: n,
-    })
+    Ok(EpisodeData::of(&env, seqs, kind, n))
 }
 
 /// Appends one step to each active agent's sequence (until it is full): its encoded
 /// observation, the expert's action and whether it was crowded.
 fn record_step(
-    spec: &DatasetSpec,
+    enc: &mut Encoder<'_>,
     knowledge: &FleetKnowledge,
     obs: &FleetObs,
     starts: &[crate::grid::Cell],
     next: &[crate::grid::Cell],
     seqs: &mut [Seq],
 ) {
-    let mut buf = vec![0u8; spec.encode.obs_len()];
-    let mut sc = [0f32; SCALARS];
-    let r = spec.obs_radius as i64;
     for i in 0..obs.len() {
-        if !obs.active[i] || seqs[i].actions.len() >= spec.seq_len {
+        if !obs.active[i] || seqs[i].actions.len() >= enc.spec.seq_len {
             continue;
         }
-        encode_agent(
-            &spec.encode,
-            knowledge,
-            obs,
-            i,
-            starts[i],
-            &mut buf,
-            &mut sc,
-        );
-        let others = obs.agent_window(i).iter().map(|&b| b as i64).sum::<i64>() - 1;
-        debug_assert!(others >= 0 && others <= (2 * r + 1) * (2 * r + 1));
-        let s = &mut seqs[i];
-        s.obs.extend_from_slice(&buf);
-        s.scalars.extend_from_slice(&sc);
-        s.actions.push(
-            Action::between(obs.positions[i], next[i])
-                .unwrap_or(Action::Wait)
-                .index(),
-        );
-        s.crowded.push(u8::from(others > 4));
+        let action = Action::between(obs.positions[i], next[i]).unwrap_or(Action::Wait);
+        enc.push(&mut seqs[i], knowledge, obs, i, starts[i], action);
     }
 }
 
