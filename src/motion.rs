@@ -217,9 +217,11 @@ pub fn realize(
     let mut commands: Vec<Command> = (0..n)
         .map(|i| match active.get(i) {
             Some(true) => match (actions[i], wanted.get(i)) {
-                (Action::Wait, Some(&w)) if toward(headings[i], w) != Command::Forward => {
-                    toward(headings[i], w)
-                }
+                // Held: the turn towards the wish, if it needs one.
+                (Action::Wait, Some(&w)) => match toward(headings[i], w) {
+                    Command::Forward => Command::Wait,
+                    turn => turn,
+                },
                 (a, _) => toward(headings[i], a),
             },
             _ => Command::Wait,

@@ -45,8 +45,9 @@ pub trait FleetPolicy: Send {
     fn map_changed(&mut self, _changes: &[(Cell, bool)]) {}
     fn stats(&self) -> PolicyStats;
     /// The move each agent wanted first at the last step, before the conflicts were
-    /// resolved (empty when the policy does not rank moves). Robots that turn face it
-    /// while they wait ([`crate::motion::realize`]).
+    /// resolved (empty when the policy does not rank moves, or the robots do not turn:
+    /// `FleetObs::headings` empty). Robots that turn face it while they wait
+    /// ([`crate::motion::realize`]).
     fn wanted(&self) -> &[Action] {
         &[]
     }

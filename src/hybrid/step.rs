@@ -401,13 +401,16 @@ impl Hybrid {
         w.proposed = actions.clone();
         if self.cfg.inherit {
             let ranked = self.ranked(obs, w, actions);
+            // Only robots that turn read the first choices (`motion::realize`).
             self.wanted.clear();
-            self.wanted
-                .extend(ranked.iter().zip(&obs.positions).map(|(r, &p)| {
-                    r.first()
-                        .and_then(|&c| Action::between(p, c))
-                        .unwrap_or(Action::Wait)
-                }));
+            if !obs.headings.is_empty() {
+                self.wanted
+                    .extend(ranked.iter().zip(&obs.positions).map(|(r, &p)| {
+                        r.first()
+                            .and_then(|&c| Action::between(p, c))
+                            .unwrap_or(Action::Wait)
+                    }));
+            }
             let dist: Vec<u32> = (0..obs.len())
                 .map(|i| match obs.active[i] {
                     true => self
